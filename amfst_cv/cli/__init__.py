@@ -1,0 +1,84 @@
+"""The ``amfst`` command line: a thin layer over the library.
+
+Each sub-command lives in its own module ``amfst_cv/cli/<name>_cmd.py`` that
+defines ``add_parser(subparsers)`` (registering its arguments and setting
+``run`` as the handler) and ``run(args) -> int``. They are listed in
+:data:`COMMAND_MODULES`.
+
+Exit codes: 0 ok, 1 runtime error, 2 bad usage or bad input (one-line message
+on stderr; the traceback only with ``-v``).
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import sys
+from typing import Sequence
+
+from .. import __version__
+from ..errors import InputError
+
+__all__ = ["main", "build_parser", "COMMAND_MODULES"]
+
+#: Sub-command modules, in the order ``amfst --help`` lists them.
+COMMAND_MODULES: tuple[str, ...] = ()
+
+log = logging.getLogger("amfst_cv.cli")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The top-level parser with every sub-command registered."""
+    parser = argparse.ArgumentParser(prog="amfst", description="A-MFST tissue point tracking (CPU-first).")
+    parser.add_argument("--version", action="version", version=f"amfst_cv {__version__}")
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
+    common.add_argument("-v", "--verbose", action="store_true", help="debug logging and tracebacks")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+    for name in COMMAND_MODULES:
+        module = importlib.import_module(f"{__name__}.{name}_cmd")
+        module.add_parser(sub, common)
+    return parser
+
+
+
+
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line; returns the exit code (also used by ``console_scripts``).
+
+    Parameters
+    ----------
+    argv : sequence of str, optional
+        Arguments without the program name (default: ``sys.argv[1:]``).
+    """
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # argparse already printed its usage message
+        return int(exc.code or 0)
+    level = logging.DEBUG if getattr(args, "verbose", False) else logging.WARNING
+    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
+    try:
+        return int(args.run(args))
+    except (InputError, FileNotFoundError, NotADirectoryError, IsADirectoryError) as exc:
+        if args.verbose:
+            log.exception("bad input")
+        print(f"amfst {args.command}: error: {_one_line(exc)}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"amfst {args.command}: interrupted", file=sys.stderr)
+        return 130
+    except Exception as exc:  # the CLI's last resort: report, never hide
+        if args.verbose:
+            log.exception("runtime error")
+        print(f"amfst {args.command}: runtime error: {type(exc).__name__}: {_one_line(exc)} "
+              f"(run with -v for the traceback)", file=sys.stderr)
+        return 1
+
+
+def _one_line(exc: BaseException) -> str:
+    text = str(exc) or type(exc).__name__
+    return " ".join(text.split())

@@ -1,0 +1,99 @@
+"""The flow backend contract (SPEC 4.1) and the backend registry.
+
+A flow backend turns each frame into *features* once, then tracks points
+between two prepared frames::
+
+    feats_a = backend.prepare(frame_a)          # once per frame
+    feats_b = backend.prepare(frame_b)
+    pts_b_xy, valid = backend.track(feats_a, feats_b, pts_a_xy, init_xy=None)
+
+The tracker's frame memory keeps the features, not the images, of the frames
+it may still back-check, which is the paper's "stores the multi-scale global
+features computed from each frame": a back-check from frame ``f`` to ``t``
+never recomputes the features of either frame.
+
+Backends are registered by name in :data:`FLOW_BACKENDS` and built with
+:func:`make_flow`.
+"""
+from __future__ import annotations
+
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+from .._registry import Registry
+
+__all__ = ["FlowBackend", "FLOW_BACKENDS", "make_flow", "available_flows"]
+
+
+@runtime_checkable
+class FlowBackend(Protocol):
+    """Protocol every flow backend implements.
+
+    Attributes
+    ----------
+    name : str
+        Registry name (set by the registry).
+    """
+
+    name: str
+
+    def prepare(self, frame: np.ndarray) -> Any:
+        """Compute the per-frame features of ``frame``.
+
+        Parameters
+        ----------
+        frame : numpy.ndarray, shape (H, W, 3) uint8 BGR, or (H, W) uint8 grey
+
+        Returns
+        -------
+        object
+            Backend-specific features; opaque to the tracker, which only stores
+            and hands them back.
+        """
+        ...
+
+    def track(
+        self, src: Any, dst: Any, pts_xy: np.ndarray, init_xy: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Track points from the frame of ``src`` to the frame of ``dst``.
+
+        Parameters
+        ----------
+        src, dst : object
+            Features returned by :meth:`prepare`.
+        pts_xy : numpy.ndarray, shape (N, 2), float32, pixels
+            Points in the source frame.
+        init_xy : numpy.ndarray, shape (N, 2), float32, pixels, optional
+            Initial guess of the positions in the destination frame (backends
+            that cannot use a guess ignore it, and say so in their docs).
+
+        Returns
+        -------
+        pts_xy : numpy.ndarray, shape (N, 2), float32, pixels
+            Positions in the destination frame.
+        valid : numpy.ndarray, shape (N,), bool
+            False where the backend reports failure or the result left the image.
+        """
+        ...
+
+
+FLOW_BACKENDS: Registry[FlowBackend] = Registry("flow backend")
+
+
+def make_flow(name: str, /, **params: Any) -> FlowBackend:
+    """Create the flow backend registered as ``name`` (``"lk"``, ``"dis"``, ...).
+
+    Parameters
+    ----------
+    name : str
+        Registry name.
+    **params
+        Keyword parameters of the backend class (usually ``config=``).
+    """
+    return FLOW_BACKENDS.create(name, **params)
+
+
+def available_flows() -> tuple[str, ...]:
+    """Names of the registered flow backends."""
+    return FLOW_BACKENDS.names()

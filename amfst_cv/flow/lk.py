@@ -1,0 +1,159 @@
+"""Pyramidal Lucas-Kanade flow (``lk``), the CPU workhorse.
+
+For each point, LK finds the displacement ``d`` that minimises the sum of
+squared differences between a window around ``x`` in the source image and a
+window around ``x + d`` in the destination, by Gauss-Newton iterations on an
+image pyramid, coarse to fine (Bouguet 2000; ``cv.calcOpticalFlowPyrLK``).
+
+OpenCV's Python binding cannot take a pyramid built beforehand, so the cached
+per-frame feature is the preprocessed grey frame; the pyramid is rebuilt
+inside each call.
+
+Preprocessing
+-------------
+``grey``
+    BGR to grey.
+``normalized``
+    Grey with its local mean removed and its local contrast equalised,
+    ``g' = 128 + gain * (g - G_s * g) / sqrt(G_s * (g - G_s * g)^2 + eps)``,
+    with ``G_s`` a Gaussian of ``norm_sigma_px``. This removes slow
+    multiplicative lighting changes (vignetting, a moving light) that plain
+    SSD matching mistakes for motion.
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import cv2 as cv
+import numpy as np
+
+from .._validate import points_inside
+from ..config import Config, check_choice, check_positive
+from .base import FLOW_BACKENDS
+
+__all__ = ["LKConfig", "PyrLKFlow", "to_grey"]
+
+_PREPROCESS = ("grey", "normalized")
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class LKConfig(Config):
+    """Parameters of :class:`PyrLKFlow`.
+
+    Attributes
+    ----------
+    window_px : int
+        Side of the square matching window at each pyramid level, pixels (odd).
+    levels : int
+        Pyramid levels above the base (0 = single level). Motion up to about
+        ``window_px / 2 * 2**levels`` pixels can be recovered without a guess.
+    max_iterations : int
+        Gauss-Newton iterations per level.
+    epsilon_px : float
+        Stop iterating when the update is smaller than this, pixels.
+    min_eig_threshold : float
+        Points whose window's normalised minimum eigenvalue of the structure
+        tensor is below this are reported invalid (textureless).
+    preprocess : {"grey", "normalized"}
+        Feature image, see the module docstring.
+    norm_sigma_px : float
+        Gaussian scale of the local normalisation, pixels.
+    norm_gain : float
+        Grey levels per local standard deviation in the normalised image.
+    """
+
+    window_px: int = 21
+    levels: int = 3
+    max_iterations: int = 30
+    epsilon_px: float = 0.01
+    min_eig_threshold: float = 1e-4
+    preprocess: str = "grey"
+    norm_sigma_px: float = 8.0
+    norm_gain: float = 40.0
+
+    def __post_init__(self) -> None:
+        owner = type(self).__name__
+        if not isinstance(self.window_px, int) or self.window_px < 3 or self.window_px % 2 == 0:
+            raise ValueError(f"{owner}.window_px must be an odd int >= 3, got {self.window_px!r}")
+        if not isinstance(self.levels, int) or not 0 <= self.levels <= 8:
+            raise ValueError(f"{owner}.levels must be an int in [0, 8], got {self.levels!r}")
+        if not isinstance(self.max_iterations, int) or self.max_iterations < 1:
+            raise ValueError(f"{owner}.max_iterations must be an int >= 1, got {self.max_iterations!r}")
+        check_positive(owner, "epsilon_px", self.epsilon_px)
+        check_positive(owner, "min_eig_threshold", self.min_eig_threshold, allow_zero=True)
+        check_choice(owner, "preprocess", self.preprocess, _PREPROCESS)
+        check_positive(owner, "norm_sigma_px", self.norm_sigma_px)
+        check_positive(owner, "norm_gain", self.norm_gain)
+
+
+def to_grey(frame: np.ndarray) -> np.ndarray:
+    """BGR uint8 ``(H, W, 3)`` (or grey ``(H, W)``) to grey uint8 ``(H, W)``."""
+    if frame.ndim == 2:
+        return frame
+    return cv.cvtColor(frame, cv.COLOR_BGR2GRAY)
+
+
+def _normalize_local(grey: np.ndarray, sigma_px: float, gain: float) -> np.ndarray:
+    g = grey.astype(np.float32)
+    mean = cv.GaussianBlur(g, (0, 0), sigma_px)
+    hp = g - mean
+    var = cv.GaussianBlur(hp * hp, (0, 0), sigma_px)
+    # eps keeps flat regions flat instead of amplifying sensor noise in them
+    out = 128.0 + gain * hp / np.sqrt(var + 25.0)
+    return np.clip(out, 0, 255).astype(np.uint8)
+
+
+@FLOW_BACKENDS.register("lk")
+class PyrLKFlow:
+    """Sparse pyramidal Lucas-Kanade flow backend (``cv.calcOpticalFlowPyrLK``).
+
+    Parameters
+    ----------
+    config : LKConfig, optional
+        Window, pyramid and stopping criteria.
+
+    Notes
+    -----
+    ``track`` uses ``init_xy`` as the initial estimate
+    (``cv.OPTFLOW_USE_INITIAL_FLOW``), which lets long-range back-checks (frame
+    0 to frame t) start from the tracker's latest estimate instead of zero
+    motion.
+    """
+
+    name = "lk"
+
+    def __init__(self, config: LKConfig | None = None) -> None:
+        if config is None:
+            config = LKConfig()
+        if not isinstance(config, LKConfig):
+            raise TypeError(f"config must be an LKConfig, got {type(config).__name__}")
+        self.config = config
+        self._win = (config.window_px, config.window_px)
+        self._criteria = (cv.TERM_CRITERIA_COUNT | cv.TERM_CRITERIA_EPS, config.max_iterations, config.epsilon_px)
+
+    def prepare(self, frame: np.ndarray) -> np.ndarray:
+        """Preprocessed grey frame, ``(H, W)`` uint8 (see the module docstring)."""
+        grey = to_grey(frame)
+        if self.config.preprocess == "normalized":
+            return _normalize_local(grey, self.config.norm_sigma_px, self.config.norm_gain)
+        return np.ascontiguousarray(grey)
+
+    def track(self, src: np.ndarray, dst: np.ndarray, pts_xy: np.ndarray,
+              init_xy: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Track ``pts_xy`` from ``src`` to ``dst``; see :class:`FlowBackend`."""
+        n = pts_xy.shape[0]
+        if n == 0:
+            return np.zeros((0, 2), np.float32), np.zeros(0, bool)
+        p0 = np.ascontiguousarray(pts_xy, dtype=np.float32).reshape(-1, 1, 2)
+        flags = 0
+        p1 = None
+        if init_xy is not None:
+            p1 = np.ascontiguousarray(init_xy, dtype=np.float32).reshape(-1, 1, 2).copy()
+            flags = cv.OPTFLOW_USE_INITIAL_FLOW
+        p1, status, _err = cv.calcOpticalFlowPyrLK(
+            src, dst, p0, p1, winSize=self._win, maxLevel=self.config.levels,
+            criteria=self._criteria, flags=flags, minEigThreshold=self.config.min_eig_threshold,
+        )
+        out = p1.reshape(n, 2)
+        valid = status.reshape(n).astype(bool) & np.isfinite(out).all(axis=1) & points_inside(out, dst.shape[:2])
+        return out, valid
