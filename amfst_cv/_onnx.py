@@ -1,0 +1,668 @@
+"""Shared onnxruntime utilities: sessions, model contracts, input binding.
+
+Learned plug-ins (RAFT-style dense flow, the SENDD-like sparse model, stereo,
+SAM2) are model files the user supplies; nothing is downloaded. This module
+gives every plug-in the same three pieces:
+
+1. :func:`make_session` opens a model file as an ``onnxruntime.InferenceSession``
+   with the execution providers, thread count and graph optimisation level of
+   a :class:`SessionConfig`, and turns every failure into a one-line
+   :class:`~amfst_cv.errors.InputError` (missing or unreadable file) or
+   :class:`~amfst_cv.errors.MissingDependencyError` (provider absent from the
+   installed onnxruntime build).
+2. A *contract* (:class:`ModelContract`, a tuple of :class:`TensorSpec`) says
+   what a kind of model must look like: input and output names (with
+   aliases, because exporters disagree on names), ranks, dtypes and dims.
+   Dims are fixed integers or symbolic names (``"H"``, ``"N"``); a symbolic
+   name must take the same value wherever a model fixes it, so a model with a
+   fixed ``image1 [1,3,440,1024]`` also fixes ``H = 440`` for ``image2``.
+3. :func:`bind_model` (and its halves :func:`bind_inputs`,
+   :func:`bind_outputs`) reads the names, shapes and dtypes from the session,
+   matches them to the contract and returns the map canonical name -> actual
+   name, or raises an ``InputError`` naming what was expected and what the
+   model has, e.g.::
+
+       raft.onnx does not fit the dense-flow contract: expected inputs
+       image1 [1,3,H,W] float32, image2 [1,3,H,W] float32; got inputs
+       img [1,3,?,?] float32; problems: no input named image1 ...
+
+Contracts are registered by kind in an open registry
+(:func:`register_contract`, :func:`get_contract`, :func:`contract_kinds`) so
+that ``amfst model check FILE --kind K`` can find every one of them. The flow
+contracts (``dense-flow``, ``sparse-encoder``, ``sparse-points``) are defined
+here; stereo and SAM2 contracts register themselves from their packages,
+which :func:`load_contracts` imports.
+
+References
+----------
+onnxruntime Python API, https://onnxruntime.ai/docs/api/python/api_summary.html
+"""
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import importlib.util
+import logging
+import time
+from pathlib import Path
+from typing import Callable, Mapping, Sequence
+
+import numpy as np
+import onnxruntime as ort
+from onnxruntime.capi import onnxruntime_pybind11_state as _ort_state
+
+from .config import Config, check_choice
+from .errors import InputError, MissingDependencyError
+
+__all__ = [
+    "SessionConfig", "make_session", "provider_name",
+    "TensorSpec", "TensorInfo", "ModelContract", "ModelBinding",
+    "describe_inputs", "describe_outputs", "format_tensors",
+    "bind_inputs", "bind_outputs", "bind_model",
+    "register_contract", "get_contract", "contract_kinds", "load_contracts", "CONTRACT_MODULES",
+    "dry_inputs", "run_timed",
+    "DENSE_FLOW", "SPARSE_ENCODER", "SPARSE_POINTS",
+]
+
+log = logging.getLogger(__name__)
+
+#: Graph optimisation levels by name (onnxruntime's ``GraphOptimizationLevel``).
+GRAPH_OPTIMIZATION_LEVELS = {
+    "disable": ort.GraphOptimizationLevel.ORT_DISABLE_ALL,
+    "basic": ort.GraphOptimizationLevel.ORT_ENABLE_BASIC,
+    "extended": ort.GraphOptimizationLevel.ORT_ENABLE_EXTENDED,
+    "all": ort.GraphOptimizationLevel.ORT_ENABLE_ALL,
+}
+
+#: How to get an onnxruntime build with a given provider (shown when it is absent).
+_PROVIDER_HINTS = {
+    "CUDAExecutionProvider": "pip install onnxruntime-gpu (in place of onnxruntime; needs CUDA and cuDNN)",
+    "TensorrtExecutionProvider": "pip install onnxruntime-gpu (in place of onnxruntime) and install TensorRT",
+    "OpenVINOExecutionProvider": "pip install onnxruntime-openvino (in place of onnxruntime)",
+    "DmlExecutionProvider": "pip install onnxruntime-directml (Windows, in place of onnxruntime)",
+    "QNNExecutionProvider": "pip install onnxruntime-qnn (in place of onnxruntime)",
+    "CoreMLExecutionProvider": "use the macOS onnxruntime wheel",
+}
+
+#: onnxruntime type strings to numpy dtype names.
+_ORT_DTYPES = {
+    "tensor(float)": "float32", "tensor(double)": "float64", "tensor(float16)": "float16",
+    "tensor(int64)": "int64", "tensor(int32)": "int32", "tensor(int16)": "int16", "tensor(int8)": "int8",
+    "tensor(uint8)": "uint8", "tensor(bool)": "bool",
+}
+
+#: onnxruntime load failures that mean "this file is not a usable model".
+_LOAD_ERRORS = (_ort_state.InvalidProtobuf, _ort_state.InvalidGraph, _ort_state.Fail,
+                _ort_state.InvalidArgument, _ort_state.NoSuchFile, _ort_state.NotImplemented)
+
+
+def provider_name(name: str) -> str:
+    """Full onnxruntime provider name from a full or short, case-insensitive name.
+
+    ``"cpu"`` -> ``"CPUExecutionProvider"``, ``"cuda"`` -> ``"CUDAExecutionProvider"``;
+    full names pass through.
+
+    Raises
+    ------
+    ValueError
+        If no onnxruntime provider has that name.
+    """
+    if not isinstance(name, str) or not name:
+        raise TypeError(f"provider name must be a non-empty str, got {name!r}")
+    known = ort.get_all_providers()
+    for full in known:
+        if name.lower() in (full.lower(), full.lower().removesuffix("executionprovider")):
+            return full
+    raise ValueError(f"unknown execution provider {name!r}; onnxruntime knows {', '.join(known)}")
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class SessionConfig(Config):
+    """How to run an ONNX model.
+
+    Attributes
+    ----------
+    providers : tuple of str
+        Execution providers in order of preference, full (``"CUDAExecutionProvider"``)
+        or short (``"cuda"``) names; normalised to full names. Every one must be
+        available in the installed onnxruntime build.
+    intra_op_threads : int
+        Threads used inside one operator; 0 lets onnxruntime choose (all cores).
+    graph_optimization : {"disable", "basic", "extended", "all"}
+        onnxruntime graph optimisation level.
+    """
+
+    providers: tuple[str, ...] = ("CPUExecutionProvider",)
+    intra_op_threads: int = 0
+    graph_optimization: str = "all"
+
+    def __post_init__(self) -> None:
+        owner = type(self).__name__
+        providers = self.providers
+        if isinstance(providers, str):
+            providers = tuple(p.strip() for p in providers.split(",") if p.strip())
+        if not isinstance(providers, (tuple, list)) or not providers:
+            raise ValueError(f"{owner}.providers must be a non-empty tuple of provider names, got {self.providers!r}")
+        try:
+            full = tuple(provider_name(p) for p in providers)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"{owner}.providers: {exc}") from None
+        object.__setattr__(self, "providers", full)
+        if isinstance(self.intra_op_threads, bool) or not isinstance(self.intra_op_threads, int) \
+                or self.intra_op_threads < 0:
+            raise ValueError(f"{owner}.intra_op_threads must be an int >= 0, got {self.intra_op_threads!r}")
+        check_choice(owner, "graph_optimization", self.graph_optimization, tuple(GRAPH_OPTIMIZATION_LEVELS))
+
+
+def make_session(path: str | Path, config: SessionConfig | None = None) -> ort.InferenceSession:
+    """Open an ONNX model file as an inference session.
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        The ``.onnx`` file.
+    config : SessionConfig, optional
+        Providers, threads and optimisation level (default: CPU).
+
+    Returns
+    -------
+    onnxruntime.InferenceSession
+
+    Raises
+    ------
+    InputError
+        The file does not exist or is not a model onnxruntime can load.
+    MissingDependencyError
+        A requested execution provider is not in this onnxruntime build.
+    """
+    if config is None:
+        config = SessionConfig()
+    if not isinstance(config, SessionConfig):
+        raise TypeError(f"config must be a SessionConfig, got {type(config).__name__}")
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"model file {path} does not exist" if not path.exists() else f"model path {path} is not a file")
+    available = ort.get_available_providers()
+    missing = [p for p in config.providers if p not in available]
+    if missing:
+        hints = "; ".join(f"for {p}: {_PROVIDER_HINTS[p]}" for p in missing if p in _PROVIDER_HINTS)
+        raise MissingDependencyError(
+            f"execution provider(s) {', '.join(missing)} not available in onnxruntime {ort.__version__} "
+            f"(available: {', '.join(available)})" + (f"; {hints}" if hints else "")
+        )
+    options = ort.SessionOptions()
+    options.intra_op_num_threads = config.intra_op_threads
+    options.graph_optimization_level = GRAPH_OPTIMIZATION_LEVELS[config.graph_optimization]
+    try:
+        session = ort.InferenceSession(str(path), sess_options=options, providers=list(config.providers))
+    except _LOAD_ERRORS as exc:
+        raise InputError(f"cannot load ONNX model {path}: {_one_line(exc)}") from exc
+    log.debug("opened %s with %s", path, session.get_providers())
+    return session
+
+
+# --------------------------------------------------------------------------- contracts
+
+Dim = int | str
+
+
+@dataclasses.dataclass(frozen=True)
+class TensorSpec:
+    """What one input or output of a model must look like.
+
+    Parameters
+    ----------
+    name : str
+        Canonical name (the key in the binding).
+    shape : tuple of (int or str)
+        One entry per axis: an int is a fixed size, a str a symbolic size
+        (``"H"``, ``"N"``) that must be consistent across the model's tensors.
+        The rank is ``len(shape)``.
+    dtype : str or tuple of str
+        Accepted numpy dtype name(s) (``"float32"``, ``("float32", "int64")``).
+    aliases : tuple of str
+        Other names exporters use for the same tensor.
+    optional : bool
+        The model may lack it (the plug-in then does not feed or read it).
+    fill : (float, float)
+        Range of the uniform values :func:`dry_inputs` generates for it
+        (integers are rounded), e.g. ``(0, 255)`` for an image.
+    doc : str
+        One-line meaning, shown by ``amfst model check``.
+    """
+
+    name: str
+    shape: tuple[Dim, ...]
+    dtype: str | tuple[str, ...] = "float32"
+    aliases: tuple[str, ...] = ()
+    optional: bool = False
+    fill: tuple[float, float] = (0.0, 1.0)
+    doc: str = ""
+
+    def __post_init__(self) -> None:
+        if isinstance(self.dtype, str):
+            object.__setattr__(self, "dtype", (self.dtype,))
+        for d in self.shape:
+            if isinstance(d, bool) or not isinstance(d, (int, str)):
+                raise TypeError(f"TensorSpec {self.name}: dims must be int or str, got {d!r}")
+
+    @property
+    def rank(self) -> int:
+        return len(self.shape)
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return (self.name, *self.aliases)
+
+    def describe(self) -> str:
+        dims = ",".join(str(d) for d in self.shape)
+        text = f"{self.name} [{dims}] {'|'.join(self.dtype)}"
+        return text + (" (optional)" if self.optional else "")
+
+
+@dataclasses.dataclass(frozen=True)
+class TensorInfo:
+    """An input or output as the session reports it: name, shape (int, or str/None if dynamic), dtype name."""
+
+    name: str
+    shape: tuple[int | str | None, ...]
+    dtype: str
+
+    def describe(self) -> str:
+        dims = ",".join("?" if d is None else str(d) for d in self.shape)
+        return f"{self.name} [{dims}] {self.dtype}"
+
+
+@dataclasses.dataclass(frozen=True)
+class ModelContract:
+    """The inputs and outputs a kind of model must have.
+
+    Parameters
+    ----------
+    kind : str
+        Registry key (``"dense-flow"``).
+    inputs, outputs : tuple of TensorSpec
+        Required (and optional) tensors, bound by name or alias.
+    description : str
+        One paragraph for ``amfst model check``.
+    extra_inputs : bool
+        The model may have inputs the contract does not name (``check`` then
+        decides if they are acceptable; :func:`dry_inputs` fills them).
+    output_last : bool
+        Bind the single output spec to the model's *last* output whatever its
+        name (RAFT exports return a list of refinements ending with the final flow).
+    min_outputs : int
+        Fewest outputs the model must have.
+    dry_dims : mapping str -> int
+        Values of the symbolic dims for the dry inference of ``amfst model check``.
+    check : callable, optional
+        ``check(inputs, outputs) -> list of str`` extra problems, given the
+        session's :class:`TensorInfo` tuples.
+    """
+
+    kind: str
+    inputs: tuple[TensorSpec, ...]
+    outputs: tuple[TensorSpec, ...] = ()
+    description: str = ""
+    extra_inputs: bool = False
+    output_last: bool = False
+    min_outputs: int = 1
+    dry_dims: Mapping[str, int] = dataclasses.field(default_factory=dict)
+    check: Callable[[tuple[TensorInfo, ...], tuple[TensorInfo, ...]], list[str]] | None = None
+
+    def expected(self) -> str:
+        text = "expected inputs " + ", ".join(s.describe() for s in self.inputs)
+        if self.outputs:
+            where = "last output " if self.output_last else "outputs "
+            text += "; " + where + ", ".join(s.describe() for s in self.outputs)
+        return text
+
+
+@dataclasses.dataclass(frozen=True)
+class ModelBinding:
+    """How a session fits a contract.
+
+    Attributes
+    ----------
+    inputs, outputs : dict str -> str
+        Canonical name -> the session's name (optional tensors the model lacks are absent).
+    dims : dict str -> int
+        Symbolic dims the model fixes (e.g. ``{"H": 440, "W": 1024}`` for a fixed-size model).
+    """
+
+    inputs: dict[str, str]
+    outputs: dict[str, str]
+    dims: dict[str, int]
+
+
+def _dtype_name(ort_type: str) -> str:
+    return _ORT_DTYPES.get(ort_type, ort_type)
+
+
+def _info(args) -> tuple[TensorInfo, ...]:
+    out = []
+    for a in args:
+        shape = tuple(d if isinstance(d, int) else (d or None) for d in (a.shape or ()))
+        out.append(TensorInfo(a.name, shape, _dtype_name(a.type)))
+    return tuple(out)
+
+
+def describe_inputs(session: ort.InferenceSession) -> tuple[TensorInfo, ...]:
+    """The session's inputs as :class:`TensorInfo`, in order."""
+    return _info(session.get_inputs())
+
+
+def describe_outputs(session: ort.InferenceSession) -> tuple[TensorInfo, ...]:
+    """The session's outputs as :class:`TensorInfo`, in order."""
+    return _info(session.get_outputs())
+
+
+def format_tensors(infos: Sequence[TensorInfo]) -> str:
+    """``"a [1,3,?,?] float32, b [N,2] float32"``."""
+    return ", ".join(i.describe() for i in infos) or "none"
+
+
+def _match(spec: TensorSpec, info: TensorInfo, role: str, dims: dict[str, int], where: dict[str, str],
+           problems: list[str]) -> None:
+    if len(info.shape) != spec.rank:
+        problems.append(f"{role} {info.name} has rank {len(info.shape)}, expected {spec.rank} "
+                        f"[{','.join(map(str, spec.shape))}]")
+        return
+    if info.dtype not in spec.dtype:
+        problems.append(f"{role} {info.name} has dtype {info.dtype}, expected {' or '.join(spec.dtype)}")
+    for axis, (want, got) in enumerate(zip(spec.shape, info.shape)):
+        if not isinstance(got, int) or got < 0:
+            continue  # dynamic in the model: anything goes
+        if isinstance(want, int):
+            if want != got:
+                problems.append(f"{role} {info.name} has size {got} on axis {axis}, expected {want}")
+        elif want in dims and dims[want] != got:
+            problems.append(f"{role} {info.name} fixes {want}={got} but {where[want]} fixes {want}={dims[want]}")
+        else:
+            dims[want] = got
+            where[want] = info.name
+
+
+def _bind(specs: Sequence[TensorSpec], infos: Sequence[TensorInfo], role: str, dims: dict[str, int],
+          where: dict[str, str], problems: list[str]) -> dict[str, str]:
+    by_name = {i.name: i for i in infos}
+    binding: dict[str, str] = {}
+    for spec in specs:
+        found = next((n for n in spec.names if n in by_name), None)
+        if found is None:
+            if not spec.optional:
+                alias = f" (or {', '.join(spec.aliases)})" if spec.aliases else ""
+                problems.append(f"no {role} named {spec.name}{alias}")
+            continue
+        _match(spec, by_name[found], role, dims, where, problems)
+        binding[spec.name] = found
+    return binding
+
+
+def _raise(contract: ModelContract, problems: list[str], inputs, outputs, model_name: str | None) -> None:
+    who = model_name or "the model"
+    raise InputError(
+        f"{who} does not fit the {contract.kind} contract: {contract.expected()}; "
+        f"got inputs {format_tensors(inputs)}; outputs {format_tensors(outputs)}; "
+        f"problems: {'; '.join(problems)}"
+    )
+
+
+def _bind_inputs(contract, inputs, dims, where, problems) -> dict[str, str]:
+    binding = _bind(contract.inputs, inputs, "input", dims, where, problems)
+    if not contract.extra_inputs:
+        extra = [i.name for i in inputs if i.name not in binding.values()]
+        if extra:
+            problems.append(f"unexpected input(s) {', '.join(extra)} (the {contract.kind} plug-in feeds only "
+                            f"{', '.join(s.name for s in contract.inputs)})")
+    return binding
+
+
+def _bind_outputs(contract, outputs, dims, where, problems) -> dict[str, str]:
+    if len(outputs) < contract.min_outputs:
+        problems.append(f"the model has {len(outputs)} output(s), expected at least {contract.min_outputs}")
+        return {}
+    if contract.output_last and contract.outputs:
+        assert len(contract.outputs) == 1, "output_last binds exactly one output spec"
+        spec = contract.outputs[0]
+        last = outputs[-1]
+        _match(spec, last, "output", dims, where, problems)
+        return {spec.name: last.name}
+    return _bind(contract.outputs, outputs, "output", dims, where, problems)
+
+
+def bind_inputs(session: ort.InferenceSession, contract: ModelContract, *, model_name: str | None = None
+                ) -> dict[str, str]:
+    """Map the contract's input names to the session's input names.
+
+    Parameters
+    ----------
+    session : onnxruntime.InferenceSession
+    contract : ModelContract
+    model_name : str, optional
+        Used in the error message (e.g. the file name).
+
+    Returns
+    -------
+    dict str -> str
+        Canonical name -> session input name.
+
+    Raises
+    ------
+    InputError
+        A required input is missing, or has the wrong rank, dtype or fixed size.
+    """
+    inputs, outputs = describe_inputs(session), describe_outputs(session)
+    problems: list[str] = []
+    binding = _bind_inputs(contract, inputs, {}, {}, problems)
+    if problems:
+        _raise(contract, problems, inputs, outputs, model_name)
+    return binding
+
+
+def bind_outputs(session: ort.InferenceSession, contract: ModelContract, *, model_name: str | None = None
+                 ) -> dict[str, str]:
+    """Map the contract's output names to the session's output names (see :func:`bind_inputs`)."""
+    inputs, outputs = describe_inputs(session), describe_outputs(session)
+    problems: list[str] = []
+    binding = _bind_outputs(contract, outputs, {}, {}, problems)
+    if problems:
+        _raise(contract, problems, inputs, outputs, model_name)
+    return binding
+
+
+def bind_model(session: ort.InferenceSession, contract: ModelContract, *, model_name: str | None = None
+               ) -> ModelBinding:
+    """Check a session against a contract and bind its inputs and outputs.
+
+    Returns
+    -------
+    ModelBinding
+
+    Raises
+    ------
+    InputError
+        One line naming what was expected, what the model has, and every problem found.
+    """
+    if not isinstance(contract, ModelContract):
+        raise TypeError(f"contract must be a ModelContract, got {type(contract).__name__}")
+    inputs, outputs = describe_inputs(session), describe_outputs(session)
+    problems: list[str] = []
+    dims: dict[str, int] = {}
+    where: dict[str, str] = {}
+    bound_in = _bind_inputs(contract, inputs, dims, where, problems)
+    bound_out = _bind_outputs(contract, outputs, dims, where, problems)
+    if contract.check is not None and not problems:
+        problems.extend(contract.check(inputs, outputs))
+    if problems:
+        _raise(contract, problems, inputs, outputs, model_name)
+    return ModelBinding(bound_in, bound_out, dims)
+
+
+# --------------------------------------------------------------------------- registry
+
+_CONTRACTS: dict[str, ModelContract] = {}
+
+#: Modules that register contracts when imported (``load_contracts`` imports those that exist).
+CONTRACT_MODULES: tuple[str, ...] = ("amfst_cv.stereo", "amfst_cv.segmentation")
+
+
+def register_contract(contract: ModelContract) -> ModelContract:
+    """Add a contract to the registry under ``contract.kind`` (re-registering the same object is a no-op)."""
+    if not isinstance(contract, ModelContract):
+        raise TypeError(f"contract must be a ModelContract, got {type(contract).__name__}")
+    old = _CONTRACTS.get(contract.kind)
+    if old is not None and old is not contract:
+        raise ValueError(f"model contract {contract.kind!r} is already registered")
+    _CONTRACTS[contract.kind] = contract
+    return contract
+
+
+def load_contracts() -> None:
+    """Import the modules listed in :data:`CONTRACT_MODULES` so their contracts are registered."""
+    for name in CONTRACT_MODULES:
+        if importlib.util.find_spec(name) is None:
+            log.debug("contract module %s is not part of this installation", name)
+            continue
+        importlib.import_module(name)
+
+
+def contract_kinds() -> tuple[str, ...]:
+    """Registered contract kinds, sorted (after :func:`load_contracts`)."""
+    load_contracts()
+    return tuple(sorted(_CONTRACTS))
+
+
+def get_contract(kind: str) -> ModelContract:
+    """The contract registered as ``kind``.
+
+    Raises
+    ------
+    InputError
+        Unknown kind (the message lists the known ones).
+    """
+    if kind not in _CONTRACTS:
+        load_contracts()
+    try:
+        return _CONTRACTS[kind]
+    except KeyError:
+        raise InputError(f"unknown model kind {kind!r}; choose one of {', '.join(sorted(_CONTRACTS))}") from None
+
+
+# --------------------------------------------------------------------------- dry runs
+
+#: Size used for a dynamic dim that neither the model nor the contract's ``dry_dims`` fixes.
+DRY_DIM_DEFAULT = 8
+
+
+def dry_inputs(session: ort.InferenceSession, contract: ModelContract, binding: ModelBinding, *,
+               seed: int = 0) -> dict[str, np.ndarray]:
+    """Generate one random feed for every session input (for ``amfst model check``).
+
+    Sizes: the model's own fixed sizes, else the contract's ``dry_dims`` for the
+    symbolic dim at that axis, else :data:`DRY_DIM_DEFAULT`. Values are uniform
+    in the spec's ``fill`` range (``(0, 1)`` for inputs the contract does not name).
+
+    Returns
+    -------
+    dict str -> numpy.ndarray
+        Session input name -> array of the input's dtype.
+    """
+    rng = np.random.default_rng(seed)
+    spec_of = {binding.inputs[s.name]: s for s in contract.inputs if s.name in binding.inputs}
+    feed = {}
+    for info in describe_inputs(session):
+        spec = spec_of.get(info.name)
+        shape = []
+        for axis, got in enumerate(info.shape):
+            if isinstance(got, int) and got >= 0:
+                shape.append(got)
+                continue
+            want = spec.shape[axis] if spec is not None else None
+            if isinstance(want, int):
+                shape.append(want)
+            elif isinstance(want, str):
+                shape.append(binding.dims.get(want, contract.dry_dims.get(want, DRY_DIM_DEFAULT)))
+            else:
+                shape.append(DRY_DIM_DEFAULT)
+        low, high = spec.fill if spec is not None else (0.0, 1.0)
+        values = rng.uniform(low, high, size=shape)
+        dtype = np.dtype(info.dtype)
+        if dtype.kind in "iub":
+            values = np.rint(values)
+        feed[info.name] = values.astype(dtype)
+    return feed
+
+
+def run_timed(session: ort.InferenceSession, feed: Mapping[str, np.ndarray]
+              ) -> tuple[list[np.ndarray], float]:
+    """Run once; returns the outputs and the wall-clock latency in milliseconds."""
+    start = time.perf_counter()
+    outputs = session.run(None, dict(feed))
+    return outputs, (time.perf_counter() - start) * 1000.0
+
+
+def _one_line(exc: BaseException) -> str:
+    return " ".join((str(exc) or type(exc).__name__).split())
+
+
+# --------------------------------------------------------------------------- the flow contracts
+
+DENSE_FLOW = register_contract(ModelContract(
+    kind="dense-flow",
+    inputs=(
+        TensorSpec("image1", (1, 3, "H", "W"), "float32", aliases=("img1", "image_1", "input1", "frame1"),
+                   fill=(0.0, 255.0), doc="source frame, RGB 0-255, H and W multiples of 8"),
+        TensorSpec("image2", (1, 3, "H", "W"), "float32", aliases=("img2", "image_2", "input2", "frame2"),
+                   fill=(0.0, 255.0), doc="destination frame, RGB 0-255"),
+    ),
+    outputs=(TensorSpec("flow", (1, 2, "H", "W"), "float32", doc="flow (u, v) in model-input pixels"),),
+    output_last=True,
+    description="RAFT-style dense flow: two RGB 0-255 images [1,3,H,W] (H, W multiples of 8) -> "
+                "flow [1,2,H,W] (u, v), or a list of outputs ending with it",
+    dry_dims={"H": 64, "W": 96},
+))
+
+
+def _check_sparse_points(inputs: tuple[TensorInfo, ...], outputs: tuple[TensorInfo, ...]) -> list[str]:
+    """Every feature input comes as a ``src_<name>`` / ``dst_<name>`` pair."""
+    names = {i.name for i in inputs} - {"src_points"}
+    problems = []
+    odd = sorted(n for n in names if not (n.startswith("src_") or n.startswith("dst_")))
+    if odd:
+        problems.append(f"input(s) {', '.join(odd)} are neither src_<feature> nor dst_<feature>")
+    src = {n[4:] for n in names if n.startswith("src_")}
+    dst = {n[4:] for n in names if n.startswith("dst_")}
+    for f in sorted(src ^ dst):
+        have, lack = ("src", "dst") if f in src else ("dst", "src")
+        problems.append(f"feature {f} has a {have}_{f} input but no {lack}_{f} input")
+    if not src & dst:
+        problems.append("no src_<feature>/dst_<feature> input pair")
+    return problems
+
+
+SPARSE_ENCODER = register_contract(ModelContract(
+    kind="sparse-encoder",
+    inputs=(TensorSpec("image", (1, 3, "H", "W"), "float32", aliases=("input", "img"), fill=(0.0, 255.0),
+                       doc="frame, RGB 0-255, H and W padded to the model's multiple"),),
+    outputs=(),
+    min_outputs=1,
+    description="SENDD-like encoder: image [1,3,H,W] RGB 0-255 -> one or more feature maps "
+                "(any names; each is fed to the point graph as src_<name> and dst_<name>)",
+    dry_dims={"H": 64, "W": 96},
+))
+
+SPARSE_POINTS = register_contract(ModelContract(
+    kind="sparse-points",
+    inputs=(TensorSpec("src_points", ("N", 2), "float32", fill=(0.0, 60.0),
+                       doc="points (x, y) in the source frame, pixels"),),
+    outputs=(
+        TensorSpec("dst_points", ("N", 2), "float32", doc="points (x, y) in the destination frame, pixels"),
+        TensorSpec("confidence", ("N",), "float32", optional=True, doc="per-point confidence in [0, 1]"),
+    ),
+    extra_inputs=True,
+    description="SENDD-like point graph: src_<f>, dst_<f> for every encoder output f, "
+                "src_points [N,2] -> dst_points [N,2] (+ optional confidence [N])",
+    dry_dims={"N": 16},
+    check=_check_sparse_points,
+))
