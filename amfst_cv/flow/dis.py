@@ -68,6 +68,7 @@ class DISFlow:
     """
 
     name = "dis"
+    config_class = DISConfig
 
     def __init__(self, config: DISConfig | None = None) -> None:
         if config is None:

@@ -121,6 +121,7 @@ class PyrLKFlow:
     """
 
     name = "lk"
+    config_class = LKConfig
 
     def __init__(self, config: LKConfig | None = None) -> None:
         if config is None:

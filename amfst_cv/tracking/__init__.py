@@ -1,0 +1,13 @@
+"""Trackers (chain, MFST-k, A-MFST-k), their frame memory and the pure selection maths."""
+from .memory import FrameMemory, FrameRecord
+from .selection import (amfst_choose_frames, amfst_objective_matrix, best_candidate, chained_score, endpoint_error,
+                        excluded_candidates, mfst_candidate_frames, mfst_reach_px, occlusion_rule)
+from .trackers import (K_RANGES, PAPER_VARIANT, TRACKER_KINDS, AMFSTTracker, ChainTracker, MFSTTracker, Step,
+                       TrackerConfig, make_tracker, parse_tracker_spec, tracker_from_spec)
+from .video import iter_steps, track_video
+
+__all__ = ["FrameMemory", "FrameRecord", "amfst_choose_frames", "amfst_objective_matrix", "best_candidate",
+           "chained_score", "endpoint_error", "excluded_candidates", "mfst_candidate_frames", "mfst_reach_px",
+           "occlusion_rule", "K_RANGES", "PAPER_VARIANT", "TRACKER_KINDS", "AMFSTTracker", "ChainTracker",
+           "MFSTTracker", "Step", "TrackerConfig", "make_tracker", "parse_tracker_spec", "tracker_from_spec",
+           "iter_steps", "track_video"]

@@ -1,0 +1,630 @@
+"""Chain, MFST-k and A-MFST-k sparse point trackers behind one interface.
+
+Every tracker follows ``N`` query points through a video, one frame at a time::
+
+    tracker = make_tracker("amfst", k=4)           # parameters at construction
+    step = tracker.init(frame0, query_xy)          # data at the call
+    for frame, mask in stream:
+        step = tracker.track(frame, mask=mask)     # a Step per frame
+
+Per frame ``t`` each tracker
+
+1. prepares the frame's flow features once (kept in the frame memory);
+2. for each candidate frame ``f`` tracks the stored positions ``x_f`` forward
+   to ``t`` (``y_f``) and back (``z_f``), giving ``E[f, p] = ||z_f - x_f||``
+   (:func:`~amfst_cv.tracking.selection.endpoint_error`);
+3. excludes candidates with ``E = inf`` or whose prediction lies in the
+   instrument mask, and declares a point occluded when no candidate is left
+   or the best ``E`` exceeds ``tau_px``;
+4. picks one candidate per visible point and moves it there; occluded points
+   hold their last visible position and are marked not visible.
+
+They differ in the candidates (step 2) and the choice (step 4):
+
+``chain``
+    ``F = {t-1}``: frame-to-frame tracking, the stand-in for SENDD in the
+    paper's tables. Without the forward-backward check (``fb_check=False``)
+    only backend failures and the mask mark occlusion; ``chain+fb`` applies
+    the ``tau_px`` rule. It tracks every point from its latest (possibly held)
+    position, as a frame-to-frame tracker has nothing else to go on.
+``mfst`` (Multi-Flow Sparse Tracker)
+    ``F`` = the first ``k`` of ``[0, t-1, t-2, t-4, ...]``; each point takes
+    its lowest-score candidate.
+``amfst`` (Adaptive MFST)
+    ``F = R + [t-1]`` with ``R`` the reliable set of ``n_f = k - 1`` past
+    frames, updated each frame by the exact subset search of
+    :func:`~amfst_cv.tracking.selection.amfst_choose_frames`.
+
+Options that the paper leaves open (SPEC 4.5) are fields of
+:class:`TrackerConfig`: ``anchor`` (frame 0 is never dropped from ``R``),
+``score`` (``epe`` or MFT-style ``chained`` uncertainty
+``sqrt(sigma_f^2 + E^2)``), ``pins`` (the frame holding an occluded point's
+last visible position stays in ``R``). ``variant="paper"`` gives the literal
+rule (no anchor, ``epe``, no pins).
+
+A visible point is one whose best non-excluded candidate *in the chosen set*
+passes ``tau_px``; an A-MFST point whose only passing candidate was dropped
+from ``C*`` is therefore occluded at ``t`` (it had no vote in a set the
+other points preferred). This is rare and keeps positions tied to ``R``.
+
+References
+----------
+Chen, Wu, Schmidt, Salcudean, "A-MFST: Adaptive Multi-Flow Sparse Tracker for
+Real-Time Tissue Tracking Under Occlusion". Neoral, Šerých, Matas, "MFT:
+Long-Term Tracking of Every Pixel", WACV 2024.
+"""
+from __future__ import annotations
+
+import concurrent.futures
+import dataclasses
+import re
+import time
+from typing import Any, Callable, Mapping, Sequence
+
+import numpy as np
+
+from .._validate import as_points_xy, check_frame, check_mask, points_inside
+from ..config import Config, check_choice, check_positive
+from ..flow.base import FLOW_BACKENDS, FlowBackend, make_flow
+from .memory import FrameMemory, FrameRecord
+from .selection import (amfst_choose_frames, amfst_objective_matrix, best_candidate, chained_score, endpoint_error,
+                        excluded_candidates, mfst_candidate_frames, mfst_reach_px, occlusion_rule)
+
+__all__ = ["TrackerConfig", "Step", "ChainTracker", "MFSTTracker", "AMFSTTracker", "make_tracker",
+           "parse_tracker_spec", "tracker_from_spec", "TRACKER_KINDS", "K_RANGES", "PAPER_VARIANT"]
+
+#: Allowed ``k`` per tracker kind (SPEC: MFST 2..7, A-MFST 2..8).
+K_RANGES: dict[str, tuple[int, int]] = {"chain": (1, 1), "mfst": (2, 7), "amfst": (2, 8)}
+TRACKER_KINDS = tuple(K_RANGES)
+#: Field values of the literal paper rule (SPEC 4.5).
+PAPER_VARIANT: dict[str, Any] = {"anchor": False, "score": "epe", "pins": False}
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class TrackerConfig(Config):
+    """Parameters shared by the trackers.
+
+    Attributes
+    ----------
+    tau_px : float
+        Forward-backward endpoint-error threshold, pixels: a point whose best
+        candidate has ``E > tau_px`` is occluded.
+    score : {"epe", "chained"}
+        What MFST/A-MFST compare to choose a candidate and the frame set:
+        the instantaneous ``E``, or MFT's chained ``sqrt(sigma_f^2 + E^2)``.
+    anchor : bool
+        A-MFST: frame 0 (the query frame) never leaves the reliable set.
+    pins : bool
+        A-MFST: the frame holding an occluded point's last visible position
+        stays in the reliable set (the oldest pin is released when they do
+        not fit).
+    fb_check : bool
+        Chain only: apply the forward-backward ``tau_px`` rule (``chain+fb``).
+    initial_guess : {"latest", "none"}
+        Start each forward track from the point's latest position estimate
+        (``latest``; lets long back-checks start near the answer) or from zero
+        motion (``none``).
+    penalty_px : float
+        Finite stand-in for an excluded entry in the A-MFST objective.
+    workers : int
+        Threads running the candidates' flow calls concurrently (1 = sequential).
+        Results are identical; OpenCV releases the GIL inside its calls.
+    """
+
+    tau_px: float = 2.0
+    score: str = "epe"
+    anchor: bool = True
+    pins: bool = False
+    fb_check: bool = False
+    initial_guess: str = "latest"
+    penalty_px: float = 1.0e4
+    workers: int = 1
+
+    def __post_init__(self) -> None:
+        owner = type(self).__name__
+        check_positive(owner, "tau_px", self.tau_px)
+        check_choice(owner, "score", self.score, ("epe", "chained"))
+        for name in ("anchor", "pins", "fb_check"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{owner}.{name} must be a bool, got {getattr(self, name)!r}")
+        check_choice(owner, "initial_guess", self.initial_guess, ("latest", "none"))
+        check_positive(owner, "penalty_px", self.penalty_px)
+        if not isinstance(self.workers, int) or isinstance(self.workers, bool) or self.workers < 1:
+            raise ValueError(f"{owner}.workers must be an int >= 1, got {self.workers!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class Step:
+    """Everything a tracker decided at one frame (for tracks, plots and lessons).
+
+    Attributes
+    ----------
+    frame_index : int
+    positions_xy : numpy.ndarray, shape (N, 2), float32, pixels
+        Point positions at this frame (held positions for occluded points).
+    visible : numpy.ndarray, shape (N,), bool
+    epe_px : numpy.ndarray, shape (N,), float32, pixels
+        ``E`` of the chosen candidate (visible points), else the best ``E``
+        over the candidates (``inf`` when none was valid).
+    source_frame : numpy.ndarray, shape (N,), int32
+        Frame each position came from; ``-1`` where the position was held.
+    candidate_frames : numpy.ndarray, shape (F,), int64
+        The back-checked frames, in row order of the matrices.
+    epe_matrix : numpy.ndarray, shape (F, N), float32, pixels
+        Forward-backward errors ``E[f, p]``.
+    score_matrix : numpy.ndarray, shape (F, N), float32, pixels
+        What was compared (``E`` or the chained score).
+    mask_matrix : numpy.ndarray, shape (F, N), bool, or None
+        ``O_mask[f, p]``: the prediction from ``f`` fell in the instrument mask.
+    predictions_xy : numpy.ndarray, shape (F, N, 2), float32, pixels
+        Forward predictions ``y_f(p)`` (NaN where not computed).
+    chosen_frame : numpy.ndarray, shape (N,), int64
+        Same as ``source_frame`` (kept for lessons that talk of ``f*(p)``).
+    reliable_frames : tuple of int
+        A-MFST: the reliable set ``R`` after this frame; MFST: the candidates;
+        chain: the previous frame.
+    memory_frames : tuple of int
+        Frames whose features are held after this step.
+    flow_calls : int
+        Backend ``track`` calls made at this frame.
+    prepare_calls : int
+        Backend ``prepare`` calls made at this frame (always 1: features
+        are computed once per frame and reused by every back-check).
+    flow_seconds : float
+        Wall time spent inside the backend's ``prepare`` and ``track``.
+    seconds : float
+        Wall time of the whole step.
+    """
+
+    frame_index: int
+    positions_xy: np.ndarray
+    visible: np.ndarray
+    epe_px: np.ndarray
+    source_frame: np.ndarray
+    candidate_frames: np.ndarray
+    epe_matrix: np.ndarray
+    score_matrix: np.ndarray
+    mask_matrix: np.ndarray | None
+    predictions_xy: np.ndarray
+    reliable_frames: tuple[int, ...]
+    memory_frames: tuple[int, ...]
+    flow_calls: int
+    prepare_calls: int
+    flow_seconds: float
+    seconds: float
+
+    @property
+    def occluded(self) -> np.ndarray:
+        """``~visible``, shape (N,), bool."""
+        return ~self.visible
+
+    @property
+    def chosen_frame(self) -> np.ndarray:
+        return self.source_frame
+
+
+class _Tracker:
+    """Shared machinery; subclasses define candidates, choice and what memory keeps."""
+
+    kind = ""
+    #: Whether candidates need the point to have been visible in frame f (SPEC 4.2).
+    require_visible = True
+
+    def __init__(self, flow: FlowBackend, *, k: int, config: TrackerConfig) -> None:
+        self.flow = flow
+        self.k = k
+        self.config = config
+        self.memory = FrameMemory()
+        self._t = -1
+        self._executor: concurrent.futures.ThreadPoolExecutor | None = None
+        self._flow_seconds = 0.0
+        self._flow_calls = 0
+
+    # -- public interface -------------------------------------------------
+    @property
+    def frame_index(self) -> int:
+        """Index of the last processed frame (-1 before :meth:`init`)."""
+        return self._t
+
+    def init(self, frame: np.ndarray, query_xy) -> Step:
+        """Start a sequence at ``frame`` (index 0) with the query points.
+
+        Parameters
+        ----------
+        frame : numpy.ndarray, shape (H, W, 3) uint8 BGR (or (H, W) grey)
+        query_xy : array_like, shape (N, 2), pixels
+            Points to track, inside the image.
+
+        Returns
+        -------
+        Step
+            The trivial step of frame 0 (every point visible at its query).
+        """
+        frame = check_frame(frame, "frame")
+        self._like = (frame.shape, frame.dtype)
+        self._shape_hw = frame.shape[:2]
+        query = as_points_xy(query_xy, "query_xy", shape_hw=self._shape_hw)
+        n = query.shape[0]
+        self.memory.clear()
+        self._flow_seconds = 0.0
+        features = self._prepare(frame)
+        self._positions = query.copy()
+        self._visible = np.ones(n, bool)
+        self._last_visible_frame = np.zeros(n, np.int64)
+        self.memory.add(FrameRecord(0, features, query.copy(), np.ones(n, bool), np.zeros(n, np.float32)))
+        self._t = 0
+        self._start()
+        empty = np.zeros((0, n), np.float32)
+        return Step(0, query.copy(), np.ones(n, bool), np.zeros(n, np.float32), np.zeros(n, np.int32),
+                    np.zeros(0, np.int64), empty, empty, None, np.zeros((0, n, 2), np.float32), (0,),
+                    self.memory.frames, 0, 1, self._take_flow_seconds(), 0.0)
+
+    def track(self, frame: np.ndarray, mask: np.ndarray | None = None) -> Step:
+        """Track the points into the next frame.
+
+        Parameters
+        ----------
+        frame : numpy.ndarray, shape (H, W, 3) uint8
+            Same shape and dtype as the first frame.
+        mask : numpy.ndarray, shape (H, W), bool or uint8, optional
+            Instrument mask of this frame (nonzero = instrument).
+
+        Returns
+        -------
+        Step
+        """
+        if self._t < 0:
+            raise RuntimeError("call init(frame, query_xy) before track()")
+        start = time.perf_counter()
+        frame = check_frame(frame, "frame", like=self._like)
+        mask_b = None if mask is None else check_mask(mask, self._shape_hw)
+        t = self._t + 1
+        self._flow_calls = 0
+        features = self._prepare(frame)
+        candidates = self._candidate_frames(t)
+        guess = self._positions if self.config.initial_guess == "latest" else None
+        results = self._map(lambda f: self._forward_backward(f, features, guess), candidates)
+        preds = np.stack([r[0] for r in results])  # (F, N, 2)
+        epe = np.stack([r[1] for r in results])  # (F, N)
+        mask_matrix = None if mask_b is None else _sample_mask(mask_b, preds)
+        excluded = excluded_candidates(epe, mask_matrix)
+        if self.config.score == "chained" and self.kind != "chain":
+            score = chained_score(self.memory.stack(candidates, "sigma_px"), epe)
+        else:
+            score = epe
+        occluded = occlusion_rule(epe, excluded, self.config.tau_px)
+        rows, reliable = self._choose(t, candidates, score, excluded, occluded)
+        cols = np.arange(epe.shape[1])
+        chosen_epe = epe[rows, cols]
+        visible = ~occluded & ~excluded[rows, cols] & (chosen_epe <= self.config.tau_px)
+        positions = np.where(visible[:, None], preds[rows, cols], self._positions).astype(np.float32)
+        cand = np.asarray(candidates, np.int64)
+        source = np.where(visible, cand[rows], -1).astype(np.int32)
+        best_any = np.where(excluded, np.inf, epe).min(axis=0)
+        epe_out = np.where(visible, chosen_epe, best_any).astype(np.float32)
+        sigma = np.where(visible, score[rows, cols], np.inf).astype(np.float32)
+
+        self._positions = positions
+        self._visible = visible
+        self._last_visible_frame[visible] = t
+        self.memory.add(FrameRecord(t, features, positions, visible, sigma))
+        self.memory.keep(self._keep_frames(t, reliable))
+        self._t = t
+        return Step(t, positions.copy(), visible.copy(), epe_out, source, cand, epe, score, mask_matrix, preds,
+                    tuple(int(f) for f in reliable), self.memory.frames, self._flow_calls, 1,
+                    self._take_flow_seconds(), time.perf_counter() - start)
+
+    def close(self) -> None:
+        """Release the worker threads (if ``workers > 1``)."""
+        if self._executor is not None:
+            self._executor.shutdown(wait=True)
+            self._executor = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # -- shared machinery -------------------------------------------------
+    def _prepare(self, frame: np.ndarray) -> Any:
+        t0 = time.perf_counter()
+        features = self.flow.prepare(frame)
+        self._flow_seconds += time.perf_counter() - t0
+        return features
+
+    def _take_flow_seconds(self) -> float:
+        value, self._flow_seconds = self._flow_seconds, 0.0
+        return value
+
+    def _map(self, fn: Callable, items: Sequence[int]) -> list:
+        if self.config.workers > 1 and len(items) > 1:
+            if self._executor is None:
+                self._executor = concurrent.futures.ThreadPoolExecutor(self.config.workers,
+                                                                       thread_name_prefix="amfst-flow")
+            return list(self._executor.map(fn, items))
+        return [fn(f) for f in items]
+
+    def _timed_track(self, src, dst, pts_xy, init_xy):
+        t0 = time.perf_counter()
+        out = self.flow.track(src, dst, pts_xy, init_xy=init_xy)
+        # += on floats from several threads: each thread adds its own duration;
+        # the GIL makes the read-modify-write of a Python float attribute atomic enough
+        # for a statistic, and the step's result never depends on it.
+        self._flow_seconds += time.perf_counter() - t0
+        self._flow_calls += 1
+        return out
+
+    def _uses_fb(self) -> bool:
+        return True
+
+    def _forward_backward(self, f: int, features_t: Any, guess: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        """Predictions ``y_f`` (N, 2) and errors ``E[f]`` (N,) for candidate frame ``f``."""
+        record = self.memory[f]
+        n = record.positions_xy.shape[0]
+        preds = np.full((n, 2), np.nan, np.float32)
+        epe = np.full(n, np.inf, np.float32)
+        idx = np.flatnonzero(record.visible) if self.require_visible else np.arange(n)
+        if idx.size == 0:
+            return preds, epe
+        x = record.positions_xy[idx]
+        g = None if guess is None else guess[idx]
+        y, valid_fwd = self._timed_track(record.features, features_t, x, g)
+        if self._uses_fb():
+            # The backward track starts where the forward one would land if the
+            # guess had been exact, shifted by the forward's departure from the
+            # guess: neither direction is handed the answer.
+            back_init = None if g is None else (x + (y - g)).astype(np.float32)
+            z, valid_bwd = self._timed_track(features_t, record.features, y, back_init)
+            err = endpoint_error(x, z, valid_fwd & valid_bwd)
+        else:
+            err = np.where(valid_fwd, 0.0, np.inf).astype(np.float32)
+        preds[idx] = y
+        epe[idx] = err
+        return preds, epe
+
+    # -- per-kind hooks ---------------------------------------------------
+    def _start(self) -> None:
+        pass
+
+    def _candidate_frames(self, t: int) -> list[int]:
+        raise NotImplementedError
+
+    def _choose(self, t, candidates, score, excluded, occluded) -> tuple[np.ndarray, Sequence[int]]:
+        raise NotImplementedError
+
+    def _keep_frames(self, t: int, reliable: Sequence[int]) -> set[int]:
+        raise NotImplementedError
+
+
+def _sample_mask(mask: np.ndarray, preds_xy: np.ndarray) -> np.ndarray:
+    """``O_mask[f, p]``: is the prediction's nearest pixel in the mask (False where NaN or outside)."""
+    h, w = mask.shape
+    flat = preds_xy.reshape(-1, 2)
+    inside = points_inside(flat, (h, w))
+    out = np.zeros(flat.shape[0], bool)
+    xi = np.rint(flat[inside, 0]).astype(np.intp)
+    yi = np.rint(flat[inside, 1]).astype(np.intp)
+    out[inside] = mask[yi, xi]
+    return out.reshape(preds_xy.shape[:2])
+
+
+class ChainTracker(_Tracker):
+    """Frame-to-frame tracking ``t-1 -> t`` (``chain``; ``chain+fb`` with ``fb_check=True``)."""
+
+    kind = "chain"
+    require_visible = False
+
+    def _uses_fb(self) -> bool:
+        return self.config.fb_check
+
+    def _candidate_frames(self, t: int) -> list[int]:
+        return [t - 1]
+
+    def _choose(self, t, candidates, score, excluded, occluded):
+        return np.zeros(score.shape[1], np.int64), (t - 1,)
+
+    def _keep_frames(self, t, reliable):
+        return {t}
+
+
+class MFSTTracker(_Tracker):
+    """Multi-Flow Sparse Tracker with fixed log-spaced candidates (``mfst``, k = 2..7)."""
+
+    kind = "mfst"
+
+    def _candidate_frames(self, t: int) -> list[int]:
+        # Oldest first, so that per-point ties favour the query frame.
+        return sorted(mfst_candidate_frames(t, self.k))
+
+    def _choose(self, t, candidates, score, excluded, occluded):
+        rows, _ = best_candidate(score, excluded)
+        return rows, tuple(candidates)
+
+    def _keep_frames(self, t, reliable):
+        reach = mfst_reach_px(self.k)
+        return {0} | set(range(max(1, t - reach + 1), t + 1))
+
+
+class AMFSTTracker(_Tracker):
+    """Adaptive Multi-Flow Sparse Tracker (``amfst``, k = 2..8): ``n_f = k-1`` reliable frames + ``t-1``."""
+
+    kind = "amfst"
+
+    def _start(self) -> None:
+        self._reliable: list[int] = [0]
+
+    @property
+    def reliable_frames(self) -> tuple[int, ...]:
+        """The current reliable set ``R``."""
+        return tuple(self._reliable)
+
+    def _candidate_frames(self, t: int) -> list[int]:
+        frames = sorted(set(self._reliable))
+        if t - 1 not in frames:
+            frames.append(t - 1)
+        return frames
+
+    def _required_rows(self, candidates: list[int], occluded: np.ndarray, n_frames: int) -> list[int]:
+        required: list[int] = []
+        if self.config.anchor and 0 in candidates:
+            required.append(candidates.index(0))
+        if self.config.pins and occluded.any():
+            pinned = np.unique(self._last_visible_frame[occluded])
+            rows = [candidates.index(int(f)) for f in pinned[::-1] if int(f) in candidates]  # newest first
+            for row in rows:
+                if len(required) >= n_frames:
+                    break  # the oldest pins are released
+                if row not in required:
+                    required.append(row)
+        return required
+
+    def _choose(self, t, candidates, score, excluded, occluded):
+        n_frames = self.k - 1
+        objective = amfst_objective_matrix(score, excluded, occluded, self.config.penalty_px)
+        required = self._required_rows(candidates, occluded, n_frames)
+        chosen_rows = amfst_choose_frames(objective, n_frames, required_rows=required)
+        rows, _ = best_candidate(score, excluded, chosen_rows)
+        self._reliable = [candidates[r] for r in chosen_rows]
+        return rows, tuple(self._reliable)
+
+    def _keep_frames(self, t, reliable):
+        return set(reliable) | {t}
+
+
+_CLASSES = {"chain": ChainTracker, "mfst": MFSTTracker, "amfst": AMFSTTracker}
+
+
+def make_tracker(name: str, *, k: int | None = None, flow: str | FlowBackend = "lk",
+                 flow_config: Config | Mapping[str, Any] | None = None,
+                 config: TrackerConfig | Mapping[str, Any] | None = None,
+                 variant: str | None = None) -> _Tracker:
+    """Build a tracker by name.
+
+    Parameters
+    ----------
+    name : {"chain", "mfst", "amfst"}
+    k : int, optional
+        Number of back-checked frames: MFST 2..7 (default 4), A-MFST 2..8
+        (default 4); chain takes only 1.
+    flow : str or FlowBackend
+        Flow backend name (``"lk"``, ``"dis"``, ...) or a backend instance.
+    flow_config : Config or mapping, optional
+        The backend's configuration (with a name); a mapping is converted
+        with the backend's config class when it has one.
+    config : TrackerConfig or mapping, optional
+    variant : {"paper"}, optional
+        ``"paper"``: the literal A-MFST rule (no anchor, ``epe``, no pins),
+        applied over ``config``.
+
+    Returns
+    -------
+    ChainTracker or MFSTTracker or AMFSTTracker
+
+    Raises
+    ------
+    ValueError
+        Unknown name, ``k`` out of range, unknown variant or config key.
+    """
+    if name not in _CLASSES:
+        raise ValueError(f"unknown tracker {name!r}; choose one of {', '.join(TRACKER_KINDS)}")
+    low, high = K_RANGES[name]
+    if k is None:
+        k = 1 if name == "chain" else 4
+    if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or not low <= k <= high:
+        raise ValueError(f"k for {name} must be an int in [{low}, {high}], got {k!r}")
+    if config is None:
+        config = TrackerConfig()
+    elif isinstance(config, Mapping):
+        config = TrackerConfig.from_dict(config)
+    elif not isinstance(config, TrackerConfig):
+        raise TypeError(f"config must be a TrackerConfig or a mapping, got {type(config).__name__}")
+    if variant is not None:
+        if variant != "paper":
+            raise ValueError(f"unknown variant {variant!r}; the only named variant is 'paper'")
+        config = config.replace(**PAPER_VARIANT)
+    if isinstance(flow, str):
+        backend = _make_flow_backend(flow, flow_config)
+    else:
+        if flow_config is not None:
+            raise ValueError("flow_config is only used with a flow backend name, not with an instance")
+        if not isinstance(flow, FlowBackend):
+            raise TypeError(f"flow must be a backend name or a FlowBackend, got {type(flow).__name__}")
+        backend = flow
+    return _CLASSES[name](backend, k=int(k), config=config)
+
+
+def _make_flow_backend(name: str, flow_config) -> FlowBackend:
+    """Backend ``name``; a mapping config is converted with the class's ``config_class``."""
+    cls = FLOW_BACKENDS.get(name)
+    if flow_config is None:
+        return make_flow(name)
+    if isinstance(flow_config, Mapping):
+        config_cls = getattr(cls, "config_class", None)
+        if config_cls is None:
+            raise ValueError(f"flow backend {name!r} takes no configuration mapping")
+        flow_config = config_cls.from_dict(flow_config)
+    return make_flow(name, config=flow_config)
+
+
+_SPEC_RE = re.compile(r"^(chain|mfst|amfst)(\d*)((?:\+[a-z]+)*)(?::([a-z]+))?$")
+
+
+def parse_tracker_spec(spec: str) -> tuple[str, int, dict[str, Any]]:
+    """Parse a short tracker name as used in tables: ``chain``, ``chain+fb``, ``mfst4``, ``amfst7``, ``amfst4:paper``.
+
+    Returns
+    -------
+    name : str
+        Tracker kind.
+    k : int
+    options : dict
+        Extra keyword arguments: ``{"config": {"fb_check": True}}`` for
+        ``+fb``, ``{"variant": "paper"}`` for ``:paper``.
+
+    Examples
+    --------
+    >>> parse_tracker_spec("amfst4")
+    ('amfst', 4, {})
+    >>> parse_tracker_spec("chain+fb")
+    ('chain', 1, {'config': {'fb_check': True}})
+    """
+    if not isinstance(spec, str):
+        raise TypeError(f"tracker spec must be a str, got {type(spec).__name__}")
+    match = _SPEC_RE.match(spec.strip().lower())
+    if not match:
+        raise ValueError(f"unknown tracker {spec!r}; use chain, chain+fb, mfst2..mfst7, amfst2..amfst8 "
+                         "(optionally ':paper' for the literal A-MFST rule)")
+    name, digits, plus, variant = match.groups()
+    if name == "chain":
+        if digits:
+            raise ValueError(f"unknown tracker {spec!r}: chain takes no frame count")
+        k = 1
+    else:
+        if not digits:
+            raise ValueError(f"unknown tracker {spec!r}: give the frame count, e.g. {name}4")
+        k = int(digits)
+        low, high = K_RANGES[name]
+        if not low <= k <= high:
+            raise ValueError(f"tracker {spec!r}: k for {name} must be in [{low}, {high}]")
+    options: dict[str, Any] = {}
+    for flag in filter(None, plus.split("+")):
+        if flag == "fb" and name == "chain":
+            options.setdefault("config", {})["fb_check"] = True
+        else:
+            raise ValueError(f"unknown tracker option '+{flag}' in {spec!r}")
+    if variant is not None:
+        if variant != "paper" or name != "amfst":
+            raise ValueError(f"unknown variant ':{variant}' in {spec!r}; only amfstK:paper exists")
+        options["variant"] = "paper"
+    return name, k, options
+
+
+def tracker_from_spec(spec: str, *, flow: str | FlowBackend = "lk", flow_config=None,
+                      config: TrackerConfig | Mapping[str, Any] | None = None) -> _Tracker:
+    """:func:`make_tracker` from a short name (``"amfst4"``); ``+fb`` is applied over ``config``."""
+    name, k, options = parse_tracker_spec(spec)
+    base = config if isinstance(config, TrackerConfig) else TrackerConfig.from_dict(config or {})
+    if "config" in options:
+        base = base.replace(**options["config"])
+    return make_tracker(name, k=k, flow=flow, flow_config=flow_config, config=base, variant=options.get("variant"))
