@@ -1,0 +1,208 @@
+"""Metrics against ground-truth tracks (synthetic data; SPEC 7.2, second bullet).
+
+With dense truth ``g_t(p)`` and predictions ``x_t(p)``, the endpoint error of
+point ``p`` at frame ``t`` is ``e_t(p) = ||x_t(p) - g_t(p)||``. Reported:
+
+* **MEE** at the end: mean of ``e_T(p)`` over points visible in the last frame
+  (the STIR protocol scores end points only);
+* **accuracy** ``acc_d = #(e <= d) / N`` for ``d`` in 4, 8, 16, 32, 64 px
+  (inclusive, as STIR), and ``delta_avg`` = their mean, in percent;
+* the same restricted to points **occluded at least once** in the truth, and
+  their ``<delta^64`` (share within 64 px at the end): how many points came
+  back instead of being lost;
+* **mean EPE** over every frame where the truth is visible;
+* **occlusion accuracy**: share of (frame, point) pairs after the query frame
+  whose predicted visibility equals the truth;
+* TAP-Vid **average Jaccard** (Doersch et al., NeurIPS 2022): coordinates
+  scaled to 256 x 256; for ``d`` in 1, 2, 4, 8, 16 px (strict ``<``),
+  ``TP`` = truth visible, predicted visible, within ``d``; ``FP`` = predicted
+  visible and (truth occluded or not within ``d``); ``FN`` = truth visible and
+  (predicted occluded or not within ``d``); ``J_d = TP / (TP + FP + FN)``;
+  ``AJ`` = mean over ``d``; query mode ``first``: frames after the query frame.
+"""
+from __future__ import annotations
+
+import dataclasses
+from typing import Sequence
+
+import numpy as np
+
+__all__ = ["STIR_THRESHOLDS_PX", "TAPVID_THRESHOLDS_PX", "endpoint_errors", "accuracy_at", "delta_avg",
+           "once_occluded", "occlusion_accuracy", "average_jaccard", "TrackMetrics", "track_metrics"]
+
+STIR_THRESHOLDS_PX: tuple[int, ...] = (4, 8, 16, 32, 64)
+TAPVID_THRESHOLDS_PX: tuple[int, ...] = (1, 2, 4, 8, 16)
+TAPVID_SIZE_PX = 256
+
+
+def endpoint_errors(pred_xy: np.ndarray, gt_xy: np.ndarray) -> np.ndarray:
+    """Per-point endpoint errors ``||pred - gt||``.
+
+    Parameters
+    ----------
+    pred_xy, gt_xy : numpy.ndarray, shape (..., 2), float, pixels
+
+    Returns
+    -------
+    numpy.ndarray, shape (...), float64, pixels
+    """
+    pred = np.asarray(pred_xy, np.float64)
+    gt = np.asarray(gt_xy, np.float64)
+    if pred.shape != gt.shape or pred.shape[-1] != 2:
+        raise ValueError(f"pred_xy {pred.shape} and gt_xy {gt.shape} must have the same shape (..., 2)")
+    return np.linalg.norm(pred - gt, axis=-1)
+
+
+def accuracy_at(errors_px: np.ndarray, thresholds_px: Sequence[float] = STIR_THRESHOLDS_PX) -> dict[float, float]:
+    """Share of errors ``<= d`` (inclusive) for each threshold, in percent.
+
+    Parameters
+    ----------
+    errors_px : numpy.ndarray, shape (M,), pixels
+    thresholds_px : sequence of float
+
+    Returns
+    -------
+    dict
+        ``{d: percent}``; NaN for every ``d`` when ``errors_px`` is empty.
+    """
+    e = np.asarray(errors_px, np.float64).reshape(-1)
+    if e.size == 0:
+        return {d: float("nan") for d in thresholds_px}
+    return {d: float(np.mean(e <= d) * 100.0) for d in thresholds_px}
+
+
+def delta_avg(errors_px: np.ndarray, thresholds_px: Sequence[float] = STIR_THRESHOLDS_PX) -> float:
+    """Mean of :func:`accuracy_at` over the thresholds (percent)."""
+    acc = accuracy_at(errors_px, thresholds_px)
+    return float(np.mean(list(acc.values())))
+
+
+def once_occluded(gt_occluded: np.ndarray) -> np.ndarray:
+    """Points occluded in at least one frame of the truth, shape (N,), bool."""
+    return np.asarray(gt_occluded, bool).any(axis=0)
+
+
+def occlusion_accuracy(pred_visible: np.ndarray, gt_occluded: np.ndarray, *, query_frame: int = 0) -> float:
+    """Share of (frame, point) pairs after ``query_frame`` with predicted visibility == truth (percent)."""
+    pv = np.asarray(pred_visible, bool)[query_frame + 1:]
+    go = np.asarray(gt_occluded, bool)[query_frame + 1:]
+    if pv.size == 0:
+        return float("nan")
+    return float(np.mean(pv == ~go) * 100.0)
+
+
+def average_jaccard(pred_xy: np.ndarray, pred_visible: np.ndarray, gt_xy: np.ndarray, gt_occluded: np.ndarray,
+                    image_size_hw: tuple[int, int], *, query_frame: int = 0,
+                    thresholds_px: Sequence[float] = TAPVID_THRESHOLDS_PX) -> float:
+    """TAP-Vid average Jaccard (percent), query mode ``first``.
+
+    Parameters
+    ----------
+    pred_xy, gt_xy : numpy.ndarray, shape (T, N, 2), pixels of the image
+    pred_visible : numpy.ndarray, shape (T, N), bool
+    gt_occluded : numpy.ndarray, shape (T, N), bool
+    image_size_hw : (int, int)
+        Image height and width; coordinates are scaled to 256 x 256.
+    query_frame : int, keyword-only
+        Frames ``<= query_frame`` are not evaluated.
+    """
+    h, w = image_size_hw
+    scale = np.array([TAPVID_SIZE_PX / w, TAPVID_SIZE_PX / h])
+    sl = slice(query_frame + 1, None)
+    err = np.linalg.norm((np.asarray(pred_xy, np.float64)[sl] - np.asarray(gt_xy, np.float64)[sl]) * scale, axis=-1)
+    pv = np.asarray(pred_visible, bool)[sl]
+    gv = ~np.asarray(gt_occluded, bool)[sl]
+    if err.size == 0:
+        return float("nan")
+    jaccards = []
+    for d in thresholds_px:
+        within = err < d
+        tp = np.sum(gv & pv & within)
+        fp = np.sum(pv & ~(gv & within))
+        fn = np.sum(gv & ~(pv & within))
+        denom = tp + fp + fn
+        jaccards.append(tp / denom if denom else np.nan)
+    return float(np.nanmean(jaccards) * 100.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class TrackMetrics:
+    """Ground-truth-track metrics of one clip (see the module docstring).
+
+    Attributes
+    ----------
+    end_mee_px, end_delta_avg : float
+        End-frame MEE (pixels) and delta_avg (percent) over points visible at the end.
+    end_accuracy : dict
+        ``{d: percent}`` for d in 4..64 px.
+    mean_epe_px : float
+        Mean error over all frames where the truth is visible.
+    occluded_end_mee_px, occluded_end_delta_avg, occluded_within_64 : float
+        The same for points occluded at least once (NaN when there are none).
+    occlusion_accuracy, average_jaccard : float
+        Percent.
+    n_points, n_end_visible, n_once_occluded : int
+    """
+
+    end_mee_px: float
+    end_delta_avg: float
+    end_accuracy: dict
+    mean_epe_px: float
+    occluded_end_mee_px: float
+    occluded_end_delta_avg: float
+    occluded_within_64: float
+    occlusion_accuracy: float
+    average_jaccard: float
+    n_points: int
+    n_end_visible: int
+    n_once_occluded: int
+
+    def to_dict(self) -> dict:
+        out = dataclasses.asdict(self)
+        out["end_accuracy"] = {str(k): v for k, v in self.end_accuracy.items()}
+        return out
+
+
+def track_metrics(pred_xy: np.ndarray, pred_visible: np.ndarray, gt_xy: np.ndarray, gt_occluded: np.ndarray,
+                  image_size_hw: tuple[int, int], *, query_frame: int = 0) -> TrackMetrics:
+    """All ground-truth-track metrics of one clip.
+
+    Parameters
+    ----------
+    pred_xy : numpy.ndarray, shape (T, N, 2), float32, pixels
+    pred_visible : numpy.ndarray, shape (T, N), bool
+    gt_xy : numpy.ndarray, shape (T, N, 2), float32, pixels
+    gt_occluded : numpy.ndarray, shape (T, N), bool
+    image_size_hw : (int, int)
+    query_frame : int, keyword-only
+
+    Returns
+    -------
+    TrackMetrics
+    """
+    pred_xy = np.asarray(pred_xy)
+    gt_xy = np.asarray(gt_xy)
+    if pred_xy.shape != gt_xy.shape:
+        raise ValueError(f"pred_xy {pred_xy.shape} and gt_xy {gt_xy.shape} differ in shape")
+    gt_occ = np.asarray(gt_occluded, bool)
+    if gt_occ.shape != gt_xy.shape[:2] or np.shape(pred_visible) != gt_occ.shape:
+        raise ValueError("pred_visible and gt_occluded must have shape (T, N)")
+    err = endpoint_errors(pred_xy, gt_xy)
+    end_vis = ~gt_occ[-1]
+    end_err = err[-1][end_vis]
+    occ_once = once_occluded(gt_occ[query_frame + 1:]) & end_vis
+    occ_err = err[-1][occ_once]
+    vis = ~gt_occ
+    return TrackMetrics(
+        end_mee_px=float(end_err.mean()) if end_err.size else float("nan"),
+        end_delta_avg=delta_avg(end_err),
+        end_accuracy=accuracy_at(end_err),
+        mean_epe_px=float(err[vis].mean()) if vis.any() else float("nan"),
+        occluded_end_mee_px=float(occ_err.mean()) if occ_err.size else float("nan"),
+        occluded_end_delta_avg=delta_avg(occ_err),
+        occluded_within_64=accuracy_at(occ_err, (64,))[64],
+        occlusion_accuracy=occlusion_accuracy(pred_visible, gt_occ, query_frame=query_frame),
+        average_jaccard=average_jaccard(pred_xy, pred_visible, gt_xy, gt_occ, image_size_hw, query_frame=query_frame),
+        n_points=int(gt_xy.shape[1]), n_end_visible=int(end_vis.sum()), n_once_occluded=int(occ_once.sum()),
+    )
