@@ -1,0 +1,230 @@
+"""Annotated video frames in the style of the A-MFST paper's occlusion figure (SPEC 5).
+
+The paper shows "red circles [...] the tracking points on tissue. Blue lines
+with black tails show the tracking trajectories." We draw, on a copy of each
+frame:
+
+- the **instrument mask** (when a segmenter runs) as a translucent overlay,
+  ``out = (1 - a) * frame + a * colour`` on mask pixels, ``a = mask_alpha``;
+- each point's **trajectory** over the last ``trail_frames`` frames as a
+  polyline whose colour goes linearly from black (oldest segment, the "tail") to
+  blue (newest segment, next to the point). A segment is drawn only when the
+  point was visible at both of its ends, so a point that is re-found after an
+  occlusion does not get a line across the instrument;
+- each point as a **red circle**: filled when visible, hollow (an outline) when
+  occluded, at its held position.
+
+:func:`draw_tracks` is the pure drawing function (all history passed in);
+:class:`TrackAnnotator` keeps the short trail history of a streaming run and
+calls it once per frame, so memory stays ``O(trail_frames * N)``.
+"""
+from __future__ import annotations
+
+import collections
+import dataclasses
+
+import cv2 as cv
+import numpy as np
+
+from .._validate import check_frame, check_mask
+from ..config import Config, check_positive, check_range
+
+__all__ = ["AnnotationStyle", "draw_tracks", "TrackAnnotator"]
+
+# fixed-point bits for sub-pixel drawing (cv.line / cv.circle ``shift``)
+_SHIFT_BITS = 4
+_SHIFT_SCALE = float(1 << _SHIFT_BITS)
+
+
+def _check_bgr(owner: str, name: str, value) -> None:
+    if (not isinstance(value, tuple) or len(value) != 3
+            or any(isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= 255 for v in value)):
+        raise ValueError(f"{owner}.{name} must be a (B, G, R) tuple of ints in [0, 255], got {value!r}")
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class AnnotationStyle(Config):
+    """How annotated frames look.
+
+    Attributes
+    ----------
+    point_radius_px : int
+        Circle radius, pixels.
+    hollow_thickness_px : int
+        Outline width of an occluded (hollow) point, pixels.
+    line_thickness_px : int
+        Trajectory width, pixels.
+    trail_frames : int
+        Frames of trajectory drawn behind each point (>= 2 to draw any line).
+    point_bgr, trail_head_bgr, trail_tail_bgr, mask_bgr : (int, int, int)
+        Colours (B, G, R): red points, blue trajectory heads, black tails, the mask tint.
+    mask_alpha : float
+        Opacity of the mask overlay in [0, 1].
+    show_text : bool
+        Write the frame index and the visible/occluded counts in the top-left corner.
+    text_scale : float
+        ``cv.putText`` font scale.
+    """
+
+    point_radius_px: int = 4
+    hollow_thickness_px: int = 1
+    line_thickness_px: int = 2
+    trail_frames: int = 20
+    point_bgr: tuple[int, int, int] = (0, 0, 255)
+    trail_head_bgr: tuple[int, int, int] = (255, 0, 0)
+    trail_tail_bgr: tuple[int, int, int] = (0, 0, 0)
+    mask_bgr: tuple[int, int, int] = (0, 255, 0)
+    mask_alpha: float = 0.35
+    show_text: bool = True
+    text_scale: float = 0.8
+
+    def __post_init__(self) -> None:
+        owner = type(self).__name__
+        for name in ("point_radius_px", "hollow_thickness_px", "line_thickness_px", "trail_frames"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"{owner}.{name} must be an int >= 1, got {value!r}")
+        for name in ("point_bgr", "trail_head_bgr", "trail_tail_bgr", "mask_bgr"):
+            # TOML/JSON give lists; store tuples so the config stays hashable and frozen
+            value = getattr(self, name)
+            if isinstance(value, list):
+                value = tuple(value)
+                object.__setattr__(self, name, value)
+            _check_bgr(owner, name, value)
+        check_range(owner, "mask_alpha", self.mask_alpha, 0.0, 1.0)
+        if not isinstance(self.show_text, bool):
+            raise ValueError(f"{owner}.show_text must be a bool, got {self.show_text!r}")
+        check_positive(owner, "text_scale", self.text_scale)
+
+
+def draw_tracks(frame: np.ndarray, trail_xy: np.ndarray, trail_visible: np.ndarray, *,
+                mask: np.ndarray | None = None, style: AnnotationStyle | None = None,
+                label: str | None = None) -> np.ndarray:
+    """Draw points, trajectories and the mask on a copy of ``frame``.
+
+    Parameters
+    ----------
+    frame : numpy.ndarray, shape (H, W, 3), uint8, BGR
+    trail_xy : numpy.ndarray, shape (L, N, 2), float, pixels
+        Positions over the last ``L >= 1`` frames, oldest first; ``trail_xy[-1]`` is the current frame.
+    trail_visible : numpy.ndarray, shape (L, N), bool
+        Visibility at the same frames; ``trail_visible[-1]`` decides filled or hollow.
+    mask : numpy.ndarray, shape (H, W), bool or uint8 (nonzero = instrument), optional
+    style : AnnotationStyle, optional
+    label : str, optional
+        Text for the top-left corner (drawn when ``style.show_text``).
+
+    Returns
+    -------
+    numpy.ndarray, shape (H, W, 3), uint8, BGR
+        A new image; ``frame`` is not modified.
+    """
+    style = style or AnnotationStyle()
+    frame = check_frame(frame)
+    if frame.ndim != 3:
+        raise ValueError(f"frame must be BGR (H, W, 3), got {frame.shape}")
+    trail_xy = np.asarray(trail_xy, np.float64)
+    trail_visible = np.asarray(trail_visible, bool)
+    if trail_xy.ndim != 3 or trail_xy.shape[2] != 2 or trail_xy.shape[0] < 1:
+        raise ValueError(f"trail_xy must have shape (L, N, 2) with L >= 1, got {trail_xy.shape}")
+    if trail_visible.shape != trail_xy.shape[:2]:
+        raise ValueError(f"trail_visible must have shape {trail_xy.shape[:2]}, got {trail_visible.shape}")
+    h, w = frame.shape[:2]
+    out = frame.copy()
+    if mask is not None:
+        m = check_mask(mask, (h, w))
+        if m.any():
+            tint = np.array(style.mask_bgr, np.float32)
+            px = out[m].astype(np.float32)
+            out[m] = np.clip((1.0 - style.mask_alpha) * px + style.mask_alpha * tint + 0.5, 0, 255).astype(np.uint8)
+
+    n_steps = trail_xy.shape[0]
+    finite = np.isfinite(trail_xy).all(axis=2)
+    fixed = np.round(np.where(np.isfinite(trail_xy), trail_xy, 0.0) * _SHIFT_SCALE).astype(np.int32)
+    head = np.array(style.trail_head_bgr, np.float64)
+    tail = np.array(style.trail_tail_bgr, np.float64)
+    n_segments = n_steps - 1
+    for s in range(n_segments):
+        ok = trail_visible[s] & trail_visible[s + 1] & finite[s] & finite[s + 1]
+        if not ok.any():
+            continue
+        # newest segment (s = n_segments - 1) gets the head colour, the oldest the tail colour
+        frac = (s + 1) / n_segments
+        colour = tuple(float(c) for c in tail + frac * (head - tail))
+        segments = np.stack([fixed[s, ok], fixed[s + 1, ok]], axis=1)  # (M, 2, 2)
+        cv.polylines(out, list(segments), False, colour, style.line_thickness_px, cv.LINE_AA, _SHIFT_BITS)
+
+    now_xy = fixed[-1]
+    radius = int(style.point_radius_px * _SHIFT_SCALE)
+    for p in np.flatnonzero(finite[-1]):
+        centre = (int(now_xy[p, 0]), int(now_xy[p, 1]))
+        thickness = -1 if trail_visible[-1, p] else style.hollow_thickness_px
+        cv.circle(out, centre, radius, style.point_bgr, thickness, cv.LINE_AA, _SHIFT_BITS)
+
+    if style.show_text and label:
+        origin = (10, int(10 + 25 * style.text_scale))
+        # dark outline under white text: readable on bright tissue and on the black border
+        cv.putText(out, label, origin, cv.FONT_HERSHEY_SIMPLEX, style.text_scale, (0, 0, 0), 4, cv.LINE_AA)
+        cv.putText(out, label, origin, cv.FONT_HERSHEY_SIMPLEX, style.text_scale, (255, 255, 255), 1, cv.LINE_AA)
+    return out
+
+
+class TrackAnnotator:
+    """Streaming annotator: remembers the last ``trail_frames`` positions and draws each frame.
+
+    Parameters
+    ----------
+    style : AnnotationStyle, optional
+
+    Examples
+    --------
+    >>> ann = TrackAnnotator()                                   # doctest: +SKIP
+    >>> for frame, step, mask in zip(frames, steps, masks):      # doctest: +SKIP
+    ...     writer.write(ann.draw(frame, step.positions_xy, step.visible, mask=mask))
+    """
+
+    def __init__(self, *, style: AnnotationStyle | None = None) -> None:
+        if style is not None and not isinstance(style, AnnotationStyle):
+            raise TypeError(f"style must be an AnnotationStyle, got {type(style).__name__}")
+        self.style = style or AnnotationStyle()
+        self._xy: collections.deque[np.ndarray] = collections.deque(maxlen=self.style.trail_frames)
+        self._visible: collections.deque[np.ndarray] = collections.deque(maxlen=self.style.trail_frames)
+
+    def reset(self) -> None:
+        """Forget the trail history."""
+        self._xy.clear()
+        self._visible.clear()
+
+    def draw(self, frame: np.ndarray, positions_xy: np.ndarray, visible: np.ndarray, *,
+             mask: np.ndarray | None = None, frame_index: int | None = None) -> np.ndarray:
+        """Annotate one frame and append its positions to the trail.
+
+        Parameters
+        ----------
+        frame : numpy.ndarray, shape (H, W, 3), uint8, BGR
+        positions_xy : numpy.ndarray, shape (N, 2), float32, pixels
+        visible : numpy.ndarray, shape (N,), bool
+        mask : numpy.ndarray, shape (H, W), bool or uint8, optional
+        frame_index : int, optional
+            Printed in the label with the visible/occluded counts.
+
+        Returns
+        -------
+        numpy.ndarray, shape (H, W, 3), uint8, BGR
+        """
+        pts = np.asarray(positions_xy, np.float32)
+        vis = np.asarray(visible, bool)
+        if pts.ndim != 2 or pts.shape[1] != 2:
+            raise ValueError(f"positions_xy must have shape (N, 2), got {pts.shape}")
+        if vis.shape != (pts.shape[0],):
+            raise ValueError(f"visible must have shape ({pts.shape[0]},), got {vis.shape}")
+        if self._xy and self._xy[-1].shape != pts.shape:
+            raise ValueError(f"positions_xy has {pts.shape[0]} points, earlier frames had {self._xy[-1].shape[0]}")
+        self._xy.append(pts.copy())
+        self._visible.append(vis.copy())
+        label = None
+        if frame_index is not None:
+            n_vis = int(vis.sum())
+            label = f"frame {frame_index}  visible {n_vis}  occluded {vis.size - n_vis}"
+        return draw_tracks(frame, np.stack(self._xy), np.stack(self._visible), mask=mask, style=self.style,
+                           label=label)
