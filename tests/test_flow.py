@@ -1,0 +1,127 @@
+"""LK and DIS flow backends against known motion and the FlyingChairs truth."""
+import numpy as np
+import pytest
+
+from amfst_cv.flow import DISConfig, DISFlow, LKConfig, PyrLKFlow, available_flows, make_flow
+from scenes import apply_affine, texture, textured_points, warp_affine
+
+SIZE = (320, 256)
+
+
+@pytest.fixture(scope="module")
+def scene():
+    tex = texture(0.5)
+    base = np.float32([[1, 0, -100], [0, 1, -100]])
+    img0 = warp_affine(tex, base, SIZE)
+    pts = textured_points(img0[..., 1], 200)
+    return tex, base, img0, pts
+
+
+@pytest.mark.parametrize("name", ["lk", "dis"])
+def test_recovers_translation(scene, name):
+    tex, base, img0, pts = scene
+    moved = base.copy()
+    moved[:, 2] += (4.5, -3.25)
+    img1 = warp_affine(tex, moved, SIZE)
+    flow = make_flow(name)
+    out, valid = flow.track(flow.prepare(img0), flow.prepare(img1), pts)
+    err = np.linalg.norm(out - (pts + [4.5, -3.25]), axis=1)
+    assert valid.mean() > 0.95
+    assert np.median(err[valid]) < (0.1 if name == "lk" else 0.3)
+    assert err[valid].mean() < (0.3 if name == "lk" else 0.6)
+
+
+@pytest.mark.parametrize("name", ["lk", "dis"])
+def test_recovers_smooth_warp(scene, name):
+    """A rotation of 2 degrees with 3 % zoom about the image centre: mean EPE < 0.5 px."""
+    tex, base, img0, pts = scene
+    c = np.array(SIZE, np.float64) / 2
+    a = np.deg2rad(2.0)
+    r = 1.03 * np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+    warp = np.hstack([r, (c - r @ c)[:, None]])
+    full = np.vstack([warp, [0, 0, 1]]) @ np.vstack([base, [0, 0, 1]])
+    img1 = warp_affine(tex, full[:2], SIZE)
+    flow = make_flow(name)
+    out, valid = flow.track(flow.prepare(img0), flow.prepare(img1), pts)
+    truth = apply_affine(warp, pts)
+    inner = valid & (np.abs(truth - c).max(axis=1) < 110)
+    assert inner.sum() > 100
+    assert np.linalg.norm(out - truth, axis=1)[inner].mean() < 0.5
+
+
+def test_lk_initial_guess_reaches_large_motion(scene):
+    """40 px motion with a single-level LK fails without a guess and succeeds with it."""
+    tex, base, img0, pts = scene
+    moved = base.copy()
+    moved[:, 2] += (40.0, 0.0)
+    img1 = warp_affine(tex, moved, SIZE)
+    flow = PyrLKFlow(LKConfig(levels=0, window_px=15))
+    f0, f1 = flow.prepare(img0), flow.prepare(img1)
+    truth = pts + [40.0, 0.0]
+    keep = truth[:, 0] < SIZE[0] - 10
+    no_guess, v0 = flow.track(f0, f1, pts[keep])
+    guessed, v1 = flow.track(f0, f1, pts[keep], init_xy=truth[keep] + 1.5)
+    assert np.median(np.linalg.norm(no_guess - truth[keep], axis=1)) > 10
+    assert np.median(np.linalg.norm(guessed - truth[keep], axis=1)[v1]) < 0.1
+
+
+def test_lk_invalid_outside_image(scene):
+    tex, base, img0, pts = scene
+    flow = PyrLKFlow()
+    f0 = flow.prepare(img0)
+    p = np.array([[100, 100]], np.float32)
+    out, valid = flow.track(f0, f0, p, init_xy=np.array([[-50, 100]], np.float32))
+    assert out.shape == (1, 2) and valid.dtype == bool
+
+
+def read_flo(path):
+    with open(path, "rb") as fh:
+        magic = np.fromfile(fh, np.float32, 1)[0]
+        assert abs(magic - 202021.25) < 1e-3
+        w, h = np.fromfile(fh, np.int32, 2)
+        return np.fromfile(fh, np.float32, int(w) * int(h) * 2).reshape(h, w, 2)
+
+
+@pytest.mark.parametrize("name", ["lk", "dis"])
+def test_flyingchairs_against_truth(shared_data, name):
+    """FlyingChairs pair (motion up to ~78 px, chairs over a photo) against its .flo truth.
+
+    Corners on the chairs' edges straddle motion boundaries, so raw errors are
+    large (median ~2.3 px). Forward-backward consistent points (FB < 1 px)
+    must be accurate (median EPE < 1 px, measured 0.85 LK / 0.71 DIS) and far
+    better than the inconsistent ones: the premise of MFST's selection rule.
+    """
+    import cv2 as cv
+
+    folder = shared_data("flyingchairs_flow_samples")
+    img0 = cv.imread(str(folder / "0000000-img0.ppm"))
+    img1 = cv.imread(str(folder / "0000000-img1.ppm"))
+    gt = read_flo(folder / "0000000-gt.flo")
+    pts = textured_points(cv.cvtColor(img0, cv.COLOR_BGR2GRAY), 400, margin_px=16)
+    truth = pts + gt[np.rint(pts[:, 1]).astype(int), np.rint(pts[:, 0]).astype(int)]
+    flow = make_flow(name)
+    f0, f1 = flow.prepare(img0), flow.prepare(img1)
+    out, valid = flow.track(f0, f1, pts)
+    back, valid_back = flow.track(f1, f0, out)
+    err = np.linalg.norm(out - truth, axis=1)
+    fb = np.linalg.norm(back - pts, axis=1)
+    consistent = valid & valid_back & (fb < 1.0)
+    inconsistent = valid & valid_back & (fb > 3.0)
+    assert valid.mean() > 0.9
+    assert consistent.mean() > 0.3
+    assert np.median(err[consistent]) < 1.0
+    assert np.median(err[inconsistent]) > 3 * np.median(err[consistent])
+
+
+def test_registry_and_config_errors():
+    assert {"lk", "dis"} <= set(available_flows())
+    with pytest.raises(ValueError, match="unknown flow backend 'nope'"):
+        make_flow("nope")
+    with pytest.raises(ValueError, match="window_px must be an odd int"):
+        LKConfig(window_px=20)
+    with pytest.raises(ValueError, match="unknown key"):
+        LKConfig.from_dict({"windw_px": 15})
+    with pytest.raises(TypeError, match="config must be an LKConfig"):
+        PyrLKFlow(config=DISConfig())
+    with pytest.raises(ValueError, match="preset"):
+        DISFlow(DISConfig(preset="slow"))

@@ -1,0 +1,126 @@
+"""The pure selection maths: FB error, MFST candidates, A-MFST exact frame-set choice."""
+import itertools
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+
+from amfst_cv.tracking.selection import (amfst_choose_frames, amfst_objective_matrix, best_candidate,
+                                         chained_score, endpoint_error, excluded_candidates,
+                                         mfst_candidate_frames, mfst_reach_px, occlusion_rule)
+
+
+def test_endpoint_error_values_and_invalid():
+    x = np.array([[0, 0], [10, 10], [5, 5]], np.float32)
+    z = np.array([[3, 4], [10, 10], [0, 0]], np.float32)
+    e = endpoint_error(x, z, np.array([True, True, False]))
+    np.testing.assert_allclose(e[:2], [5.0, 0.0])
+    assert np.isinf(e[2]) and e.dtype == np.float32
+
+
+def test_endpoint_error_nan_is_inf():
+    e = endpoint_error(np.zeros((1, 2), np.float32), np.full((1, 2), np.nan, np.float32), np.array([True]))
+    assert np.isinf(e[0])
+
+
+@pytest.mark.parametrize("t,k,expected", [
+    (1, 4, [0]), (2, 4, [0, 1]), (3, 4, [0, 2, 1]), (5, 4, [0, 4, 3, 1]), (10, 4, [0, 9, 8, 6]),
+    (10, 7, [0, 9, 8, 6, 2]), (40, 7, [0, 39, 38, 36, 32, 24, 8]), (33, 7, [0, 32, 31, 29, 25, 17, 1]),
+    (4, 2, [0, 3]), (8, 3, [0, 7, 6]),
+])
+def test_mfst_candidates_small_t(t, k, expected):
+    assert mfst_candidate_frames(t, k) == expected
+
+
+def test_mfst_candidates_distinct_and_reach():
+    for t in range(1, 70):
+        for k in range(2, 8):
+            c = mfst_candidate_frames(t, k)
+            assert len(c) == len(set(c)) and c[0] == 0 and all(0 <= f < t for f in c)
+            assert all(f == 0 or f >= t - mfst_reach_px(k) for f in c)
+    assert mfst_reach_px(7) == 32 and mfst_reach_px(4) == 4 and mfst_reach_px(2) == 1
+
+
+def test_occlusion_rule_mask_and_tau():
+    e = np.array([[0.5, 3.0, np.inf, 0.2], [np.inf, 2.5, np.inf, 0.1]], np.float32)
+    mask = np.array([[False, False, False, True], [False, False, False, True]])
+    excl = excluded_candidates(e, mask)
+    occ = occlusion_rule(e, excl, tau_px=2.0)
+    # p0 ok; p1 best 2.5 > tau; p2 all inf; p3 every prediction in the mask
+    np.testing.assert_array_equal(occ, [False, True, True, True])
+
+
+def test_best_candidate_ties_first_row():
+    score = np.array([[1.0, 2.0], [1.0, 1.0]], np.float32)
+    rows, best = best_candidate(score, np.zeros_like(score, bool))
+    np.testing.assert_array_equal(rows, [0, 1])
+    rows, best = best_candidate(score, np.array([[True, False], [False, False]]), rows=[0])
+    assert rows[1] == 0 and np.isinf(best[0]) and best[1] == 2.0
+
+
+def test_objective_zeroes_occluded_and_caps():
+    score = np.array([[1.0, np.inf, 7.0], [np.inf, np.inf, 9.0]], np.float32)
+    excl = ~np.isfinite(score)
+    obj = amfst_objective_matrix(score, excl, np.array([False, False, True]), penalty_px=100.0)
+    np.testing.assert_array_equal(obj, [[1.0, 100.0, 0.0], [100.0, 100.0, 0.0]])
+
+
+def brute_force(obj, n, required=()):
+    best, best_rows = None, None
+    for rows in itertools.combinations(range(obj.shape[0]), min(n, obj.shape[0])):
+        if not set(required) <= set(rows):
+            continue
+        total = obj[list(rows)].min(axis=0).sum()
+        if best is None or total < best:
+            best, best_rows = total, rows
+    return best, best_rows
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(2, 8).flatmap(lambda f: st.tuples(
+    arrays(np.float64, (f, 12), elements=st.floats(0, 50, allow_nan=False)),
+    st.integers(1, f - 1),
+    st.lists(st.integers(0, f - 1), max_size=2, unique=True))))
+def test_amfst_choice_equals_brute_force(case):
+    obj, n, required = case
+    required = required[:n]
+    rows = amfst_choose_frames(obj, n, required_rows=required)
+    best, brute_rows = brute_force(obj, n, required)
+    assert len(rows) == n and set(required) <= set(rows)
+    assert obj[list(rows)].min(axis=0).sum() == pytest.approx(best)
+    assert rows == brute_rows  # both keep the lexicographically first optimum
+
+
+@settings(max_examples=100, deadline=None)
+@given(arrays(np.float32, (5, 20), elements=st.floats(0, 10, width=32)),
+       arrays(bool, (20,)), arrays(bool, (5, 20)))
+def test_occluded_points_do_not_vote(score, occluded, excluded):
+    """Changing the scores of occluded points never changes C*."""
+    obj = amfst_objective_matrix(score, excluded, occluded, penalty_px=1e4)
+    other = score.copy()
+    other[:, occluded] = np.float32(99.0)
+    obj2 = amfst_objective_matrix(other, excluded, occluded, penalty_px=1e4)
+    assert amfst_choose_frames(obj, 3) == amfst_choose_frames(obj2, 3)
+
+
+def test_choice_ties_deterministic():
+    obj = np.zeros((4, 3))
+    assert amfst_choose_frames(obj, 3) == (0, 1, 2)
+    assert amfst_choose_frames(obj, 3, required_rows=[3]) == (0, 1, 3)
+
+
+def test_choice_keeps_all_when_few_and_errors():
+    obj = np.ones((2, 5))
+    assert amfst_choose_frames(obj, 3) == (0, 1)
+    with pytest.raises(ValueError, match="do not fit"):
+        amfst_choose_frames(np.ones((5, 2)), 2, required_rows=[0, 1, 2])
+    with pytest.raises(ValueError, match="out of range"):
+        amfst_choose_frames(np.ones((3, 2)), 2, required_rows=[7])
+
+
+def test_chained_score():
+    s = chained_score(np.array([[0.0], [3.0]], np.float32), np.array([[2.0], [4.0]], np.float32))
+    np.testing.assert_allclose(s[:, 0], [2.0, 5.0])
+    assert np.isinf(chained_score(np.array([[np.inf]], np.float32), np.array([[1.0]], np.float32))[0, 0])

@@ -1,0 +1,249 @@
+"""Tracker logic driven by a fake flow backend with scripted motion and occluder, then by LK on a real texture."""
+import numpy as np
+import pytest
+
+from amfst_cv.tracking import (AMFSTTracker, ChainTracker, MFSTTracker, TrackerConfig, make_tracker,
+                               parse_tracker_spec, track_video, tracker_from_spec)
+from scenes import occluder_clip, textured_points
+
+H, W = 120, 200
+VELOCITY = np.array([1.0, 0.5], np.float32)
+
+
+class ScriptedFlow:
+    """Fake backend: the frame index is written in pixel (0, 0); motion is ``VELOCITY`` px/frame.
+
+    A forward track whose true destination lies in the occluder band ``x in [x0(t), x0(t)+30)``
+    is dragged 25 px to the right (as LK latching onto an instrument), so its backward
+    track misses the start by 25 px.
+    """
+
+    name = "scripted"
+
+    def __init__(self, band_frames=range(10, 20), drag_px=25.0):
+        self.band_frames = set(band_frames)
+        self.drag_px = drag_px
+        self.calls = 0
+
+    @staticmethod
+    def band_x0(t):
+        return 40 + 6 * (t - 10)
+
+    def prepare(self, frame):
+        return int(frame[0, 0, 0])
+
+    def track(self, src, dst, pts_xy, init_xy=None):
+        self.calls += 1
+        out = pts_xy + VELOCITY * (dst - src)
+        if dst in self.band_frames and dst > src:
+            x0 = self.band_x0(dst)
+            hit = (out[:, 0] >= x0) & (out[:, 0] < x0 + 30)
+            out = out.copy()
+            out[hit, 0] += self.drag_px
+        valid = (out[:, 0] >= 0) & (out[:, 0] <= W - 1) & (out[:, 1] >= 0) & (out[:, 1] <= H - 1)
+        return out.astype(np.float32), valid
+
+
+def frame(t):
+    f = np.zeros((H, W, 3), np.uint8)
+    f[0, 0, 0] = t
+    return f
+
+
+def band_mask(t):
+    m = np.zeros((H, W), bool)
+    if t in range(10, 20):
+        x0 = ScriptedFlow.band_x0(t)
+        m[:, max(0, x0):x0 + 30] = True
+    return m
+
+
+QUERY = np.array([[20, 30], [45, 40], [60, 60], [80, 50], [100, 70], [30, 90]], np.float32)
+
+
+def truth(t):
+    return QUERY + VELOCITY * t
+
+
+def run(tracker, n=40, masks=False):
+    steps = [tracker.init(frame(0), QUERY)]
+    for t in range(1, n):
+        steps.append(tracker.track(frame(t), mask=band_mask(t) if masks else None))
+    return steps
+
+
+@pytest.mark.parametrize("spec", ["chain", "chain+fb", "mfst4", "mfst7", "amfst2", "amfst4", "amfst8"])
+def test_exact_motion_without_occluder(spec):
+    tracker = tracker_from_spec(spec, flow=ScriptedFlow(band_frames=()))
+    steps = run(tracker, 30)
+    for t, step in enumerate(steps):
+        np.testing.assert_allclose(step.positions_xy, truth(t), atol=1e-4)
+        assert step.visible.all()
+    if spec.startswith(("mfst", "amfst")):
+        assert (steps[-1].source_frame == 0).all()  # ties favour the query frame
+
+
+def test_chain_is_dragged_but_amfst_recovers():
+    chain = run(make_tracker("chain", flow=ScriptedFlow()))
+    amfst = run(make_tracker("amfst", k=4, flow=ScriptedFlow()))
+    end_chain = np.linalg.norm(chain[-1].positions_xy - truth(39), axis=1)
+    end_amfst = np.linalg.norm(amfst[-1].positions_xy - truth(39), axis=1)
+    assert end_chain.max() >= 24.0  # dragged points never come back
+    assert end_amfst.max() < 1e-3
+    assert amfst[-1].visible.all()
+    # while covered, A-MFST flags the points occluded and holds them
+    covered = [s for s in amfst[10:20] if (~s.visible).any()]
+    assert len(covered) >= 5
+    for s in covered:
+        occ = ~s.visible
+        assert (s.source_frame[occ] == -1).all()
+        assert np.isinf(s.epe_px[occ]).all() or (s.epe_px[occ] > 2.0).all()
+
+
+def test_occluded_flags_match_band():
+    steps = run(make_tracker("mfst", k=4, flow=ScriptedFlow()))
+    for t in range(10, 20):
+        dest = truth(t)
+        x0 = ScriptedFlow.band_x0(t)
+        in_band = (dest[:, 0] >= x0) & (dest[:, 0] < x0 + 30)
+        # a point in the band is occluded; one outside is visible unless it is still held
+        assert (~steps[t].visible[in_band]).all()
+
+
+def test_mask_excludes_candidates():
+    """With masks, points are occluded by the mask even when the flow is not dragged."""
+    flow = ScriptedFlow(drag_px=0.0)
+    no_mask = run(make_tracker("amfst", k=4, flow=flow))
+    with_mask = run(make_tracker("amfst", k=4, flow=ScriptedFlow(drag_px=0.0)), masks=True)
+    assert all(s.visible.all() for s in no_mask)
+    t = 12
+    dest = truth(t)
+    in_mask = band_mask(t)[np.rint(dest[:, 1]).astype(int), np.rint(dest[:, 0]).astype(int)]
+    assert in_mask.any()
+    np.testing.assert_array_equal(~with_mask[t].visible, in_mask)
+    assert with_mask[t].mask_matrix is not None and with_mask[t].mask_matrix.shape == (len(with_mask[t].candidate_frames), len(QUERY))
+    np.testing.assert_allclose(with_mask[-1].positions_xy, truth(39), atol=1e-4)
+
+
+def test_memory_holds_k_frames_and_33_for_mfst7():
+    for k in (3, 4, 7):
+        steps = run(make_tracker("amfst", k=k, flow=ScriptedFlow(band_frames=())), 45)
+        assert len(steps[-1].memory_frames) == k
+        assert len(steps[-1].reliable_frames) == k - 1
+    steps = run(make_tracker("mfst", k=7, flow=ScriptedFlow(band_frames=())), 45)
+    assert len(steps[-1].memory_frames) == 33 and 0 in steps[-1].memory_frames
+    steps = run(make_tracker("chain", flow=ScriptedFlow(band_frames=())), 10)
+    assert steps[-1].memory_frames == (9,)
+
+
+def test_features_prepared_once_per_frame():
+    flow = ScriptedFlow(band_frames=())
+    prepared = []
+    original = flow.prepare
+    flow.prepare = lambda f: prepared.append(1) or original(f)
+    steps = run(make_tracker("amfst", k=4, flow=flow), 20)
+    assert len(prepared) == 20
+    assert all(s.prepare_calls == 1 for s in steps)
+    assert steps[-1].flow_calls == 2 * len(steps[-1].candidate_frames)
+
+
+def test_anchor_keeps_frame_zero_paper_may_drop_it():
+    flow = ScriptedFlow()
+    anchored = run(make_tracker("amfst", k=3, flow=flow))
+    assert all(0 in s.reliable_frames for s in anchored)
+    paper = run(make_tracker("amfst", k=3, flow=ScriptedFlow(), variant="paper"))
+    assert paper[-1].reliable_frames != () and isinstance(paper[-1].reliable_frames[0], int)
+
+
+def test_pins_keep_last_visible_frame():
+    steps = run(make_tracker("amfst", k=4, flow=ScriptedFlow(), config={"pins": True, "anchor": False}))
+    for t in range(11, 20):
+        s = steps[t]
+        occluded_ids = np.flatnonzero(~s.visible)
+        if occluded_ids.size and t < 19:
+            # the frame before the first occlusion stays reliable
+            assert any(f < t for f in s.reliable_frames)
+
+
+def test_concurrent_equals_sequential():
+    a = run(make_tracker("amfst", k=5, flow=ScriptedFlow()))
+    b = run(make_tracker("amfst", k=5, flow=ScriptedFlow(), config={"workers": 2}))
+    for sa, sb in zip(a, b):
+        np.testing.assert_array_equal(sa.positions_xy, sb.positions_xy)
+        np.testing.assert_array_equal(sa.visible, sb.visible)
+        np.testing.assert_array_equal(sa.epe_matrix, sb.epe_matrix)
+
+
+def test_chained_score_runs_and_is_exact_without_noise():
+    steps = run(make_tracker("amfst", k=4, flow=ScriptedFlow(), config={"score": "chained"}))
+    np.testing.assert_allclose(steps[-1].positions_xy, truth(39), atol=1e-3)
+
+
+@pytest.mark.parametrize("bad,match", [
+    (np.zeros((0, 2)), "empty"),
+    (np.array([[np.nan, 3.0]]), "non-finite"),
+    (np.array([[10.0, 500.0]]), "outside"),
+    (np.zeros((3, 3)), r"shape \(N, 2\)"),
+])
+def test_bad_query_points(bad, match):
+    with pytest.raises(ValueError, match=match):
+        make_tracker("amfst", k=4, flow=ScriptedFlow()).init(frame(0), bad)
+
+
+def test_bad_frames_and_k():
+    tr = make_tracker("mfst", k=4, flow=ScriptedFlow())
+    with pytest.raises(RuntimeError, match="init"):
+        tr.track(frame(1))
+    tr.init(frame(0), QUERY)
+    with pytest.raises(ValueError, match="shape"):
+        tr.track(np.zeros((H + 2, W, 3), np.uint8))
+    with pytest.raises(ValueError, match="dtype"):
+        tr.track(np.zeros((H, W, 3), np.float32))
+    with pytest.raises(ValueError, match="mask must have shape"):
+        tr.track(frame(1), mask=np.zeros((5, 5), bool))
+    for name, k in (("mfst", 8), ("amfst", 1), ("amfst", 9), ("chain", 2)):
+        with pytest.raises(ValueError, match="k for"):
+            make_tracker(name, k=k)
+    with pytest.raises(ValueError, match="unknown tracker"):
+        make_tracker("kalman")
+    with pytest.raises(ValueError, match="unknown key"):
+        make_tracker("amfst", config={"tau": 3})
+    with pytest.raises(ValueError, match="unknown variant"):
+        make_tracker("amfst", variant="fancy")
+
+
+def test_parse_tracker_spec():
+    assert parse_tracker_spec("mfst7") == ("mfst", 7, {})
+    assert parse_tracker_spec("amfst4:paper") == ("amfst", 4, {"variant": "paper"})
+    for bad in ("mfst9", "amfst", "chain3", "foo", "mfst4+fb"):
+        with pytest.raises(ValueError):
+            parse_tracker_spec(bad)
+
+
+def test_lk_occluder_chain_loses_amfst_recovers():
+    """LK on the real texture with a textured bar sweeping over: the bar drags chain points;
+    A-MFST4 flags them while covered and recovers them after (end error < 1 px)."""
+    frames, masks, shift = occluder_clip()
+    grey = frames[0][..., 1]
+    query = textured_points(grey, 150)
+    true_end = query + shift[-1]
+    covered = np.zeros(len(query), bool)
+    for t, m in enumerate(masks):
+        p = np.rint(query + shift[t]).astype(int)
+        covered |= m[p[:, 1], p[:, 0]]
+    assert covered.mean() > 0.3
+    results = {}
+    for spec in ("chain", "amfst4"):
+        tracks = track_video(frames, query, tracker_from_spec(spec))
+        results[spec] = (tracks, np.linalg.norm(tracks.positions_xy[-1] - true_end, axis=1))
+    chain_err = results["chain"][1]
+    amfst_tracks, amfst_err = results["amfst4"]
+    assert np.median(chain_err[covered]) > 10.0
+    assert np.median(amfst_err[covered]) < 1.0
+    assert np.mean(amfst_err[covered] < 2.0) > 0.85
+    assert amfst_tracks.visible[-1][covered].mean() > 0.85
+    # while the bar covers a point, A-MFST marks it occluded
+    t = 19
+    p = np.rint(query + shift[t]).astype(int)
+    under = masks[t][p[:, 1], p[:, 0]]
+    assert (~amfst_tracks.visible[t][under]).mean() > 0.9
