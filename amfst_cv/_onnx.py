@@ -47,6 +47,7 @@ import time
 from pathlib import Path
 from typing import Callable, Mapping, Sequence
 
+import cv2 as cv
 import numpy as np
 import onnxruntime as ort
 from onnxruntime.capi import onnxruntime_pybind11_state as _ort_state
@@ -60,7 +61,7 @@ __all__ = [
     "describe_inputs", "describe_outputs", "format_tensors",
     "bind_inputs", "bind_outputs", "bind_model",
     "register_contract", "get_contract", "contract_kinds", "load_contracts", "CONTRACT_MODULES",
-    "dry_inputs", "run_timed",
+    "dry_inputs", "run_timed", "check_run_outputs", "rgb_tensor", "pad_amount", "to_model_xy", "from_model_xy",
     "DENSE_FLOW", "SPARSE_ENCODER", "SPARSE_POINTS",
 ]
 
@@ -594,12 +595,120 @@ def dry_inputs(session: ort.InferenceSession, contract: ModelContract, binding: 
     return feed
 
 
+def check_run_outputs(contract: ModelContract, binding: ModelBinding, feed: Mapping[str, np.ndarray],
+                      outputs: Mapping[str, np.ndarray], *, model_name: str | None = None) -> None:
+    """Check the arrays a run returned against the contract's output shapes.
+
+    The symbolic dims take the values the feed gave them (``H`` = the fed
+    image height, ...), so a flow model that returns ``[1,2,H/8,W/8]`` where
+    ``[1,2,H,W]`` is due is caught.
+
+    Parameters
+    ----------
+    feed : mapping str -> numpy.ndarray
+        Session input name -> fed array.
+    outputs : mapping str -> numpy.ndarray
+        Session output name -> returned array.
+
+    Raises
+    ------
+    InputError
+        An output's shape does not fit.
+    """
+    dims: dict[str, int] = {}
+    for spec in contract.inputs:
+        arr = feed.get(binding.inputs.get(spec.name, ""))
+        if arr is None:
+            continue
+        for want, got in zip(spec.shape, arr.shape):
+            if isinstance(want, str):
+                dims.setdefault(want, int(got))
+    problems = []
+    for spec in contract.outputs:
+        name = binding.outputs.get(spec.name)
+        if name is None or name not in outputs:
+            continue
+        got = tuple(np.shape(outputs[name]))
+        want = tuple(d if isinstance(d, int) else dims.get(d) for d in spec.shape)
+        if len(got) != len(want) or any(w is not None and w != g for w, g in zip(want, got)):
+            text = ",".join("?" if w is None else str(w) for w in want)
+            problems.append(f"output {name} has shape {list(got)}, expected [{text}]")
+    if problems:
+        who = model_name or "the model"
+        raise InputError(f"{who} does not fit the {contract.kind} contract at run time: {'; '.join(problems)}")
+
+
 def run_timed(session: ort.InferenceSession, feed: Mapping[str, np.ndarray]
               ) -> tuple[list[np.ndarray], float]:
     """Run once; returns the outputs and the wall-clock latency in milliseconds."""
     start = time.perf_counter()
     outputs = session.run(None, dict(feed))
     return outputs, (time.perf_counter() - start) * 1000.0
+
+
+# --------------------------------------------------------------------------- image tensors
+
+def pad_amount(size: int, multiple: int) -> int:
+    """Pixels to add to ``size`` to reach the next multiple of ``multiple`` (0 if it is one)."""
+    return (-size) % multiple
+
+
+def rgb_tensor(frame: np.ndarray, *, size_hw: tuple[int, int] | None = None, pad_multiple: int = 1) -> np.ndarray:
+    """A BGR (or grey) uint8 frame as the ``[1,3,H,W]`` float32 RGB 0-255 tensor of RAFT-style models.
+
+    Either resized to ``size_hw`` (``cv.resize``, bilinear; area averaging when
+    shrinking) or padded at the bottom and right, by edge replication, to
+    multiples of ``pad_multiple``. Padding at the bottom/right keeps pixel
+    coordinates unchanged, so a flow computed on the padded pair is cropped
+    back with ``[:H, :W]``.
+
+    Parameters
+    ----------
+    frame : numpy.ndarray, shape (H, W, 3) BGR or (H, W), uint8
+    size_hw : (int, int), optional
+        Model input size ``(H_in, W_in)``.
+    pad_multiple : int
+        Used when ``size_hw`` is None.
+
+    Returns
+    -------
+    numpy.ndarray, shape (1, 3, H', W'), float32, values 0-255
+    """
+    rgb = cv.cvtColor(frame, cv.COLOR_GRAY2RGB if frame.ndim == 2 else cv.COLOR_BGR2RGB)
+    h, w = rgb.shape[:2]
+    if size_hw is not None:
+        h_in, w_in = size_hw
+        if (h_in, w_in) != (h, w):
+            shrink = h_in < h or w_in < w
+            rgb = cv.resize(rgb, (w_in, h_in), interpolation=cv.INTER_AREA if shrink else cv.INTER_LINEAR)
+    elif pad_multiple > 1:
+        rgb = cv.copyMakeBorder(rgb, 0, pad_amount(h, pad_multiple), 0, pad_amount(w, pad_multiple),
+                                cv.BORDER_REPLICATE)
+    return np.ascontiguousarray(rgb.transpose(2, 0, 1)[None], dtype=np.float32)
+
+
+def to_model_xy(points_xy: np.ndarray, shape_hw: tuple[int, int], size_hw: tuple[int, int]) -> np.ndarray:
+    """Frame pixels to the pixels of the frame resized to ``size_hw`` (cv.resize's pixel-centre mapping).
+
+    ``x_in = (x + 0.5) W_in / W - 0.5`` and likewise for ``y``.
+
+    Parameters
+    ----------
+    points_xy : numpy.ndarray, shape (N, 2), float32, frame pixels
+    shape_hw, size_hw : (int, int)
+        Frame size and model input size.
+
+    Returns
+    -------
+    numpy.ndarray, shape (N, 2), float32, model-input pixels
+    """
+    scale = np.array([size_hw[1] / shape_hw[1], size_hw[0] / shape_hw[0]], np.float32)
+    return ((points_xy + 0.5) * scale - 0.5).astype(np.float32)
+
+
+def from_model_xy(points_xy: np.ndarray, shape_hw: tuple[int, int], size_hw: tuple[int, int]) -> np.ndarray:
+    """Inverse of :func:`to_model_xy`: model-input pixels ``(N, 2)`` to frame pixels ``(N, 2)``, float32."""
+    return to_model_xy(points_xy, size_hw, shape_hw)
 
 
 def _one_line(exc: BaseException) -> str:

@@ -1,0 +1,237 @@
+"""SENDD-like learned sparse tracking from two user-supplied ONNX models (``onnx-sparse``).
+
+SENDD (Schmidt, Mohareri, DiMaio, Salcudean, 2023) computes multi-scale
+features of each frame once with a CNN encoder, then estimates the motion of
+sparse query points from the features of two frames with a graph network.
+The paper's A-MFST tracker runs on it and "stores the multi-scale global
+features computed from each frame", so a back-check from a stored frame
+``f`` to the current frame ``t`` only re-runs the cheap point stage. This
+backend is that split as two ONNX graphs.
+
+The contract
+------------
+*Encoder* (kind ``sparse-encoder``), run once per frame in :meth:`prepare`:
+
+- input ``image`` (aliases ``input``, ``img``): float32 ``[1, 3, H, W]``, RGB,
+  values 0-255, H and W padded (bottom/right, edge replication) to multiples
+  of ``pad_multiple_px``, or resized to the model's fixed size;
+- outputs: one or more feature maps, any names ``f1, f2, ...`` and shapes.
+
+*Point graph* (kind ``sparse-points``), run in :meth:`track`:
+
+- inputs ``src_<f>`` and ``dst_<f>`` for every encoder output ``f`` (the
+  source and destination frames' features, exactly as the encoder returned
+  them), and ``src_points`` float32 ``[N, 2]``, ``(x, y)`` in model-input
+  pixels (pixel centres at integers);
+- outputs ``dst_points`` float32 ``[N, 2]`` (same units) and, optionally,
+  ``confidence`` float32 ``[N]`` in ``[0, 1]``.
+
+A point is valid when its result is finite, inside the destination frame,
+and (if the model gives one) ``confidence >= min_confidence``. When the
+encoder has a fixed input size ``(H_in, W_in)`` the points are mapped to it
+and back with ``x_in = (x + 0.5) W_in / W0 - 0.5``.
+
+The features are the encoder outputs (:class:`SparseFeatures`); the tracker's
+frame memory holds them for its reliable frames, so every back-check reuses
+them. :attr:`OnnxSparseFlow.encoder_runs` counts encoder inferences: after a
+video of ``T`` frames it is ``T`` whatever the number of candidates.
+``init_xy`` is ignored (the contract has no guess input).
+
+References
+----------
+Schmidt, Mohareri, DiMaio, Salcudean, "SENDD: Sparse Efficient Neural Depth
+and Deformation for Tissue Tracking", MICCAI 2023.
+"""
+from __future__ import annotations
+
+import dataclasses
+import threading
+from pathlib import Path
+
+import numpy as np
+
+from .. import _onnx
+from .._validate import check_frame, points_inside
+from ..config import Config, check_range
+from ..errors import InputError
+from .base import FLOW_BACKENDS
+from .onnx_dense import _check_model_path, _points
+
+__all__ = ["OnnxSparseConfig", "OnnxSparseFlow", "SparseFeatures"]
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class OnnxSparseConfig(Config):
+    """Parameters of :class:`OnnxSparseFlow`.
+
+    Attributes
+    ----------
+    encoder_path, points_path : str or None
+        The two ``.onnx`` files (may instead be given to the constructor).
+    session : SessionConfig
+        Execution providers, threads, graph optimisation (both models).
+    pad_multiple_px : int
+        Dynamic encoders: pad H and W to multiples of this, pixels (1 = no padding).
+    min_confidence : float
+        Points whose model confidence is below this are invalid (ignored when
+        the point graph has no ``confidence`` output).
+    """
+
+    encoder_path: str | None = None
+    points_path: str | None = None
+    session: _onnx.SessionConfig = dataclasses.field(default_factory=_onnx.SessionConfig)
+    pad_multiple_px: int = 8
+    min_confidence: float = 0.5
+
+    def __post_init__(self) -> None:
+        owner = type(self).__name__
+        for name in ("encoder_path", "points_path"):
+            value = _check_model_path(owner, getattr(self, name))
+            object.__setattr__(self, name, value)
+        if isinstance(self.session, dict):
+            object.__setattr__(self, "session", _onnx.SessionConfig.from_dict(self.session))
+        if not isinstance(self.session, _onnx.SessionConfig):
+            raise ValueError(f"{owner}.session must be a SessionConfig, got {type(self.session).__name__}")
+        if isinstance(self.pad_multiple_px, bool) or not isinstance(self.pad_multiple_px, int) \
+                or self.pad_multiple_px < 1:
+            raise ValueError(f"{owner}.pad_multiple_px must be an int >= 1, got {self.pad_multiple_px!r}")
+        check_range(owner, "min_confidence", self.min_confidence, 0.0, 1.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class SparseFeatures:
+    """Per-frame features of :class:`OnnxSparseFlow`: the encoder outputs.
+
+    Attributes
+    ----------
+    maps : dict str -> numpy.ndarray
+        Encoder output name -> feature map, as the encoder returned it.
+    shape_hw : (int, int)
+        Size of the original frame ``(H0, W0)``.
+    """
+
+    maps: dict[str, np.ndarray]
+    shape_hw: tuple[int, int]
+
+
+@FLOW_BACKENDS.register("onnx-sparse")
+class OnnxSparseFlow:
+    """SENDD-like sparse tracking: cached encoder features + a point graph per pair.
+
+    Parameters
+    ----------
+    encoder_path, points_path : str or pathlib.Path, optional
+        The model files (or ``config.encoder_path`` / ``config.points_path``).
+    config : OnnxSparseConfig, optional
+
+    Attributes
+    ----------
+    encoder_runs : int
+        Encoder inferences so far (one per :meth:`prepare`).
+    points_runs : int
+        Point-graph inferences so far (one per :meth:`track` with points).
+    feature_names : tuple of str
+        The encoder outputs, fed as ``src_<name>`` / ``dst_<name>``.
+
+    Raises
+    ------
+    InputError
+        Missing or unloadable files, or models that do not fit the contract or each other.
+    """
+
+    name = "onnx-sparse"
+    config_class = OnnxSparseConfig
+
+    def __init__(self, encoder_path: str | Path | None = None, points_path: str | Path | None = None, *,
+                 config: OnnxSparseConfig | None = None) -> None:
+        if config is None:
+            config = OnnxSparseConfig()
+        if not isinstance(config, OnnxSparseConfig):
+            raise TypeError(f"config must be an OnnxSparseConfig, got {type(config).__name__}")
+        owner = type(self).__name__
+        paths = {}
+        for key, given in (("encoder_path", encoder_path), ("points_path", points_path)):
+            given = _check_model_path(owner, given)
+            stored = getattr(config, key)
+            if given is not None and stored is not None and Path(given) != Path(stored):
+                raise ValueError(f"{owner}: {key} {given!r} differs from config.{key} {stored!r}")
+            if (given or stored) is None:
+                raise ValueError(f"{owner}: no {key.split('_')[0]} model; give {key} (or config.{key})")
+            paths[key] = given or stored
+        self.config = config.replace(**paths)
+        enc_name = Path(paths["encoder_path"]).name
+        pts_name = Path(paths["points_path"]).name
+        self.encoder = _onnx.make_session(paths["encoder_path"], config.session)
+        self.points = _onnx.make_session(paths["points_path"], config.session)
+        enc = _onnx.bind_model(self.encoder, _onnx.SPARSE_ENCODER, model_name=enc_name)
+        pts = _onnx.bind_model(self.points, _onnx.SPARSE_POINTS, model_name=pts_name)
+        self._image_input = enc.inputs["image"]
+        self.feature_names = tuple(o.name for o in self.encoder.get_outputs())
+        point_inputs = {i.name for i in self.points.get_inputs()}
+        wanted = {f"{side}_{f}" for f in self.feature_names for side in ("src", "dst")}
+        if wanted != point_inputs - {pts.inputs["src_points"]}:
+            missing = sorted(wanted - point_inputs)
+            extra = sorted(point_inputs - wanted - {pts.inputs["src_points"]})
+            raise InputError(
+                f"{pts_name} does not fit encoder {enc_name}: the encoder outputs "
+                f"{', '.join(self.feature_names)}, so the point graph needs inputs "
+                f"{', '.join(sorted(wanted))} and src_points"
+                + (f"; missing {', '.join(missing)}" if missing else "")
+                + (f"; unexpected {', '.join(extra)}" if extra else "")
+            )
+        self._points_input = pts.inputs["src_points"]
+        self._dst_output = pts.outputs["dst_points"]
+        self._conf_output = pts.outputs.get("confidence")
+        fixed = (enc.dims.get("H"), enc.dims.get("W"))
+        if (fixed[0] is None) != (fixed[1] is None):
+            raise InputError(f"{enc_name}: the encoder fixes only one of H and W ({fixed}); "
+                             "onnx-sparse supports fully dynamic or fully fixed input sizes")
+        self.input_size_hw = None if fixed[0] is None else (int(fixed[0]), int(fixed[1]))
+        self._lock = threading.Lock()
+        self.encoder_runs = 0
+        self.points_runs = 0
+
+    def prepare(self, frame: np.ndarray) -> SparseFeatures:
+        """Run the encoder once on ``frame`` (BGR uint8 ``(H, W, 3)`` or grey); returns its feature maps."""
+        check_frame(frame)
+        tensor = _onnx.rgb_tensor(frame, size_hw=self.input_size_hw, pad_multiple=self.config.pad_multiple_px)
+        maps = self.encoder.run(list(self.feature_names), {self._image_input: tensor})
+        with self._lock:
+            self.encoder_runs += 1
+        return SparseFeatures(dict(zip(self.feature_names, maps)), (int(frame.shape[0]), int(frame.shape[1])))
+
+    def track(self, src: SparseFeatures, dst: SparseFeatures, pts_xy: np.ndarray,
+              init_xy: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Track ``pts_xy`` ``(N, 2)`` float32 from ``src`` to ``dst`` with the point graph.
+
+        ``init_xy`` is ignored. Returns positions ``(N, 2)`` float32 frame
+        pixels and validity ``(N,)`` bool.
+        """
+        if pts_xy.shape[0] == 0:
+            return np.zeros((0, 2), np.float32), np.zeros(0, bool)
+        pts = _points(pts_xy)
+        if src.shape_hw != dst.shape_hw:
+            raise ValueError(f"src and dst come from frames of different sizes: {src.shape_hw} vs {dst.shape_hw}")
+        model_pts = pts if self.input_size_hw is None else _onnx.to_model_xy(pts, src.shape_hw, self.input_size_hw)
+        feed = {self._points_input: model_pts}
+        for f in self.feature_names:
+            feed[f"src_{f}"] = src.maps[f]
+            feed[f"dst_{f}"] = dst.maps[f]
+        names = [self._dst_output] + ([self._conf_output] if self._conf_output else [])
+        outs = self.points.run(names, feed)
+        with self._lock:
+            self.points_runs += 1
+        moved = np.asarray(outs[0], np.float32)
+        if moved.shape != pts.shape:
+            raise InputError(f"{Path(self.config.points_path).name} returned dst_points of shape {moved.shape} "
+                             f"for {pts.shape[0]} points; the sparse-points contract needs {pts.shape}")
+        if self.input_size_hw is not None:
+            moved = _onnx.from_model_xy(moved, src.shape_hw, self.input_size_hw)
+        valid = np.isfinite(moved).all(axis=1) & points_inside(moved, dst.shape_hw)
+        if self._conf_output:
+            conf = np.asarray(outs[1], np.float32).reshape(-1)
+            if conf.shape != (pts.shape[0],):
+                raise InputError(f"{Path(self.config.points_path).name} returned confidence of shape "
+                                 f"{conf.shape}; the sparse-points contract needs ({pts.shape[0]},)")
+            valid &= conf >= self.config.min_confidence
+        return moved, valid
