@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from amfst_cv.errors import InputError
-from amfst_cv.evaluation.stir import (STIRLoaderConfig, discover_stir_clips, load_stir_clip, parse_clip_times_ms,
+from amfst_cv.evaluation.stir import (discover_stir_clips, load_stir_clip, parse_clip_times_ms,
                                       scale_points_xy, segmentation_centres_xy)
 
 BLOB_HALF_PX = 2  # tattoo squares are 5x5: boundingRect centre = x + 5 // 2 = the square's centre
@@ -69,8 +69,8 @@ def write_tiny_stir_clip(root: Path, dir_name: str = "01", seq: str = "seq00", *
     tracks = start[None] + v[None, None] * np.arange(n_frames, dtype=np.float32)[:, None, None]
     occluded = np.zeros(tracks.shape[:2], bool)
     for t in range(n_frames):
-        # content moves by +v t: sample the texture at x - v t (offset by the 20 px border)
-        m = np.float64([[1, 0, v[0] * t - 20], [0, 1, v[1] * t - 20]])
+        # content moves by +v t: frame(x) = texture(x + 20 - v t) (20 px texture border)
+        m = np.float64([[1, 0, 20 - v[0] * t], [0, 1, 20 - v[1] * t]])
         frame = cv.warpAffine(tex, m, (w, h), flags=cv.INTER_LINEAR | cv.WARP_INVERSE_MAP,
                               borderMode=cv.BORDER_REFLECT)
         if occluder and n_frames // 3 <= t < n_frames // 3 + 4:
@@ -118,7 +118,7 @@ def test_loader_recovers_centres_times_and_truth(tmp_path):
 def test_half_resolution_frames_and_point_mapping(tmp_path):
     write_tiny_stir_clip(tmp_path, n_frames=5, velocity_xy=(0.25, 0.0), dense=False)
     clip = load_stir_clip(discover_stir_clips(tmp_path)[0])
-    scale = STIRLoaderConfig(scale=0.5).scale
+    scale = 0.5
     frames = list(clip.frames(scale=scale))
     assert len(frames) == 5 and frames[0].shape == (48, 64, 3)
     # pixel-centre-aligned mapping: full-res pixel centres 0 and 1 average into half-res pixel 0
@@ -166,5 +166,3 @@ def test_malformed_clips_name_the_clip(tmp_path):
         load_stir_clip(clips["04"])
     with pytest.raises(InputError, match="no clips under"):
         discover_stir_clips(tmp_path / "02" / "right")
-    with pytest.raises(ValueError, match="scale"):
-        STIRLoaderConfig(scale=1.5)

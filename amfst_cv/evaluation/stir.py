@@ -32,7 +32,7 @@ split. Integer centres sit on pixel centres in our convention (SPEC 2).
 Resolution
 ----------
 STIR's baselines run at half resolution (640x512 for 1280x1024 clips) and scale
-points back. :class:`STIRLoaderConfig.scale` does that: frames are resized
+points back. ``LoadedSTIRClip.frames(scale=0.5)`` does that: frames are resized
 with ``cv.INTER_AREA`` and points are mapped with the pixel-centre-aligned
 rule :func:`scale_points_xy` (``x' = (x + 0.5) s_x - 0.5``), which is what
 ``cv.resize`` does to pixel centres; predictions are mapped back with the
@@ -64,13 +64,11 @@ from typing import Iterator
 import cv2 as cv
 import numpy as np
 
-from ..config import Config, check_range
 from ..errors import InputError
 from ..io.video import open_frames
 from ..stereo.calibration import StereoCalibration, load_calibration
 
 __all__ = [
-    "STIRLoaderConfig",
     "STIRClip",
     "DenseTruth",
     "LoadedSTIRClip",
@@ -90,23 +88,6 @@ CALIBRATION_FILE = "calib.json"
 DENSE_TRUTH_FILE = "gt.npz"
 _TIMES_RE = re.compile(r"(\d+)ms-(\d+)ms")
 _CLIP_KEY_SEPARATOR = "-"
-
-
-@dataclasses.dataclass(frozen=True, kw_only=True)
-class STIRLoaderConfig(Config):
-    """How clips are read.
-
-    Attributes
-    ----------
-    scale : float
-        Resolution factor applied to frames before tracking, in (0, 1]
-        (0.5 = STIR's half-resolution baselines). Points are returned at full resolution.
-    """
-
-    scale: float = 1.0
-
-    def __post_init__(self) -> None:
-        check_range(type(self).__name__, "scale", self.scale, 1e-3, 1.0)
 
 
 @dataclasses.dataclass(frozen=True)

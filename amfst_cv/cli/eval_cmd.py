@@ -1,0 +1,100 @@
+"""``amfst eval DATA --trackers ... --out DIR``: the paper's ablation table on STIR-layout clips.
+
+Writes ``DIR/clips/<clip>__<tracker>.json`` (one record per job, as each
+finishes; a rerun with the same ``--out`` resumes), ``DIR/results.json``,
+``DIR/table.md`` and ``DIR/mee_over_duration.png``, and prints the table.
+Exit code 2 (bad input) when any clip failed; the table of the other clips is still written.
+"""
+from __future__ import annotations
+
+import argparse
+import datetime
+import sys
+import time
+from pathlib import Path
+
+from .. import __version__
+from ..errors import InputError
+
+DEFAULT_TRACKERS = "chain,mfst4,mfst7,amfst3,amfst4,amfst5,amfst6,amfst7"
+HALF_RESOLUTION_SCALE = 0.5
+
+
+def add_parser(subparsers, common) -> None:
+    p = subparsers.add_parser(
+        "eval", parents=[common], help="evaluate trackers on STIR-layout clips (ablation table, plot)",
+        description="Run each tracker on each clip of a STIR-layout folder and write the paper's ablation table "
+                    "(console, Markdown, JSON) and the MEE-over-clip-duration plot. Parallel over clips.")
+    p.add_argument("data", type=Path, help="STIR-layout root: DATA/<dir>/left*/seq*/frames/<clip>.mp4")
+    p.add_argument("--trackers", default=DEFAULT_TRACKERS,
+                   help=f"comma-separated tracker names (default: {DEFAULT_TRACKERS})")
+    p.add_argument("--segmenter", default="none", help="instrument segmenter name (default: none)")
+    p.add_argument("--flow", default="lk", help="flow backend (default: lk)")
+    p.add_argument("--tau-px", type=float, default=None, help="forward-backward threshold override, pixels")
+    p.add_argument("--half-resolution", action="store_true",
+                   help="track at half resolution (STIR baselines: 640x512) and score at full resolution")
+    p.add_argument("--no-dense-truth", action="store_true",
+                   help="ignore gt.npz dense truth (skips the occluded-point columns and their second run)")
+    p.add_argument("--workers", type=int, default=1, help="parallel processes over clips (default: 1)")
+    p.add_argument("--dask", metavar="ADDRESS", default=None,
+                   help="run on a Dask distributed scheduler, e.g. tcp://host:8786 (overrides --workers)")
+    p.add_argument("--out", type=Path, required=True, help="output folder (resumes when it holds results)")
+    p.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..evaluation.report import (build_report, format_markdown, format_table, plot_mee_over_duration,
+                                     write_results_json)
+    from ..evaluation.runner import EvalConfig, run_evaluation
+    from ..evaluation.stir import discover_stir_clips
+
+    trackers = [t.strip() for t in args.trackers.split(",") if t.strip()]
+    if args.workers < 1:
+        raise InputError(f"--workers must be >= 1, got {args.workers}")
+    try:
+        config = EvalConfig(scale=HALF_RESOLUTION_SCALE if args.half_resolution else 1.0, flow=args.flow,
+                            segmenter=args.segmenter, tau_px=args.tau_px, dense_truth=not args.no_dense_truth)
+    except ValueError as exc:
+        raise InputError(str(exc)) from exc
+    clips = discover_stir_clips(args.data)
+    args.out.mkdir(parents=True, exist_ok=True)
+
+    bar = None
+    if not args.quiet:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(clips) * len(trackers), unit="job", desc="eval", file=sys.stderr)
+
+    def on_record(record: dict, reused: bool) -> None:
+        if bar is not None:
+            bar.update(1)
+            if record["status"] != "ok":
+                bar.write(f"failed: {record['clip']} ({record['tracker']}): {record['error']}", file=sys.stderr)
+
+    started = time.perf_counter()
+    try:
+        records = run_evaluation(clips, trackers, args.out, config=config, workers=args.workers,
+                                 dask_address=args.dask, on_record=on_record)
+    finally:
+        if bar is not None:
+            bar.close()
+    wall_s = time.perf_counter() - started
+    report = build_report(records, trackers, latency=config.latency)
+    meta = {"amfst_cv": __version__, "data": str(args.data), "trackers": trackers, "config": config.to_dict(),
+            "workers": args.workers, "dask": args.dask, "wall_seconds": wall_s,
+            "finished_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")}
+    write_results_json(args.out / "results.json", report, records, meta=meta)
+    from ..io.atomic import atomic_write_text
+
+    atomic_write_text(args.out / "table.md", format_markdown(report))
+    if any(r["status"] == "ok" for r in records):
+        plot_mee_over_duration(args.out / "mee_over_duration.png", records, trackers)
+    if not args.quiet:
+        print(format_table(report))
+        for note in report.notes:
+            print(f"note: {note}")
+        print(f"{report.n_clips} clips x {len(trackers)} trackers in {wall_s:.1f} s; results in {args.out}")
+    for failure in report.failed:
+        print(f"amfst eval: failed clip {failure['clip']} ({failure['tracker']}): {failure['error']}",
+              file=sys.stderr)
+    return 2 if report.failed else 0

@@ -1,0 +1,457 @@
+"""Evaluation runs: every tracker on every clip, in parallel, resumable.
+
+One **job** is one (clip, tracker) pair. :func:`run_job` is a pure function
+of its :class:`EvalJob` (paths, a tracker name and a frozen
+:class:`EvalConfig`): it loads and checks the clip, streams its left frames
+(resized by ``config.scale``), optionally segments the instrument, tracks the
+clip's query points from the first to the last frame, and scores the result.
+It returns a plain, JSON-serialisable **record**.
+
+Protocol per clip (SPEC 7.1, 7.2)
+---------------------------------
+- Queries: the start segmentation's centres (STIR). The prediction is their
+  tracked position at the last frame, mapped back to full resolution; the
+  STIR metrics (nearest-neighbour errors, MEE, MCD) compare it with the end
+  segmentation's centres; the zero-motion control uses the start centres as
+  the prediction.
+- Clips with dense truth (``gt.npz``, synthetic): the same run also tracks
+  the truth's points (queries ``tracks_xy[0]``) and scores whole tracks with
+  :func:`amfst_cv.evaluation.track_metrics.track_metrics`, which gives the
+  occluded-point columns. The dense points and the STIR points are tracked
+  as **two separate tracker runs** over the same frames, so neither point set
+  changes the other's result (A-MFST's frame-set choice sums over all
+  points).
+- Latency: the wall time of every frame (segmentation + tracking; frame 0 is
+  the tracker's ``init``), summarised by :mod:`amfst_cv.evaluation.latency`
+  (first 15 frames skipped). Only the STIR-point run is timed into the table.
+
+Failures
+--------
+A clip that cannot be read (:class:`~amfst_cv.errors.InputError`, e.g. a
+missing right video, segmentation or a bad ``calib.json``) gives a record with
+``status = "failed"`` and the one-line reason; the other clips carry on and
+the report lists the failed ones. Any other exception is a bug and stops the
+run (records already finished are on disk).
+
+Results on disk, resume
+-----------------------
+Each record is written atomically to ``OUT/clips/<clip key>__<tracker>.json``
+as soon as its job finishes (by the driving process, so workers need no
+shared output folder). On a new run with the same ``OUT``, finished ``ok``
+records are loaded instead of recomputed; failed ones are tried again. A record
+made with different settings (its ``fingerprint``) is an
+:class:`~amfst_cv.errors.InputError`: use another ``--out``.
+
+Parallelism
+-----------
+Jobs are independent, so they are mapped over a pool; no scheduler of our own:
+
+- ``workers == 1``: in the calling process, one after the other;
+- ``workers > 1``: :class:`concurrent.futures.ProcessPoolExecutor` (``spawn``
+  start method, so no OpenCV thread pool is inherited across ``fork``);
+- ``dask_address``/``client``: Dask distributed (``client.submit`` +
+  ``distributed.as_completed``), for a cluster or a ``LocalCluster``.
+
+Every job sets ``cv.setNumThreads(config.opencv_threads)`` (default 1) first:
+parallelism comes from running clips side by side, and OpenCV's own thread
+pool in every worker would oversubscribe the cores. The numbers do not depend
+on the path taken (only the timings do).
+"""
+from __future__ import annotations
+
+import concurrent.futures
+import dataclasses
+import hashlib
+import json
+import logging
+import multiprocessing
+import os
+import time
+from pathlib import Path
+from typing import Any, Callable, Iterable, Mapping, Sequence
+
+import cv2 as cv
+import numpy as np
+
+from ..config import Config, check_positive
+from ..errors import InputError, MissingDependencyError
+from ..io.atomic import atomic_write_text
+from .latency import LatencyConfig, latency_stats
+from .stir import STIRClip, discover_stir_clips, load_stir_clip
+from .stir_metrics import score_stir_clip, zero_motion_control
+from .track_metrics import endpoint_errors, once_occluded, track_metrics
+
+__all__ = ["EvalConfig", "EvalJob", "run_job", "run_evaluation", "result_path", "load_records", "RECORD_VERSION",
+           "CLIPS_DIR"]
+
+log = logging.getLogger(__name__)
+
+#: Version of the record layout (bumped when fields change meaning).
+RECORD_VERSION = 1
+CLIPS_DIR = "clips"
+_KEY_SEPARATOR = "__"
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class EvalConfig(Config):
+    """Settings shared by every job of an evaluation.
+
+    Attributes
+    ----------
+    scale : float
+        Resolution factor of the tracked frames, in (0, 1] (0.5 = STIR's half resolution).
+    flow : str
+        Flow backend name (``lk``, ``dis``, ...).
+    segmenter : str
+        Instrument segmenter name, ``"none"`` for none.
+    tau_px : float or None
+        Forward-backward threshold override for the trackers (None = tracker default).
+    dense_truth : bool
+        Also track and score the dense truth of clips that have ``gt.npz``.
+    opencv_threads : int
+        ``cv.setNumThreads`` in every job (1: parallelism is over clips).
+    latency : LatencyConfig
+    """
+
+    scale: float = 1.0
+    flow: str = "lk"
+    segmenter: str = "none"
+    tau_px: float | None = None
+    dense_truth: bool = True
+    opencv_threads: int = 1
+    latency: LatencyConfig = dataclasses.field(default_factory=LatencyConfig)
+
+    def __post_init__(self) -> None:
+        owner = type(self).__name__
+        check_positive(owner, "scale", self.scale)
+        if self.scale > 1.0:
+            raise ValueError(f"{owner}.scale must be <= 1 (downscaling only), got {self.scale!r}")
+        for name in ("flow", "segmenter"):
+            if not isinstance(getattr(self, name), str) or not getattr(self, name):
+                raise ValueError(f"{owner}.{name} must be a non-empty str, got {getattr(self, name)!r}")
+        if self.tau_px is not None:
+            check_positive(owner, "tau_px", self.tau_px)
+        if not isinstance(self.dense_truth, bool):
+            raise ValueError(f"{owner}.dense_truth must be a bool, got {self.dense_truth!r}")
+        if isinstance(self.opencv_threads, bool) or not isinstance(self.opencv_threads, int) \
+                or self.opencv_threads < 0:
+            raise ValueError(f"{owner}.opencv_threads must be an int >= 0, got {self.opencv_threads!r}")
+        if isinstance(self.latency, Mapping):
+            object.__setattr__(self, "latency", LatencyConfig.from_dict(self.latency))
+        if not isinstance(self.latency, LatencyConfig):
+            raise TypeError(f"{owner}.latency must be a LatencyConfig, got {type(self.latency).__name__}")
+
+    def fingerprint(self, tracker: str) -> str:
+        """Short hash of everything that changes a record's numbers (not the parallel path)."""
+        values = self.to_dict()
+        values.pop("opencv_threads")
+        text = json.dumps({"tracker": tracker, "config": values, "record_version": RECORD_VERSION}, sort_keys=True)
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalJob:
+    """One (clip, tracker) pair; picklable, so it can travel to a worker."""
+
+    clip: STIRClip
+    tracker: str
+    config: EvalConfig
+
+    @property
+    def key(self) -> str:
+        return f"{self.clip.key}{_KEY_SEPARATOR}{self.tracker}"
+
+
+def result_path(out_dir: str | os.PathLike, job: EvalJob) -> Path:
+    """Where the record of ``job`` is written: ``OUT/clips/<clip key>__<tracker>.json``."""
+    return Path(out_dir) / CLIPS_DIR / f"{job.key}.json"
+
+
+# ----------------------------------------------------------------------------------------------------------
+# one job
+# ----------------------------------------------------------------------------------------------------------
+
+def _make_tracker(job: EvalJob):
+    from ..tracking import tracker_from_spec  # imported here: workers pay for it only when they track
+
+    config = {} if job.config.tau_px is None else {"tau_px": job.config.tau_px}
+    return tracker_from_spec(job.tracker, flow=job.config.flow, config=config)
+
+
+def _make_segmenter(name: str):
+    if name == "none":
+        return None
+    try:
+        from ..segmentation import make_segmenter
+    except ImportError as exc:
+        raise MissingDependencyError(f"segmenter {name!r} needs amfst_cv.segmentation, which failed to import: "
+                                     f"{exc}") from exc
+    return make_segmenter(name)
+
+
+def _segment(segmenter, frame: np.ndarray, index: int) -> np.ndarray | None:
+    """Instrument mask of one frame (bool (H, W)), or None without a segmenter."""
+    if segmenter is None:
+        return None
+    mask = segmenter.segment(frame) if index > 0 else segmenter.init(frame)
+    return None if mask is None else np.asarray(mask) != 0
+
+
+def _track_points(clip, job: EvalJob, query_full_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Run one tracker over the clip from ``query_full_xy``.
+
+    Returns
+    -------
+    positions_xy : (T, N, 2) float32, full-resolution pixels
+    visible : (T, N) bool
+    frame_seconds : (T,) float64, seconds (segmentation + tracking per frame)
+    """
+    scale = job.config.scale
+    tracker = _make_tracker(job)
+    segmenter = _make_segmenter(job.config.segmenter)
+    query_xy = clip.to_work_xy(query_full_xy, scale)
+    positions, visible, seconds = [], [], []
+    try:
+        for index, frame in enumerate(clip.frames(scale=scale)):
+            start = time.perf_counter()
+            mask = _segment(segmenter, frame, index)
+            step = tracker.init(frame, query_xy) if index == 0 else tracker.track(frame, mask=mask)
+            seconds.append(time.perf_counter() - start)
+            positions.append(step.positions_xy)
+            visible.append(step.visible)
+    finally:
+        tracker.close()
+    if len(positions) != clip.n_frames:
+        raise InputError(f"clip {clip.name}: decoded {len(positions)} frames, the container says {clip.n_frames}")
+    pos = clip.from_work_xy(np.stack(positions), scale)
+    return pos, np.stack(visible), np.asarray(seconds, np.float64)
+
+
+def run_job(job: EvalJob) -> dict[str, Any]:
+    """Run one tracker on one clip and score it; returns the JSON-serialisable record.
+
+    Parameters
+    ----------
+    job : EvalJob
+
+    Returns
+    -------
+    dict
+        ``status`` ("ok" or "failed"), ``error``, clip facts, ``stir`` and
+        ``zero_motion`` (:class:`~amfst_cv.evaluation.stir_metrics.STIRClipScore` dicts),
+        ``latency`` and ``frame_seconds``, ``dense`` (track metrics and the raw
+        end errors of once-occluded points, or None).
+    """
+    if not isinstance(job, EvalJob):
+        raise TypeError(f"job must be an EvalJob, got {type(job).__name__}")
+    if job.config.opencv_threads:
+        cv.setNumThreads(job.config.opencv_threads)
+    record: dict[str, Any] = {"record_version": RECORD_VERSION, "clip": job.clip.name, "clip_key": job.clip.key,
+                              "tracker": job.tracker, "fingerprint": job.config.fingerprint(job.tracker),
+                              "config": job.config.to_dict()}
+    started = time.perf_counter()
+    try:
+        clip = load_stir_clip(job.clip)
+        positions, visible, frame_seconds = _track_points(clip, job, clip.start_xy)
+        stir = score_stir_clip(positions[-1], clip.end_xy)
+        zero = zero_motion_control(clip.start_xy, clip.end_xy)
+        dense = None
+        if job.config.dense_truth and clip.dense_truth is not None:
+            dense = _score_dense(clip, job)
+    except InputError as exc:
+        record.update(status="failed", error=" ".join(str(exc).split()),
+                      wall_seconds=time.perf_counter() - started)
+        log.warning("clip %s, tracker %s failed: %s", job.clip.name, job.tracker, record["error"])
+        return record
+    stats = latency_stats(frame_seconds, config=job.config.latency)
+    record.update(
+        status="ok", error=None,
+        n_frames=clip.n_frames, fps=clip.fps, size_wh=list(clip.size_wh), start_ms=clip.start_ms,
+        end_ms=clip.end_ms, duration_s=clip.duration_s, n_start_points=int(clip.start_xy.shape[0]),
+        n_end_points=int(clip.end_xy.shape[0]),
+        end_visible_share=float(visible[-1].mean()),
+        stir=stir.to_dict(), zero_motion=zero.to_dict(),
+        latency=stats.to_dict(), frame_seconds=[float(s) for s in frame_seconds],
+        dense=dense, wall_seconds=time.perf_counter() - started,
+    )
+    return record
+
+
+def _score_dense(clip, job: EvalJob) -> dict[str, Any]:
+    """Track the dense truth's points and score the tracks (synthetic clips)."""
+    truth = clip.dense_truth
+    positions, visible, _ = _track_points(clip, job, truth.tracks_xy[0])
+    h_w = (clip.size_wh[1], clip.size_wh[0])
+    metrics = track_metrics(positions, visible, truth.tracks_xy, truth.occluded, h_w)
+    end_err = endpoint_errors(positions[-1], truth.tracks_xy[-1])
+    end_vis = ~truth.occluded[-1]
+    occ_once = once_occluded(truth.occluded[1:]) & end_vis
+    return {"metrics": metrics.to_dict(),
+            "end_errors_px": [float(v) for v in end_err[end_vis]],
+            "occluded_end_errors_px": [float(v) for v in end_err[occ_once]]}
+
+
+# ----------------------------------------------------------------------------------------------------------
+# many jobs
+# ----------------------------------------------------------------------------------------------------------
+
+def _init_worker(opencv_threads: int) -> None:
+    if opencv_threads:
+        cv.setNumThreads(opencv_threads)
+
+
+def _read_record(path: Path) -> dict[str, Any]:
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError) as exc:
+        raise InputError(f"cannot read result {path}: {exc}") from exc
+
+
+def load_records(out_dir: str | os.PathLike) -> list[dict[str, Any]]:
+    """All records under ``OUT/clips/``, sorted by file name."""
+    folder = Path(out_dir) / CLIPS_DIR
+    return [_read_record(p) for p in sorted(folder.glob("*.json"))]
+
+
+def _write_record(out_dir: Path, job: EvalJob, record: dict[str, Any]) -> None:
+    atomic_write_text(result_path(out_dir, job), json.dumps(record, indent=1, allow_nan=True) + "\n")
+
+
+def _finished(out_dir: Path, job: EvalJob) -> dict[str, Any] | None:
+    """The stored record of ``job`` if it finished ``ok`` with the same settings, else None."""
+    path = result_path(out_dir, job)
+    if not path.is_file():
+        return None
+    record = _read_record(path)
+    if record.get("fingerprint") != job.config.fingerprint(job.tracker):
+        raise InputError(f"{path} was made with other settings than this run (tracker {job.tracker}); "
+                         f"use another --out folder or delete it")
+    return record if record.get("status") == "ok" else None
+
+
+def run_evaluation(
+    data: str | os.PathLike | Sequence[STIRClip],
+    trackers: Sequence[str],
+    out_dir: str | os.PathLike,
+    *,
+    config: EvalConfig | None = None,
+    workers: int = 1,
+    dask_address: str | None = None,
+    client: Any = None,
+    on_record: Callable[[dict[str, Any], bool], None] | None = None,
+) -> list[dict[str, Any]]:
+    """Run every tracker on every clip, resuming finished jobs, and return all records.
+
+    Parameters
+    ----------
+    data : path-like or sequence of STIRClip
+        A STIR-layout root, or clips already discovered.
+    trackers : sequence of str
+        Tracker names (``chain``, ``mfst4``, ``amfst4``, ...), checked before any work.
+    out_dir : path-like
+        Output folder (records go to ``OUT/clips/``); created if needed.
+    config : EvalConfig, optional
+    workers : int
+        Processes of the local pool (1 = in this process).
+    dask_address : str, optional
+        Address of a Dask scheduler (``tcp://host:8786``); overrides ``workers``.
+    client : distributed.Client, optional
+        An existing Dask client (e.g. on a ``LocalCluster``); overrides ``dask_address``.
+    on_record : callable, optional
+        ``on_record(record, reused)`` after each job (progress bars; ``reused``
+        is True for a record loaded from a previous run).
+
+    Returns
+    -------
+    list of dict
+        Records in (clip, tracker) order.
+    """
+    from ..tracking import parse_tracker_spec
+
+    config = config or EvalConfig()
+    trackers = list(trackers)
+    if not trackers:
+        raise InputError("no tracker given")
+    if len(set(trackers)) != len(trackers):
+        raise InputError(f"trackers are listed twice: {', '.join(trackers)}")
+    for spec in trackers:
+        try:
+            parse_tracker_spec(spec)
+        except ValueError as exc:
+            raise InputError(str(exc)) from exc
+    if config.segmenter != "none":
+        _make_segmenter(config.segmenter)  # fail now, not in every job
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers must be an int >= 1, got {workers!r}")
+    clips = discover_stir_clips(data) if isinstance(data, (str, os.PathLike)) else list(data)
+    out = Path(out_dir)
+    (out / CLIPS_DIR).mkdir(parents=True, exist_ok=True)
+
+    jobs = [EvalJob(clip, spec, config) for clip in clips for spec in trackers]
+    records: dict[str, dict[str, Any]] = {}
+    todo = []
+    for job in jobs:
+        done = _finished(out, job)
+        if done is not None:
+            records[job.key] = done
+            if on_record:
+                on_record(done, True)
+        else:
+            todo.append(job)
+    log.info("%d jobs, %d already done, %d to run", len(jobs), len(jobs) - len(todo), len(todo))
+
+    def finish(job: EvalJob, record: dict[str, Any]) -> None:
+        _write_record(out, job, record)
+        records[job.key] = record
+        if on_record:
+            on_record(record, False)
+
+    if todo:
+        if client is not None or dask_address is not None:
+            _run_dask(todo, finish, client=client, address=dask_address)
+        elif workers == 1:
+            for job in todo:
+                finish(job, run_job(job))
+        else:
+            _run_pool(todo, finish, workers=workers, opencv_threads=config.opencv_threads)
+    return [records[job.key] for job in jobs]
+
+
+def _run_pool(jobs: list[EvalJob], finish, *, workers: int, opencv_threads: int) -> None:
+    context = multiprocessing.get_context("spawn")
+    with concurrent.futures.ProcessPoolExecutor(max_workers=workers, mp_context=context,
+                                                initializer=_init_worker, initargs=(opencv_threads,)) as pool:
+        futures = {pool.submit(run_job, job): job for job in jobs}
+        try:
+            for future in concurrent.futures.as_completed(futures):
+                finish(futures[future], future.result())
+        except BaseException:
+            for future in futures:
+                future.cancel()
+            raise
+
+
+def _run_dask(jobs: list[EvalJob], finish, *, client=None, address: str | None = None) -> None:
+    try:
+        import distributed
+    except ImportError as exc:
+        raise MissingDependencyError("--dask needs Dask distributed: pip install 'amfst_cv[dask]' "
+                                     "(dask[distributed])") from exc
+    own = client is None
+    if own:
+        try:
+            client = distributed.Client(address)
+        except OSError as exc:
+            raise InputError(f"cannot connect to the Dask scheduler at {address}: {exc}") from exc
+    try:
+        futures = {client.submit(run_job, job, key=f"amfst-eval-{job.key}-{job.config.fingerprint(job.tracker)}",
+                                 pure=False): job for job in jobs}
+        try:
+            for future in distributed.as_completed(list(futures)):
+                finish(futures[future], future.result())
+        except BaseException:
+            client.cancel(list(futures))
+            raise
+    finally:
+        if own:
+            client.close()

@@ -1,0 +1,135 @@
+"""``amfst eval`` end to end: process pool and Dask give identical numbers, resume, malformed clips."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from amfst_cv.cli import main
+from amfst_cv.errors import InputError
+from amfst_cv.evaluation import runner
+from amfst_cv.evaluation.runner import EvalConfig, load_records, run_evaluation
+
+from test_stir_loader import write_tiny_stir_clip
+
+TRACKERS = "chain,amfst4"
+#: Record fields that hold numbers (timings excluded: they differ between runs).
+NUMBER_FIELDS = ("stir", "zero_motion", "dense", "end_visible_share", "n_frames", "duration_s", "status")
+
+
+@pytest.fixture
+def two_clips(tmp_path):
+    data = tmp_path / "data"
+    write_tiny_stir_clip(data, "01", "seq00", n_frames=21, velocity_xy=(0.5, 0.25), start_ms=0)
+    write_tiny_stir_clip(data, "02", "seq01", n_frames=41, velocity_xy=(0.25, 0.5), start_ms=4000, seed=3)
+    return data
+
+
+def _numbers(out_dir):
+    return {(r["clip"], r["tracker"]): {k: r[k] for k in NUMBER_FIELDS} for r in load_records(out_dir)}
+
+
+def test_eval_pool_and_dask_give_identical_numbers(two_clips, tmp_path, capsys):
+    distributed = pytest.importorskip("distributed")
+    out_pool = tmp_path / "pool"
+    assert main(["eval", str(two_clips), "--trackers", TRACKERS, "--workers", "2", "--out", str(out_pool)]) == 0
+    printed = capsys.readouterr().out
+    assert "A-MFST4" in printed and "zero motion" in printed
+
+    out_dask = tmp_path / "dask"
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False,
+                                  dashboard_address=None) as cluster:
+        code = main(["eval", str(two_clips), "--trackers", TRACKERS, "--dask", cluster.scheduler_address,
+                     "--out", str(out_dask), "-q"])
+    assert code == 0
+    pool, dask = _numbers(out_pool), _numbers(out_dask)
+    assert len(pool) == 4 and pool == dask
+
+    # the table: paper's column order, A-MFST4 recovers the occluded point the chain loses
+    results = json.loads((out_pool / "results.json").read_text())
+    rows = {r["tracker"]: r for r in results["table"]["rows"]}
+    assert results["table"]["has_dense_truth"] is True
+    assert rows["amfst4"]["mee_px"] < 1.0 and rows["amfst4"]["delta_avg"] == pytest.approx(100.0)
+    assert rows["amfst4"]["occluded_mee_px"] < 1.0
+    assert rows["chain"]["occluded_mee_px"] > 10.0
+    assert rows["chain"]["il_ms"] > 0
+    assert results["table"]["zero_motion"]["mee_px"] > 5.0
+    assert len(results["clips"]) == 4
+    table = (out_pool / "table.md").read_text()
+    assert table.splitlines()[0] == ("| method | MCD px | MEE px | δ_avg | IL ms | occ. δ_avg | occ. <δ64 | "
+                                     "occ. MEE px |")
+    png = (out_pool / "mee_over_duration.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 5000
+
+
+def test_resume_after_interruption(two_clips, tmp_path, monkeypatch):
+    out = tmp_path / "out"
+    real_run_job = runner.run_job
+    calls = []
+
+    def interrupted(job):
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        calls.append(job.key)
+        return real_run_job(job)
+
+    monkeypatch.setattr(runner, "run_job", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        run_evaluation(two_clips, ["chain", "amfst4"], out)
+    assert sorted(p.stem for p in (out / "clips").glob("*.json")) == sorted(calls)
+    assert not list((out / "clips").glob(".*"))  # no half-written temporary file left
+
+    monkeypatch.setattr(runner, "run_job", real_run_job)
+    seen = []
+    records = run_evaluation(two_clips, ["chain", "amfst4"], out, on_record=lambda r, reused: seen.append(reused))
+    assert sorted(seen) == [False, False, True, True]
+    assert [r["status"] for r in records] == ["ok"] * 4
+    # a third run recomputes nothing, and the reused numbers are the stored ones
+    seen.clear()
+    again = run_evaluation(two_clips, ["chain", "amfst4"], out, on_record=lambda r, reused: seen.append(reused))
+    assert seen == [True] * 4 and again == records
+    # other settings in the same folder are refused
+    with pytest.raises(InputError, match="other settings"):
+        run_evaluation(two_clips, ["chain"], out, config=EvalConfig(tau_px=5.0))
+
+
+def test_malformed_clips_are_recorded_and_do_not_stop_the_others(tmp_path, capsys):
+    data = tmp_path / "data"
+    write_tiny_stir_clip(data, "01", "seq00", n_frames=17, velocity_xy=(0.25, 0.0), dense=False, occluder=False)
+    bad_right = write_tiny_stir_clip(data, "02", "seq00", n_frames=17, velocity_xy=(0.25, 0.0), dense=False, occluder=False)
+    write_tiny_stir_clip(data, "03", "seq00", n_frames=17, velocity_xy=(0.25, 0.0), dense=False, occluder=False)
+    write_tiny_stir_clip(data, "04", "seq00", n_frames=17, velocity_xy=(0.25, 0.0), dense=False, occluder=False)
+    (data / "02" / "right" / "seq00" / "frames" / bad_right["video_name"]).unlink()
+    (data / "03" / "left" / "seq00" / "segmentation" / "icgstartseg.png").unlink()
+    (data / "04" / "calib.json").write_text("{not json")
+    out = tmp_path / "out"
+    assert main(["eval", str(data), "--trackers", "chain", "--out", str(out), "-q"]) == 2
+    err = capsys.readouterr().err
+    assert "failed clip 02/left/seq00 (chain): clip 02/left/seq00: missing right video" in err
+    assert "clip 03/left/seq00: missing start segmentation" in err
+    assert "clip 04/left/seq00: bad calibration" in err
+    results = json.loads((out / "results.json").read_text())
+    assert {f["clip"] for f in results["table"]["failed"]} == {"02/left/seq00", "03/left/seq00", "04/left/seq00"}
+    row = results["table"]["rows"][0]
+    assert row["n_clips"] == 1 and row["n_failed"] == 3 and row["mee_px"] < 2.0
+    # real-STIR-like data (no gt.npz): the occluded columns are blank, and the notes say why
+    assert row["occluded_mee_px"] is None and results["table"]["has_dense_truth"] is False
+    assert "no dense ground truth" in (out / "table.md").read_text()
+
+
+def test_bad_usage_is_exit_2(two_clips, tmp_path, capsys):
+    assert main(["eval", str(two_clips), "--trackers", "chain,mfst9", "--out", str(tmp_path / "o")]) == 2
+    assert "mfst9" in capsys.readouterr().err
+    assert main(["eval", str(tmp_path / "nothing"), "--out", str(tmp_path / "o")]) == 2
+    assert "is not a folder" in capsys.readouterr().err
+
+
+def test_half_resolution_scores_at_full_resolution(two_clips, tmp_path):
+    full = run_evaluation(two_clips, ["amfst4"], tmp_path / "full", config=EvalConfig(dense_truth=False))
+    half = run_evaluation(two_clips, ["amfst4"], tmp_path / "half", config=EvalConfig(scale=0.5, dense_truth=False))
+    for f, h in zip(full, half):
+        assert f["size_wh"] == h["size_wh"] == [128, 96]
+        # same clips, errors still small in full-resolution pixels (tracking a 64x48 image costs accuracy)
+        assert h["stir"]["mee_px"] < 2.0 and f["stir"]["mee_px"] < 1.0
+        np.testing.assert_allclose(f["zero_motion"]["distances_px"], h["zero_motion"]["distances_px"])
