@@ -1,0 +1,83 @@
+"""TAP-Vid pickle import/export and the coordinate converters."""
+from __future__ import annotations
+
+import pickle
+
+import cv2 as cv
+import numpy as np
+import pytest
+
+from amfst_cv.errors import InputError
+from amfst_cv.evaluation.tapvid import (TapVidClip, load_tapvid_pickle, save_tapvid_pickle, tapvid_normalised_to_xy,
+                                        tapvid_to_tracks, tracks_to_tapvid, xy_to_tapvid_normalised,
+                                        xy_to_tapvid_query_tyx)
+
+
+def test_normalised_coordinates_use_pixel_corners():
+    shape_hw = (4, 8)  # H = 4, W = 8
+    # the first pixel centre (0, 0) is at raster (0.5, 0.5); the last (7, 3) at (7.5, 3.5)
+    uv = xy_to_tapvid_normalised([[0, 0], [7, 3], [-0.5, -0.5]], shape_hw)
+    np.testing.assert_allclose(uv, [[0.5 / 8, 0.5 / 4], [7.5 / 8, 3.5 / 4], [0.0, 0.0]], atol=1e-7)
+    back = tapvid_normalised_to_xy(uv, shape_hw)
+    np.testing.assert_allclose(back, [[0, 0], [7, 3], [-0.5, -0.5]], atol=1e-6)
+    np.testing.assert_allclose(xy_to_tapvid_query_tyx([[2, 1]], 5), [[5, 1.5, 2.5]])
+    with pytest.raises(ValueError, match="shape_hw"):
+        xy_to_tapvid_normalised([[0, 0]], (0, 8))
+
+
+def test_tracks_axes_and_visibility():
+    rng = np.random.default_rng(0)
+    pos = rng.uniform(0, 60, (5, 3, 2)).astype(np.float32)  # T = 5, N = 3
+    vis = rng.random((5, 3)) > 0.3
+    points, occluded = tracks_to_tapvid(pos, vis, (48, 64))
+    assert points.shape == (3, 5, 2) and occluded.shape == (3, 5)
+    np.testing.assert_allclose(points[1, 4], [(pos[4, 1, 0] + 0.5) / 64, (pos[4, 1, 1] + 0.5) / 48], rtol=1e-6)
+    assert occluded[2, 3] == (not vis[3, 2])
+    pos2, vis2 = tapvid_to_tracks(points, occluded, (48, 64))
+    np.testing.assert_allclose(pos2, pos, atol=1e-4)
+    np.testing.assert_array_equal(vis2, vis)
+    with pytest.raises(TypeError, match="visible must be bool"):
+        tracks_to_tapvid(pos, vis.astype(np.uint8), (48, 64))
+
+
+def test_pickle_round_trip_dict_and_list(tmp_path):
+    rng = np.random.default_rng(1)
+    video = rng.integers(0, 255, (4, 16, 24, 3), dtype=np.uint8)
+    pos = rng.uniform(0, 15, (4, 2, 2)).astype(np.float32)
+    vis = np.array([[True, True], [True, False], [False, True], [True, True]])
+    clip = TapVidClip("cow", video, pos, vis)
+    for layout in ("dict", "list"):
+        path = tmp_path / f"{layout}.pkl"
+        save_tapvid_pickle(path, [clip], layout=layout)
+        with path.open("rb") as fh:
+            raw = pickle.load(fh)
+        rec = raw["cow"] if layout == "dict" else raw[0]
+        assert rec["points"].shape == (2, 4, 2) and rec["occluded"].shape == (2, 4)
+        assert rec["points"].min() >= 0 and rec["points"].max() <= 1
+        np.testing.assert_array_equal(rec["video"][..., 0], video[..., 2])  # stored as RGB
+        (back,) = load_tapvid_pickle(path)
+        assert back.name == ("cow" if layout == "dict" else "000")
+        np.testing.assert_array_equal(back.video_bgr, video)
+        np.testing.assert_allclose(back.positions_xy, pos, atol=1e-4)
+        np.testing.assert_array_equal(back.visible, vis)
+
+
+def test_kinetics_style_jpeg_frames_and_bad_files(tmp_path):
+    frame = np.zeros((8, 8, 3), np.uint8)
+    frame[..., 2] = 200  # red in BGR
+    ok, jpg = cv.imencode(".png", frame)
+    rec = {"video": [jpg.tobytes()] * 3, "points": np.full((1, 3, 2), 0.5, np.float32),
+           "occluded": np.zeros((1, 3), bool)}
+    path = tmp_path / "k.pkl"
+    path.write_bytes(pickle.dumps([rec]))
+    (clip,) = load_tapvid_pickle(path)
+    assert clip.video_bgr.shape == (3, 8, 8, 3) and clip.video_bgr[0, 0, 0, 2] == 200
+    np.testing.assert_allclose(clip.positions_xy[0, 0], [3.5, 3.5])
+    bad = tmp_path / "bad.pkl"
+    bad.write_bytes(pickle.dumps({"v": {"video": np.zeros((2, 4, 4, 3), np.uint8)}}))
+    with pytest.raises(InputError, match=r"missing key\(s\) points, occluded"):
+        load_tapvid_pickle(bad)
+    bad.write_bytes(pickle.dumps({"v": {"video": np.zeros((2, 4, 4, 3), np.uint8),
+                                        "points": np.zeros((1, 3, 2)), "occluded": np.zeros((1, 3), bool)}}))
+    with pytest.raises(InputError, match=r"'points' must be \(N, 2, 2\)"):
+        load_tapvid_pickle(bad)
