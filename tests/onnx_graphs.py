@@ -208,15 +208,20 @@ def stereo_flow_model(*, disparity: Sequence[float] = (4.0, 0.0, 0.0), output: s
 
 
 def sparse_encoder_model(*, strides: Sequence[int] = (2, 4), input_name: str = "image",
-                         input_dtype: str = "float32", input_rank: int = 4) -> onnx.ModelProto:
-    """SENDD-like encoder: ``image [1,3,H,W]`` -> ``feat_s<s> [1,3,H/s,W/s]`` (average pools) per stride."""
+                         input_dtype: str = "float32", input_rank: int = 4,
+                         fixed_hw: tuple[int, int] | None = None) -> onnx.ModelProto:
+    """SENDD-like encoder: ``image [1,3,H,W]`` -> ``feat_s<s> [1,3,H/s,W/s]`` (average pools) per stride.
+
+    ``fixed_hw`` fixes the input size; ``input_rank=3`` / ``input_dtype`` give wrong-signature variants.
+    """
     g = _Graph()
     x = g.as_float(input_name, input_dtype)
+    h, w = fixed_hw if fixed_hw is not None else ("H", "W")
     if input_rank == 3:
         x = g.op("Unsqueeze", x, g.const([0], np.int64))
-        in_shape = [3, "H", "W"]
+        in_shape = [3, h, w]
     else:
-        in_shape = [1, 3, "H", "W"]
+        in_shape = [1, 3, h, w]
     outputs = []
     for s in strides:
         name = f"feat_s{s}"
@@ -228,13 +233,13 @@ def sparse_encoder_model(*, strides: Sequence[int] = (2, 4), input_name: str = "
 def sparse_points_model(*, strides: Sequence[int] = (2, 4), confidence: bool = True,
                         bias_xy: Sequence[float] = (0.0, 0.0), points_name: str = "src_points",
                         points_dtype: str = "float32", output_name: str = "dst_points",
-                        drop_dst: Sequence[int] = ()) -> onnx.ModelProto:
+                        drop_dst: Sequence[int] = (), confidence_value: float = 1.0) -> onnx.ModelProto:
     """SENDD-like point graph for :func:`sparse_encoder_model`'s features.
 
     Inputs ``src_feat_s<s>``, ``dst_feat_s<s>`` ``[1,3,h,w]`` for each stride and
     ``src_points [N,2]``; outputs ``dst_points = src_points + d + bias_xy`` with
     ``d = mean_s s (c_dst,s - c_src,s)`` (``c`` the intensity centroid of a
-    feature map, in feature-map pixels) and, if ``confidence``, ``confidence [N]`` = 1.
+    feature map, in feature-map pixels) and, if ``confidence``, ``confidence [N]`` = ``confidence_value``.
     ``drop_dst`` lists strides whose ``dst_`` input is left out (wrong-signature variant).
     """
     g = _Graph()
@@ -267,7 +272,7 @@ def sparse_points_model(*, strides: Sequence[int] = (2, 4), confidence: bool = T
     outputs = [_vi(output_name, "float32", ["N", 2])]
     if confidence:
         zeros = g.op("ReduceSum", g.op("Mul", pts, g.const(0.0)), g.const([1], np.int64), keepdims=0)
-        g.op("Add", zeros, g.const(1.0), out="confidence")
+        g.op("Add", zeros, g.const(float(confidence_value)), out="confidence")
         outputs.append(_vi("confidence", "float32", ["N"]))
     return g.model(inputs, outputs, "tiny_sparse_points")
 
