@@ -30,8 +30,9 @@ Contracts are registered by kind in an open registry
 (:func:`register_contract`, :func:`get_contract`, :func:`contract_kinds`) so
 that ``amfst model check FILE --kind K`` can find every one of them. The flow
 contracts (``dense-flow``, ``sparse-encoder``, ``sparse-points``) are defined
-here; stereo and SAM2 contracts register themselves from their packages,
-which :func:`load_contracts` imports.
+here; the stereo and SAM2 contracts register themselves from the modules
+listed in :data:`CONTRACT_MODULES` (``amfst_cv.stereo.onnx_disparity``,
+``amfst_cv.segmentation.sam2_onnx``), which :func:`load_contracts` imports.
 
 References
 ----------
@@ -505,7 +506,7 @@ def bind_model(session: ort.InferenceSession, contract: ModelContract, *, model_
 _CONTRACTS: dict[str, ModelContract] = {}
 
 #: Modules that register contracts when imported (``load_contracts`` imports those that exist).
-CONTRACT_MODULES: tuple[str, ...] = ("amfst_cv.stereo", "amfst_cv.segmentation")
+CONTRACT_MODULES: tuple[str, ...] = ("amfst_cv.stereo.onnx_disparity", "amfst_cv.segmentation.sam2_onnx")
 
 
 def register_contract(contract: ModelContract) -> ModelContract:
