@@ -1,0 +1,405 @@
+""":class:`SyntheticClip`: renders frames, masks, disparity and ground truth of one synthetic clip."""
+from __future__ import annotations
+
+import functools
+import math
+import statistics
+from pathlib import Path
+from typing import Iterator
+
+import cv2 as cv
+import numpy as np
+
+from .._validate import points_inside
+from ..errors import InputError
+from . import model
+from .config import SynthConfig
+from .instrument import InstrumentSprite, PassPlan, build_sprite, plan_passes, pose_matrix, tip_pose
+
+__all__ = ["SyntheticClip", "default_texture_path"]
+
+# independent random streams (seeded as [seed, stream, ...]) so that adding a
+# draw to one part never changes the others
+_STREAM_SCENE, _STREAM_PASSES, _STREAM_SPRITE, _STREAM_NOISE = 1, 2, 3, 4
+
+
+def default_texture_path() -> Path:
+    """The bundled SurgT frame ``samples/surgt/texture_left0.jpg`` (1280x1024, Apache-2.0)."""
+    return Path(__file__).resolve().parents[2] / "samples" / "surgt" / "texture_left0.jpg"
+
+
+def _noise_lut(sigma: float) -> np.ndarray:
+    """(1, 256) float32 table turning uniform bytes into Gaussian quantiles (fast seeded noise).
+
+    Entry ``k`` is ``sigma * Phi^-1((k + 0.5) / 256)``, so a uniform random byte
+    maps to a 256-level quantised normal variate; ``cv.LUT`` applies it in about
+    a millisecond per 640x512 frame (``Generator.standard_normal`` takes ~12 ms).
+    """
+    normal = statistics.NormalDist()
+    z = [normal.inv_cdf((k + 0.5) / 256.0) for k in range(256)]
+    return (sigma * np.array(z)).astype(np.float32).reshape(1, 256)
+
+
+class SyntheticClip:
+    """A seeded synthetic endoscopic clip with exact ground truth (see :mod:`amfst_cv.synth`).
+
+    Construction is cheap: it loads and resizes the texture and draws the
+    scene parameters; frames are rendered on demand, and the per-clip truth
+    (``query_xy``, ``tracks_xy``, ``occluded``) is computed on first access.
+
+    Parameters
+    ----------
+    config : SynthConfig, optional
+        Scene parameters (default :meth:`SynthConfig.default`).
+
+    Raises
+    ------
+    InputError
+        The texture cannot be read, or it has too few textured places for ``n_points``
+        (raised when ``query_xy`` is first computed).
+    """
+
+    def __init__(self, config: SynthConfig | None = None) -> None:
+        cfg = SynthConfig.default() if config is None else config
+        if not isinstance(cfg, SynthConfig):
+            raise TypeError(f"config must be a SynthConfig, got {type(cfg).__name__}")
+        self.config = cfg
+        path = Path(cfg.texture_path) if cfg.texture_path else default_texture_path()
+        texture = cv.imread(str(path), cv.IMREAD_COLOR)
+        if texture is None:
+            raise InputError(f"cannot read the synthetic texture image {path}")
+        # resize so that one texture pixel is one image pixel at zoom 1 and the view
+        # covers view_fraction of the texture width (and the same share of its height
+        # when the aspect ratios match)
+        scale = cfg.width_px / (cfg.view_fraction * texture.shape[1])
+        tw = max(cfg.width_px + 2, int(round(texture.shape[1] * scale)))
+        th = max(cfg.height_px + 2, int(round(texture.shape[0] * scale)))
+        interp = cv.INTER_AREA if scale < 1 else cv.INTER_CUBIC
+        self._texture = cv.resize(texture, (tw, th), interpolation=interp)
+        self.scene = model.draw_scene(cfg, (tw, th), np.random.default_rng([cfg.seed, _STREAM_SCENE]))
+        rng_sprite = np.random.default_rng([cfg.seed, _STREAM_SPRITE])
+        styles = ("metal", "black") if cfg.instrument_style == "alternate" else (cfg.instrument_style,)
+        self._sprites: dict[str, InstrumentSprite] = {s: build_sprite(cfg, s, rng_sprite) for s in styles}
+        any_sprite = next(iter(self._sprites.values()))
+        self.passes: list[PassPlan] = plan_passes(cfg, any_sprite.half_width_px, any_sprite.jaw_len_px,
+                                                  np.random.default_rng([cfg.seed, _STREAM_PASSES]))
+        step = cfg.grid_px
+        gw = int(math.ceil((cfg.width_px - 1) / step)) + 1
+        gh = int(math.ceil((cfg.height_px - 1) / step)) + 1
+        gx, gy = np.meshgrid(np.arange(gw) * float(step), np.arange(gh) * float(step))
+        self._grid_xy = np.stack([gx, gy], -1).astype(np.float32)  # (gh, gw, 2) image pixels
+        xs = np.arange(cfg.width_px, dtype=np.float32) / step
+        ys = np.arange(cfg.height_px, dtype=np.float32) / step
+        self._up_x, self._up_y = np.meshgrid(xs, ys)
+        self._noise_lut = _noise_lut(cfg.noise_sigma)
+
+    # ------------------------------------------------------------------ shape
+    @property
+    def shape_hw(self) -> tuple[int, int]:
+        """Image ``(H, W)``."""
+        return self.config.height_px, self.config.width_px
+
+    @property
+    def n_frames(self) -> int:
+        """Clip length ``T``."""
+        return self.config.n_frames
+
+    def __len__(self) -> int:
+        return self.config.n_frames
+
+    def _check_t(self, t: int) -> int:
+        if isinstance(t, bool) or not isinstance(t, (int, np.integer)):
+            raise TypeError(f"t must be an int frame index, got {type(t).__name__}")
+        if not 0 <= t < self.config.n_frames:
+            raise ValueError(f"t must be in [0, {self.config.n_frames - 1}], got {t}")
+        return int(t)
+
+    # ------------------------------------------------------------------ maps
+    def _upsample(self, coarse: np.ndarray) -> np.ndarray:
+        """Bilinear upsampling of a (gh, gw, C<=4) float32 grid field to (H, W, C)."""
+        return cv.remap(np.ascontiguousarray(coarse, np.float32), self._up_x, self._up_y, cv.INTER_LINEAR,
+                        borderMode=cv.BORDER_REPLICATE)
+
+    def texture_map(self, t: int) -> np.ndarray:
+        """Texture coordinates ``u`` seen at every pixel of the left view at frame ``t``.
+
+        Solved exactly (fixed point) on a grid of :attr:`SynthConfig.grid_px` spacing and
+        bilinearly upsampled (the spacing is a power of two, so the sub-cell
+        offsets are exact in ``cv.remap``'s 1/32-pixel fixed-point weights); the camera part is affine and so exact, the
+        deformation is smooth (error well below 0.05 px, tested).
+
+        Returns
+        -------
+        numpy.ndarray, shape (H, W, 2), float32, texture pixels
+        """
+        t = self._check_t(t)
+        u = model.inverse_map(self._grid_xy, t, self.config, self.scene)
+        return np.ascontiguousarray(self._upsample(u))
+
+    def _active(self, t: int) -> tuple[PassPlan, np.ndarray] | None:
+        for plan in self.passes:
+            tip = tip_pose(plan, t)
+            if tip is not None:
+                return plan, tip
+        return None
+
+    def _tool_disparity_tip(self, t: int) -> float:
+        s = model.zoom_profile(t / (self.config.n_frames - 1), self.config)
+        return s * self.config.disparity_mean_px + self.config.instrument_disparity_offset_px
+
+    def _warp_mask(self, t: int, *, right: bool) -> np.ndarray:
+        h, w = self.shape_hw
+        active = self._active(t)
+        if active is None:
+            return np.zeros((h, w), bool)
+        plan, tip = active
+        sprite = self._sprites[plan.style]
+        mat = self._tool_matrix(plan, tip, sprite, t, right=right)
+        return cv.warpAffine(sprite.solid, mat, (w, h), flags=cv.INTER_NEAREST, borderMode=cv.BORDER_CONSTANT,
+                             borderValue=0).astype(bool)
+
+    def _tool_matrix(self, plan: PassPlan, tip: np.ndarray, sprite: InstrumentSprite, t: int, *,
+                     right: bool) -> np.ndarray:
+        if not right:
+            return pose_matrix(plan, tip, sprite)
+        return pose_matrix(plan, tip, sprite, shift_x_px=self._tool_disparity_tip(t),
+                           shear_per_s=self.config.instrument_disparity_slope)
+
+    def mask(self, t: int) -> np.ndarray:
+        """Instrument mask of the left view at frame ``t``: (H, W) bool, True = instrument pixel.
+
+        Exactly the instrument's binary shape (the rendered image is
+        anti-aliased along the same outline).
+        """
+        return self._warp_mask(self._check_t(t), right=False)
+
+    def right_mask(self, t: int) -> np.ndarray:
+        """Instrument mask of the right view at frame ``t``: (H, W) bool."""
+        return self._warp_mask(self._check_t(t), right=True)
+
+    # ------------------------------------------------------------------ rendering
+    def _tool_roi(self, mat: np.ndarray, sprite: InstrumentSprite) -> tuple[int, int, int, int] | None:
+        """Image box ``(x0, y0, x1, y1)`` (exclusive end) holding the warped sprite, or None when off-image."""
+        hs, ws = sprite.solid.shape
+        corners = np.array([[-1, -1], [ws, -1], [ws, hs], [-1, hs]], np.float64)
+        xy = corners @ mat[:, :2].T + mat[:, 2]
+        h, w = self.shape_hw
+        x0, y0 = np.floor(xy.min(0)).astype(int) - 1
+        x1, y1 = np.ceil(xy.max(0)).astype(int) + 2
+        x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, w), min(y1, h)
+        if x1 <= x0 or y1 <= y0:
+            return None
+        return int(x0), int(y0), int(x1), int(y1)
+
+    def _render(self, t: int, coarse_u: np.ndarray, coarse_gain: np.ndarray, *, right: bool) -> np.ndarray:
+        cfg = self.config
+        h, w = self.shape_hw
+        coarse = np.concatenate([coarse_u, coarse_gain[..., None], np.zeros_like(coarse_gain)[..., None]], -1)
+        # 4 channels (u_x, u_y, light gain, unused): OpenCV's fast path; split gives contiguous planes
+        map_x, map_y, g, _ = cv.split(self._upsample(coarse))
+        img = cv.remap(self._texture, map_x, map_y, cv.INTER_LINEAR, borderMode=cv.BORDER_REFLECT).astype(np.float32)
+        active = self._active(t)
+        if active is not None:
+            plan, tip = active
+            sprite = self._sprites[plan.style]
+            mat = self._tool_matrix(plan, tip, sprite, t, right=right)
+            roi = self._tool_roi(mat, sprite)
+            if roi is not None:
+                x0, y0, x1, y1 = roi
+                local = mat.copy()
+                local[:, 2] -= (x0, y0)
+                size = (x1 - x0, y1 - y0)
+                tool = cv.warpAffine(sprite.bgr, local, size, flags=cv.INTER_LINEAR, borderMode=cv.BORDER_CONSTANT)
+                alpha = cv.warpAffine(sprite.alpha, local, size, flags=cv.INTER_LINEAR,
+                                      borderMode=cv.BORDER_CONSTANT)
+                patch = img[y0:y1, x0:x1]
+                patch += alpha[..., None] * (tool - patch)  # in place: img = a tool + (1 - a) img
+        tb, tg, tr = model.tint(t, cfg, self.scene)
+        lit = cv.multiply(img, cv.merge((g * tb, g * tg, g * tr)))
+        if cfg.noise_sigma > 0:
+            rng = np.random.default_rng([cfg.seed, _STREAM_NOISE, t, int(right)])
+            noise_bytes = np.frombuffer(rng.bytes(h * w * 3), np.uint8).reshape(h, w, 3)
+            return cv.add(lit, cv.LUT(noise_bytes, self._noise_lut), dtype=cv.CV_8U)  # saturating
+        return cv.convertScaleAbs(lit)  # lit >= 0: rounds and saturates to uint8
+
+    def frame(self, t: int) -> np.ndarray:
+        """Left view at frame ``t`` (deterministic).
+
+        Returns
+        -------
+        numpy.ndarray, shape (H, W, 3), uint8, BGR
+        """
+        t = self._check_t(t)
+        u = model.inverse_map(self._grid_xy, t, self.config, self.scene)
+        gain = model.light_gain(self._grid_xy, t, self.config, self.scene)
+        return self._render(t, u, gain, right=False)
+
+    def frames(self) -> Iterator[np.ndarray]:
+        """Yield the left views of all frames in order, one at a time (the video is never held)."""
+        for t in range(self.config.n_frames):
+            yield self.frame(t)
+
+    def _right_left_xy(self, t: int) -> np.ndarray:
+        """Left-view position ``x_l`` of the tissue seen at each grid node of the right view.
+
+        Solves ``x_l = x_r + (d(u(x_l), t), 0)`` by fixed-point iteration (the
+        disparity varies slowly, so it contracts fast).
+        """
+        cfg, sp = self.config, self.scene
+        x_r = self._grid_xy
+        x_l = x_r.copy()
+        for _ in range(cfg.inverse_iterations):
+            d = model.tissue_disparity(model.inverse_map(x_l, t, cfg, sp), t, cfg, sp)
+            x_l = x_r.copy()
+            x_l[..., 0] += d
+        return x_l
+
+    def right_frame(self, t: int) -> np.ndarray:
+        """Right view at frame ``t``, consistent with :meth:`disparity`: ``x_r = x_l - d(x_l)``.
+
+        The light is attached to the scene points (a point has the same
+        brightness in both views); the sensor noise is independent.
+
+        Returns
+        -------
+        numpy.ndarray, shape (H, W, 3), uint8, BGR
+        """
+        t = self._check_t(t)
+        x_l = self._right_left_xy(t)
+        u = model.inverse_map(x_l, t, self.config, self.scene)
+        gain = model.light_gain(x_l, t, self.config, self.scene)
+        return self._render(t, u, gain, right=True)
+
+    def disparity(self, t: int) -> np.ndarray:
+        """Left-view disparity at frame ``t``: tissue field, and the nearer instrument on its pixels.
+
+        Instrument disparity ``d_tip + slope * s`` with ``d_tip = s_t d_0 + offset``
+        and ``s`` the distance along the shaft from the tip.
+
+        Returns
+        -------
+        numpy.ndarray, shape (H, W), float32, pixels (right x = left x - d)
+        """
+        t = self._check_t(t)
+        cfg, sp = self.config, self.scene
+        u = model.inverse_map(self._grid_xy, t, cfg, sp)
+        disp = self._upsample(model.tissue_disparity(u, t, cfg, sp)[..., None])
+        disp = np.ascontiguousarray(disp.reshape(self.shape_hw))
+        active = self._active(t)
+        if active is not None:
+            plan, tip = active
+            m = self._warp_mask(t, right=False)
+            ys, xs = np.nonzero(m)
+            s_along = (xs - tip[0]) * plan.axis_xy[0] + (ys - tip[1]) * plan.axis_xy[1]
+            disp[ys, xs] = (self._tool_disparity_tip(t)
+                            + cfg.instrument_disparity_slope * s_along).astype(np.float32)
+        return disp
+
+    # ------------------------------------------------------------------ truth
+    @functools.cached_property
+    def _query_u(self) -> np.ndarray:
+        """(N, 2) float64 texture coordinates of the query points."""
+        cfg = self.config
+        grey = cv.cvtColor(self.frame(0), cv.COLOR_BGR2GRAY)
+        eig = cv.cornerMinEigenVal(grey, cfg.eig_block_px)
+        h, w = self.shape_hw
+        m = int(math.ceil(cfg.margin_frac * min(w, h)))
+        area = (w - 2 * m) * (h - 2 * m)
+        cell = max(3, int(math.floor(math.sqrt(area / (cfg.cells_per_point * cfg.n_points)))))
+        nx, ny = (w - 2 * m) // cell, (h - 2 * m) // cell
+        if nx * ny < cfg.n_points:
+            raise InputError(f"n_points={cfg.n_points} is too many for a {w}x{h} image (at most {nx * ny})")
+        x0 = m + ((w - 2 * m) - nx * cell) // 2
+        y0 = m + ((h - 2 * m) - ny * cell) // 2
+        block = eig[y0:y0 + ny * cell, x0:x0 + nx * cell].reshape(ny, cell, nx, cell)
+        # the best pixel of each cell's inner part, so neighbouring points keep >= 2 inset apart
+        inset = cell // 5
+        inner = block[:, inset:cell - inset, :, inset:cell - inset]
+        ci = cell - 2 * inset
+        flat = inner.transpose(0, 2, 1, 3).reshape(ny, nx, ci * ci)
+        arg = flat.argmax(-1)
+        score = np.take_along_axis(flat, arg[..., None], -1)[..., 0]
+        iy, ix = np.divmod(arg, ci)
+        px = x0 + np.arange(nx)[None, :] * cell + inset + ix
+        py = y0 + np.arange(ny)[:, None] * cell + inset + iy
+        threshold = cfg.texture_quality * float(eig.max())
+        order = np.argsort(-score.ravel(), kind="stable")
+        good = order[score.ravel()[order] >= threshold]
+        pts = np.stack([px.ravel()[good], py.ravel()[good]], -1).astype(np.float64)
+        u = model.inverse_map(pts, 0, cfg, self.scene)
+        if cfg.keep_in_view:
+            lo = cfg.in_view_margin_px
+            keep = np.ones(len(u), bool)
+            for t in range(cfg.n_frames):
+                x = model.forward_map(u, t, cfg, self.scene)
+                keep &= (x[:, 0] >= lo) & (x[:, 0] <= w - 1 - lo) & (x[:, 1] >= lo) & (x[:, 1] <= h - 1 - lo)
+            good, u = good[keep], u[keep]
+        if good.size < cfg.n_points:
+            raise InputError(f"n_points={cfg.n_points}: only {good.size} textured query cells"
+                             f"{' that stay in view' if cfg.keep_in_view else ''} in the {w}x{h} view "
+                             f"(lower n_points or texture_quality, or raise cells_per_point)")
+        chosen = np.argsort(good[:cfg.n_points], kind="stable")  # the best N, in row-major cell order
+        return u[:cfg.n_points][chosen]
+
+    @functools.cached_property
+    def tracks_xy(self) -> np.ndarray:
+        """Ground-truth image positions of every point in every frame (exact forward model).
+
+        Returns
+        -------
+        numpy.ndarray, shape (T, N, 2), float32, pixels
+        """
+        u = self._query_u
+        out = np.empty((self.config.n_frames, u.shape[0], 2), np.float32)
+        for t in range(self.config.n_frames):
+            out[t] = model.forward_map(u, t, self.config, self.scene)
+        out.setflags(write=False)
+        return out
+
+    @property
+    def query_xy(self) -> np.ndarray:
+        """Frame-0 positions of the tracked tissue points (on textured tissue, inside the margin).
+
+        Returns
+        -------
+        numpy.ndarray, shape (N, 2), float32, pixels (a read-only view of ``tracks_xy[0]``)
+        """
+        return self.tracks_xy[0]
+
+    @functools.cached_property
+    def occluded(self) -> np.ndarray:
+        """True where a point is under the instrument (mask at its rounded position) or out of view.
+
+        Returns
+        -------
+        numpy.ndarray, shape (T, N), bool
+        """
+        h, w = self.shape_hw
+        tr = self.tracks_xy
+        out = np.empty(tr.shape[:2], bool)
+        for t in range(self.config.n_frames):
+            inside = points_inside(tr[t], (h, w))
+            xi = np.round(tr[t, :, 0]).astype(np.int64)
+            yi = np.round(tr[t, :, 1]).astype(np.int64)
+            under = np.zeros_like(inside)
+            if self._active(t) is not None:
+                m = self.mask(t)
+                under[inside] = m[yi[inside], xi[inside]]
+            out[t] = ~inside | under
+        out.setflags(write=False)
+        return out
+
+    def tissue_disparity_at_points(self) -> np.ndarray:
+        """Tissue disparity of every point in every frame (whether occluded or not).
+
+        Returns
+        -------
+        numpy.ndarray, shape (T, N), float32, pixels
+        """
+        u = self._query_u
+        return np.stack([model.tissue_disparity(u, t, self.config, self.scene)
+                         for t in range(self.config.n_frames)])
+
+    def zoom(self, t: int) -> float:
+        """Camera zoom ``s_t`` at frame ``t`` (1 at frame 0)."""
+        return model.camera(self._check_t(t), self.config, self.scene)[0]

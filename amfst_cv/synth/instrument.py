@@ -1,0 +1,222 @@
+"""The rendered surgical instrument: a textured sprite moved by a rigid pose per frame.
+
+The sprite lives in tool coordinates ``(s, r)``: ``s`` along the axis from the
+tip (``s = 0``) towards the handle, ``r`` across it. A pass is a path of the
+tip ``p(tau) = q + a rho(tau) + n lambda(tau)`` for the pass phase ``tau in [0, 1]``,
+with ``a`` the axis direction (pointing out of the image, towards the
+handle), ``n`` its normal, ``rho(tau) = rho_out (1 - e(tau))`` the withdrawal
+(``e(tau) = 1 - (1 - sin(pi tau))^2`` is the insertion, 0 at both ends) and
+``lambda(tau) = -A cos(pi tau)`` the lateral sweep. ``rho_out`` puts the tip
+(and so the whole tool) outside the image at ``tau = 0`` and ``tau = 1``.
+A sprite pixel ``(s, r)`` lands at ``x = p + s a + r n``.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import cv2 as cv
+import numpy as np
+
+from .config import SynthConfig
+
+__all__ = ["InstrumentSprite", "PassPlan", "build_sprite", "plan_passes", "pose_matrix", "STYLE_BGR"]
+
+#: Base colours (BGR, 0..255) of the styles.
+STYLE_BGR = {"metal": (168.0, 166.0, 160.0), "black": (42.0, 40.0, 40.0)}
+
+_SUPERSAMPLE = 4  # anti-aliasing of the sprite outline
+
+
+@dataclasses.dataclass(frozen=True)
+class InstrumentSprite:
+    """Instrument appearance in tool coordinates.
+
+    Attributes
+    ----------
+    bgr : numpy.ndarray, shape (Hs, Ws, 3), float32
+        Colour, grey levels 0..255 (before the scene light).
+    alpha : numpy.ndarray, shape (Hs, Ws), float32
+        Anti-aliased coverage in [0, 1].
+    solid : numpy.ndarray, shape (Hs, Ws), uint8
+        Binary shape (1 = instrument) that defines the ground-truth mask.
+    origin_sr : (float, float)
+        Sprite pixel ``(col, row)`` of the tool point ``s = 0, r = 0`` (the tip on the axis).
+    half_width_px : float
+        Shaft radius, pixels.
+    jaw_len_px : float
+    """
+
+    bgr: np.ndarray
+    alpha: np.ndarray
+    solid: np.ndarray
+    origin_sr: tuple[float, float]
+    half_width_px: float
+    jaw_len_px: float
+
+
+@dataclasses.dataclass(frozen=True)
+class PassPlan:
+    """One instrument pass.
+
+    Attributes
+    ----------
+    t_start, t_end : float
+        First and last frame of the pass (the tool is outside the image at both).
+    target_xy : numpy.ndarray, shape (2,), float64
+        Path centre ``q``, pixels.
+    axis_xy, normal_xy : numpy.ndarray, shape (2,), float64
+        Unit vectors ``a`` (tip -> handle) and ``n``.
+    rho_out_px : float
+        Withdrawal distance that puts the tool outside the image.
+    sweep_px : float
+        Lateral sweep amplitude ``A``.
+    style : str
+        ``metal`` or ``black``.
+    """
+
+    t_start: float
+    t_end: float
+    target_xy: np.ndarray
+    axis_xy: np.ndarray
+    normal_xy: np.ndarray
+    rho_out_px: float
+    sweep_px: float
+    style: str
+
+
+def build_sprite(cfg: SynthConfig, style: str, rng: np.random.Generator) -> InstrumentSprite:
+    """Draw the instrument sprite: jaws, wrist and shaft with shading, specular stripe, grain and markings.
+
+    Shading across the shaft models a metal cylinder lit from the camera: with
+    ``rn = r / R``, brightness ``0.3 + 0.7 sqrt(1 - rn^2)`` plus a specular stripe
+    ``specular_gain * 255 * exp(-((rn - 0.35) / 0.12)^2)``. Grain (blurred
+    noise), dark marking bands across the shaft and jaw serrations give the
+    tool texture that a local tracker locks onto.
+    """
+    w, h = cfg.width_px, cfg.height_px
+    half_w = max(2.0, cfg.shaft_width_frac * min(w, h) / 2)
+    jaw_len = 2.2 * half_w
+    wrist_len = 1.2 * half_w
+    length = math.hypot(w, h) + jaw_len + 4 * half_w
+    pad = 3
+    ws = int(math.ceil(length)) + 2 * pad
+    hs = int(math.ceil(2 * half_w)) + 2 * pad
+    origin = (float(pad), (hs - 1) / 2.0)
+
+    # outline, supersampled then area-averaged (anti-aliasing); polygons in (s, r)
+    hw = half_w
+    jaw_top = [(jaw_len, -0.92 * hw), (jaw_len, -0.06 * hw), (0.0, -0.16 * hw), (0.25 * jaw_len, -0.62 * hw)]
+    jaw_bot = [(s, -r) for s, r in jaw_top]
+    wrist = [(jaw_len - 0.5, -0.95 * hw), (jaw_len + wrist_len, -0.95 * hw),
+             (jaw_len + wrist_len, 0.95 * hw), (jaw_len - 0.5, 0.95 * hw)]
+    shaft = [(jaw_len + wrist_len - 0.5, -hw), (length, -hw), (length, hw), (jaw_len + wrist_len - 0.5, hw)]
+    big = np.zeros((hs * _SUPERSAMPLE, ws * _SUPERSAMPLE), np.uint8)
+    ss = _SUPERSAMPLE
+    for poly in (jaw_top, jaw_bot, wrist, shaft):
+        pts = np.array([[(origin[0] + s) * ss + (ss - 1) / 2, (origin[1] + r) * ss + (ss - 1) / 2]
+                        for s, r in poly])
+        cv.fillPoly(big, [np.round(pts * 16).astype(np.int32)], 255, lineType=cv.LINE_8, shift=4)
+    alpha = cv.resize(big.astype(np.float32) / 255.0, (ws, hs), interpolation=cv.INTER_AREA)
+    solid = (alpha >= 0.5).astype(np.uint8)
+
+    s_coord = np.arange(ws, dtype=np.float32) - origin[0]
+    r_coord = np.arange(hs, dtype=np.float32) - origin[1]
+    rn = np.clip(r_coord / hw, -1, 1)[:, None] * np.ones((1, ws), np.float32)
+    ss_grid = np.ones((hs, 1), np.float32) * s_coord[None, :]
+    diffuse = 0.3 + 0.7 * np.sqrt(np.clip(1 - rn ** 2, 0, 1))
+    spec = cfg.specular_gain * 255.0 * np.exp(-((rn - 0.35) / 0.12) ** 2)
+    base = np.array(STYLE_BGR[style], np.float32)
+    bgr = diffuse[..., None] * base + spec[..., None]
+    # marking bands across the shaft (dark rings) and longitudinal scratches
+    period = 3.2 * hw
+    band = (np.mod(ss_grid - jaw_len - wrist_len, period) < 0.45 * hw) & (ss_grid > jaw_len + wrist_len)
+    bgr = np.where(band[..., None], bgr * 0.35 + 10.0, bgr)
+    # wrist darker, jaws with serrations
+    wrist_zone = (ss_grid >= jaw_len) & (ss_grid < jaw_len + wrist_len)
+    bgr = np.where(wrist_zone[..., None], bgr * 0.6, bgr)
+    jaw_zone = ss_grid < jaw_len
+    serr = 0.75 + 0.25 * np.sign(np.sin(2 * math.pi * ss_grid / max(3.0, 0.35 * hw)))
+    bgr = np.where(jaw_zone[..., None], bgr * serr[..., None], bgr)
+    grain = rng.standard_normal((hs, ws)).astype(np.float32)
+    grain = cv.GaussianBlur(grain, (0, 0), 1.2)
+    grain *= cfg.grain_amp / max(float(grain.std()), 1e-6)
+    scratches = cv.GaussianBlur(rng.standard_normal((hs, ws)).astype(np.float32), (0, 0), sigmaX=8.0, sigmaY=0.7)
+    scratches *= 0.6 * cfg.grain_amp / max(float(scratches.std()), 1e-6)
+    bgr = np.clip(bgr + (grain + scratches)[..., None], 0, 255).astype(np.float32)
+    return InstrumentSprite(bgr=bgr, alpha=alpha.astype(np.float32), solid=solid, origin_sr=origin,
+                            half_width_px=half_w, jaw_len_px=jaw_len)
+
+
+def _exit_distance(p: np.ndarray, a: np.ndarray, w: int, h: int) -> float:
+    """Distance along ``a`` from ``p`` to the image border (``p`` may be anywhere)."""
+    ts = []
+    for i, size in enumerate((w - 1, h - 1)):
+        if a[i] > 1e-9:
+            ts.append((size - p[i]) / a[i])
+        elif a[i] < -1e-9:
+            ts.append(-p[i] / a[i])
+    return max(0.0, min(ts))
+
+
+def plan_passes(cfg: SynthConfig, half_width_px: float, jaw_len_px: float,
+                rng: np.random.Generator) -> list[PassPlan]:
+    """Timing and geometry of every pass (entries from the left, right and top borders in turn, jittered)."""
+    w, h = cfg.width_px, cfg.height_px
+    t_last = cfg.n_frames - 1
+    n = cfg.n_passes
+    if n == 0:
+        return []
+    span = cfg.pass_end_frac - cfg.pass_start_frac
+    dur = (span - (n - 1) * cfg.pass_gap_frac) / n
+    sides = [0.0, math.pi, -math.pi / 2]  # axis pointing to the right, left, top border
+    first_side = int(rng.integers(0, 3))
+    plans = []
+    img_c = np.array([(w - 1) / 2, (h - 1) / 2])
+    for k in range(n):
+        start = (cfg.pass_start_frac + k * (dur + cfg.pass_gap_frac)) * t_last
+        end = start + dur * t_last
+        phi = sides[(first_side + k) % 3] + math.radians(rng.uniform(-25, 25))
+        axis = np.array([math.cos(phi), math.sin(phi)])
+        normal = np.array([-axis[1], axis[0]])
+        # path centre on the entry axis through the image centre: insertion 0 = entry border,
+        # 0.5 = centre, 1 = opposite border
+        reach_in = _exit_distance(img_c, axis, w, h)
+        reach_out = _exit_distance(img_c, -axis, w, h)
+        f = cfg.insertion_frac
+        along = (1 - 2 * f) * reach_in if f <= 0.5 else -(2 * f - 1) * reach_out
+        target = img_c + axis * along + normal * rng.uniform(-0.1, 0.1) * min(w, h)
+        sweep = cfg.sweep_frac * min(w, h)
+        margin = jaw_len_px + 2 * half_width_px + 2
+        rho_out = max(_exit_distance(target + normal * sweep, axis, w, h),
+                      _exit_distance(target - normal * sweep, axis, w, h)) + margin
+        style = cfg.instrument_style if cfg.instrument_style != "alternate" else ("metal", "black")[k % 2]
+        plans.append(PassPlan(t_start=start, t_end=end, target_xy=target, axis_xy=axis, normal_xy=normal,
+                              rho_out_px=float(rho_out), sweep_px=float(sweep), style=style))
+    return plans
+
+
+def tip_pose(plan: PassPlan, t: float) -> np.ndarray | None:
+    """Tip position ``p(tau)``, shape (2,), float64, or None when the pass is not active at ``t``."""
+    if not plan.t_start < t < plan.t_end:
+        return None
+    tau = (t - plan.t_start) / (plan.t_end - plan.t_start)
+    insertion = 1.0 - (1.0 - math.sin(math.pi * tau)) ** 2
+    rho = plan.rho_out_px * (1.0 - insertion)
+    lam = -plan.sweep_px * math.cos(math.pi * tau)
+    return plan.target_xy + plan.axis_xy * rho + plan.normal_xy * lam
+
+
+def pose_matrix(plan: PassPlan, tip_xy: np.ndarray, sprite: InstrumentSprite,
+                shift_x_px: float = 0.0, shear_per_s: float = 0.0) -> np.ndarray:
+    """2x3 float64 sprite-pixel -> image-pixel matrix for a tip position.
+
+    ``x = p + s a + r n`` with ``s = col - origin_col``, ``r = row - origin_row``;
+    ``shift_x_px`` and ``shear_per_s`` move each sprite pixel by
+    ``-(shift_x_px + shear_per_s * s)`` along image x (the right stereo view).
+    """
+    a, n = plan.axis_xy, plan.normal_xy
+    lin = np.array([[a[0] - shear_per_s, n[0]], [a[1], n[1]]])
+    oc, orow = sprite.origin_sr
+    off = tip_xy - np.array([shift_x_px, 0.0]) - lin @ np.array([oc, orow])
+    return np.hstack([lin, off[:, None]])

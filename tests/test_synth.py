@@ -1,0 +1,179 @@
+"""Tests of the synthetic clip generator (amfst_cv.synth): truth, rendering, instrument, stereo."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from amfst_cv.errors import InputError
+from amfst_cv.flow import sample_bilinear
+from amfst_cv.synth import SynthConfig, SyntheticClip
+from amfst_cv.synth import model
+
+
+@pytest.fixture(scope="module")
+def small_clip() -> SyntheticClip:
+    return SyntheticClip(SynthConfig.small(seed=3))
+
+
+def test_config_validation_and_presets():
+    cfg = SynthConfig.small()
+    assert (cfg.width_px, cfg.height_px, cfg.n_frames, cfg.n_points) == (160, 128, 40, 64)
+    assert SynthConfig.default().width_px == 640
+    with pytest.raises(ValueError, match="n_frames"):
+        SynthConfig(n_frames=1)
+    with pytest.raises(ValueError, match="render_grid_px"):
+        SynthConfig(render_grid_px=3)
+    with pytest.raises(ValueError, match="unknown key"):
+        SynthConfig.from_dict({"n_framez": 3})
+    with pytest.raises(ValueError, match="passes"):
+        SynthConfig(n_passes=8, pass_gap_frac=0.2)
+
+
+def test_shapes_and_dtypes(small_clip):
+    c = small_clip
+    t_len, n = 40, 64
+    assert c.query_xy.shape == (n, 2) and c.query_xy.dtype == np.float32
+    assert c.tracks_xy.shape == (t_len, n, 2) and c.tracks_xy.dtype == np.float32
+    assert c.occluded.shape == (t_len, n) and c.occluded.dtype == bool
+    f = c.frame(7)
+    assert f.shape == (128, 160, 3) and f.dtype == np.uint8
+    m = c.mask(7)
+    assert m.shape == (128, 160) and m.dtype == bool
+    np.testing.assert_array_equal(c.query_xy, c.tracks_xy[0])
+    frames = list(c.frames())
+    assert len(frames) == t_len
+    np.testing.assert_array_equal(frames[7], f)
+
+
+def test_query_points_inside_margin_and_textured(small_clip):
+    c, cfg = small_clip, small_clip.config
+    margin = cfg.margin_frac * min(cfg.width_px, cfg.height_px)
+    q = c.query_xy
+    assert q[:, 0].min() >= margin - 1e-3 and q[:, 0].max() <= cfg.width_px - 1 - margin + 1e-3
+    assert q[:, 1].min() >= margin - 1e-3 and q[:, 1].max() <= cfg.height_px - 1 - margin + 1e-3
+    # distinct points, at least two pixels apart
+    d = np.linalg.norm(q[:, None] - q[None], axis=-1) + np.eye(len(q)) * 1e9
+    assert d.min() >= 2.0
+
+
+def test_deterministic_same_config_same_arrays():
+    a = SyntheticClip(SynthConfig.small(seed=5))
+    b = SyntheticClip(SynthConfig.small(seed=5))
+    np.testing.assert_array_equal(a.tracks_xy, b.tracks_xy)
+    np.testing.assert_array_equal(a.occluded, b.occluded)
+    for t in (0, 13, 39):
+        np.testing.assert_array_equal(a.frame(t), b.frame(t))
+        np.testing.assert_array_equal(a.mask(t), b.mask(t))
+    # frame(t) does not depend on what was rendered before
+    np.testing.assert_array_equal(a.frame(13), b.frame(13))
+    c = SyntheticClip(SynthConfig.small(seed=6))
+    assert np.abs(c.tracks_xy - a.tracks_xy).max() > 1.0
+
+
+def test_inverse_render_map_round_trip_below_005_px(small_clip):
+    """Every rendered pixel samples the texture point whose forward image is that pixel."""
+    c = small_clip
+    h, w = c.shape_hw
+    ys, xs = np.mgrid[0:h, 0:w]
+    pix = np.stack([xs, ys], -1).reshape(-1, 2).astype(np.float64)
+    worst = 0.0
+    for t in (0, 11, 20, 33, 39):
+        u = c.texture_map(t).reshape(-1, 2).astype(np.float64)
+        back = model.forward_map(u, t, c.config, c.scene)
+        worst = max(worst, float(np.abs(back - pix).max()))
+    assert worst < 0.05, worst
+
+
+def test_deformation_is_a_contraction_and_inverse_exact(small_clip):
+    c = small_clip
+    rng = np.random.default_rng(0)
+    x = rng.uniform([0, 0], [159, 127], (500, 2))
+    for t in range(0, 40, 3):
+        u = model.inverse_map(x, t, c.config, c.scene)
+        np.testing.assert_allclose(model.forward_map(u, t, c.config, c.scene), x, atol=1e-3)
+
+
+def test_truth_follows_the_rendered_texture():
+    """Frame-t colour sampled at the true positions matches frame 0 at the queries; 2 px off does not."""
+    cfg = SynthConfig.small(seed=1, n_passes=0, noise_sigma=0.0, gain_change=0.0, tint_change=0.0,
+                            light_floor=1.0, n_points=48)
+    c = SyntheticClip(cfg)
+    f0 = c.frame(0).astype(np.float32)
+    ref = sample_bilinear(f0, c.query_xy)
+    errs_true, errs_off = [], []
+    for t in (10, 25, 39):
+        ft = c.frame(t).astype(np.float32)
+        errs_true.append(np.abs(sample_bilinear(ft, c.tracks_xy[t]) - ref).mean())
+        errs_off.append(np.abs(sample_bilinear(ft, c.tracks_xy[t] + np.float32([2.0, 0.0])) - ref).mean())
+    assert max(errs_true) < 6.0, errs_true
+    assert min(errs_off) > 2.0 * max(errs_true), (errs_true, errs_off)
+    # the scene really moves: the points travel several pixels
+    assert np.linalg.norm(c.tracks_xy[-1] - c.tracks_xy[0], axis=1).mean() > 3.0
+
+
+def test_zoom_range(small_clip):
+    z = np.array([small_clip.zoom(t) for t in range(40)])
+    assert z[0] == pytest.approx(1.0)
+    assert 1.25 <= z.max() <= 1.3 + 1e-9
+    # image distances between points grow with the zoom
+    tr = small_clip.tracks_xy
+    spread = [np.linalg.norm(tr[t] - tr[t].mean(0), axis=1).mean() for t in range(40)]
+    t_peak = int(np.argmax(z))
+    assert spread[t_peak] / spread[0] > 1.15
+
+
+def test_instrument_passes_enter_and_leave():
+    c = SyntheticClip(SynthConfig.small(seed=2, n_passes=3, pass_gap_frac=0.05))
+    present = np.array([c.mask(t).any() for t in range(c.n_frames)])
+    assert not present[0] and not present[-1]
+    rising = np.flatnonzero(present[1:] & ~present[:-1])
+    assert len(rising) == 3
+    # the mask is the binary shape: a sizeable blob while inserted
+    assert max(c.mask(t).mean() for t in range(c.n_frames)) > 0.02
+
+
+def test_occluded_flags_match_mask_at_truth(small_clip):
+    c = small_clip
+    h, w = c.shape_hw
+    for t in range(c.n_frames):
+        m = c.mask(t)
+        x = np.round(c.tracks_xy[t]).astype(int)
+        inside = (c.tracks_xy[t, :, 0] >= 0) & (c.tracks_xy[t, :, 0] <= w - 1) & \
+                 (c.tracks_xy[t, :, 1] >= 0) & (c.tracks_xy[t, :, 1] <= h - 1)
+        expect = ~inside
+        expect[inside] |= m[x[inside, 1], x[inside, 0]]
+        np.testing.assert_array_equal(c.occluded[t], expect)
+    assert not c.occluded[0].any()
+
+
+def test_share_of_once_occluded_points():
+    shares = [SyntheticClip(SynthConfig.small(seed=s)).occluded.any(0).mean() for s in range(3)]
+    assert 0.15 <= np.mean(shares) <= 0.5, shares
+    assert all(s > 0.05 for s in shares)
+
+
+def test_instrument_pixels_differ_from_tissue():
+    """The tool is drawn where the mask says (its pixels change versus the same frame without it)."""
+    cfg = SynthConfig.small(seed=4)
+    with_tool = SyntheticClip(cfg)
+    without = SyntheticClip(cfg.replace(n_passes=0))
+    t = next(t for t in range(cfg.n_frames) if with_tool.mask(t).mean() > 0.03)
+    m = with_tool.mask(t)
+    diff = np.abs(with_tool.frame(t).astype(int) - without.frame(t).astype(int)).mean(-1)
+    assert diff[m].mean() > 25.0
+    import cv2 as cv
+    far = cv.dilate(m.astype(np.uint8), np.ones((5, 5), np.uint8)) == 0
+    assert diff[far].max() == 0  # same seed, same noise: identical away from the tool
+
+
+def test_too_many_points_is_input_error():
+    c = SyntheticClip(SynthConfig.small(n_points=5000))
+    with pytest.raises(InputError, match="n_points"):
+        _ = c.tracks_xy
+
+
+def test_bad_frame_index(small_clip):
+    with pytest.raises(ValueError, match="t must be in"):
+        small_clip.frame(40)
+    with pytest.raises(TypeError, match="int frame index"):
+        small_clip.frame(1.5)
