@@ -329,7 +329,7 @@ class ModelBinding:
     inputs, outputs : dict str -> str
         Canonical name -> the session's name (optional tensors the model lacks are absent).
     dims : dict str -> int
-        Symbolic dims the model fixes (e.g. ``{"H": 440, "W": 1024}`` for a fixed-size model).
+        Symbolic dims the model's inputs fix (e.g. ``{"H": 440, "W": 1024}`` for a fixed-size model).
     """
 
     inputs: dict[str, str]
@@ -493,7 +493,9 @@ def bind_model(session: ort.InferenceSession, contract: ModelContract, *, model_
     dims: dict[str, int] = {}
     where: dict[str, str] = {}
     bound_in = _bind_inputs(contract, inputs, dims, where, problems)
-    bound_out = _bind_outputs(contract, outputs, dims, where, problems)
+    # Outputs are checked against the sizes the inputs fix, but sizes only an output fixes
+    # (shape inference sometimes makes them static) do not constrain what is fed.
+    bound_out = _bind_outputs(contract, outputs, dict(dims), dict(where), problems)
     if contract.check is not None and not problems:
         problems.extend(contract.check(inputs, outputs))
     if problems:
