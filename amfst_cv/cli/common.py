@@ -1,0 +1,255 @@
+"""Helpers shared by the ``amfst`` sub-commands.
+
+Configuration files
+    :func:`load_config_file` reads a TOML (``tomllib``, or ``tomli`` before
+    Python 3.11) or JSON file into a plain mapping. :func:`resolve_options`
+    merges it with the command line: a flag given on the command line wins over
+    the file, the file wins over the built-in default, and a key that is not an
+    option (nor an allowed table) is an :class:`~amfst_cv.errors.InputError`,
+    so a typo never silently falls back to a default. To make "given on the
+    command line" detectable, config-file-able options are declared with
+    ``default=None`` and their real defaults live in an :class:`Option` table.
+
+Progress
+    :func:`progress` wraps an iterable in a ``tqdm`` bar counting frames (its
+    rate reads frames/s), written to stderr and disabled by ``-q``.
+
+Output folders
+    :func:`check_out_dir` validates an output folder *before* anything is written
+    (not a file, creatable, writable); :class:`StagedOutputs` writes a run's
+    files under temporary names in that folder and renames them all onto their
+    final names only when the whole run succeeded, so a run that fails midway
+    leaves no partial output under a final name, and files already in the folder
+    are only replaced by a complete new set.
+"""
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import json
+import os
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any, Callable, Iterable, Mapping
+
+from ..errors import InputError
+
+__all__ = ["Option", "load_config_file", "resolve_options", "progress", "check_out_dir", "StagedOutputs"]
+
+if sys.version_info >= (3, 11):
+    import tomllib as _toml
+else:  # pragma: no cover - exercised on Python 3.10 only
+    import tomli as _toml
+
+
+@dataclasses.dataclass(frozen=True)
+class Option:
+    """A setting that can come from the command line or from a ``--config`` file.
+
+    Attributes
+    ----------
+    default : object
+        Value when neither the command line nor the file gives one.
+    convert : callable
+        Applied to a value read from the file (the command line's values are
+        converted by argparse); raises ``ValueError``/``TypeError`` on bad values.
+    """
+
+    default: Any
+    convert: Callable[[Any], Any] = lambda value: value
+
+
+def load_config_file(path: str | os.PathLike) -> dict[str, Any]:
+    """Read a ``.toml`` or ``.json`` configuration file into a mapping.
+
+    Raises
+    ------
+    InputError
+        Missing file, unknown suffix, syntax error, or a top level that is not a table.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise InputError(f"config file {p} does not exist")
+    suffix = p.suffix.lower()
+    try:
+        if suffix == ".toml":
+            with open(p, "rb") as fh:
+                values = _toml.load(fh)
+        elif suffix == ".json":
+            values = json.loads(p.read_text(encoding="utf-8"))
+        else:
+            raise InputError(f"config file {p}: unknown suffix {p.suffix!r}; use .toml or .json")
+    except (_toml.TOMLDecodeError, json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise InputError(f"config file {p} is not valid {suffix[1:].upper()}: {' '.join(str(exc).split())}") from None
+    if not isinstance(values, dict):
+        raise InputError(f"config file {p}: the top level must be a table of settings")
+    return values
+
+
+def resolve_options(args, options: Mapping[str, Option], file_values: Mapping[str, Any] | None = None, *,
+                    tables: Iterable[str] = (), source: str = "config file") -> dict[str, Any]:
+    """Merge command-line values over a config file over defaults.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        Parsed command line; an option counts as given when its attribute is not None.
+    options : mapping of str to Option
+        Settings by name (the argparse ``dest``, e.g. ``tau_px``).
+    file_values : mapping, optional
+        Contents of the config file.
+    tables : iterable of str
+        Extra keys the file may hold (sub-tables such as ``flow_config``), passed
+        through as mappings.
+    source : str
+        Name of the file, for error messages.
+
+    Returns
+    -------
+    dict
+        Every option's value, plus the tables present in the file.
+
+    Raises
+    ------
+    InputError
+        Unknown key in the file, a table that is not a table, or a bad value.
+    """
+    file_values = dict(file_values or {})
+    tables = tuple(tables)
+    unknown = sorted(set(file_values) - set(options) - set(tables))
+    if unknown:
+        known = ", ".join(sorted(set(options) | set(tables)))
+        raise InputError(f"{source}: unknown key(s) {', '.join(map(repr, unknown))}; known keys are {known}")
+    resolved: dict[str, Any] = {}
+    for name, option in options.items():
+        given = getattr(args, name, None)
+        if given is not None:
+            resolved[name] = given
+        elif name in file_values:
+            try:
+                resolved[name] = option.convert(file_values[name])
+            except (TypeError, ValueError) as exc:
+                raise InputError(f"{source}: bad value for {name!r}: {' '.join(str(exc).split())}") from None
+        else:
+            resolved[name] = option.default
+    for name in tables:
+        if name in file_values:
+            if not isinstance(file_values[name], dict):
+                raise InputError(f"{source}: {name!r} must be a table (TOML [{name}] / a JSON object)")
+            resolved[name] = dict(file_values[name])
+    return resolved
+
+
+def progress(iterable: Iterable, *, total: int | None = None, desc: str = "", quiet: bool = False,
+             unit: str = "frame"):
+    """A tqdm progress bar over ``iterable`` (stderr; disabled when ``quiet``); rates read ``unit``/s."""
+    from tqdm import tqdm
+
+    return tqdm(iterable, total=total, desc=desc, unit=unit, disable=quiet, dynamic_ncols=True, file=sys.stderr,
+                leave=False)
+
+
+def check_out_dir(path: str | os.PathLike) -> Path:
+    """Validate an output folder without creating anything.
+
+    The folder may exist (it must be a writable folder) or not (its nearest existing
+    ancestor must be a writable folder).
+
+    Returns
+    -------
+    pathlib.Path
+
+    Raises
+    ------
+    InputError
+        The path or an ancestor is a file, or the folder cannot be written.
+    """
+    out = Path(path)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"output folder {out} is a file")
+    probe = out
+    while not probe.exists():
+        if probe.parent == probe:
+            break
+        probe = probe.parent
+    if not probe.is_dir():
+        raise InputError(f"cannot create output folder {out}: {probe} is a file")
+    if not os.access(probe, os.W_OK | os.X_OK):
+        raise InputError(f"output folder {probe} is not writable")
+    return out
+
+
+class StagedOutputs:
+    """Write a run's files under temporary names; rename them all at :meth:`commit`.
+
+    Parameters
+    ----------
+    out_dir : path-like
+        Output folder; created (with parents) when the staging starts.
+
+    Examples
+    --------
+    >>> with StagedOutputs("out") as staged:                      # doctest: +SKIP
+    ...     tracks.save_npz(staged.path("tracks.npz"))
+    ...     staged.commit()      # without commit (or on an exception) the temporaries are removed
+    """
+
+    def __init__(self, out_dir: str | os.PathLike) -> None:
+        self.out_dir = Path(out_dir)
+        self._staged: dict[str, Path] = {}
+        self._committed = False
+
+    def __enter__(self) -> "StagedOutputs":
+        self._created = not self.out_dir.exists()
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        return self
+
+    def path(self, name: str) -> Path:
+        """A temporary path in the output folder that becomes ``out_dir / name`` at commit.
+
+        The temporary name keeps the final suffix, for writers that choose the
+        format by extension.
+        """
+        if self._committed:
+            raise RuntimeError("outputs were already committed")
+        if name in self._staged:
+            raise ValueError(f"output {name!r} is already staged")
+        if Path(name).name != name:
+            raise ValueError(f"output name must be a plain file name, got {name!r}")
+        fd, tmp = tempfile.mkstemp(prefix=f".{name}.staged-", suffix=Path(name).suffix, dir=self.out_dir)
+        os.close(fd)
+        self._staged[name] = Path(tmp)
+        return Path(tmp)
+
+    def commit(self) -> list[Path]:
+        """Rename every staged file onto its final name; returns the final paths."""
+        missing = [name for name, tmp in self._staged.items() if not tmp.is_file() or tmp.stat().st_size == 0]
+        if missing:
+            raise RuntimeError(f"staged output(s) {', '.join(missing)} were not written")
+        finals = []
+        # mkstemp creates files readable by their owner only; outputs get the usual umask-based mode
+        umask = os.umask(0)
+        os.umask(umask)
+        for name, tmp in self._staged.items():
+            final = self.out_dir / name
+            os.chmod(tmp, 0o666 & ~umask)
+            os.replace(tmp, final)
+            finals.append(final)
+        self._committed = True
+        return finals
+
+    def abort(self) -> None:
+        """Remove every staged file that was not committed."""
+        for tmp in self._staged.values():
+            with contextlib.suppress(FileNotFoundError):
+                tmp.unlink()
+        if getattr(self, "_created", False):
+            # a folder this run created and left empty goes too; one with anything in it stays
+            with contextlib.suppress(OSError):
+                self.out_dir.rmdir()
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if not self._committed:
+            self.abort()
+

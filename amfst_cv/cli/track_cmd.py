@@ -1,0 +1,558 @@
+"""``amfst track``: track points through a mono or stereo video; write tracks, an annotated video and a report.
+
+::
+
+    amfst track INPUT [--right VIDEO | --sbs] [--calib FILE] [--start-frame S] [--end-frame E]
+                [--points FILE | --grid PX | --features N] [--tracker {chain,mfst,amfst}] [--frames K]
+                [--tau-px T] [--flow NAME] [--segmenter NAME] [--disparity NAME] [--depth-max-mm Z]
+                [--config FILE] --out DIR
+                [--flow-model FILE] [--encoder-model FILE] [--points-model FILE] [--providers P] [--threads N]
+
+Pipeline per frame: decode (:func:`amfst_cv.io.video.open_frames`, streaming) ->
+rectify the stereo pair when ``--calib`` is given (``StereoRectifier``; the
+tracker sees the rectified left view) -> instrument mask (``--segmenter``) ->
+``tracker.init`` on the first frame, ``tracker.track`` on the others -> draw
+(:class:`amfst_cv.io.annotate.TrackAnnotator`) -> encode. Each stage is timed.
+
+Outputs in ``DIR``: ``tracks.npz``, ``tracks.csv`` (:class:`amfst_cv.io.tracks.Tracks`),
+``annotated.mp4``, ``run.json`` (:mod:`amfst_cv.io.run_report`).
+
+Decisions
+---------
+- Coordinates: tracks are in the frames the tracker sees: the rectified left
+  view with ``--calib``, else the input's (left) view. A ``--points`` file is
+  given in the *input's* left view (what a user sees in the video) and mapped
+  into the rectified view (``StereoRectifier.rectify_points_left``).
+  ``source_frame`` holds original video frame indices (``-1`` = held).
+- ``--frames K`` is the tracker's ``k`` (chain: 1, MFST: 2..7, A-MFST: 2..8;
+  default 1 for chain, 4 otherwise). ``--tracker`` also takes the short names
+  of the evaluation tables (``amfst4``, ``mfst7``, ``chain+fb``, ``amfst4:paper``).
+- Without ``--points``/``--grid``/``--features`` a ``--grid`` of
+  :data:`DEFAULT_GRID_PX` pixels is used.
+- ``--calib`` needs stereo input (it rectifies a pair); stereo input without
+  ``--calib`` is tracked on the unrectified left view.
+- Everything is validated (input, calibration, points, names, ``k``, output
+  folder, config file) before the output folder is touched; outputs are written
+  under temporary names and renamed together at the end
+  (:class:`amfst_cv.cli.common.StagedOutputs`), so a failed run leaves no output
+  under a final name and earlier outputs in ``DIR`` survive it.
+
+Config file (``--config``, TOML or JSON): the options above by their long
+name with underscores (``tau_px = 3.0``, ``tracker = "amfst"``, ``grid = 48``,
+...), plus tables passed to the configuration classes: ``[tracker_config]``
+(:class:`~amfst_cv.tracking.TrackerConfig`), ``[flow_config]`` (the flow
+backend's config class, e.g. :class:`~amfst_cv.flow.LKConfig`),
+``[annotation]`` (:class:`~amfst_cv.io.annotate.AnnotationStyle`),
+``[field_of_view]`` (:class:`~amfst_cv.io.points.FieldOfViewConfig`),
+``[feature_config]`` (:class:`~amfst_cv.io.points.FeaturesConfig`),
+``[segmenter_config]`` (the segmenter's config), and with calibrated stereo
+``[disparity_config]`` (e.g. :class:`~amfst_cv.stereo.disparity.SGBMConfig`) and
+``[prompt_config]`` (:class:`~amfst_cv.segmentation.prompts.PromptConfig`).
+Command-line flags win.
+
+Segmentation: with ``--segmenter NAME`` each tracked frame gets an instrument
+mask (the tracker excludes predictions inside it, SPEC 4.6; the annotated video
+shows it). On calibrated stereo input the segmenter also gets each frame's
+depth (``--disparity``, SGBM by default, on the rectified pair) and, on the
+first frame, the depth prompts (near pixels -> K-medoids centres,
+``--depth-max-mm`` or automatic).
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import datetime
+import importlib
+import importlib.util
+import logging
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..config import Config
+from ..errors import InputError
+from ..io.annotate import AnnotationStyle, TrackAnnotator
+from ..io.points import FeaturesConfig, FieldOfViewConfig, feature_points, grid_points, load_points
+from ..io.run_report import build_run_report, write_run_report
+from ..io.tracks import Tracks
+from ..io.video import AtomicVideoWriter, open_frames
+from .common import Option, StagedOutputs, check_out_dir, load_config_file, progress, resolve_options
+
+__all__ = ["add_parser", "run", "TRACK_OPTIONS", "DEFAULT_GRID_PX", "OUTPUT_NAMES"]
+
+log = logging.getLogger(__name__)
+
+#: Grid spacing, pixels, when no point source is given.
+DEFAULT_GRID_PX = 32
+#: Files written in the output folder.
+OUTPUT_NAMES = ("tracks.npz", "tracks.csv", "annotated.mp4", "run.json")
+#: ONNX flow backends and the config fields the model-file flags fill.
+_ONNX_FLOW_MODULES = ("amfst_cv.flow.onnx_dense", "amfst_cv.flow.onnx_sparse")
+_ONNX_MODEL_FIELDS = {  # command-line dest -> candidate config field names, in order
+    "flow_model": ("model_path",),
+    "encoder_model": ("encoder_model_path", "encoder_path"),
+    "points_model": ("points_model_path", "points_path"),
+}
+_TABLES = ("tracker_config", "flow_config", "annotation", "field_of_view", "feature_config", "segmenter_config",
+           "disparity_config", "prompt_config")
+
+
+def _as_int(value: Any) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise TypeError(f"expected an integer, got {value!r}")
+    return value
+
+
+def _as_float(value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise TypeError(f"expected a number, got {value!r}")
+    return float(value)
+
+
+def _as_str(value: Any) -> str:
+    if not isinstance(value, str):
+        raise TypeError(f"expected a string, got {value!r}")
+    return value
+
+
+def _as_bool(value: Any) -> bool:
+    if not isinstance(value, bool):
+        raise TypeError(f"expected true or false, got {value!r}")
+    return value
+
+
+#: Settings that may come from ``--config`` (defaults here; the parser's defaults are None).
+TRACK_OPTIONS: dict[str, Option] = {
+    "right": Option(None, _as_str),
+    "sbs": Option(False, _as_bool),
+    "calib": Option(None, _as_str),
+    "start_frame": Option(0, _as_int),
+    "end_frame": Option(None, _as_int),
+    "points": Option(None, _as_str),
+    "grid": Option(None, _as_int),
+    "features": Option(None, _as_int),
+    "tracker": Option("amfst", _as_str),
+    "frames": Option(None, _as_int),
+    "tau_px": Option(None, _as_float),
+    "flow": Option("lk", _as_str),
+    "segmenter": Option("none", _as_str),
+    "disparity": Option("sgbm", _as_str),
+    "depth_max_mm": Option(None, _as_float),
+    "out": Option(None, _as_str),
+    "flow_model": Option(None, _as_str),
+    "encoder_model": Option(None, _as_str),
+    "points_model": Option(None, _as_str),
+    "providers": Option(None, _as_str),
+    "threads": Option(None, _as_int),
+}
+
+
+def add_parser(subparsers, common: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """Register ``amfst track``."""
+    p = subparsers.add_parser(
+        "track", parents=[common], help="track points through a video; write tracks, annotated video, report",
+        description="Track tissue points through a mono or stereo video (A-MFST, MFST or chain) and write "
+                    "tracks.npz, tracks.csv, annotated.mp4 and run.json into --out.")
+    p.add_argument("input", metavar="INPUT", help="video file or folder of images (left view for stereo)")
+    stereo = p.add_mutually_exclusive_group()
+    stereo.add_argument("--right", metavar="VIDEO", default=None, help="right view (video file or image folder)")
+    stereo.add_argument("--sbs", action="store_true", default=None,
+                        help="INPUT holds the left and right views side by side")
+    p.add_argument("--calib", metavar="FILE", default=None,
+                   help="stereo calibration (OpenCV YAML with M1 D1 M2 D2 R T, or STIR calib.json); rectify first")
+    p.add_argument("--start-frame", type=int, default=None, metavar="S", help="first frame (default 0)")
+    p.add_argument("--end-frame", type=int, default=None, metavar="E",
+                   help="one past the last frame (exclusive; default: to the end)")
+    pts = p.add_mutually_exclusive_group()
+    pts.add_argument("--points", metavar="FILE", default=None,
+                     help="query points: CSV with header x,y, or .npy (N, 2), in the input's left view")
+    pts.add_argument("--grid", type=int, metavar="PX", default=None,
+                     help=f"grid of points PX apart inside the field of view (default {DEFAULT_GRID_PX})")
+    pts.add_argument("--features", type=int, metavar="N", default=None,
+                     help="the N strongest corners (cv.goodFeaturesToTrack) inside the field of view")
+    p.add_argument("--tracker", default=None, metavar="NAME",
+                   help="chain, mfst or amfst (default amfst); short names like amfst4, chain+fb also work")
+    p.add_argument("--frames", type=int, default=None, metavar="K",
+                   help="k, frames back-checked per frame (chain 1, mfst 2..7, amfst 2..8; default 4)")
+    p.add_argument("--tau-px", type=float, default=None, metavar="T",
+                   help="forward-backward error threshold, pixels (default 2)")
+    p.add_argument("--flow", default=None, metavar="NAME", help="flow backend: lk (default), dis, onnx-dense, ...")
+    p.add_argument("--segmenter", default=None, metavar="NAME",
+                   help="instrument segmenter: none (default), classical, sam2-onnx")
+    p.add_argument("--disparity", default=None, metavar="NAME",
+                   help="disparity backend for the segmenter's depth (stereo with --calib; default sgbm)")
+    p.add_argument("--depth-max-mm", type=float, default=None, metavar="Z",
+                   help="near threshold of the depth prompts, mm (default: automatic from the depth histogram)")
+    p.add_argument("--config", default=None, metavar="FILE", help="TOML or JSON settings; flags override them")
+    p.add_argument("--out", default=None, metavar="DIR", help="output folder (required here or in --config)")
+    onnx = p.add_argument_group("ONNX plug-ins (model files you supply)")
+    onnx.add_argument("--flow-model", default=None, metavar="FILE", help="dense flow model (--flow onnx-dense)")
+    onnx.add_argument("--encoder-model", default=None, metavar="FILE", help="sparse flow encoder (--flow onnx-sparse)")
+    onnx.add_argument("--points-model", default=None, metavar="FILE",
+                      help="sparse flow point head (--flow onnx-sparse)")
+    onnx.add_argument("--providers", default=None, metavar="LIST",
+                      help="onnxruntime execution providers, comma-separated (default cpu)")
+    onnx.add_argument("--threads", type=int, default=None, metavar="N",
+                      help="onnxruntime intra-op threads (0 = all cores)")
+    p.set_defaults(run=run)
+    return p
+
+
+# ----------------------------------------------------------------------------------------------------------
+# validation and construction (nothing is written here)
+# ----------------------------------------------------------------------------------------------------------
+
+def _config_from(cls: type[Config], values: dict | None, what: str, **overrides) -> Config:
+    try:
+        return cls.from_dict(values or {}, **overrides)
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"{what}: {' '.join(str(exc).split())}") from None
+
+
+def _tracker_choice(opts: dict) -> tuple[str, int, dict]:
+    """Tracker kind, k and extra options from --tracker / --frames, validated."""
+    from ..tracking import K_RANGES, TRACKER_KINDS, parse_tracker_spec
+
+    spec = opts["tracker"].strip().lower()
+    frames = opts["frames"]
+    if spec in TRACKER_KINDS:
+        name, extra = spec, {}
+        k = frames if frames is not None else (1 if name == "chain" else 4)
+    else:
+        try:
+            name, k_spec, extra = parse_tracker_spec(spec)
+        except ValueError as exc:
+            raise InputError(f"unknown tracker {opts['tracker']!r}; choose one of {', '.join(TRACKER_KINDS)} "
+                             f"(or a short name such as amfst4, mfst7, chain+fb): {exc}") from None
+        if frames is not None and frames != k_spec:
+            raise InputError(f"--tracker {spec} fixes k = {k_spec}, but --frames is {frames}")
+        k = k_spec
+    low, high = K_RANGES[name]
+    if not low <= k <= high:
+        raise InputError(f"--frames {k} is out of range for the {name} tracker (allowed {low}..{high})")
+    return name, int(k), extra
+
+
+def _flow_choice(opts: dict, tables: dict) -> tuple[str, Any]:
+    """Flow backend name and its configuration (ONNX model flags folded in), validated."""
+    from ..flow import FLOW_BACKENDS
+
+    for module in _ONNX_FLOW_MODULES:  # plug-ins register themselves on import
+        if importlib.util.find_spec(module) is not None:
+            importlib.import_module(module)
+    name = opts["flow"]
+    if name not in FLOW_BACKENDS:
+        raise InputError(f"unknown flow backend {name!r}; choose one of {', '.join(FLOW_BACKENDS.names())}")
+    cls = FLOW_BACKENDS.get(name)
+    config_cls = getattr(cls, "config_class", None)
+    values = dict(tables.get("flow_config") or {})
+    onnx_given = {k: opts[k] for k in ("flow_model", "encoder_model", "points_model", "providers", "threads")
+                  if opts[k] is not None}
+    if onnx_given:
+        fields = config_cls.field_names() if config_cls is not None else ()
+        if "session" not in fields:
+            flags = ", ".join("--" + k.replace("_", "-") for k in onnx_given)
+            raise InputError(f"{flags} only apply to the ONNX flow backends, not to --flow {name}")
+        for dest, candidates in _ONNX_MODEL_FIELDS.items():
+            if opts[dest] is None:
+                continue
+            field = next((c for c in candidates if c in fields), None)
+            if field is None:
+                raise InputError(f"--{dest.replace('_', '-')} does not apply to --flow {name}")
+            if not Path(opts[dest]).is_file():
+                raise InputError(f"model file {opts[dest]} does not exist")
+            values[field] = opts[dest]
+        session = dict(values.get("session") or {})
+        if opts["providers"] is not None:
+            session["providers"] = opts["providers"]
+        if opts["threads"] is not None:
+            session["intra_op_threads"] = opts["threads"]
+        values["session"] = session
+    if config_cls is None:
+        if values:
+            raise InputError(f"flow backend {name!r} takes no configuration")
+        return name, None
+    return name, _config_from(config_cls, values, f"flow backend {name!r} configuration")
+
+
+def _segmenter_choice(opts: dict, tables: dict):
+    """The segmenter object, or None for ``none``."""
+    name = opts["segmenter"]
+    unused = [t for t in ("segmenter_config", "disparity_config", "prompt_config") if tables.get(t)]
+    if name == "none":
+        if unused or opts["depth_max_mm"] is not None:
+            given = ", ".join([f"[{t}]" for t in unused] + (["--depth-max-mm"] if opts["depth_max_mm"] else []))
+            raise InputError(f"{given} only apply with a --segmenter")
+        return None
+    from ..segmentation.base import SEGMENTERS, available_segmenters, make_segmenter
+
+    names = available_segmenters()
+    if name not in names:
+        raise InputError(f"unknown segmenter {name!r}; choose one of {', '.join(names)}")
+    config_cls = getattr(SEGMENTERS.get(name), "config_class", None)
+    values = tables.get("segmenter_config")
+    if config_cls is None:
+        if values:
+            raise InputError(f"segmenter {name!r} takes no configuration")
+        return make_segmenter(name)
+    return make_segmenter(name, config=_config_from(config_cls, values, f"segmenter {name!r} configuration"))
+
+
+class _SegmentationStage:
+    """Instrument mask per tracked frame; with calibrated stereo, depth (and frame-0 depth prompts) too."""
+
+    def __init__(self, segmenter, depth, prompt_config) -> None:
+        self.segmenter = segmenter
+        self.depth = depth                  # StereoDepth on rectified views, or None
+        self.prompt_config = prompt_config
+        self.prompts = None
+
+    def mask(self, left: np.ndarray, right: np.ndarray | None, *, first: bool) -> np.ndarray:
+        """(H, W) bool instrument mask of the tracked (left) view."""
+        depth_mm = None
+        if self.depth is not None and right is not None:
+            depth_mm = self.depth.compute(left, right, to_input_view=False).depth_mm
+        if first:
+            from ..segmentation.prompts import depth_prompts
+
+            self.segmenter.reset()
+            self.prompts = None if depth_mm is None else depth_prompts(depth_mm, config=self.prompt_config)
+            mask = self.segmenter.init(left, prompts=self.prompts, depth_mm=depth_mm)
+        else:
+            mask = self.segmenter.segment(left, depth_mm=depth_mm)
+        return np.asarray(mask) != 0
+
+
+def _segmentation_stage(segmenter, opts: dict, tables: dict, rectifier) -> _SegmentationStage | None:
+    if segmenter is None:
+        return None
+    depth = None
+    prompt_config = None
+    if rectifier is not None:
+        from ..segmentation.prompts import PromptConfig
+        from ..stereo.depth import StereoDepth
+        from ..stereo.disparity import DISPARITY_BACKENDS, make_disparity
+
+        name = opts["disparity"]
+        if name not in DISPARITY_BACKENDS:
+            raise InputError(f"unknown disparity backend {name!r}; choose one of "
+                             f"{', '.join(DISPARITY_BACKENDS.names())}")
+        config_cls = getattr(DISPARITY_BACKENDS.get(name), "config_class", None)
+        values = tables.get("disparity_config")
+        if config_cls is not None:
+            backend = make_disparity(name, config=_config_from(config_cls, values, f"disparity {name!r}"))
+        elif values:
+            raise InputError(f"disparity backend {name!r} takes no configuration")
+        else:
+            backend = make_disparity(name)
+        depth = StereoDepth(backend, focal_px=rectifier.focal_px, baseline_mm=rectifier.baseline_mm,
+                            doffs_px=rectifier.doffs_px)
+        overrides = {} if opts["depth_max_mm"] is None else {"depth_max_mm": opts["depth_max_mm"]}
+        prompt_config = _config_from(PromptConfig, tables.get("prompt_config"), "[prompt_config]", **overrides)
+    elif tables.get("disparity_config") or tables.get("prompt_config") or opts["depth_max_mm"] is not None:
+        raise InputError("depth settings (--depth-max-mm, [disparity_config], [prompt_config]) need stereo input "
+                         "with --calib")
+    return _SegmentationStage(segmenter, depth, prompt_config)
+
+
+def _query_points(opts: dict, first_input_left: np.ndarray, first_tracked: np.ndarray, rectifier, tables: dict
+                  ) -> tuple[np.ndarray, dict]:
+    """Query points in the tracked view, and a description for the report."""
+    from .._validate import points_inside
+
+    h_in, w_in = first_input_left.shape[:2]
+    if opts["points"] is not None:
+        pts_in = load_points(opts["points"], shape_hw=(h_in, w_in))
+        pts = pts_in if rectifier is None else rectifier.rectify_points_left(pts_in)
+        inside = points_inside(pts, first_tracked.shape[:2])
+        if not inside.all():
+            bad = int(np.flatnonzero(~inside)[0])
+            raise InputError(f"points file {opts['points']}: {int((~inside).sum())} point(s) fall outside the "
+                             f"rectified left view, first at row {bad}: ({pts_in[bad, 0]:.1f}, {pts_in[bad, 1]:.1f})")
+        return pts, {"source": "file", "file": str(opts["points"])}
+    if opts["features"] is not None:
+        if opts["features"] < 1:
+            raise InputError(f"--features must be >= 1, got {opts['features']}")
+        cfg = _config_from(FeaturesConfig, tables.get("feature_config"), "[feature_config]")
+        pts = feature_points(first_tracked, opts["features"], config=cfg)
+        return pts, {"source": "features", "requested": int(opts["features"]), "config": cfg.to_dict()}
+    spacing = DEFAULT_GRID_PX if opts["grid"] is None else opts["grid"]
+    if spacing < 1:
+        raise InputError(f"--grid must be >= 1 pixel, got {spacing}")
+    cfg = _config_from(FieldOfViewConfig, tables.get("field_of_view"), "[field_of_view]")
+    pts = grid_points(first_tracked, spacing, config=cfg)
+    return pts, {"source": "grid", "spacing_px": int(spacing), "field_of_view": cfg.to_dict()}
+
+
+def _rectifier(opts: dict, source):
+    if opts["calib"] is None:
+        return None
+    if not source.is_stereo:
+        raise InputError("--calib rectifies a stereo pair: give --right VIDEO or --sbs as well")
+    from ..stereo.calibration import StereoRectifier, load_calibration
+
+    calib = load_calibration(opts["calib"])
+    return StereoRectifier(calib, source.size_wh)
+
+
+# ----------------------------------------------------------------------------------------------------------
+# the command
+# ----------------------------------------------------------------------------------------------------------
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``amfst track`` (see the module docstring); returns the exit code."""
+    wall_start = time.perf_counter()
+    started = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
+    file_values = load_config_file(args.config) if args.config else {}
+    opts = resolve_options(args, TRACK_OPTIONS, file_values, tables=_TABLES,
+                           source=f"config file {args.config}" if args.config else "config")
+    tables = {name: opts.pop(name) for name in _TABLES if name in opts}
+    if opts["out"] is None:
+        raise InputError("give the output folder with --out DIR (or out = \"DIR\" in --config)")
+    if opts["right"] is not None and opts["sbs"]:
+        raise InputError("give either --right VIDEO or --sbs, not both")
+    if sum(opts[k] is not None for k in ("points", "grid", "features")) > 1:
+        raise InputError("give at most one of --points, --grid, --features")
+
+    # --- validate everything before touching the output folder ---
+    out_dir = check_out_dir(opts["out"])
+    kind, k, tracker_extra = _tracker_choice(opts)
+    flow_name, flow_config = _flow_choice(opts, tables)
+    tracker_values = dict(tables.get("tracker_config") or {})
+    tracker_values.update(tracker_extra.get("config", {}))
+    if opts["tau_px"] is not None:
+        tracker_values["tau_px"] = opts["tau_px"]
+    from ..tracking import TrackerConfig, make_tracker
+
+    tracker_config = _config_from(TrackerConfig, tracker_values, "tracker configuration")
+    style = _config_from(AnnotationStyle, tables.get("annotation"), "[annotation]")
+    segmenter = _segmenter_choice(opts, tables)
+    source = open_frames(args.input, right=opts["right"], sbs=bool(opts["sbs"]), start_frame=opts["start_frame"],
+                         end_frame=opts["end_frame"])
+    rectifier = _rectifier(opts, source)
+    segmentation = _segmentation_stage(segmenter, opts, tables, rectifier)
+    first = source.first()
+    first_left = first[0] if source.is_stereo else first
+    first_tracked = rectifier.rectify(*first)[0] if rectifier is not None else first_left
+    query_xy, points_info = _query_points(opts, first_left, first_tracked, rectifier, tables)
+    try:
+        tracker = make_tracker(kind, k=k, flow=flow_name, flow_config=flow_config, config=tracker_config,
+                               variant=tracker_extra.get("variant"))
+    except ValueError as exc:
+        raise InputError(" ".join(str(exc).split())) from None
+    log.info("%r; %d points (%s); tracker %s k=%d, flow %s", source, len(query_xy), points_info["source"], kind, k,
+             flow_name)
+
+    parameters = dict(opts)
+    parameters.update(input=str(args.input), config=args.config, tracker_kind=kind, k=k,
+                      tracker_config=tracker_config.to_dict(),
+                      flow_config=flow_config.to_dict() if flow_config is not None else None,
+                      annotation=style.to_dict(), segmenter=opts["segmenter"],
+                      segmenter_config=_config_dict(segmenter))
+    input_info: dict[str, Any] = {"frames": source.describe(), "points": dict(points_info, n=int(len(query_xy))),
+                                  "coordinates": "rectified left view" if rectifier is not None else
+                                  ("left view" if source.is_stereo else "input view")}
+    if rectifier is not None:
+        input_info["rectification"] = {"calibration": str(opts["calib"]), "focal_px": rectifier.focal_px,
+                                       "baseline_mm": rectifier.baseline_mm}
+
+    with tracker, StagedOutputs(out_dir) as staged:
+        result = _track_loop(source, rectifier, segmentation, tracker, query_xy, style, staged.path("annotated.mp4"),
+                             quiet=bool(args.quiet))
+        tracks = result.pop("tracks")
+        tracks.meta = {"tracker": kind, "k": k, "flow": flow_name, "parameters": parameters,
+                       "coordinates": input_info["coordinates"], "versions": None}
+        report = build_run_report(command=_equivalent_command(args.input, opts, args.config),
+                                  started_utc=started, wall_seconds=time.perf_counter() - wall_start,
+                                  parameters=parameters, input_info=input_info, n_points=len(query_xy),
+                                  outputs=list(OUTPUT_NAMES), **result)
+        tracks.meta["versions"] = report["versions"]
+        tracks.save_npz(staged.path("tracks.npz"))
+        tracks.save_csv(staged.path("tracks.csv"))
+        report["wall_seconds"] = time.perf_counter() - wall_start
+        write_run_report(staged.path("run.json"), report)
+        staged.commit()
+    lat = report["latency"]["tracker_ms"]
+    if not args.quiet:
+        vis = np.asarray(report["per_frame"]["visible"])
+        print(f"tracked {len(query_xy)} points through {tracks.n_frames} frames with {kind}{k} ({flow_name}); "
+              f"visible at the end: {int(vis[-1])}; tracker latency median {_fmt_ms(lat['median_ms'])}, "
+              f"P95 {_fmt_ms(lat['p95_ms'])}; wrote {', '.join(OUTPUT_NAMES)} to {out_dir}")
+    return 0
+
+
+def _equivalent_command(input_path, opts: dict, config_path) -> list[str]:
+    """A command line equivalent to the resolved settings (defaults left out)."""
+    cmd = ["amfst", "track", str(input_path)]
+    for name, value in opts.items():
+        if value is None or value is False or value == TRACK_OPTIONS[name].default:
+            continue
+        flag = "--" + name.replace("_", "-")
+        cmd += [flag] if value is True else [flag, str(value)]
+    if config_path:
+        cmd += ["--config", str(config_path)]
+    return cmd
+
+
+def _fmt_ms(value) -> str:
+    return "n/a" if value is None else f"{value:.1f} ms"
+
+
+def _config_dict(obj) -> dict | None:
+    cfg = getattr(obj, "config", None)
+    return cfg.to_dict() if isinstance(cfg, Config) else None
+
+
+def _track_loop(source, rectifier, segmentation, tracker, query_xy, style, video_path, *, quiet: bool) -> dict:
+    """Stream the video through the tracker, writing annotated frames; returns tracks and per-frame figures."""
+    annotator = TrackAnnotator(style=style)
+    start = source.start_frame
+    positions, visible, epe, src_frames, indices = [], [], [], [], []
+    tracker_s, flow_s, frame_s, vis_counts = [], [], [], []
+    writer = None
+    bar = progress(source, total=source.n_frames, desc="amfst track", quiet=quiet)
+    try:
+        tick = time.perf_counter()
+        for item in bar:
+            if source.is_stereo:
+                left, right = rectifier.rectify(*item) if rectifier is not None else item
+            else:
+                left, right = item, None
+            mask = segmentation.mask(left, right, first=not positions) if segmentation is not None else None
+            t0 = time.perf_counter()
+            if not positions:
+                step = tracker.init(left, query_xy)
+            else:
+                step = tracker.track(left, mask=mask)
+            tracker_s.append(time.perf_counter() - t0)
+            index = start + step.frame_index
+            if writer is None:
+                h, w = left.shape[:2]
+                writer = AtomicVideoWriter(video_path, fps=source.fps, size_wh=(w, h)).open()
+            writer.write(annotator.draw(left, step.positions_xy, step.visible, mask=mask, frame_index=index))
+            positions.append(step.positions_xy)
+            visible.append(step.visible)
+            epe.append(step.epe_px)
+            # tracker frame numbers (0 = query frame) -> video frame indices; -1 (held) stays
+            src_frames.append(np.where(step.source_frame >= 0, step.source_frame + start, -1).astype(np.int32))
+            indices.append(index)
+            flow_s.append(step.flow_seconds)
+            vis_counts.append(int(step.visible.sum()))
+            now = time.perf_counter()
+            frame_s.append(now - tick)
+            tick = now
+        if writer is None:
+            raise InputError("the input has no frame to track")
+        writer.close()
+        writer = None
+    finally:
+        bar.close()
+        if writer is not None:
+            writer.abort()
+    tracks = Tracks(np.stack(positions), np.stack(visible), np.stack(epe), np.stack(src_frames),
+                    np.asarray(indices, np.int64), query_xy, start, {})
+    return {"tracks": tracks, "frame_indices": indices, "visible_counts": vis_counts, "tracker_seconds": tracker_s,
+            "flow_seconds": flow_s, "frame_seconds": frame_s}

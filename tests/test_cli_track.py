@@ -1,0 +1,309 @@
+"""``amfst track`` end to end on small generated clips, through ``main([...])`` in ``tmp_path``.
+
+The clips are a smooth random texture translating by a known ``SHIFT_XY`` pixels per frame,
+so the tracks can be checked against the true motion, not only for existing.
+"""
+from __future__ import annotations
+
+import json
+import os
+
+import cv2 as cv
+import numpy as np
+import pytest
+
+from amfst_cv.cli import main
+from amfst_cv.flow import FLOW_BACKENDS, PyrLKFlow
+from amfst_cv.io.tracks import Tracks
+
+W, H, N_FRAMES = 96, 80, 6
+SHIFT_XY = (1.0, 0.5)       # true motion, pixels per frame
+MOTION_TOL_PX = 0.5         # LK on an mp4v-compressed smooth texture: within half a pixel at the last frame
+GRID_PX = 16
+OUTPUTS = ("annotated.mp4", "run.json", "tracks.csv", "tracks.npz")
+
+
+def _texture(seed: int, h: int, w: int) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    tex = rng.integers(0, 256, (h, w, 3)).astype(np.uint8)
+    return cv.GaussianBlur(tex, (0, 0), 2.0)
+
+
+def _frames(n=N_FRAMES, h=H, w=W, seed=0):
+    """Frames of a texture translated by ``t * SHIFT_XY`` (the texture is larger, so no border enters)."""
+    big = _texture(seed, h + 40, w + 40)
+    out = []
+    for t in range(n):
+        m = np.float32([[1, 0, t * SHIFT_XY[0] - 20], [0, 1, t * SHIFT_XY[1] - 20]])
+        out.append(cv.warpAffine(big, m, (w, h), flags=cv.INTER_LINEAR))
+    return out
+
+
+def _write_video(path, frames, fps=10.0):
+    h, w = frames[0].shape[:2]
+    vw = cv.VideoWriter(str(path), cv.VideoWriter_fourcc(*"mp4v"), fps, (w, h))
+    assert vw.isOpened()
+    for f in frames:
+        vw.write(f)
+    vw.release()
+    return str(path)
+
+
+def _write_calib(path, *, drop=None, bad_shape=None):
+    fs = cv.FileStorage(str(path), cv.FILE_STORAGE_WRITE)
+    k = np.array([[100.0, 0, W / 2], [0, 100.0, H / 2], [0, 0, 1]])
+    values = {"M1": k, "D1": np.zeros((1, 5)), "M2": k, "D2": np.zeros((1, 5)), "R": np.eye(3),
+              "T": np.array([[-5.0, 0.0, 0.0]])}
+    if bad_shape:
+        values[bad_shape] = np.zeros((2, 2))
+    for key, value in values.items():
+        if key != drop:
+            fs.write(key, value)
+    fs.release()
+    return str(path)
+
+
+@pytest.fixture(scope="module")
+def clips(tmp_path_factory):
+    root = tmp_path_factory.mktemp("clips")
+    frames = _frames()
+    sbs = [np.concatenate([f, f], axis=1) for f in frames]
+    paths = {"mono": _write_video(root / "mono.mp4", frames), "sbs": _write_video(root / "sbs.mp4", sbs),
+             "right": _write_video(root / "right.mp4", frames),
+             "short": _write_video(root / "short.mp4", frames[:4]),
+             "small": _write_video(root / "small.mp4", [f[:, :64] for f in frames]),
+             "calib": _write_calib(root / "calib.yaml"),
+             "calib_missing": _write_calib(root / "calib_missing.yaml", drop="T"),
+             "calib_shape": _write_calib(root / "calib_shape.yaml", bad_shape="M1")}
+    folder = root / "imgs"
+    folder.mkdir()
+    for i, f in enumerate(frames):
+        cv.imwrite(str(folder / f"{i:04d}.png"), f)
+    paths["folder"] = str(folder)
+    odd = root / "odd"              # mp4 encoders round widths to even numbers: odd widths need images
+    odd.mkdir()
+    for i, f in enumerate(frames):
+        cv.imwrite(str(odd / f"{i:04d}.png"), f[:, :95])
+    paths["odd"] = str(odd)
+    mixed = root / "mixed"
+    mixed.mkdir()
+    for i, f in enumerate(frames):
+        cv.imwrite(str(mixed / f"{i:04d}.png"), f[:, :90] if i == 3 else f)
+    paths["mixed"] = str(mixed)
+    junk = root / "junk.mp4"
+    junk.write_bytes(b"definitely not a video")
+    paths["junk"] = str(junk)
+    return paths
+
+
+def _run(args, capsys):
+    rc = main(["track", *map(str, args)])
+    return rc, capsys.readouterr()
+
+
+def _read_video(path):
+    cap = cv.VideoCapture(str(path))
+    frames = []
+    while True:
+        ok, f = cap.read()
+        if not ok:
+            break
+        frames.append(f)
+    cap.release()
+    return frames
+
+
+def test_mono_outputs_exist_agree_and_follow_the_motion(clips, tmp_path, capsys):
+    out = tmp_path / "out"
+    rc, cap = _run([clips["mono"], "--grid", GRID_PX, "--tracker", "amfst", "--frames", 3, "--tau-px", 1.5,
+                    "--out", out], capsys)
+    assert rc == 0, cap.err
+    assert sorted(os.listdir(out)) == sorted(OUTPUTS)          # no temporaries left
+    npz = Tracks.load_npz(out / "tracks.npz")
+    csv_ = Tracks.load_csv(out / "tracks.csv")
+    assert npz.positions_xy.shape == (N_FRAMES, npz.n_points, 2) and npz.n_points > 4
+    np.testing.assert_allclose(csv_.positions_xy, npz.positions_xy, atol=1e-4)
+    np.testing.assert_array_equal(csv_.visible, npz.visible)
+    np.testing.assert_array_equal(csv_.source_frame, npz.source_frame)
+    np.testing.assert_array_equal(npz.frame_indices, np.arange(N_FRAMES))
+    # the tracks follow the true translation
+    expected = npz.query_xy + (N_FRAMES - 1) * np.float32(SHIFT_XY)
+    vis = npz.visible[-1]
+    assert vis.mean() > 0.8
+    err = np.linalg.norm(npz.positions_xy[-1, vis] - expected[vis], axis=1)
+    assert np.median(err) < MOTION_TOL_PX
+    assert npz.meta["tracker"] == "amfst" and npz.meta["k"] == 3
+    # annotated video: one frame per tracked frame, at the tracked size
+    video = _read_video(out / "annotated.mp4")
+    assert len(video) == N_FRAMES and video[0].shape == (H, W, 3)
+    # run.json holds the parameters, latency and counts
+    report = json.loads((out / "run.json").read_text())
+    params = report["parameters"]
+    assert (params["tracker_kind"], params["k"], params["grid"], params["flow"]) == ("amfst", 3, GRID_PX, "lk")
+    assert params["tracker_config"]["tau_px"] == 1.5
+    assert report["n_points"] == npz.n_points and report["n_frames"] == N_FRAMES
+    assert report["per_frame"]["visible"] == npz.visible.sum(axis=1).tolist()
+    assert report["per_frame"]["occluded"] == (~npz.visible).sum(axis=1).tolist()
+    lat = report["latency"]["tracker_ms"]
+    assert lat["n_frames"] == N_FRAMES - 1 and lat["skipped_frames"] == 0   # short clip: nothing skipped
+    assert lat["median_ms"] > 0 and lat["p99_ms"] >= lat["p95_ms"] >= 0
+    assert report["versions"]["opencv"] == cv.__version__
+    assert "tracked" in cap.out
+
+
+def test_sbs_with_calibration_rectifies(clips, tmp_path, capsys):
+    out = tmp_path / "out"
+    rc, cap = _run([clips["sbs"], "--sbs", "--calib", clips["calib"], "--grid", GRID_PX, "--frames", 2,
+                    "--out", out, "-q"], capsys)
+    assert rc == 0, cap.err
+    assert cap.err == ""                                         # -q: no progress bar
+    report = json.loads((out / "run.json").read_text())
+    assert report["input"]["coordinates"] == "rectified left view"
+    assert report["input"]["rectification"]["baseline_mm"] == pytest.approx(5.0, rel=1e-6)
+    assert report["input"]["frames"]["size_wh"] == [W, H]
+    assert len(_read_video(out / "annotated.mp4")) == N_FRAMES
+
+
+def test_two_files_folder_and_frame_selection(clips, tmp_path, capsys):
+    rc, cap = _run([clips["mono"], "--right", clips["right"], "--grid", GRID_PX, "--out", tmp_path / "a"], capsys)
+    assert rc == 0, cap.err
+    rc, cap = _run([clips["folder"], "--start-frame", 2, "--end-frame", 5, "--tracker", "mfst", "--frames", 2,
+                    "--grid", GRID_PX, "--out", tmp_path / "b"], capsys)
+    assert rc == 0, cap.err
+    tracks = Tracks.load_npz(tmp_path / "b" / "tracks.npz")
+    np.testing.assert_array_equal(tracks.frame_indices, [2, 3, 4])
+    assert tracks.query_frame == 2
+    src = tracks.source_frame[tracks.visible]
+    assert src.min() >= 2 and src.max() <= 4                    # video indices, not tracker indices
+    assert len(_read_video(tmp_path / "b" / "annotated.mp4")) == 3
+
+
+def test_points_file_and_features(clips, tmp_path, capsys):
+    pts = tmp_path / "p.csv"
+    pts.write_text("x,y\n30,30\n50.5,40\n")
+    rc, cap = _run([clips["mono"], "--points", pts, "--tracker", "chain", "--out", tmp_path / "a"], capsys)
+    assert rc == 0, cap.err
+    tracks = Tracks.load_npz(tmp_path / "a" / "tracks.npz")
+    np.testing.assert_array_equal(tracks.query_xy, [[30, 30], [50.5, 40]])
+    rc, cap = _run([clips["mono"], "--features", 7, "--out", tmp_path / "b"], capsys)
+    assert rc == 0, cap.err
+    assert Tracks.load_npz(tmp_path / "b" / "tracks.npz").n_points == 7
+
+
+def test_config_file_with_flags_over_it(clips, tmp_path, capsys):
+    cfg = tmp_path / "run.toml"
+    cfg.write_text('tracker = "mfst"\nframes = 2\ntau_px = 3.0\ngrid = 24\n'
+                   '[flow_config]\nwindow_px = 15\n[annotation]\npoint_radius_px = 2\n')
+    rc, cap = _run([clips["mono"], "--config", cfg, "--tau-px", 1.0, "--out", tmp_path / "a"], capsys)
+    assert rc == 0, cap.err
+    params = json.loads((tmp_path / "a" / "run.json").read_text())["parameters"]
+    assert (params["tracker_kind"], params["k"], params["grid"]) == ("mfst", 2, 24)
+    assert params["tracker_config"]["tau_px"] == 1.0                      # the flag wins
+    assert params["flow_config"]["window_px"] == 15 and params["annotation"]["point_radius_px"] == 2
+    jcfg = tmp_path / "run.json"
+    jcfg.write_text(json.dumps({"tracker": "amfst", "tau_pix": 2}))
+    rc, cap = _run([clips["mono"], "--config", jcfg, "--out", tmp_path / "b"], capsys)
+    assert rc == 2 and "unknown key(s) 'tau_pix'" in cap.err
+    assert not (tmp_path / "b").exists()
+
+
+@pytest.mark.parametrize("case,match", [
+    ("missing", "does not exist"),
+    ("junk", "cannot read video"),
+    ("odd", "odd width"),
+    ("lr_size", "differ in size"),
+    ("lr_length", "differ in length"),
+    ("calib_missing", "missing key(s) T"),
+    ("calib_shape", "M1 must be a 3x3 matrix"),
+    ("points_empty", "no rows below its header"),
+    ("points_columns", "must have the header 'x,y'"),
+    ("points_outside", "outside the 96x80 image"),
+    ("out_file", "is a file"),
+    ("tracker", "unknown tracker 'kalman'"),
+    ("flow", "unknown flow backend 'nope'"),
+    ("frames_amfst", "--frames 9 is out of range for the amfst tracker (allowed 2..8)"),
+    ("frames_chain", "--frames 2 is out of range for the chain tracker (allowed 1..1)"),
+    ("calib_mono", "--calib rectifies a stereo pair"),
+    ("end_frame", "end frame 99 is beyond"),
+])
+def test_bad_input_exit_2_and_nothing_written(clips, tmp_path, capsys, case, match):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "tracks.csv").write_text("earlier run")               # must survive a failed run
+    pts = tmp_path / "p.csv"
+    args = [clips["mono"], "--grid", GRID_PX]
+    if case == "missing":
+        args[0] = tmp_path / "nope.mp4"
+    elif case in ("junk", "odd"):
+        args = [clips[case], "--sbs"] if case == "odd" else [clips[case]]
+    elif case == "lr_size":
+        args += ["--right", clips["small"]]
+    elif case == "lr_length":
+        args += ["--right", clips["short"]]
+    elif case.startswith("calib_") and case != "calib_mono":
+        args = [clips["sbs"], "--sbs", "--calib", clips[case]]
+    elif case == "calib_mono":
+        args += ["--calib", clips["calib"]]
+    elif case.startswith("points_"):
+        pts.write_text({"points_empty": "x,y\n", "points_columns": "x,y,z\n1,2,3\n",
+                        "points_outside": "x,y\n10,10\n96,10\n"}[case])
+        args = [clips["mono"], "--points", pts]
+    elif case == "out_file":
+        out = tmp_path / "afile"
+        out.write_text("I am a file")
+    elif case == "tracker":
+        args += ["--tracker", "kalman"]
+    elif case == "flow":
+        args += ["--flow", "nope"]
+    elif case == "segmenter":
+        args += ["--segmenter", "nope"]
+    elif case == "frames_amfst":
+        args += ["--tracker", "amfst", "--frames", 9]
+    elif case == "frames_chain":
+        args += ["--tracker", "chain", "--frames", 2]
+    elif case == "end_frame":
+        args += ["--end-frame", 99]
+    rc, cap = _run([*args, "--out", out], capsys)
+    assert rc == 2, cap.err
+    lines = cap.err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("amfst track: error: ") and match in lines[0], cap.err
+    if case == "out_file":
+        assert out.read_text() == "I am a file"
+    else:
+        assert sorted(os.listdir(out)) == ["tracks.csv"] and (out / "tracks.csv").read_text() == "earlier run"
+
+
+def test_failure_midway_leaves_no_partial_outputs(clips, tmp_path, capsys):
+    """A folder whose 4th image has another size fails while tracking: exit 2, no outputs, old files kept."""
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "run.json").write_text("{}")
+    rc, cap = _run([clips["mixed"], "--grid", GRID_PX, "--out", out], capsys)
+    assert rc == 2 and "mixed sizes: 0003.png is 90x80" in cap.err
+    assert sorted(os.listdir(out)) == ["run.json"] and (out / "run.json").read_text() == "{}"
+    # a new output folder that stays empty is removed again
+    rc, cap = _run([clips["mixed"], "--grid", GRID_PX, "--out", tmp_path / "new"], capsys)
+    assert rc == 2 and not (tmp_path / "new").exists()
+
+
+class _FailingFlow(PyrLKFlow):
+    """LK that breaks on its 4th prepared frame (a runtime error, not bad input)."""
+
+    def __init__(self, config=None):
+        super().__init__(config)
+        self.prepared = 0
+
+    def prepare(self, frame):
+        self.prepared += 1
+        if self.prepared == 4:
+            raise RuntimeError("simulated backend crash")
+        return super().prepare(frame)
+
+
+def test_runtime_error_midway_exit_1_and_nothing_written(clips, tmp_path, capsys):
+    if "test-failing-lk" not in FLOW_BACKENDS:
+        FLOW_BACKENDS.register("test-failing-lk")(_FailingFlow)
+    out = tmp_path / "out"
+    rc, cap = _run([clips["mono"], "--grid", GRID_PX, "--flow", "test-failing-lk", "--out", out], capsys)
+    assert rc == 1 and "simulated backend crash" in cap.err
+    assert not out.exists()
