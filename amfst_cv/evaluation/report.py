@@ -44,6 +44,7 @@ import numpy as np
 from ..config import Config
 from ..io.atomic import atomic_write_path, atomic_write_text
 from .latency import LatencyConfig, pooled_latency_stats
+from .runner import json_safe
 from .stir_metrics import STIRClipScore, STIRMetricsConfig, summarise_stir
 from .track_metrics import accuracy_at, delta_avg
 
@@ -143,6 +144,18 @@ class EvalReport:
                 "notes": list(self.notes)}
 
 
+def _nan(value: float | None) -> float:
+    """None (a non-finite number in a stored record) back to NaN."""
+    return float("nan") if value is None else float(value)
+
+
+def _mean_of(values) -> float | None:
+    """Mean of the finite values, None when there is none."""
+    arr = np.array([_nan(v) for v in values], np.float64)
+    arr = arr[np.isfinite(arr)]
+    return float(arr.mean()) if arr.size else None
+
+
 def _nan_to_none(value: float | None) -> float | None:
     if value is None:
         return None
@@ -177,9 +190,9 @@ def _row(method: str, tracker: str, ok: list[dict], n_failed: int, *, latency: L
             "n_once_occluded": int(occ.size),
             "end_mee_px": _nan_to_none(end.mean()) if end.size else None,
             "end_delta_avg": _nan_to_none(delta_avg(end)) if end.size else None,
-            "mean_epe_px": _nan_to_none(np.nanmean([m["mean_epe_px"] for m in metrics])),
-            "occlusion_accuracy": _nan_to_none(np.nanmean([m["occlusion_accuracy"] for m in metrics])),
-            "average_jaccard": _nan_to_none(np.nanmean([m["average_jaccard"] for m in metrics])),
+            "mean_epe_px": _mean_of(m["mean_epe_px"] for m in metrics),
+            "occlusion_accuracy": _mean_of(m["occlusion_accuracy"] for m in metrics),
+            "average_jaccard": _mean_of(m["average_jaccard"] for m in metrics),
         }
     return TableRow(method, tracker, len(ok), n_failed, summary.mcd_px, summary.mee_px, summary.delta_avg, il_ms,
                     _nan_to_none(occ_delta), _nan_to_none(occ_64), _nan_to_none(occ_mee), extra)
@@ -286,14 +299,8 @@ def write_results_json(path: str | os.PathLike, report: EvalReport, records: Seq
         if entry.get("dense"):
             entry["dense"] = {"metrics": entry["dense"]["metrics"]}
         per_clip.append(entry)
-    data = {"meta": meta or {}, "table": report.to_dict(), "clips": per_clip}
-    atomic_write_text(path, json.dumps(data, indent=1, allow_nan=False, default=_json_default) + "\n")
-
-
-def _json_default(value):
-    if isinstance(value, (np.floating, np.integer)):
-        return value.item()
-    raise TypeError(f"cannot write {type(value).__name__} to JSON")
+    data = json_safe({"meta": meta or {}, "table": report.to_dict(), "clips": per_clip})
+    atomic_write_text(path, json.dumps(data, indent=1, allow_nan=False) + "\n")
 
 
 def plot_mee_over_duration(path: str | os.PathLike, records: Sequence[dict], trackers: Sequence[str], *,

@@ -35,7 +35,7 @@ run (records already finished are on disk).
 
 Results on disk, resume
 -----------------------
-Each record is written atomically to ``OUT/clips/<clip key>__<tracker>.json``
+Each record (strict JSON: non-finite numbers are written as null) is written atomically to ``OUT/clips/<clip key>__<tracker>.json``
 as soon as its job finishes (by the driving process, so workers need no
 shared output folder). On a new run with the same ``OUT``, finished ``ok``
 records are loaded instead of recomputed; failed ones are tried again. A record
@@ -73,6 +73,7 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 import cv2 as cv
 import numpy as np
 
+from .._validate import points_inside
 from ..config import Config, check_positive
 from ..errors import InputError, MissingDependencyError
 from ..io.atomic import atomic_write_text
@@ -81,7 +82,7 @@ from .stir import STIRClip, discover_stir_clips, load_stir_clip
 from .stir_metrics import score_stir_clip, zero_motion_control
 from .track_metrics import endpoint_errors, once_occluded, track_metrics
 
-__all__ = ["EvalConfig", "EvalJob", "run_job", "run_evaluation", "result_path", "load_records", "RECORD_VERSION",
+__all__ = ["EvalConfig", "EvalJob", "run_job", "run_evaluation", "result_path", "load_records", "json_safe", "RECORD_VERSION",
            "CLIPS_DIR"]
 
 log = logging.getLogger(__name__)
@@ -207,6 +208,10 @@ def _track_points(clip, job: EvalJob, query_full_xy: np.ndarray) -> tuple[np.nda
     frame_seconds : (T,) float64, seconds (segmentation + tracking per frame)
     """
     scale = job.config.scale
+    inside = points_inside(np.asarray(query_full_xy, np.float32), (clip.size_wh[1], clip.size_wh[0]))
+    if not inside.all():
+        raise InputError(f"clip {clip.name}: {int((~inside).sum())} query point(s) lie outside the "
+                         f"{clip.size_wh[0]}x{clip.size_wh[1]} image, first at row {int(np.flatnonzero(~inside)[0])}")
     tracker = _make_tracker(job)
     segmenter = _make_segmenter(job.config.segmenter)
     query_xy = clip.to_work_xy(query_full_xy, scale)
@@ -313,8 +318,23 @@ def load_records(out_dir: str | os.PathLike) -> list[dict[str, Any]]:
     return [_read_record(p) for p in sorted(folder.glob("*.json"))]
 
 
+def json_safe(value: Any) -> Any:
+    """``value`` with every non-finite float replaced by None (strict JSON has no NaN/inf)."""
+    if isinstance(value, dict):
+        return {str(k): json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_safe(v) for v in value]
+    if isinstance(value, (np.floating, float)):
+        return float(value) if np.isfinite(value) else None
+    if isinstance(value, np.integer):
+        return int(value)
+    if isinstance(value, np.bool_):
+        return bool(value)
+    return value
+
+
 def _write_record(out_dir: Path, job: EvalJob, record: dict[str, Any]) -> None:
-    atomic_write_text(result_path(out_dir, job), json.dumps(record, indent=1, allow_nan=True) + "\n")
+    atomic_write_text(result_path(out_dir, job), json.dumps(json_safe(record), indent=1, allow_nan=False) + "\n")
 
 
 def _finished(out_dir: Path, job: EvalJob) -> dict[str, Any] | None:
@@ -401,6 +421,7 @@ def run_evaluation(
     log.info("%d jobs, %d already done, %d to run", len(jobs), len(jobs) - len(todo), len(todo))
 
     def finish(job: EvalJob, record: dict[str, Any]) -> None:
+        record = json_safe(record)
         _write_record(out, job, record)
         records[job.key] = record
         if on_record:
