@@ -177,3 +177,61 @@ def test_bad_frame_index(small_clip):
         small_clip.frame(40)
     with pytest.raises(TypeError, match="int frame index"):
         small_clip.frame(1.5)
+
+
+# ---------------------------------------------------------------------------- stereo
+@pytest.fixture(scope="module")
+def stereo_clip() -> SyntheticClip:
+    return SyntheticClip(SynthConfig.small(seed=7, width_px=256, height_px=192))
+
+
+def _stereo_photometric_error(clip: SyntheticClip, t: int, shift_px: float) -> float:
+    import cv2 as cv
+    left, right, disp = clip.frame(t), clip.right_frame(t), clip.disparity(t)
+    near_tool = cv.dilate((clip.mask(t) | clip.right_mask(t)).astype(np.uint8), np.ones((9, 9), np.uint8)) > 0
+    eig = cv.cornerMinEigenVal(cv.cvtColor(left, cv.COLOR_BGR2GRAY), 5)
+    h, w = clip.shape_hw
+    ys, xs = np.mgrid[0:h, 0:w]
+    x_r = xs - disp + shift_px
+    sel = ~near_tool & (x_r > 1) & (eig > np.percentile(eig, 70))
+    idx = np.flatnonzero(sel.ravel())[:20000]
+    pts = np.stack([x_r.ravel()[idx], ys.ravel()[idx]], -1).astype(np.float32)
+    right_vals = sample_bilinear(right.astype(np.float32), pts)
+    return float(np.abs(left.reshape(-1, 3)[idx].astype(np.float32) - right_vals).mean())
+
+
+def test_right_view_consistent_with_disparity(stereo_clip):
+    """Left at x and right at x - d agree on textured tissue to about the noise level; 3 px off they do not."""
+    for t in (0, 12, 27):
+        err = _stereo_photometric_error(stereo_clip, t, 0.0)
+        err_off = _stereo_photometric_error(stereo_clip, t, 3.0)
+        assert err < 5.0, (t, err)
+        assert err_off > 2.0 * err, (t, err, err_off)
+
+
+def test_disparity_range_and_instrument_nearer(stereo_clip):
+    c = stereo_clip
+    t = max(range(c.n_frames), key=lambda k: c.mask(k).sum())
+    disp, m = c.disparity(t), c.mask(t)
+    assert disp.shape == c.shape_hw and disp.dtype == np.float32
+    assert m.any()
+    tissue = disp[~m]
+    assert 20.0 <= tissue.min() and tissue.max() <= 70.0
+    assert disp[m].min() >= tissue.max() + 15.0  # nearer (depth Z = f B / d smaller) everywhere
+    assert np.median(disp[m]) - np.median(tissue) >= 30.0
+    # the scope approaching raises the tissue disparity with the zoom
+    z = [c.zoom(k) for k in range(c.n_frames)]
+    t_peak = int(np.argmax(z))
+    assert np.median(c.disparity(t_peak)[~c.mask(t_peak)]) > 1.15 * np.median(c.disparity(0))
+
+
+def test_right_instrument_shifted_by_its_disparity(stereo_clip):
+    c = stereo_clip
+    t = max(range(c.n_frames), key=lambda k: c.mask(k).sum())
+    m, mr, disp = c.mask(t), c.right_mask(t), c.disparity(t)
+    ys, xs = np.nonzero(m)
+    xr = np.round(xs - disp[ys, xs]).astype(int)
+    inside = (xr >= 0) & (xr < c.shape_hw[1])
+    hit = mr[ys[inside], xr[inside]].mean()
+    assert hit > 0.95, hit
+    assert (mr != m).any()

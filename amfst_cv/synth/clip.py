@@ -242,16 +242,25 @@ class SyntheticClip:
     def _right_left_xy(self, t: int) -> np.ndarray:
         """Left-view position ``x_l`` of the tissue seen at each grid node of the right view.
 
-        Solves ``x_l = x_r + (d(u(x_l), t), 0)`` by fixed-point iteration (the
-        disparity varies slowly, so it contracts fast).
+        Solves ``x_l = x_r + (d(x_l), 0)`` by fixed-point iteration, with the
+        left-view tissue disparity ``d`` solved exactly on the grid and
+        interpolated bilinearly in between (it varies slowly, so the iteration
+        contracts fast: its x-gradient is about 0.1).
+
+        Returns
+        -------
+        numpy.ndarray, shape (gh, gw, 2), float32, left-view pixels
         """
         cfg, sp = self.config, self.scene
+        d_grid = model.tissue_disparity(model.inverse_map(self._grid_xy, t, cfg, sp), t, cfg, sp)
+        step = np.float32(cfg.grid_px)
         x_r = self._grid_xy
+        gy = np.ascontiguousarray(x_r[..., 1] / step)  # rectified: rows do not change
         x_l = x_r.copy()
         for _ in range(cfg.inverse_iterations):
-            d = model.tissue_disparity(model.inverse_map(x_l, t, cfg, sp), t, cfg, sp)
-            x_l = x_r.copy()
-            x_l[..., 0] += d
+            d = cv.remap(d_grid, np.ascontiguousarray(x_l[..., 0] / step), gy, cv.INTER_LINEAR,
+                         borderMode=cv.BORDER_REPLICATE)
+            x_l[..., 0] = x_r[..., 0] + d
         return x_l
 
     def right_frame(self, t: int) -> np.ndarray:
