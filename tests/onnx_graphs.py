@@ -8,7 +8,8 @@ models, and whose numbers are known in closed form:
 - :func:`dense_flow_model`: RAFT-style, ``image1, image2 [1,3,H,W]`` ->
   flow ``[1,2,H,W]``, an affine field of the model-input pixel grid
   ``u = a0 + ax x + ay y``, ``v = b0 + bx x + by y`` (plus optional terms
-  that prove RGB order and the 0-255 range); optionally fails unless H and W
+  that prove RGB order and the 0-255 range, or add the images' centroid
+  motion so that trackers can run on it); optionally fails unless H and W
   are multiples of 8, optionally has a fixed input size, optionally returns
   a list of outputs ending with the flow.
 - :func:`sparse_encoder_model` / :func:`sparse_points_model`: SENDD-like;
@@ -103,6 +104,16 @@ class _Graph:
         ys = self.op("Unsqueeze", ys, self.const([1], np.int64))
         return xs, ys
 
+    def centroid(self, image: str) -> str:
+        """Intensity centroid ``(cx, cy)`` ``[2]`` of a ``[1,C,H,W]`` tensor, pixels."""
+        m = self.op("ReduceSum", image, self.const([0, 1], np.int64), keepdims=0)  # [H, W]
+        xs, ys = self.grid(m, 0, 1)
+        total = self.op("ReduceSum", m, keepdims=0)
+        cx = self.op("Div", self.op("ReduceSum", self.op("Mul", m, xs), keepdims=0), total)
+        cy = self.op("Div", self.op("ReduceSum", self.op("Mul", m, ys), keepdims=0), total)
+        unsq = self.const([0], np.int64)
+        return self.op("Concat", self.op("Unsqueeze", cx, unsq), self.op("Unsqueeze", cy, unsq), axis=0)
+
     def affine(self, xs: str, ys: str, coeffs: Sequence[float]) -> str:
         """``c0 + cx * xs + cy * ys`` as ``[H, W]``."""
         c0, cx, cy = (float(c) for c in coeffs)
@@ -125,7 +136,8 @@ def _vi(name: str, dtype: str, shape: Sequence) -> onnx.ValueInfoProto:
 def dense_flow_model(*, u: Sequence[float] = (0.0, 0.0, 0.0), v: Sequence[float] = (0.0, 0.0, 0.0),
                      u_per_red: float = 0.0, fixed_hw: tuple[int, int] | None = None, multiple: int | None = 8,
                      input_names: tuple[str, str] = ("image1", "image2"), input_dtype: str = "float32",
-                     output_name: str = "flow", extra_outputs: int = 0) -> onnx.ModelProto:
+                     output_name: str = "flow", extra_outputs: int = 0,
+                     centroid_shift: bool = False) -> onnx.ModelProto:
     """RAFT-style dense flow graph with a known affine flow.
 
     Parameters
@@ -147,6 +159,10 @@ def dense_flow_model(*, u: Sequence[float] = (0.0, 0.0, 0.0), v: Sequence[float]
         Name of the flow output (the last output).
     extra_outputs : int
         Number of earlier outputs (``flow_iter0`` ...; half the flow) before the final flow.
+    centroid_shift : bool
+        Adds, everywhere, the motion of the intensity centroid from ``image1`` to
+        ``image2``: a real image-dependent flow, exact for a pattern translated on
+        black, that passes forward-backward checks (used to run the trackers).
     """
     g = _Graph()
     h, w = fixed_hw if fixed_hw is not None else ("H", "W")
@@ -162,6 +178,10 @@ def dense_flow_model(*, u: Sequence[float] = (0.0, 0.0, 0.0), v: Sequence[float]
         mean_red = g.op("ReduceMean", red, axes=[1, 2, 3], keepdims=1)  # [1,1,1,1]
         fu = g.op("Add", fu, g.op("Mul", mean_red, g.const(u_per_red / 255.0)))
     flow = g.op("Concat", fu, fv, axis=1)
+    if centroid_shift:
+        c1, c2 = g.centroid(a), g.centroid(b)
+        shift = g.op("Reshape", g.op("Sub", c2, c1), g.const([1, 2, 1, 1], np.int64))
+        flow = g.op("Add", flow, shift)
     # Both images must be consumed; with ``multiple`` they are reshaped into 8x8 blocks,
     # which fails at run time unless H and W are multiples of 8 (as RAFT's correlation pyramid does).
     for img in (a, b):
@@ -252,13 +272,7 @@ def sparse_points_model(*, strides: Sequence[int] = (2, 4), confidence: bool = T
             if side == "dst" and s in drop_dst:
                 continue
             inputs.append(_vi(name, "float32", [1, 3, f"h{s}", f"w{s}"]))
-            m = g.op("ReduceSum", name, g.const([0, 1], np.int64), keepdims=0)  # [h, w]
-            xs, ys = g.grid(m, 0, 1)
-            total = g.op("ReduceSum", m, keepdims=0)
-            cx = g.op("Div", g.op("ReduceSum", g.op("Mul", m, xs), keepdims=0), total)
-            cy = g.op("Div", g.op("ReduceSum", g.op("Mul", m, ys), keepdims=0), total)
-            unsq = g.const([0], np.int64)
-            feats[side] = g.op("Concat", g.op("Unsqueeze", cx, unsq), g.op("Unsqueeze", cy, unsq), axis=0)
+            feats[side] = g.centroid(name)
         if "dst" in feats:
             shifts.append(g.op("Mul", g.op("Sub", feats["dst"], feats["src"]), g.const(float(s))))
     shift = shifts[0]

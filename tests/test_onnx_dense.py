@@ -1,6 +1,7 @@
 """onnx-dense: RAFT-style flow graphs with known flow, padding, fixed-size rescaling, wrong signatures."""
 from __future__ import annotations
 
+import cv2 as cv
 import numpy as np
 import pytest
 from onnx_graphs import dense_flow_model, save, signature_model
@@ -159,3 +160,25 @@ def test_made_by_name_and_through_the_tracker_factory(tmp_path):
         step = tracker.track(frame)
     # chain without fb: each frame adds the constant 1 px of u
     np.testing.assert_allclose(step.positions_xy, [[7, 5], [12, 20]], atol=TOL_PX)
+
+
+@pytest.mark.parametrize("spec", ["amfst", "mfst"])
+def test_tracker_on_an_image_dependent_flow_graph(tmp_path, spec):
+    # the flow is the images' centroid motion: a pattern on black moving by `shift` per frame
+    shift = np.float32([-0.75, 1.0])
+    base = np.zeros((60, 84, 3), np.uint8)
+    base[20:36, 30:50] = np.random.default_rng(5).integers(60, 256, (16, 20, 3), dtype=np.uint8)
+    frames = [cv.warpAffine(base, np.float32([[1, 0, shift[0] * t], [0, 1, shift[1] * t]]), (84, 60),
+                            flags=cv.INTER_LINEAR, borderValue=0) for t in range(6)]
+    flow = _backend(tmp_path, dense_flow_model(centroid_shift=True))
+    tracker = make_tracker(spec, k=4, flow=flow)
+    q = np.float32([[32, 22], [40, 30], [47, 33]])
+    step = tracker.init(frames[0], q)
+    calls = 0
+    for t, frame in enumerate(frames[1:], start=1):
+        step = tracker.track(frame)
+        calls += step.flow_calls
+        assert step.visible.all()
+        # uint8 rounding of the warped frames moves the centroid a little (measured 0.0011 px at most)
+        np.testing.assert_allclose(step.positions_xy, q + t * shift, atol=0.01)
+    assert flow.model_runs == calls > 2 * (len(frames) - 1)
