@@ -307,3 +307,30 @@ def test_runtime_error_midway_exit_1_and_nothing_written(clips, tmp_path, capsys
     rc, cap = _run([clips["mono"], "--grid", GRID_PX, "--flow", "test-failing-lk", "--out", out], capsys)
     assert rc == 1 and "simulated backend crash" in cap.err
     assert not out.exists()
+
+
+def test_onnx_dense_flow_flags(clips, tmp_path, capsys):
+    """--flow onnx-dense with a tiny graph of constant flow SHIFT_XY: chain tracks move by exactly that per frame."""
+    pytest.importorskip("onnx")
+    from onnx_graphs import dense_flow_model, save
+
+    model = save(dense_flow_model(u=(SHIFT_XY[0], 0.0, 0.0), v=(SHIFT_XY[1], 0.0, 0.0)), tmp_path / "flow.onnx")
+    out = tmp_path / "out"
+    rc, cap = _run([clips["mono"], "--grid", GRID_PX, "--tracker", "chain", "--flow", "onnx-dense",
+                    "--flow-model", model, "--providers", "cpu", "--threads", 1, "--out", out], capsys)
+    assert rc == 0, cap.err
+    tracks = Tracks.load_npz(out / "tracks.npz")
+    inside = tracks.visible[-1]
+    assert inside.sum() > 4
+    np.testing.assert_allclose(tracks.positions_xy[-1, inside],
+                               tracks.query_xy[inside] + (N_FRAMES - 1) * np.float32(SHIFT_XY), atol=1e-3)
+    params = json.loads((out / "run.json").read_text())["parameters"]
+    assert params["flow_config"]["model_path"] == str(model)
+    assert params["flow_config"]["session"]["intra_op_threads"] == 1
+    # model flags with a backend that takes no model, and a missing model file: exit 2
+    rc, cap = _run([clips["mono"], "--flow-model", model, "--out", tmp_path / "b"], capsys)
+    assert rc == 2 and "--flow-model only applies to the ONNX flow backends, not to --flow lk" in cap.err
+    rc, cap = _run([clips["mono"], "--flow", "onnx-dense", "--flow-model", tmp_path / "none.onnx",
+                    "--out", tmp_path / "b"], capsys)
+    assert rc == 2 and "does not exist" in cap.err
+    assert not (tmp_path / "b").exists()

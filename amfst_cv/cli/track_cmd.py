@@ -62,8 +62,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import datetime
-import importlib
-import importlib.util
 import logging
 import sys
 import time
@@ -89,13 +87,9 @@ log = logging.getLogger(__name__)
 DEFAULT_GRID_PX = 32
 #: Files written in the output folder.
 OUTPUT_NAMES = ("tracks.npz", "tracks.csv", "annotated.mp4", "run.json")
-#: ONNX flow backends and the config fields the model-file flags fill.
-_ONNX_FLOW_MODULES = ("amfst_cv.flow.onnx_dense", "amfst_cv.flow.onnx_sparse")
-_ONNX_MODEL_FIELDS = {  # command-line dest -> candidate config field names, in order
-    "flow_model": ("model_path",),
-    "encoder_model": ("encoder_model_path", "encoder_path"),
-    "points_model": ("points_model_path", "points_path"),
-}
+#: Model-file flags and the ONNX flow backend config fields they fill
+#: (:class:`~amfst_cv.flow.OnnxDenseConfig`, :class:`~amfst_cv.flow.OnnxSparseConfig`).
+_ONNX_MODEL_FIELDS = {"flow_model": "model_path", "encoder_model": "encoder_path", "points_model": "points_path"}
 _TABLES = ("tracker_config", "flow_config", "annotation", "field_of_view", "feature_config", "segmenter_config",
            "disparity_config", "prompt_config")
 
@@ -240,9 +234,6 @@ def _flow_choice(opts: dict, tables: dict) -> tuple[str, Any]:
     """Flow backend name and its configuration (ONNX model flags folded in), validated."""
     from ..flow import FLOW_BACKENDS
 
-    for module in _ONNX_FLOW_MODULES:  # plug-ins register themselves on import
-        if importlib.util.find_spec(module) is not None:
-            importlib.import_module(module)
     name = opts["flow"]
     if name not in FLOW_BACKENDS:
         raise InputError(f"unknown flow backend {name!r}; choose one of {', '.join(FLOW_BACKENDS.names())}")
@@ -255,12 +246,12 @@ def _flow_choice(opts: dict, tables: dict) -> tuple[str, Any]:
         fields = config_cls.field_names() if config_cls is not None else ()
         if "session" not in fields:
             flags = ", ".join("--" + k.replace("_", "-") for k in onnx_given)
-            raise InputError(f"{flags} only apply to the ONNX flow backends, not to --flow {name}")
-        for dest, candidates in _ONNX_MODEL_FIELDS.items():
+            verb = "applies" if len(onnx_given) == 1 else "apply"
+            raise InputError(f"{flags} only {verb} to the ONNX flow backends, not to --flow {name}")
+        for dest, field in _ONNX_MODEL_FIELDS.items():
             if opts[dest] is None:
                 continue
-            field = next((c for c in candidates if c in fields), None)
-            if field is None:
+            if field not in fields:
                 raise InputError(f"--{dest.replace('_', '-')} does not apply to --flow {name}")
             if not Path(opts[dest]).is_file():
                 raise InputError(f"model file {opts[dest]} does not exist")
