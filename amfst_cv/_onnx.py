@@ -62,7 +62,7 @@ __all__ = [
     "describe_inputs", "describe_outputs", "format_tensors",
     "bind_inputs", "bind_outputs", "bind_model",
     "register_contract", "get_contract", "contract_kinds", "load_contracts", "CONTRACT_MODULES",
-    "dry_inputs", "run_timed", "check_run_outputs", "rgb_tensor", "pad_amount", "to_model_xy", "from_model_xy",
+    "dry_inputs", "run_timed", "check_run_outputs", "RUN_ERRORS", "rgb_tensor", "pad_amount", "to_model_xy", "from_model_xy",
     "DENSE_FLOW", "SPARSE_ENCODER", "SPARSE_POINTS",
 ]
 
@@ -96,6 +96,9 @@ _ORT_DTYPES = {
 #: onnxruntime load failures that mean "this file is not a usable model".
 _LOAD_ERRORS = (_ort_state.InvalidProtobuf, _ort_state.InvalidGraph, _ort_state.Fail,
                 _ort_state.InvalidArgument, _ort_state.NoSuchFile, _ort_state.NotImplemented)
+#: onnxruntime failures of ``session.run`` on a feed the session accepted by signature
+#: (a node that cannot handle the sizes, e.g. a Reshape that needs multiples of 8).
+RUN_ERRORS = (_ort_state.Fail, _ort_state.InvalidArgument, _ort_state.RuntimeException)
 
 
 def provider_name(name: str) -> str:

@@ -123,3 +123,26 @@ def test_stereo_and_sam2_kinds(tmp_path, capsys, kind):
     wrong = save(sparse_points_model(), tmp_path / "wrong.onnx")
     code, _, err = _check(capsys, wrong, "--kind", kind)
     assert code == 2 and f"wrong.onnx does not fit the {kind} contract" in err
+
+
+def test_sparse_points_dry_run_with_real_encoder_features(tmp_path, capsys):
+    enc = save(sparse_encoder_model(), tmp_path / "encoder.onnx")
+    pts = save(sparse_points_model(), tmp_path / "points.onnx")
+    code, out, err = _check(capsys, pts, "--kind", "sparse-points", "--encoder-model", enc)
+    assert code == 0, err
+    # features come from the encoder on a 64x96 frame: strides 2 and 4
+    assert "dry run: fed src_feat_s2 [1,3,32,48] float32, dst_feat_s2 [1,3,32,48] float32, " \
+           "src_feat_s4 [1,3,16,24] float32" in out
+    other = save(sparse_encoder_model(strides=(2,)), tmp_path / "encoder_s2.onnx")
+    code, _, err = _check(capsys, pts, "--kind", "sparse-points", "--encoder-model", other)
+    assert code == 2 and "encoder encoder_s2.onnx outputs feat_s2, so the point graph needs inputs" in err
+    code, _, err = _check(capsys, enc, "--kind", "sparse-encoder", "--encoder-model", enc)
+    assert code == 2 and "--encoder-model only applies to the sparse-points kind" in err
+
+
+def test_dry_run_failure_is_reported_as_a_misfit(tmp_path, capsys):
+    # the graph needs H and W to be multiples of 128; the generated 64x96 input is not
+    path = save(dense_flow_model(multiple=128), tmp_path / "picky.onnx")
+    code, _, err = _check(capsys, path, "--kind", "dense-flow")
+    assert code == 2
+    assert "amfst model: error: picky.onnx: the dry run failed on the generated input (image1 [1,3,64,96] float32" in err

@@ -34,6 +34,9 @@ def add_parser(subparsers, common: argparse.ArgumentParser) -> None:
     check.add_argument("--threads", type=int, default=0, help="intra-op threads (0 = onnxruntime's choice)")
     check.add_argument("--optimization", default="all", choices=tuple(_onnx.GRAPH_OPTIMIZATION_LEVELS),
                        help="graph optimisation level (default: all)")
+    check.add_argument("--encoder-model", type=Path, default=None, metavar="FILE",
+                       help="sparse-points only: feed the point graph the features this sparse-encoder "
+                            "computes on two generated frames instead of random arrays")
     check.add_argument("--seed", type=int, default=0, help="seed of the generated dry-run input")
     check.set_defaults(run=run)
 
@@ -100,9 +103,17 @@ def run(args) -> int:
     print(f"fits the {contract.kind} contract")
 
     feed = _onnx.dry_inputs(session, contract, binding, seed=args.seed)
-    results, latency_ms = _onnx.run_timed(session, feed)
-    by_name = dict(zip((o.name for o in outputs), results))
+    if args.encoder_model is not None:
+        if contract.kind != "sparse-points":
+            raise InputError(f"--encoder-model only applies to the sparse-points kind, not {contract.kind}")
+        feed.update(_encoder_features(args.encoder_model, config, session, seed=args.seed))
     fed = ", ".join(f"{k} [{','.join(map(str, v.shape))}] {v.dtype}" for k, v in feed.items())
+    try:
+        results, latency_ms = _onnx.run_timed(session, feed)
+    except _onnx.RUN_ERRORS as exc:
+        raise InputError(f"{name}: the dry run failed on the generated input ({fed}): "
+                         f"{' '.join(str(exc).split())}") from exc
+    by_name = dict(zip((o.name for o in outputs), results))
     got = ", ".join(f"{k} [{','.join(map(str, v.shape))}] {v.dtype}" for k, v in by_name.items())
     print(f"dry run: fed {fed}")
     print(f"dry run: got {got}")
@@ -110,3 +121,20 @@ def run(args) -> int:
     print(f"dry run latency: {latency_ms:.1f} ms (one inference, first run, "
           f"{', '.join(session.get_providers())})")
     return 0
+
+
+def _encoder_features(path: Path, config: _onnx.SessionConfig, points_session, *, seed: int) -> dict:
+    """``src_<f>`` / ``dst_<f>`` feeds: the encoder's outputs on two generated frames."""
+    encoder = _onnx.make_session(path, config)
+    binding = _onnx.bind_model(encoder, _onnx.SPARSE_ENCODER, model_name=path.name)
+    names = [o.name for o in encoder.get_outputs()]
+    wanted = {i.name for i in points_session.get_inputs()} - {"src_points"}
+    given = {f"{side}_{n}" for n in names for side in ("src", "dst")}
+    if given != wanted:
+        raise InputError(f"encoder {path.name} outputs {', '.join(names)}, so the point graph needs inputs "
+                         f"{', '.join(sorted(given))}; it has {', '.join(sorted(wanted))}")
+    feed = {}
+    for side, offset in (("src", 0), ("dst", 1)):
+        maps = encoder.run(names, _onnx.dry_inputs(encoder, _onnx.SPARSE_ENCODER, binding, seed=seed + offset))
+        feed.update({f"{side}_{n}": m for n, m in zip(names, maps)})
+    return feed
