@@ -334,3 +334,16 @@ def test_onnx_dense_flow_flags(clips, tmp_path, capsys):
                     "--out", tmp_path / "b"], capsys)
     assert rc == 2 and "does not exist" in cap.err
     assert not (tmp_path / "b").exists()
+
+
+def test_latency_summary_skips_stir_warmup_only_on_long_clips():
+    from amfst_cv.io.run_report import latency_summary
+
+    slow_then_fast = np.r_[np.full(15, 1.0), np.full(12, 0.010)]       # seconds per tracked frame
+    long = latency_summary(slow_then_fast)
+    assert (long["skipped_frames"], long["n_frames"]) == (15, 12)
+    assert long["median_ms"] == pytest.approx(10.0) and long["p99_ms"] == pytest.approx(10.0)
+    short = latency_summary(slow_then_fast[:20])                       # 5 would remain: count all 20
+    assert (short["skipped_frames"], short["n_frames"]) == (0, 20)
+    assert short["median_ms"] == pytest.approx(1000.0)
+    assert latency_summary([])["median_ms"] is None

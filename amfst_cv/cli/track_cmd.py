@@ -48,7 +48,8 @@ backend's config class, e.g. :class:`~amfst_cv.flow.LKConfig`),
 ``[segmenter_config]`` (the segmenter's config), and with calibrated stereo
 ``[disparity_config]`` (e.g. :class:`~amfst_cv.stereo.disparity.SGBMConfig`) and
 ``[prompt_config]`` (:class:`~amfst_cv.segmentation.prompts.PromptConfig`).
-Command-line flags win.
+Command-line flags win. Paths in the file (``points``, ``calib``, ``out``, ...)
+are relative to the current folder, like paths on the command line.
 
 Segmentation: with ``--segmenter NAME`` each tracked frame gets an instrument
 mask (the tracker excludes predictions inside it, SPEC 4.6; the annotated video

@@ -23,10 +23,12 @@ Contents (all JSON; NaN and infinities are written as ``null``):
       segment, track, annotate, encode).
 
     STIR skips the first 15 frames of a clip (warm-up, memory still filling).
-    We do the same when more than :data:`MIN_FRAMES_AFTER_SKIP` tracked frames
-    remain after skipping; on shorter clips (the 10-frame SurgT sample) every
-    ``track`` call is counted and ``skipped_frames`` says 0, so the figures then
-    include warm-up. The ``init`` call on the query frame is never in the
+    We do the same when at least :data:`MIN_FRAMES_AFTER_SKIP` (10) tracked
+    frames remain after skipping, i.e. on clips of 26 frames or more; on shorter
+    clips (the 10-frame SurgT sample) percentiles of a handful of frames would
+    mean little, so every ``track`` call is counted, ``skipped_frames`` says 0,
+    and the figures then include the warm-up of the first frames (the frame
+    memory fills during the first ``k`` frames, so they are cheaper, not dearer). The ``init`` call on the query frame is never in the
     statistics; its time is ``init_ms``.
 ``per_frame``
     ``frame_indices``, ``visible`` and ``occluded`` point counts, and the three
@@ -53,7 +55,7 @@ __all__ = ["software_versions", "latency_summary", "build_run_report", "write_ru
 #: Leading tracked frames left out of latency statistics (STIR's protocol).
 STIR_SKIP_FRAMES = 15
 #: Skip only when at least this many tracked frames remain (else count them all).
-MIN_FRAMES_AFTER_SKIP = 1
+MIN_FRAMES_AFTER_SKIP = 10
 
 _MS_PER_S = 1000.0
 
@@ -81,7 +83,7 @@ def latency_summary(seconds: Sequence[float], *, skip_frames: int | None = None)
     seconds : sequence of float, shape (T,), seconds
         Time of each tracked frame (the ``init`` call excluded), frame order.
     skip_frames : int, optional
-        Leading frames to leave out; default :data:`STIR_SKIP_FRAMES` when more than
+        Leading frames to leave out; default :data:`STIR_SKIP_FRAMES` when at least
         :data:`MIN_FRAMES_AFTER_SKIP` frames remain, else 0.
 
     Returns
@@ -134,8 +136,8 @@ def build_run_report(*, command: Sequence[str], started_utc: str, wall_seconds: 
         "frame_ms": latency_summary(frame_s[1:]),
         "init_ms": float(tracker_s[0] * _MS_PER_S) if t else None,
         "note": ("statistics over the tracker's track() calls (the query frame's init() excluded), "
-                 f"skipping the first {STIR_SKIP_FRAMES} tracked frames as STIR does when more than "
-                 f"{MIN_FRAMES_AFTER_SKIP} remain, otherwise over all of them"),
+                 f"skipping the first {STIR_SKIP_FRAMES} tracked frames as STIR does when at least "
+                 f"{MIN_FRAMES_AFTER_SKIP} remain after them, otherwise over all of them"),
     }
     if t > 1 and tracker_s[1:].sum() > 0:
         latency["flow_share_of_tracker"] = float(flow_s[1:].sum() / tracker_s[1:].sum())
