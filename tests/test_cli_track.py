@@ -200,6 +200,13 @@ def test_config_file_with_flags_over_it(clips, tmp_path, capsys):
     assert (params["tracker_kind"], params["k"], params["grid"]) == ("mfst", 2, 24)
     assert params["tracker_config"]["tau_px"] == 1.0                      # the flag wins
     assert params["flow_config"]["window_px"] == 15 and params["annotation"]["point_radius_px"] == 2
+    rc, cap = _run([clips["mono"], "--tracker", "amfst3:paper", "--grid", GRID_PX, "--out", tmp_path / "p"], capsys)
+    assert rc == 0, cap.err
+    params = json.loads((tmp_path / "p" / "run.json").read_text())["parameters"]
+    assert (params["tracker_kind"], params["k"], params["variant"]) == ("amfst", 3, "paper")
+    assert params["tracker_config"]["anchor"] is False                    # the paper's literal rule
+    rc, cap = _run([clips["mono"], "--tracker", "amfst3", "--frames", 4, "--out", tmp_path / "q"], capsys)
+    assert rc == 2 and "--tracker amfst3 fixes k = 3, but --frames is 4" in cap.err
     jcfg = tmp_path / "run.json"
     jcfg.write_text(json.dumps({"tracker": "amfst", "tau_pix": 2}))
     rc, cap = _run([clips["mono"], "--config", jcfg, "--out", tmp_path / "b"], capsys)

@@ -440,7 +440,8 @@ def run(args: argparse.Namespace) -> int:
 
     parameters = dict(opts)
     parameters.update(input=str(args.input), config=args.config, tracker_kind=kind, k=k,
-                      tracker_config=tracker_config.to_dict(),
+                      variant=tracker_extra.get("variant"),
+                      tracker_config=tracker.config.to_dict(),  # after the variant, as the tracker runs
                       flow_config=flow_config.to_dict() if flow_config is not None else None,
                       annotation=style.to_dict(), segmenter=opts["segmenter"],
                       segmenter_config=_config_dict(segmenter))
