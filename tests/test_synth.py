@@ -235,3 +235,78 @@ def test_right_instrument_shifted_by_its_disparity(stereo_clip):
     hit = mr[ys[inside], xr[inside]].mean()
     assert hit > 0.95, hit
     assert (mr != m).any()
+
+
+# ---------------------------------------------------------------------------- files
+def test_stir_layout_blob_centres_round_trip(tmp_path):
+    import cv2 as cv
+    import json
+    from amfst_cv.synth import load_truth, write_stir_layout
+
+    cfg = SynthConfig.small(n_frames=12, pass_start_frac=0.1, pass_end_frac=0.9)
+    seqs = write_stir_layout(tmp_path, [0, 1], base_config=cfg)
+    assert [p.relative_to(tmp_path).as_posix() for p in seqs] == ["synth/left/seq00", "synth/left/seq01"]
+    calib = json.loads((tmp_path / "synth" / "calib.json").read_text())
+    assert set(calib) == {"leftcameramat", "rightcameramat", "leftdistortioncoeffs", "rightdistortioncoeffs",
+                          "translation", "rotation"}
+    assert calib["leftcameramat"][0][0] == pytest.approx(cfg.focal_px)
+    assert calib["translation"][0] == pytest.approx(-cfg.baseline_mm / 1000)
+    for seq in seqs:
+        name = "000000ms-000480ms.mp4"  # 12 frames at 25 fps
+        assert (seq / "frames" / name).is_file()
+        right = tmp_path / "synth" / "right" / seq.name / "frames" / name
+        assert right.is_file()
+        truth = load_truth(seq / "gt.npz")
+        ids = truth.arrays["blob_ids"]
+        assert ids.size >= 20
+        for png, t in (("icgstartseg.png", 0), ("icgendseg.png", 11)):
+            seg = cv.imread(str(seq / "segmentation" / png), cv.IMREAD_GRAYSCALE)
+            contours, _ = cv.findContours(seg, cv.RETR_TREE, cv.CHAIN_APPROX_SIMPLE)
+            centres = sorted((x + w // 2, y + h // 2) for x, y, w, h in map(cv.boundingRect, contours))
+            visible = ids[~truth.occluded[t, ids]]
+            expect = sorted(tuple(int(v) for v in p) for p in np.round(truth.tracks_xy[t, visible]).astype(int))
+            assert centres == expect
+        cap = cv.VideoCapture(str(seq / "frames" / name))
+        n = 0
+        while cap.read()[0]:
+            n += 1
+        cap.release()
+        assert n == 12
+
+
+def test_truth_file_round_trip_masks_and_disparity(tmp_path):
+    from amfst_cv.synth import load_truth, save_truth, truth_arrays
+
+    clip = SyntheticClip(SynthConfig.small(seed=2, n_frames=20))
+    save_truth(tmp_path / "gt.npz", truth_arrays(clip))
+    truth = load_truth(tmp_path / "gt.npz")
+    np.testing.assert_array_equal(truth.tracks_xy, clip.tracks_xy)
+    np.testing.assert_array_equal(truth.occluded, clip.occluded)
+    with_tool = [t for t in range(20) if clip.mask(t).any()]
+    assert with_tool
+    for t in (0, with_tool[len(with_tool) // 2]):
+        np.testing.assert_array_equal(truth.mask(t), clip.mask(t))
+        np.testing.assert_allclose(truth.disparity(t), clip.disparity(t), atol=0.15)
+
+
+def test_load_truth_rejects_other_files(tmp_path):
+    from amfst_cv.synth import load_truth
+
+    np.savez(tmp_path / "x.npz", a=np.zeros(3))
+    with pytest.raises(InputError, match="not an amfst_cv.synth"):
+        load_truth(tmp_path / "x.npz")
+    with pytest.raises(InputError, match="no synthetic truth"):
+        load_truth(tmp_path / "missing.npz")
+
+
+def test_stir_loader_reads_the_layout(tmp_path):
+    stir = pytest.importorskip("amfst_cv.evaluation.stir")
+    from amfst_cv.synth import write_stir_layout
+
+    write_stir_layout(tmp_path, [3], base_config=SynthConfig.small(n_frames=10))
+    clips = stir.discover_stir_clips(tmp_path)
+    assert len(clips) == 1
+    loaded = stir.load_stir_clip(clips[0])
+    assert loaded.n_frames == 10 and tuple(loaded.size_wh) == (160, 128)
+    assert loaded.calibration.baseline_mm == pytest.approx(4.14)
+    assert loaded.dense_truth is not None and loaded.dense_truth.tracks_xy.shape == (10, 64, 2)

@@ -83,6 +83,10 @@ The right view shows the tissue point seen in the left view at ``x_l`` at
 shifted and sheared by its own disparity. Depth ``Z = f B / d`` with
 ``f = focal_frac * W`` and ``B = baseline_mm``.
 
+Files: :mod:`amfst_cv.synth.writer` writes a plain clip (``video.mp4``,
+``right.mp4``, ``gt.npz``) or a STIR-layout tree that
+:mod:`amfst_cv.evaluation.stir` reads (``amfst synth OUT [--stir-layout]``).
+
 Determinism: every random choice comes from ``numpy.random.default_rng([seed,
 stream, ...])`` with a fixed stream per part (scene, passes, sprite, noise per
 frame and view), so the same configuration gives identical arrays and
@@ -90,5 +94,9 @@ frame and view), so the same configuration gives identical arrays and
 """
 from .clip import SyntheticClip, default_texture_path
 from .config import INSTRUMENT_STYLES, SynthConfig
+from .writer import (SynthTruth, SynthWriteConfig, blob_segmentation, load_truth, save_truth, stir_calibration,
+                     truth_arrays, write_clip, write_stir_layout)
 
-__all__ = ["SynthConfig", "SyntheticClip", "default_texture_path", "INSTRUMENT_STYLES"]
+__all__ = ["SynthConfig", "SyntheticClip", "default_texture_path", "INSTRUMENT_STYLES", "SynthWriteConfig",
+           "SynthTruth", "truth_arrays", "save_truth", "load_truth", "write_clip", "write_stir_layout",
+           "blob_segmentation", "stir_calibration"]

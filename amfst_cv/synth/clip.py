@@ -294,15 +294,48 @@ class SyntheticClip:
         u = model.inverse_map(self._grid_xy, t, cfg, sp)
         disp = self._upsample(model.tissue_disparity(u, t, cfg, sp)[..., None])
         disp = np.ascontiguousarray(disp.reshape(self.shape_hw))
-        active = self._active(t)
-        if active is not None:
-            plan, tip = active
-            m = self._warp_mask(t, right=False)
-            ys, xs = np.nonzero(m)
-            s_along = (xs - tip[0]) * plan.axis_xy[0] + (ys - tip[1]) * plan.axis_xy[1]
-            disp[ys, xs] = (self._tool_disparity_tip(t)
-                            + cfg.instrument_disparity_slope * s_along).astype(np.float32)
+        plane = self.instrument_disparity_plane(t)
+        if plane is not None:
+            ys, xs = np.nonzero(self._warp_mask(t, right=False))
+            disp[ys, xs] = (plane[0] + plane[1] * xs + plane[2] * ys).astype(np.float32)
         return disp
+
+    def tissue_disparity_grid(self, t: int, grid_px: int) -> np.ndarray:
+        """Tissue disparity solved exactly on the nodes ``(j * grid_px, i * grid_px)`` of the left view.
+
+        Nodes run to the first multiple of ``grid_px`` at or beyond ``W - 1`` (``H - 1``);
+        bilinear interpolation (``cv.remap`` at ``x / grid_px``, exact for a power of
+        two) gives the dense field.
+
+        Returns
+        -------
+        numpy.ndarray, shape (ceil((H-1)/g) + 1, ceil((W-1)/g) + 1), float32, pixels
+        """
+        t = self._check_t(t)
+        h, w = self.shape_hw
+        gx, gy = np.meshgrid(np.arange(int(math.ceil((w - 1) / grid_px)) + 1) * float(grid_px),
+                             np.arange(int(math.ceil((h - 1) / grid_px)) + 1) * float(grid_px))
+        nodes = np.stack([gx, gy], -1)
+        return model.tissue_disparity(model.inverse_map(nodes, t, self.config, self.scene), t, self.config,
+                                      self.scene)
+
+    def instrument_disparity_plane(self, t: int) -> np.ndarray | None:
+        """Instrument disparity as a plane ``d = c0 + c1 x + c2 y`` over its pixels, or None without a tool.
+
+        From ``d = d_tip + slope * a . (x - p)`` with the shaft axis ``a`` and tip ``p``.
+
+        Returns
+        -------
+        numpy.ndarray, shape (3,), float64, or None
+        """
+        t = self._check_t(t)
+        active = self._active(t)
+        if active is None:
+            return None
+        plan, tip = active
+        k = self.config.instrument_disparity_slope
+        a = plan.axis_xy
+        return np.array([self._tool_disparity_tip(t) - k * float(a @ tip), k * a[0], k * a[1]])
 
     # ------------------------------------------------------------------ truth
     @functools.cached_property
