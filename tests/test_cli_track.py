@@ -354,3 +354,4 @@ def test_latency_summary_skips_stir_warmup_only_on_long_clips():
     assert (short["skipped_frames"], short["n_frames"]) == (0, 20)
     assert short["median_ms"] == pytest.approx(1000.0)
     assert latency_summary([])["median_ms"] is None
+

@@ -61,11 +61,10 @@ first frame, the depth prompts (near pixels -> K-medoids centres,
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import datetime
 import logging
-import sys
 import time
+import typing
 from pathlib import Path
 from typing import Any
 
@@ -207,6 +206,21 @@ def _config_from(cls: type[Config], values: dict | None, what: str, **overrides)
         raise InputError(f"{what}: {' '.join(str(exc).split())}") from None
 
 
+def _config_class_of(cls) -> type[Config] | None:
+    """The Config class a backend takes: its ``config_class``, else the type of its ``config`` parameter."""
+    explicit = getattr(cls, "config_class", None)
+    if explicit is not None:
+        return explicit
+    try:
+        hint = typing.get_type_hints(cls.__init__).get("config")
+    except (NameError, TypeError):  # unresolvable annotations: the backend documents no config class
+        return None
+    for candidate in (hint, *typing.get_args(hint)):
+        if isinstance(candidate, type) and issubclass(candidate, Config):
+            return candidate
+    return None
+
+
 def _tracker_choice(opts: dict) -> tuple[str, int, dict]:
     """Tracker kind, k and extra options from --tracker / --frames, validated."""
     from ..tracking import K_RANGES, TRACKER_KINDS, parse_tracker_spec
@@ -238,8 +252,7 @@ def _flow_choice(opts: dict, tables: dict) -> tuple[str, Any]:
     name = opts["flow"]
     if name not in FLOW_BACKENDS:
         raise InputError(f"unknown flow backend {name!r}; choose one of {', '.join(FLOW_BACKENDS.names())}")
-    cls = FLOW_BACKENDS.get(name)
-    config_cls = getattr(cls, "config_class", None)
+    config_cls = _config_class_of(FLOW_BACKENDS.get(name))
     values = dict(tables.get("flow_config") or {})
     onnx_given = {k: opts[k] for k in ("flow_model", "encoder_model", "points_model", "providers", "threads")
                   if opts[k] is not None}
@@ -276,15 +289,16 @@ def _segmenter_choice(opts: dict, tables: dict):
     unused = [t for t in ("segmenter_config", "disparity_config", "prompt_config") if tables.get(t)]
     if name == "none":
         if unused or opts["depth_max_mm"] is not None:
-            given = ", ".join([f"[{t}]" for t in unused] + (["--depth-max-mm"] if opts["depth_max_mm"] else []))
-            raise InputError(f"{given} only apply with a --segmenter")
+            given = [f"[{t}]" for t in unused] + (["--depth-max-mm"] if opts["depth_max_mm"] is not None else [])
+            verb = "applies" if len(given) == 1 else "apply"
+            raise InputError(f"{', '.join(given)} only {verb} with a --segmenter")
         return None
     from ..segmentation.base import SEGMENTERS, available_segmenters, make_segmenter
 
     names = available_segmenters()
     if name not in names:
         raise InputError(f"unknown segmenter {name!r}; choose one of {', '.join(names)}")
-    config_cls = getattr(SEGMENTERS.get(name), "config_class", None)
+    config_cls = _config_class_of(SEGMENTERS.get(name))
     values = tables.get("segmenter_config")
     if config_cls is None:
         if values:
@@ -332,7 +346,7 @@ def _segmentation_stage(segmenter, opts: dict, tables: dict, rectifier) -> _Segm
         if name not in DISPARITY_BACKENDS:
             raise InputError(f"unknown disparity backend {name!r}; choose one of "
                              f"{', '.join(DISPARITY_BACKENDS.names())}")
-        config_cls = getattr(DISPARITY_BACKENDS.get(name), "config_class", None)
+        config_cls = _config_class_of(DISPARITY_BACKENDS.get(name))
         values = tables.get("disparity_config")
         if config_cls is not None:
             backend = make_disparity(name, config=_config_from(config_cls, values, f"disparity {name!r}"))
