@@ -1,4 +1,15 @@
-"""Stereo: calibration files, rectification, disparity backends and depth (SPEC 4.6)."""
-from .calibration import StereoCalibration, StereoRectifier, load_calibration
+"""Stereo: calibration files, rectification, disparity backends and depth (SPEC 4.6).
 
-__all__ = ["StereoCalibration", "StereoRectifier", "load_calibration"]
+Pipeline: :func:`load_calibration` -> :class:`StereoRectifier` ->
+disparity backend by name (:func:`make_disparity`: ``sgbm``, ``onnx``) ->
+``Z = f B / (d + doffs)`` (:func:`depth_from_disparity`); :class:`StereoDepth`
+chains them.
+"""
+from .calibration import StereoCalibration, StereoRectifier, load_calibration
+from .depth import DepthResult, StereoDepth
+from .disparity import (DISPARITY_BACKENDS, DisparityBackend, SGBMConfig, SGBMDisparity, available_disparities,
+                        depth_from_disparity, make_disparity)
+
+__all__ = ["StereoCalibration", "StereoRectifier", "load_calibration", "DepthResult", "StereoDepth",
+           "DISPARITY_BACKENDS", "DisparityBackend", "SGBMConfig", "SGBMDisparity", "available_disparities",
+           "depth_from_disparity", "make_disparity"]

@@ -1,0 +1,15 @@
+"""Instrument segmentation (SPEC 4.6): depth-based prompt points and segmenters by name.
+
+* :mod:`~amfst_cv.segmentation.prompts`: frame-0 depth threshold and
+  K-medoids prompt points (:func:`depth_prompts`).
+* Segmenters (:func:`make_segmenter`): ``none`` (:class:`NoSegmenter`),
+  ``classical`` (:class:`ClassicalSegmenter`, weight-free), ``sam2-onnx``
+  (:class:`SAM2ONNXSegmenter`, user-supplied SAM2 encoder/decoder files).
+"""
+from .base import SEGMENTERS, NoSegmenter, Segmenter, available_segmenters, make_segmenter, segment_frames
+from .classical import ClassicalConfig, ClassicalSegmenter, merge_collinear_segments, shaft_hypotheses
+from .prompts import PromptConfig, Prompts, depth_prompts, kmedoids_centres, mask_prompts, otsu_depth_threshold
+
+__all__ = ["SEGMENTERS", "NoSegmenter", "Segmenter", "available_segmenters", "make_segmenter", "segment_frames",
+           "ClassicalConfig", "ClassicalSegmenter", "merge_collinear_segments", "shaft_hypotheses",
+           "PromptConfig", "Prompts", "depth_prompts", "kmedoids_centres", "mask_prompts", "otsu_depth_threshold"]

@@ -1,0 +1,541 @@
+"""A weight-free instrument segmenter for mono (and stereo) endoscopic video: ``classical``.
+
+Laparoscopic instruments are long, straight, rigid shafts of grey metal or
+black plastic; tissue is red, yellow or pink, curved and soft. Colour alone
+is a weak cue (a plain low-saturation threshold scores IoU ~0.07 on
+CholecSeg8k: white fat, the whitish gallbladder, dark liver and specular
+highlights are all low in saturation), but *straight parallel edges with grey
+in between* are rare on tissue. The segmenter therefore combines:
+
+1. **Field of view.** Endoscopic frames have a black border outside a
+   circular (or rectangular) field of view, whose edge is a strong curve that
+   line detectors split into straight pieces. The FOV is the largest
+   component brighter than ``fov_min_value`` on the first frame (cached for
+   the sequence) and is eroded by ``fov_margin_px``; edges outside it are ignored.
+2. **Straight edges.** Line segments of the grey frame from the Fast Line
+   Detector (Lee et al., "Outdoor place recognition in urban environments
+   using straight lines", ICRA 2014; ``cv.ximgproc.createFastLineDetector``).
+   A segment is kept when one of its sides is grey (samples at
+   ``edge_grey_offset_px``; an instrument edge has the instrument on one
+   side), collinear pieces of an edge broken by blur or highlights are merged
+   (:func:`merge_collinear_segments`), and merged segments shorter than
+   ``line_min_length_px`` are dropped.
+3. **Shaft hypotheses.** Two segments ``i, j`` that are parallel within
+   ``parallel_tol_deg`` and whose perpendicular distance lies in
+   ``[shaft_min_width_px, shaft_max_width_px]`` bound a shaft; the
+   hypothesis region is the convex hull of their four end points.
+4. **Colour check.** A hypothesis is kept when at least
+   ``grey_min_fraction`` of its pixels are grey: CIE Lab chroma
+   ``|a - 128| + |b - 128| < grey_chroma_max`` (metal reflects the light's
+   colour; black plastic has no chroma).
+5. **Depth** (stereo only). Pixels nearer than the depth threshold (from the
+   frame-0 prompts, or ``depth_max_mm``) are added: an instrument floats in
+   front of the tissue.
+6. **Refinement** (optional, ``grabcut_iterations > 0``): ``cv.grabCut``
+   (Rother et al., SIGGRAPH 2004) in the bounding box of the mask, with the
+   mask as probable foreground and its ``grabcut_band_px`` surrounding band as
+   probable background. Off by default: on CholecSeg8k it lowered the mean
+   IoU from 0.60 to 0.44 (the colour models of thin, reflective metal and of
+   the whitish gallbladder behind it overlap) and tripled the time.
+7. **Temporal propagation.** When no shaft is found in a frame (motion blur
+   breaks its edges), the previous mask is warped by the dense flow from the
+   previous frame (``prev_flow``, or DIS flow computed on the working
+   resolution) and kept for up to ``keep_previous_frames`` frames.
+
+The mask is finally dilated by ``dilate_px`` (instrument outlines are
+blurred; the cost of missing a boundary pixel is a tissue point updated
+through the instrument). All pixel parameters apply at the working width
+``work_width_px`` (frames are resized to it), so they do not depend on the
+input resolution.
+
+Measured on the CholecSeg8k clip (36 frames, 854x480, classes 31+32; tuned on
+frames 561-572, ``tools/bench_segmentation.py``): see the README section
+"Instrument masks and depth".
+"""
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+
+import cv2 as cv
+import numpy as np
+
+from .._validate import check_frame
+from ..config import Config, check_positive, check_range
+from ..errors import MissingDependencyError
+from .base import SEGMENTERS, check_depth, check_flow
+
+__all__ = ["ClassicalConfig", "ClassicalSegmenter", "field_of_view_mask", "shaft_hypotheses", "grey_mask",
+           "merge_collinear_segments", "grey_sided_segments"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class ClassicalConfig(Config):
+    """Parameters of :class:`ClassicalSegmenter` (pixel values at the working width).
+
+    Attributes
+    ----------
+    work_width_px : int
+        Frames are resized to this width before processing.
+    fov_min_value : int
+        Grey level (max over B, G, R) above which a pixel is inside the field of view.
+    fov_margin_px : int
+        Erosion of the field of view; edges within it are the FOV border, not instruments.
+    line_min_segment_px : int
+        Shortest segment the line detector reports.
+    line_min_length_px : float
+        Shortest segment used for shaft hypotheses.
+    edge_grey_offset_px : float
+        Distance from a segment at which its two sides are sampled for grey, pixels.
+    edge_grey_min_fraction : float
+        A segment is kept when at least this share of the samples on one of
+        its sides is grey (an instrument edge has the instrument on one side).
+    merge_angle_tol_deg, merge_offset_px, merge_gap_px : float
+        Collinear pieces (angle within the tolerance, end points within the
+        offset of the other's line, gap along it at most ``merge_gap_px``) are
+        merged into one segment (motion blur and highlights break edges).
+    canny_low, canny_high : int
+        Canny thresholds of the line detector (grey levels).
+    parallel_tol_deg : float
+        Largest angle between the two edges of a shaft, degrees.
+    shaft_min_width_px, shaft_max_width_px : float
+        Range of the perpendicular distance between the two edges of a shaft.
+    shaft_min_overlap_ratio : float
+        The two edges of a shaft must overlap along its axis by this share of the shorter edge.
+    grey_chroma_max : int
+        Lab chroma ``|a - 128| + |b - 128|`` below which a pixel is grey (8-bit Lab units).
+    grey_min_fraction : float
+        Smallest share of grey pixels in a shaft hypothesis.
+    depth_max_mm : float or None
+        Near threshold for the depth cue; None = take it from the frame-0
+        prompts (no depth cue without either).
+    depth_open_px : int
+        Radius of the opening that cleans the near mask.
+    grabcut_iterations : int
+        ``cv.grabCut`` iterations (0 = no refinement).
+    grabcut_band_px : int
+        Width of the probable-background band around the mask for grabCut.
+    dilate_px : int
+        Final dilation radius of the mask.
+    keep_previous_frames : int
+        How many consecutive frames without a detection reuse the propagated previous mask.
+    propagate_with_flow : bool
+        Warp the previous mask with dense flow (``prev_flow`` or DIS) instead of copying it.
+    """
+
+    work_width_px: int = 640
+    fov_min_value: int = 20
+    fov_margin_px: int = 9
+    line_min_segment_px: int = 15
+    edge_grey_offset_px: float = 3.0
+    edge_grey_min_fraction: float = 0.4
+    merge_angle_tol_deg: float = 3.0
+    merge_offset_px: float = 3.0
+    merge_gap_px: float = 10.0
+    line_min_length_px: float = 40.0
+    canny_low: int = 50
+    canny_high: int = 50
+    parallel_tol_deg: float = 6.0
+    shaft_min_width_px: float = 2.0
+    shaft_max_width_px: float = 24.0
+    shaft_min_overlap_ratio: float = 0.0
+    grey_chroma_max: int = 30
+    grey_min_fraction: float = 0.3
+    depth_max_mm: float | None = None
+    depth_open_px: int = 2
+    grabcut_iterations: int = 0
+    grabcut_band_px: int = 8
+    dilate_px: int = 2
+    keep_previous_frames: int = 3
+    propagate_with_flow: bool = True
+
+    def __post_init__(self) -> None:
+        owner = type(self).__name__
+        for name, low in (("work_width_px", 64), ("fov_min_value", 0), ("fov_margin_px", 0),
+                          ("line_min_segment_px", 2), ("canny_low", 0), ("canny_high", 0), ("grey_chroma_max", 1),
+                          ("depth_open_px", 0), ("grabcut_iterations", 0), ("grabcut_band_px", 1), ("dilate_px", 0),
+                          ("keep_previous_frames", 0)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < low:
+                raise ValueError(f"{owner}.{name} must be an int >= {low}, got {value!r}")
+        check_positive(owner, "line_min_length_px", self.line_min_length_px)
+        check_positive(owner, "edge_grey_offset_px", self.edge_grey_offset_px)
+        check_range(owner, "edge_grey_min_fraction", self.edge_grey_min_fraction, 0.0, 1.0)
+        check_range(owner, "merge_angle_tol_deg", self.merge_angle_tol_deg, 0.0, 45.0)
+        check_positive(owner, "merge_offset_px", self.merge_offset_px, allow_zero=True)
+        check_positive(owner, "merge_gap_px", self.merge_gap_px, allow_zero=True)
+        check_range(owner, "parallel_tol_deg", self.parallel_tol_deg, 0.0, 45.0)
+        check_positive(owner, "shaft_min_width_px", self.shaft_min_width_px, allow_zero=True)
+        check_positive(owner, "shaft_max_width_px", self.shaft_max_width_px)
+        if self.shaft_max_width_px <= self.shaft_min_width_px:
+            raise ValueError(f"{owner}.shaft_max_width_px must exceed shaft_min_width_px")
+        check_range(owner, "shaft_min_overlap_ratio", self.shaft_min_overlap_ratio, 0.0, 1.0)
+        check_range(owner, "grey_min_fraction", self.grey_min_fraction, 0.0, 1.0)
+        if self.depth_max_mm is not None:
+            check_positive(owner, "depth_max_mm", self.depth_max_mm)
+
+
+def field_of_view_mask(frame_bgr: np.ndarray, *, min_value: int) -> np.ndarray:
+    """Largest connected region brighter than ``min_value`` (the endoscope's field of view).
+
+    Parameters
+    ----------
+    frame_bgr : numpy.ndarray, shape (H, W, 3), uint8
+    min_value : int
+        Grey level threshold on ``max(B, G, R)``.
+
+    Returns
+    -------
+    numpy.ndarray, shape (H, W), uint8 (1 inside, 0 outside)
+    """
+    bright = (frame_bgr.max(axis=2) > min_value).astype(np.uint8)
+    n, labels, stats, _ = cv.connectedComponentsWithStats(bright, connectivity=8)
+    if n <= 1:
+        return np.ones(frame_bgr.shape[:2], np.uint8)  # an all-dark frame: no border to exclude
+    largest = 1 + int(np.argmax(stats[1:, cv.CC_STAT_AREA]))
+    fov = (labels == largest).astype(np.uint8)
+    # holes inside the field of view (dark shafts, shadows) belong to it
+    contours, _ = cv.findContours(fov, cv.RETR_EXTERNAL, cv.CHAIN_APPROX_SIMPLE)
+    cv.drawContours(fov, contours, -1, 1, thickness=cv.FILLED)
+    return fov
+
+
+def grey_mask(frame_bgr: np.ndarray, *, chroma_max: int) -> np.ndarray:
+    """Pixels of low Lab chroma ``|a - 128| + |b - 128| < chroma_max``, shape (H, W) bool."""
+    lab = cv.cvtColor(frame_bgr, cv.COLOR_BGR2LAB)
+    a = lab[..., 1].astype(np.int16) - 128
+    b = lab[..., 2].astype(np.int16) - 128
+    return (np.abs(a) + np.abs(b)) < chroma_max
+
+
+def grey_sided_segments(segs_xyxy: np.ndarray, grey: np.ndarray, *, offset_px: float, min_fraction: float,
+                        samples: int = 5) -> np.ndarray:
+    """Which segments have grey pixels on at least one side.
+
+    Parameters
+    ----------
+    segs_xyxy : numpy.ndarray, shape (L, 4), float32, pixels
+    grey : numpy.ndarray, shape (H, W), bool
+        Grey-pixel mask (:func:`grey_mask`).
+    offset_px : float
+        Sampling distance from the segment, pixels.
+    min_fraction : float
+        Share of grey samples required on one side.
+    samples : int
+        Samples per side, spread over 10 %-90 % of the segment.
+
+    Returns
+    -------
+    numpy.ndarray, shape (L,), bool
+    """
+    segs = np.asarray(segs_xyxy, np.float32).reshape(-1, 4)
+    h, w = grey.shape
+    t = np.linspace(0.1, 0.9, samples, dtype=np.float32)
+    along = segs[:, None, :2] + (segs[:, None, 2:] - segs[:, None, :2]) * t[None, :, None]  # (L, S, 2)
+    d = segs[:, 2:] - segs[:, :2]
+    normal = np.stack([-d[:, 1], d[:, 0]], axis=1) / np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-6)[:, None]
+    best = np.zeros(segs.shape[0], np.float32)
+    for sign in (1.0, -1.0):
+        q = along + sign * offset_px * normal[:, None, :]
+        x = np.clip(np.rint(q[..., 0]).astype(np.intp), 0, w - 1)
+        y = np.clip(np.rint(q[..., 1]).astype(np.intp), 0, h - 1)
+        best = np.maximum(best, grey[y, x].mean(axis=1))
+    return best >= min_fraction
+
+
+def merge_collinear_segments(segs_xyxy: np.ndarray, *, angle_tol_deg: float, offset_px: float,
+                             gap_px: float) -> np.ndarray:
+    """Merge collinear pieces of a broken edge into single segments.
+
+    Two segments are linked when their angle differs by at most
+    ``angle_tol_deg``, both end points of one lie within ``offset_px`` of the
+    other's line, and the gap between them along that line is at most
+    ``gap_px``; linked groups (connected components of the link graph) are
+    replaced by the extent of their end points projected on the longest
+    member's line. Vectorised over all pairs (``L x L`` arrays).
+
+    Parameters
+    ----------
+    segs_xyxy : numpy.ndarray, shape (L, 4), float32, pixels
+
+    Returns
+    -------
+    numpy.ndarray, shape (M, 4), float32, pixels, M <= L
+    """
+    segs = np.asarray(segs_xyxy, np.float32).reshape(-1, 4)
+    n = segs.shape[0]
+    if n < 2:
+        return segs
+    p, q = segs[:, :2], segs[:, 2:]
+    d = q - p
+    length = np.hypot(d[:, 0], d[:, 1])
+    axis = d / np.maximum(length, 1e-6)[:, None]
+    normal = np.stack([-axis[:, 1], axis[:, 0]], axis=1)
+    theta = np.arctan2(d[:, 1], d[:, 0])
+    dtheta = np.abs((theta[:, None] - theta[None, :] + np.pi / 2) % np.pi - np.pi / 2)
+    rp = p[None, :, :] - p[:, None, :]  # [i, j]: j's start relative to i's start
+    rq = q[None, :, :] - p[:, None, :]
+    off_p = np.abs((rp * normal[:, None, :]).sum(-1))
+    off_q = np.abs((rq * normal[:, None, :]).sum(-1))
+    tp = (rp * axis[:, None, :]).sum(-1)
+    tq = (rq * axis[:, None, :]).sum(-1)
+    gap = np.maximum(np.minimum(tp, tq) - length[:, None], -np.maximum(tp, tq))
+    link = (dtheta <= math.radians(angle_tol_deg)) & (off_p <= offset_px) & (off_q <= offset_px) & (gap <= gap_px)
+    link |= link.T
+    labels = np.arange(n)
+    for _ in range(n):  # label propagation to the smallest index in each component
+        new = np.minimum(np.where(link, labels[None, :], n).min(axis=1), labels)
+        if np.array_equal(new, labels):
+            break
+        labels = new
+    out = []
+    for c in np.unique(labels):
+        members = np.flatnonzero(labels == c)
+        if members.size == 1:
+            out.append(segs[members[0]])
+            continue
+        i = members[np.argmax(length[members])]
+        t = np.concatenate([(p[members] - p[i]) @ axis[i], (q[members] - p[i]) @ axis[i]])
+        a, b = p[i] + t.min() * axis[i], p[i] + t.max() * axis[i]
+        out.append(np.array([a[0], a[1], b[0], b[1]], np.float32))
+    return np.array(out, np.float32).reshape(-1, 4)
+
+
+def shaft_hypotheses(lines_xyxy: np.ndarray, *, parallel_tol_deg: float, min_width_px: float,
+                     max_width_px: float, min_overlap_ratio: float = 0.0) -> list[np.ndarray]:
+    """Convex hulls of pairs of parallel, side-by-side segments at a shaft-like distance.
+
+    Parameters
+    ----------
+    lines_xyxy : numpy.ndarray, shape (L, 4), float32, pixels
+        Segments ``(x1, y1, x2, y2)``.
+    parallel_tol_deg, min_width_px, max_width_px : float
+        See :class:`ClassicalConfig`.
+    min_overlap_ratio : float
+        The projections of the two segments on the first one's axis must
+        overlap by at least this share of the shorter one (0: they must touch
+        or overlap; segments one after the other along a line are no shaft).
+
+    Returns
+    -------
+    list of numpy.ndarray, each (K, 1, 2) int32
+        Hull polygons (``cv.fillConvexPoly`` input), one per pair.
+    """
+    segs = np.asarray(lines_xyxy, np.float32).reshape(-1, 4)
+    if segs.shape[0] < 2:
+        return []
+    theta = np.arctan2(segs[:, 3] - segs[:, 1], segs[:, 2] - segs[:, 0])
+    mid = np.stack([(segs[:, 0] + segs[:, 2]) / 2, (segs[:, 1] + segs[:, 3]) / 2], axis=1)
+    length = np.hypot(segs[:, 2] - segs[:, 0], segs[:, 3] - segs[:, 1])
+    tol = math.radians(parallel_tol_deg)
+    hulls = []
+    for i in range(segs.shape[0] - 1):
+        j = np.arange(i + 1, segs.shape[0])
+        # angle between undirected lines, in [0, pi/2]
+        dtheta = np.abs((theta[j] - theta[i] + np.pi / 2) % np.pi - np.pi / 2)
+        axis = np.array([math.cos(theta[i]), math.sin(theta[i])], np.float32)
+        normal = np.array([-axis[1], axis[0]], np.float32)
+        dist = np.abs((mid[j] - segs[i, :2]) @ normal)
+        # overlap of the projections on segment i's axis
+        half_i = length[i] / 2
+        a = (segs[j, :2] - mid[i]) @ axis
+        b = (segs[j, 2:] - mid[i]) @ axis
+        overlap = np.minimum(half_i, np.maximum(a, b)) - np.maximum(-half_i, np.minimum(a, b))
+        side_by_side = overlap >= min_overlap_ratio * np.minimum(length[i], length[j])
+        for k in j[(dtheta <= tol) & (dist >= min_width_px) & (dist <= max_width_px) & side_by_side]:
+            pts = np.array([segs[i, :2], segs[i, 2:], segs[k, :2], segs[k, 2:]], np.float32)
+            hulls.append(cv.convexHull(pts).astype(np.int32))
+    return hulls
+
+
+@SEGMENTERS.register("classical")
+class ClassicalSegmenter:
+    """Weight-free instrument segmenter: straight grey shafts, depth, grabCut, temporal propagation.
+
+    Parameters
+    ----------
+    config : ClassicalConfig, optional
+
+    Notes
+    -----
+    Sequence state: the field of view (first frame), the previous mask and
+    grey frame (propagation), the frame-0 depth threshold. ``reset`` clears it.
+    """
+
+    name = "classical"
+
+    def __init__(self, config: ClassicalConfig | None = None) -> None:
+        if config is None:
+            config = ClassicalConfig()
+        if not isinstance(config, ClassicalConfig):
+            raise TypeError(f"config must be a ClassicalConfig, got {type(config).__name__}")
+        if not hasattr(cv, "ximgproc"):
+            raise MissingDependencyError("the classical segmenter needs cv.ximgproc: "
+                                         "pip install opencv-contrib-python-headless")
+        self.config = config
+        self._lines = cv.ximgproc.createFastLineDetector(
+            length_threshold=config.line_min_segment_px, distance_threshold=1.41421356,
+            canny_th1=float(config.canny_low), canny_th2=float(config.canny_high), canny_aperture_size=3,
+            do_merge=False)  # FLD's own merge is quadratic in Python-visible time; ours is vectorised
+        self._dis = None
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the sequence (field of view, previous mask, depth threshold)."""
+        self._shape_hw: tuple[int, int] | None = None
+        self._inner_fov: np.ndarray | None = None
+        self._prev_mask: np.ndarray | None = None
+        self._prev_grey: np.ndarray | None = None
+        self._age = 0
+        self._depth_max_mm = self.config.depth_max_mm
+
+    def init(self, frame_bgr: np.ndarray, *, prompts=None, depth_mm: np.ndarray | None = None) -> np.ndarray:
+        """Start a sequence on ``frame_bgr``; returns its mask, shape (H, W) bool.
+
+        The prompts' depth threshold (``prompts.threshold_mm``) becomes the
+        depth cue's threshold unless the configuration fixes one.
+        """
+        self.reset()
+        if prompts is not None and self.config.depth_max_mm is None:
+            threshold = float(getattr(prompts, "threshold_mm", float("nan")))
+            if math.isfinite(threshold):
+                self._depth_max_mm = threshold
+        return self.segment(frame_bgr, depth_mm=depth_mm)
+
+    def segment(self, frame_bgr: np.ndarray, *, depth_mm: np.ndarray | None = None,
+                prev_flow: np.ndarray | None = None) -> np.ndarray:
+        """Instrument mask of the next frame.
+
+        Parameters
+        ----------
+        frame_bgr : numpy.ndarray, shape (H, W, 3), uint8
+        depth_mm : numpy.ndarray, shape (H, W), float32, millimetres, optional
+        prev_flow : numpy.ndarray, shape (H, W, 2), float32, pixels, optional
+            Flow from the previous frame to this one.
+
+        Returns
+        -------
+        numpy.ndarray, shape (H, W), bool
+        """
+        cfg = self.config
+        check_frame(frame_bgr, "frame_bgr")
+        if frame_bgr.ndim != 3:
+            raise ValueError(f"frame_bgr must be a BGR (H, W, 3) frame, got shape {frame_bgr.shape}")
+        h, w = frame_bgr.shape[:2]
+        if self._shape_hw is not None and self._shape_hw != (h, w):
+            raise ValueError(f"frame_bgr is {w}x{h}, but the sequence started at {self._shape_hw[1]}x{self._shape_hw[0]}")
+        depth_mm = check_depth(depth_mm, (h, w))
+        prev_flow = check_flow(prev_flow, (h, w))
+        scale = cfg.work_width_px / w
+        size = (cfg.work_width_px, max(2, int(round(h * scale))))
+        small = cv.resize(frame_bgr, size, interpolation=cv.INTER_AREA) if size != (w, h) else frame_bgr
+        grey = cv.cvtColor(small, cv.COLOR_BGR2GRAY)
+        if self._inner_fov is None:
+            self._shape_hw = (h, w)
+            fov = field_of_view_mask(small, min_value=cfg.fov_min_value)
+            r = cfg.fov_margin_px
+            self._inner_fov = cv.erode(fov, cv.getStructuringElement(cv.MORPH_ELLIPSE, (2 * r + 1,) * 2)) if r else fov
+
+        mask = self._shafts(small, grey)
+        if depth_mm is not None and self._depth_max_mm is not None:
+            mask |= self._near(depth_mm, size)
+        if mask.any() and cfg.grabcut_iterations > 0:
+            mask = self._grabcut(small, mask)
+
+        if mask.any():
+            self._age = 0
+        elif self._prev_mask is not None and self._age < cfg.keep_previous_frames:
+            mask = self._propagate(grey, prev_flow, scale)
+            self._age += 1
+        # the undilated mask is propagated, so that repeated propagation does not grow it
+        self._prev_mask = mask
+        self._prev_grey = grey
+        if mask.any() and cfg.dilate_px > 0:
+            r = cfg.dilate_px
+            mask = cv.dilate(mask, cv.getStructuringElement(cv.MORPH_ELLIPSE, (2 * r + 1,) * 2))
+        if size != (w, h):
+            mask = cv.resize(mask, (w, h), interpolation=cv.INTER_NEAREST)
+        return mask.astype(bool)
+
+    # -- cues ---------------------------------------------------------------------------------------------------
+    def _shafts(self, small: np.ndarray, grey: np.ndarray) -> np.ndarray:
+        cfg = self.config
+        hs, ws = grey.shape
+        out = np.zeros((hs, ws), np.uint8)
+        lines = self._lines.detect(grey)
+        if lines is None:
+            return out
+        grey_px = grey_mask(small, chroma_max=cfg.grey_chroma_max)
+        segs = lines.reshape(-1, 4)
+        segs = segs[grey_sided_segments(segs, grey_px, offset_px=cfg.edge_grey_offset_px,
+                                        min_fraction=cfg.edge_grey_min_fraction)]
+        segs = merge_collinear_segments(segs, angle_tol_deg=cfg.merge_angle_tol_deg, offset_px=cfg.merge_offset_px,
+                                        gap_px=cfg.merge_gap_px)
+        length = np.hypot(segs[:, 2] - segs[:, 0], segs[:, 3] - segs[:, 1])
+        x1 = np.clip(segs[:, 0].astype(int), 0, ws - 1)
+        y1 = np.clip(segs[:, 1].astype(int), 0, hs - 1)
+        x2 = np.clip(segs[:, 2].astype(int), 0, ws - 1)
+        y2 = np.clip(segs[:, 3].astype(int), 0, hs - 1)
+        keep = (length >= cfg.line_min_length_px) & (self._inner_fov[y1, x1] > 0) & (self._inner_fov[y2, x2] > 0)
+        hulls = shaft_hypotheses(segs[keep], parallel_tol_deg=cfg.parallel_tol_deg,
+                                 min_width_px=cfg.shaft_min_width_px, max_width_px=cfg.shaft_max_width_px,
+                                 min_overlap_ratio=cfg.shaft_min_overlap_ratio)
+        if not hulls:
+            return out
+        tmp = np.zeros_like(out)
+        for hull in hulls:
+            x, y, bw, bh = cv.boundingRect(hull)
+            tmp[y:y + bh, x:x + bw] = 0
+            cv.fillConvexPoly(tmp, hull, 1)
+            inside = tmp[y:y + bh, x:x + bw] > 0
+            if inside.any() and grey_px[y:y + bh, x:x + bw][inside].mean() >= cfg.grey_min_fraction:
+                out[y:y + bh, x:x + bw] |= inside.astype(np.uint8)
+        return out
+
+    def _near(self, depth_mm: np.ndarray, size_wh: tuple[int, int]) -> np.ndarray:
+        depth = cv.resize(depth_mm.astype(np.float32), size_wh, interpolation=cv.INTER_NEAREST)
+        with np.errstate(invalid="ignore"):
+            near = ((depth < self._depth_max_mm) & (self._inner_fov > 0)).astype(np.uint8)
+        r = self.config.depth_open_px
+        if r:
+            near = cv.morphologyEx(near, cv.MORPH_OPEN, cv.getStructuringElement(cv.MORPH_ELLIPSE, (2 * r + 1,) * 2))
+        return near
+
+    def _grabcut(self, small: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        cfg = self.config
+        band = cfg.grabcut_band_px
+        x, y, bw, bh = cv.boundingRect(mask)
+        x0, y0 = max(0, x - 2 * band), max(0, y - 2 * band)
+        x1, y1 = min(small.shape[1], x + bw + 2 * band), min(small.shape[0], y + bh + 2 * band)
+        roi = np.ascontiguousarray(small[y0:y1, x0:x1])
+        m = mask[y0:y1, x0:x1]
+        ring = cv.dilate(m, cv.getStructuringElement(cv.MORPH_ELLIPSE, (2 * band + 1,) * 2))
+        gc = np.full(m.shape, cv.GC_BGD, np.uint8)
+        gc[ring > 0] = cv.GC_PR_BGD
+        gc[m > 0] = cv.GC_PR_FGD
+        bgd = np.zeros((1, 65), np.float64)
+        fgd = np.zeros((1, 65), np.float64)
+        cv.grabCut(roi, gc, None, bgd, fgd, cfg.grabcut_iterations, cv.GC_INIT_WITH_MASK)
+        out = np.zeros_like(mask)
+        out[y0:y1, x0:x1] = ((gc == cv.GC_FGD) | (gc == cv.GC_PR_FGD)).astype(np.uint8)
+        return out
+
+    def _propagate(self, grey: np.ndarray, prev_flow: np.ndarray | None, scale: float) -> np.ndarray:
+        prev = self._prev_mask
+        if not self.config.propagate_with_flow:
+            return prev.copy()
+        hs, ws = grey.shape
+        if prev_flow is not None:
+            flow = cv.resize(prev_flow.astype(np.float32), (ws, hs), interpolation=cv.INTER_LINEAR) * np.float32(scale)
+            # backward warp needs the flow current -> previous; the forward flow at the target is a first-order stand-in
+            back = -flow
+        else:
+            if self._dis is None:
+                self._dis = cv.DISOpticalFlow_create(cv.DISOPTICAL_FLOW_PRESET_ULTRAFAST)
+            back = self._dis.calc(grey, self._prev_grey, None)  # current -> previous, for backward warping
+        xs, ys = np.meshgrid(np.arange(ws, dtype=np.float32), np.arange(hs, dtype=np.float32))
+        return cv.remap(prev, xs + back[..., 0], ys + back[..., 1], cv.INTER_NEAREST,
+                        borderMode=cv.BORDER_CONSTANT, borderValue=0)

@@ -1,0 +1,111 @@
+"""Stereo depth pipeline: rectify -> disparity -> depth in millimetres.
+
+:class:`StereoDepth` chains a :class:`~amfst_cv.stereo.calibration.StereoRectifier`
+(or, for views that are already rectified, the rectified focal length,
+baseline and ``doffs`` given directly) with a disparity backend and
+``Z = f B / (d + doffs)`` (:func:`~amfst_cv.stereo.disparity.depth_from_disparity`).
+The results are returned in the rectified left view, and optionally also
+resampled into the original left view (what the tracker sees).
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from ..config import check_positive
+from .calibration import StereoRectifier
+from .disparity import DisparityBackend, check_stereo_pair, depth_from_disparity
+
+__all__ = ["StereoDepth", "DepthResult"]
+
+
+@dataclasses.dataclass(frozen=True)
+class DepthResult:
+    """Output of :meth:`StereoDepth.compute`.
+
+    Attributes
+    ----------
+    left_r, right_r : numpy.ndarray, shape (H, W, 3), uint8
+        Rectified views (the inputs when no rectifier is used).
+    disparity_px : numpy.ndarray, shape (H, W), float32, pixels
+        Rectified-left disparity, NaN invalid.
+    depth_mm : numpy.ndarray, shape (H, W), float32, millimetres
+        Rectified-left depth, NaN invalid.
+    depth_left_mm : numpy.ndarray, shape (H, W), float32, millimetres, or None
+        Depth resampled into the original (unrectified) left view; None when
+        no rectifier is used (then the views already are the original ones).
+    """
+
+    left_r: np.ndarray
+    right_r: np.ndarray
+    disparity_px: np.ndarray
+    depth_mm: np.ndarray
+    depth_left_mm: np.ndarray | None = None
+
+    @property
+    def depth_in_input_view_mm(self) -> np.ndarray:
+        """Depth in the view the caller passed in (original left), float32 mm."""
+        return self.depth_mm if self.depth_left_mm is None else self.depth_left_mm
+
+
+class StereoDepth:
+    """Rectify, match and convert to depth.
+
+    Parameters
+    ----------
+    disparity : DisparityBackend
+        E.g. ``make_disparity("sgbm")``.
+    rectifier : StereoRectifier, optional
+        When given, frames are rectified first and its ``focal_px``,
+        ``baseline_mm``, ``doffs_px`` are used.
+    focal_px, baseline_mm, doffs_px : float, keyword-only
+        For already-rectified views (no rectifier): rectified focal length
+        (pixels), baseline (mm) and principal-point offset ``cx_r - cx_l`` (pixels).
+    """
+
+    def __init__(self, disparity: DisparityBackend, rectifier: StereoRectifier | None = None, *,
+                 focal_px: float | None = None, baseline_mm: float | None = None, doffs_px: float = 0.0) -> None:
+        if not hasattr(disparity, "compute"):
+            raise TypeError(f"disparity must be a disparity backend, got {type(disparity).__name__}")
+        self.disparity = disparity
+        self.rectifier = rectifier
+        if rectifier is not None:
+            if focal_px is not None or baseline_mm is not None:
+                raise ValueError("give either a rectifier or focal_px/baseline_mm, not both")
+            self.focal_px = rectifier.focal_px
+            self.baseline_mm = rectifier.baseline_mm
+            self.doffs_px = rectifier.doffs_px
+        else:
+            if focal_px is None or baseline_mm is None:
+                raise ValueError("without a rectifier, focal_px and baseline_mm are required")
+            check_positive("StereoDepth", "focal_px", focal_px)
+            check_positive("StereoDepth", "baseline_mm", baseline_mm)
+            self.focal_px, self.baseline_mm, self.doffs_px = float(focal_px), float(baseline_mm), float(doffs_px)
+
+    def compute(self, left_bgr: np.ndarray, right_bgr: np.ndarray, *, to_input_view: bool = True) -> DepthResult:
+        """Depth of one stereo pair.
+
+        Parameters
+        ----------
+        left_bgr, right_bgr : numpy.ndarray, shape (H, W, 3), uint8
+            Original (unrectified) views, or rectified ones without a rectifier.
+        to_input_view : bool, keyword-only
+            Also resample the depth into the original left view (with a rectifier).
+
+        Returns
+        -------
+        DepthResult
+        """
+        check_stereo_pair(left_bgr, right_bgr)
+        if self.rectifier is not None:
+            left_r, right_r = self.rectifier.rectify(left_bgr, right_bgr)
+        else:
+            left_r, right_r = left_bgr, right_bgr
+        disp = self.disparity.compute(left_r, right_r)
+        depth = depth_from_disparity(disp, focal_px=self.focal_px, baseline_mm=self.baseline_mm,
+                                     doffs_px=self.doffs_px)
+        depth_left = None
+        if self.rectifier is not None and to_input_view:
+            depth_left = self.rectifier.unrectify_left(depth)
+        return DepthResult(left_r, right_r, disp, depth, depth_left)

@@ -1,0 +1,120 @@
+"""Classical segmenter: CholecSeg8k instrument IoU, a synthetic shaft, propagation, validation."""
+from __future__ import annotations
+
+import cv2 as cv
+import numpy as np
+import pytest
+
+from amfst_cv.segmentation import (ClassicalConfig, ClassicalSegmenter, NoSegmenter, available_segmenters,
+                                   make_segmenter, merge_collinear_segments, segment_frames, shaft_hypotheses)
+
+CHOLEC_FRAMES = range(561, 597)
+TUNING_FRAMES = range(561, 573)  # the defaults were chosen on these 12 frames; the rest are held out
+
+
+def _iou(a: np.ndarray, b: np.ndarray) -> float:
+    union = np.logical_or(a, b).sum()
+    return float(np.logical_and(a, b).sum() / union) if union else 1.0
+
+
+def test_cholecseg8k_instrument_iou(shared_data):
+    folder = shared_data("cholecseg8k_clip") / "frames"
+    seg = ClassicalSegmenter()
+    ious = []
+    for i, n in enumerate(CHOLEC_FRAMES):
+        frame = cv.imread(str(folder / f"frame_{n}_endo.png"))
+        labels = cv.imread(str(folder / f"frame_{n}_endo_watershed_mask.png"))[..., 0]
+        truth = (labels == 31) | (labels == 32)  # grasper, L-hook
+        mask = seg.init(frame) if i == 0 else seg.segment(frame)
+        assert mask.shape == truth.shape and mask.dtype == bool
+        ious.append(_iou(mask, truth))
+    ious = np.array(ious)
+    held_out = ious[len(TUNING_FRAMES):]
+    # measured: mean 0.597 on all 36 frames, 0.636 on the tuning frames, 0.578 held out; min 0.37
+    assert ious.mean() >= 0.5  # SPEC 9 target
+    assert held_out.mean() >= 0.5
+    assert ious.min() >= 0.2
+
+
+def _synthetic_scene(seed: int, shaft_xy=((60, 200), (260, 60)), width_px=14):
+    """Red-yellow tissue texture with a grey metal shaft drawn on it."""
+    rng = np.random.default_rng(seed)
+    h, w = 240, 320
+    noise = cv.GaussianBlur(rng.normal(0, 1, (h, w)).astype(np.float32), (0, 0), 6)
+    noise = (noise - noise.min()) / (noise.max() - noise.min())
+    frame = np.empty((h, w, 3), np.uint8)
+    frame[..., 0] = 40 + 30 * noise        # B
+    frame[..., 1] = 50 + 90 * noise        # G
+    frame[..., 2] = 150 + 90 * noise       # R: reddish to yellow tissue
+    truth = np.zeros((h, w), np.uint8)
+    cv.line(truth, shaft_xy[0], shaft_xy[1], 1, width_px)
+    shade = (110 + 60 * noise).astype(np.uint8)
+    for c in range(3):
+        frame[..., c] = np.where(truth > 0, shade, frame[..., c])
+    return frame, truth.astype(bool)
+
+
+def test_synthetic_shaft_is_found():
+    frame, truth = _synthetic_scene(1)
+    mask = ClassicalSegmenter(ClassicalConfig(work_width_px=320)).init(frame)
+    assert _iou(mask, truth) > 0.7
+
+
+def test_tissue_only_gives_empty_mask():
+    frame, _ = _synthetic_scene(2, shaft_xy=((0, 0), (0, 0)), width_px=1)
+    frame[0:3, 0:3] = frame[5, 5]  # remove the 1-pixel dot
+    mask = ClassicalSegmenter(ClassicalConfig(work_width_px=320)).init(frame)
+    assert mask.sum() == 0
+
+
+def test_previous_mask_is_propagated_with_flow_when_detection_fails():
+    frame, truth = _synthetic_scene(3)
+    seg = ClassicalSegmenter(ClassicalConfig(work_width_px=320, keep_previous_frames=2))
+    first = seg.init(frame)
+    blank, _ = _synthetic_scene(3, shaft_xy=((0, 0), (0, 0)), width_px=1)
+    # a frame where the shaft edges are gone (heavy blur stand-in): the previous mask is carried over
+    second = seg.segment(blank, prev_flow=np.zeros((*frame.shape[:2], 2), np.float32))
+    assert _iou(second, first) > 0.95
+    seg.segment(blank)
+    assert seg.segment(blank).sum() == 0  # kept for at most keep_previous_frames frames
+
+
+def test_depth_cue_adds_near_pixels():
+    frame, _ = _synthetic_scene(4, shaft_xy=((0, 0), (0, 0)), width_px=1)
+    depth = np.full(frame.shape[:2], 100.0, np.float32)
+    depth[100:140, 150:220] = 40.0
+    seg = ClassicalSegmenter(ClassicalConfig(work_width_px=320, depth_max_mm=60.0, fov_margin_px=0))
+    mask = seg.init(frame, depth_mm=depth)
+    assert _iou(mask, depth < 60.0) > 0.8
+
+
+def test_merge_and_pairs_pure_functions():
+    pieces = np.array([[0, 0, 40, 0], [45, 0.5, 90, 1.0], [0, 30, 90, 30]], np.float32)
+    merged = merge_collinear_segments(pieces, angle_tol_deg=3.0, offset_px=2.0, gap_px=10.0)
+    lengths = np.sort(np.hypot(merged[:, 2] - merged[:, 0], merged[:, 3] - merged[:, 1]))
+    assert merged.shape == (2, 4)
+    assert lengths[0] == pytest.approx(90.0, abs=0.1) and lengths[1] == pytest.approx(90.0, abs=0.1)
+    pair = np.array([[0, 0, 100, 0], [0, 12, 100, 12]], np.float32)
+    assert len(shaft_hypotheses(pair, parallel_tol_deg=5, min_width_px=2, max_width_px=20)) == 1
+    assert len(shaft_hypotheses(pair, parallel_tol_deg=5, min_width_px=2, max_width_px=10)) == 0
+    in_a_row = np.array([[0, 0, 40, 0], [60, 5, 100, 5]], np.float32)
+    assert len(shaft_hypotheses(in_a_row, parallel_tol_deg=5, min_width_px=2, max_width_px=20)) == 0
+
+
+def test_registry_and_validation():
+    assert {"none", "classical"} <= set(available_segmenters())
+    assert isinstance(make_segmenter("classical"), ClassicalSegmenter)
+    frame, _ = _synthetic_scene(5)
+    assert not make_segmenter("none").init(frame).any()
+    masks = list(segment_frames([frame, frame], NoSegmenter()))
+    assert len(masks) == 2 and masks[0].shape == frame.shape[:2]
+    with pytest.raises(ValueError, match="unknown segmenter 'nope'"):
+        make_segmenter("nope")
+    with pytest.raises(ValueError, match="unknown key"):
+        ClassicalConfig.from_dict({"grey_chroma": 3})
+    seg = ClassicalSegmenter()
+    seg.init(frame)
+    with pytest.raises(ValueError, match="sequence started at 320x240"):
+        seg.segment(frame[:100])
+    with pytest.raises(ValueError, match="depth_mm must have shape"):
+        seg.segment(frame, depth_mm=np.zeros((5, 5), np.float32))
