@@ -355,3 +355,88 @@ def test_latency_summary_skips_stir_warmup_only_on_long_clips():
     assert short["median_ms"] == pytest.approx(1000.0)
     assert latency_summary([])["median_ms"] is None
 
+
+class _BoxSegmenter:
+    """Test segmenter: a fixed box is the instrument; records what it was given."""
+
+    calls: list = []
+
+    def __init__(self, config=None):
+        assert config is None
+
+    def reset(self):
+        _BoxSegmenter.calls.clear()
+
+    def _box(self, frame):
+        mask = np.zeros(frame.shape[:2], bool)
+        mask[20:50, 30:70] = True
+        return mask
+
+    def init(self, frame_bgr, *, prompts=None, depth_mm=None):
+        _BoxSegmenter.calls.append(("init", prompts is not None, depth_mm is not None))
+        return self._box(frame_bgr)
+
+    def segment(self, frame_bgr, *, depth_mm=None, prev_flow=None):
+        _BoxSegmenter.calls.append(("segment", False, depth_mm is not None))
+        return self._box(frame_bgr)
+
+
+def _register_box_segmenter():
+    from amfst_cv.segmentation.base import SEGMENTERS
+
+    if "test-box" not in SEGMENTERS:
+        SEGMENTERS.register("test-box")(_BoxSegmenter)
+
+
+def _in_box(q):
+    return (q[:, 0] >= 30) & (q[:, 0] < 70) & (q[:, 1] >= 20) & (q[:, 1] < 50)
+
+
+def test_segmenter_masks_exclude_points_and_tint_the_video(clips, tmp_path, capsys):
+    _register_box_segmenter()
+    # a points file is kept as given, also on the instrument: those points are excluded while in the mask
+    pts = tmp_path / "grid.npy"
+    q = np.stack(np.meshgrid(np.arange(8.0, W - 8, GRID_PX), np.arange(8.0, H - 8, GRID_PX)), -1).reshape(-1, 2)
+    np.save(pts, q)
+    out = tmp_path / "f"
+    rc, cap = _run([clips["mono"], "--points", pts, "--segmenter", "test-box", "--out", out], capsys)
+    assert rc == 0, cap.err
+    tracks = Tracks.load_npz(out / "tracks.npz")
+    in_box = _in_box(q)
+    assert in_box.sum() >= 2 and (~in_box).sum() >= 2
+    assert not tracks.visible[1:, in_box].any()            # predictions inside the mask are excluded
+    assert tracks.visible[1:, ~in_box].mean() > 0.8
+    assert [c[0] for c in _BoxSegmenter.calls] == ["init"] + ["segment"] * (N_FRAMES - 1)
+    assert not any(c[2] for c in _BoxSegmenter.calls)      # mono: no depth
+    assert json.loads((out / "run.json").read_text())["parameters"]["segmenter"] == "test-box"
+    # the mask is a translucent overlay in the annotated video
+    video = _read_video(out / "annotated.mp4")
+    frame = _frames()[2]
+    box, rest = (slice(22, 48), slice(32, 68)), (slice(55, 80), slice(0, 96))
+    # per-pixel green gain; medians, so the red point markers drawn on top do not count
+    gain_box = np.median(video[2][box][..., 1].astype(float) - frame[box][..., 1])
+    gain_rest = abs(np.median(video[2][rest][..., 1].astype(float) - frame[rest][..., 1]))
+    expected = 0.35 * (255 - np.median(frame[box][..., 1]))   # AnnotationStyle.mask_alpha towards G = 255
+    assert gain_box == pytest.approx(expected, abs=12) and gain_rest < 5
+    # grid points on the frame-0 instrument are dropped, and counted in run.json
+    rc, cap = _run([clips["mono"], "--grid", 8, "--segmenter", "test-box", "--out", tmp_path / "g"], capsys)
+    assert rc == 0, cap.err
+    kept = Tracks.load_npz(tmp_path / "g" / "tracks.npz").query_xy
+    rc, cap = _run([clips["mono"], "--grid", 8, "--out", tmp_path / "h"], capsys)
+    every = Tracks.load_npz(tmp_path / "h" / "tracks.npz").query_xy
+    report = json.loads((tmp_path / "g" / "run.json").read_text())
+    assert not _in_box(kept).any() and _in_box(every).sum() > 5
+    assert report["input"]["points"]["dropped_on_instrument"] == _in_box(every).sum() == len(every) - len(kept)
+
+
+def test_segmenter_on_calibrated_stereo_gets_depth_and_prompts(clips, tmp_path, capsys):
+    _register_box_segmenter()
+    cfg = tmp_path / "sgbm.toml"
+    cfg.write_text("[disparity_config]\nnum_disparities_px = 16\n")   # the 96 px wide views need few disparities
+    rc, cap = _run([clips["sbs"], "--sbs", "--calib", clips["calib"], "--grid", GRID_PX, "--segmenter", "test-box",
+                    "--depth-max-mm", 50, "--config", cfg, "--out", tmp_path / "out"], capsys)
+    assert rc == 0, cap.err
+    assert _BoxSegmenter.calls[0] == ("init", True, True)
+    assert all(c[2] for c in _BoxSegmenter.calls)
+    rc, cap = _run([clips["mono"], "--depth-max-mm", 50, "--out", tmp_path / "b"], capsys)
+    assert rc == 2 and "--depth-max-mm only applies with a --segmenter" in cap.err

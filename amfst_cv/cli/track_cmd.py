@@ -28,7 +28,9 @@ Decisions
   default 1 for chain, 4 otherwise). ``--tracker`` also takes the short names
   of the evaluation tables (``amfst4``, ``mfst7``, ``chain+fb``, ``amfst4:paper``).
 - Without ``--points``/``--grid``/``--features`` a ``--grid`` of
-  :data:`DEFAULT_GRID_PX` pixels is used.
+  :data:`DEFAULT_GRID_PX` pixels is used. With a segmenter, grid and corner
+  points inside the first frame's instrument mask are dropped (they are not
+  tissue; ``run.json`` counts them); points from a file are kept.
 - ``--calib`` needs stereo input (it rectifies a pair); stereo input without
   ``--calib`` is tracked on the unrectified left view.
 - Everything is validated (input, calibration, points, names, ``k``, output
@@ -364,9 +366,27 @@ def _segmentation_stage(segmenter, opts: dict, tables: dict, rectifier) -> _Segm
     return _SegmentationStage(segmenter, depth, prompt_config)
 
 
-def _query_points(opts: dict, first_input_left: np.ndarray, first_tracked: np.ndarray, rectifier, tables: dict
-                  ) -> tuple[np.ndarray, dict]:
-    """Query points in the tracked view, and a description for the report."""
+def _query_points(opts: dict, first_input_left: np.ndarray, first_tracked: np.ndarray, rectifier, tables: dict,
+                  first_mask: np.ndarray | None) -> tuple[np.ndarray, dict]:
+    """Query points in the tracked view, and a description for the report.
+
+    Grid and corner points that fall in the first frame's instrument mask are dropped (they
+    are not tissue); points from a file are kept as given.
+    """
+    pts, info = _candidate_points(opts, first_input_left, first_tracked, rectifier, tables)
+    if first_mask is None or info["source"] == "file":
+        return pts, info
+    xi = np.clip(np.round(pts[:, 0]).astype(np.int64), 0, first_mask.shape[1] - 1)
+    yi = np.clip(np.round(pts[:, 1]).astype(np.int64), 0, first_mask.shape[0] - 1)
+    on_tool = first_mask[yi, xi]
+    if on_tool.all():
+        raise InputError(f"all {len(pts)} {info['source']} points lie in the first frame's instrument mask")
+    info["dropped_on_instrument"] = int(on_tool.sum())
+    return pts[~on_tool], info
+
+
+def _candidate_points(opts: dict, first_input_left: np.ndarray, first_tracked: np.ndarray, rectifier, tables: dict
+                      ) -> tuple[np.ndarray, dict]:
     from .._validate import points_inside
 
     h_in, w_in = first_input_left.shape[:2]
@@ -442,8 +462,13 @@ def run(args: argparse.Namespace) -> int:
     segmentation = _segmentation_stage(segmenter, opts, tables, rectifier)
     first = source.first()
     first_left = first[0] if source.is_stereo else first
-    first_tracked = rectifier.rectify(*first)[0] if rectifier is not None else first_left
-    query_xy, points_info = _query_points(opts, first_left, first_tracked, rectifier, tables)
+    if rectifier is not None:
+        first_tracked, first_right = rectifier.rectify(*first)
+    else:
+        first_tracked, first_right = first_left, (first[1] if source.is_stereo else None)
+    # the first frame's mask starts the segmenter's sequence; it is reused for frame 0 in the loop
+    first_mask = segmentation.mask(first_tracked, first_right, first=True) if segmentation is not None else None
+    query_xy, points_info = _query_points(opts, first_left, first_tracked, rectifier, tables, first_mask)
     try:
         tracker = make_tracker(kind, k=k, flow=flow_name, flow_config=flow_config, config=tracker_config,
                                variant=tracker_extra.get("variant"))
@@ -467,8 +492,8 @@ def run(args: argparse.Namespace) -> int:
                                        "baseline_mm": rectifier.baseline_mm}
 
     with tracker, StagedOutputs(out_dir) as staged:
-        result = _track_loop(source, rectifier, segmentation, tracker, query_xy, style, staged.path("annotated.mp4"),
-                             quiet=bool(args.quiet))
+        result = _track_loop(source, rectifier, segmentation, first_mask, tracker, query_xy, style,
+                             staged.path("annotated.mp4"), quiet=bool(args.quiet))
         tracks = result.pop("tracks")
         tracks.meta = {"tracker": kind, "k": k, "flow": flow_name, "parameters": parameters,
                        "coordinates": input_info["coordinates"], "versions": None}
@@ -513,7 +538,8 @@ def _config_dict(obj) -> dict | None:
     return cfg.to_dict() if isinstance(cfg, Config) else None
 
 
-def _track_loop(source, rectifier, segmentation, tracker, query_xy, style, video_path, *, quiet: bool) -> dict:
+def _track_loop(source, rectifier, segmentation, first_mask, tracker, query_xy, style, video_path, *,
+                quiet: bool) -> dict:
     """Stream the video through the tracker, writing annotated frames; returns tracks and per-frame figures."""
     annotator = TrackAnnotator(style=style)
     start = source.start_frame
@@ -528,7 +554,10 @@ def _track_loop(source, rectifier, segmentation, tracker, query_xy, style, video
                 left, right = rectifier.rectify(*item) if rectifier is not None else item
             else:
                 left, right = item, None
-            mask = segmentation.mask(left, right, first=not positions) if segmentation is not None else None
+            if segmentation is None:
+                mask = None
+            else:
+                mask = first_mask if not positions else segmentation.mask(left, right, first=False)
             t0 = time.perf_counter()
             if not positions:
                 step = tracker.init(left, query_xy)
