@@ -228,6 +228,7 @@ def test_config_file_with_flags_over_it(clips, tmp_path, capsys):
     ("out_file", "is a file"),
     ("tracker", "unknown tracker 'kalman'"),
     ("flow", "unknown flow backend 'nope'"),
+    ("segmenter", "unknown segmenter 'nope'"),
     ("frames_amfst", "--frames 9 is out of range for the amfst tracker (allowed 2..8)"),
     ("frames_chain", "--frames 2 is out of range for the chain tracker (allowed 1..1)"),
     ("calib_mono", "--calib rectifies a stereo pair"),
