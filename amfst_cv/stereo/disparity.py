@@ -68,14 +68,12 @@ DISPARITY_BACKENDS: Registry[DisparityBackend] = Registry("disparity backend")
 
 def make_disparity(name: str, /, **params: Any) -> DisparityBackend:
     """Create the disparity backend registered as ``name`` (``"sgbm"``, ``"onnx"``)."""
-    if name == "onnx":
-        from . import onnx_disparity  # noqa: F401  (registers itself; imports onnxruntime lazily)
     return DISPARITY_BACKENDS.create(name, **params)
 
 
 def available_disparities() -> tuple[str, ...]:
     """Names of the disparity backends."""
-    return tuple(sorted(set(DISPARITY_BACKENDS.names()) | {"onnx"}))
+    return DISPARITY_BACKENDS.names()
 
 
 def check_stereo_pair(left_r: np.ndarray, right_r: np.ndarray) -> None:
@@ -293,3 +291,7 @@ def depth_from_disparity(disparity_px: np.ndarray, *, focal_px: float, baseline_
         depth = np.float32(focal_px * baseline_mm) / shifted
     depth[~(shifted > 0)] = np.nan  # also catches NaN
     return depth
+
+
+# the ONNX backend registers itself in DISPARITY_BACKENDS (it imports this module's names, defined above)
+from . import onnx_disparity  # noqa: E402,F401
