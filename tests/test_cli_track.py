@@ -441,3 +441,31 @@ def test_segmenter_on_calibrated_stereo_gets_depth_and_prompts(clips, tmp_path, 
     assert all(c[2] for c in _BoxSegmenter.calls)
     rc, cap = _run([clips["mono"], "--depth-max-mm", 50, "--out", tmp_path / "b"], capsys)
     assert rc == 2 and "--depth-max-mm only applies with a --segmenter" in cap.err
+
+
+def test_staged_outputs_and_out_dir_checks(tmp_path):
+    from amfst_cv.cli.common import StagedOutputs, check_out_dir
+    from amfst_cv.errors import InputError
+
+    out = tmp_path / "a" / "b"
+    with StagedOutputs(check_out_dir(out)) as staged:
+        staged.path("x.txt").write_text("new x")
+        staged.path("y.txt").write_text("new y")
+        assert sorted(p.name for p in out.iterdir() if not p.name.startswith(".")) == []   # nothing final yet
+        staged.commit()
+    assert (out / "x.txt").read_text() == "new x" and sorted(os.listdir(out)) == ["x.txt", "y.txt"]
+    with pytest.raises(KeyError):
+        with StagedOutputs(out) as staged:
+            staged.path("x.txt").write_text("half")
+            raise KeyError("crash before commit")
+    assert (out / "x.txt").read_text() == "new x" and sorted(os.listdir(out)) == ["x.txt", "y.txt"]
+    with pytest.raises(RuntimeError, match="were not written"):
+        with StagedOutputs(out) as staged:
+            staged.path("z.txt")            # staged but never written
+            staged.commit()
+    assert sorted(os.listdir(out)) == ["x.txt", "y.txt"]
+    (tmp_path / "file").write_text("")
+    with pytest.raises(InputError, match="is a file"):
+        check_out_dir(tmp_path / "file")
+    with pytest.raises(InputError, match="cannot create output folder .* is a file"):
+        check_out_dir(tmp_path / "file" / "sub")
