@@ -135,8 +135,7 @@ def main(argv=None) -> int:
     src = np.stack([s.source_frame for s in steps]).astype(float)     # (T, N), -1 = held
     age = np.arange(len(steps))[:, None] - src
     age[src < 0] = np.nan
-    cmap = plt.get_cmap("magma_r").copy()
-    cmap.set_bad("0.75")
+    cmap = plt.get_cmap("magma_r").with_extremes(bad="0.75")
     im = ax.imshow(age.T, aspect="auto", cmap=cmap, interpolation="nearest", vmin=0,
                    vmax=max(2.0, float(np.nanmax(age))))
     fig.colorbar(im, ax=ax, label="t - f*  [frames]  (grey: occluded, held)")

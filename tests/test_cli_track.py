@@ -469,3 +469,17 @@ def test_staged_outputs_and_out_dir_checks(tmp_path):
         check_out_dir(tmp_path / "file")
     with pytest.raises(InputError, match="cannot create output folder .* is a file"):
         check_out_dir(tmp_path / "file" / "sub")
+
+
+def test_demo_epe_matrix_writes_its_picture(tmp_path):
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "samples" / "demo_epe_matrix.py"
+    spec = importlib.util.spec_from_file_location("demo_epe_matrix", path)
+    demo = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(demo)
+    out = tmp_path / "epe.png"
+    assert demo.main(["--frames", "12", "--points", "16", "--out", str(out)]) == 0
+    img = cv.imread(str(out))
+    assert img is not None and img.shape[0] > 500 and img.shape[1] > 1000

@@ -34,6 +34,10 @@ __all__ = ["AnnotationStyle", "draw_tracks", "TrackAnnotator"]
 # fixed-point bits for sub-pixel drawing (cv.line / cv.circle ``shift``)
 _SHIFT_BITS = 4
 _SHIFT_SCALE = float(1 << _SHIFT_BITS)
+# label layout: margin from the top-left corner and line height at text_scale 1, pixels
+_TEXT_MARGIN_PX = 10
+_TEXT_LINE_PX = 25
+_TEXT_OUTLINE_PX = 4
 
 
 def _check_bgr(owner: str, name: str, value) -> None:
@@ -162,9 +166,10 @@ def draw_tracks(frame: np.ndarray, trail_xy: np.ndarray, trail_visible: np.ndarr
         cv.circle(out, centre, radius, style.point_bgr, thickness, cv.LINE_AA, _SHIFT_BITS)
 
     if style.show_text and label:
-        origin = (10, int(10 + 25 * style.text_scale))
+        origin = (_TEXT_MARGIN_PX, int(_TEXT_MARGIN_PX + _TEXT_LINE_PX * style.text_scale))
         # dark outline under white text: readable on bright tissue and on the black border
-        cv.putText(out, label, origin, cv.FONT_HERSHEY_SIMPLEX, style.text_scale, (0, 0, 0), 4, cv.LINE_AA)
+        cv.putText(out, label, origin, cv.FONT_HERSHEY_SIMPLEX, style.text_scale, (0, 0, 0), _TEXT_OUTLINE_PX,
+                   cv.LINE_AA)
         cv.putText(out, label, origin, cv.FONT_HERSHEY_SIMPLEX, style.text_scale, (255, 255, 255), 1, cv.LINE_AA)
     return out
 
