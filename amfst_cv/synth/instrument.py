@@ -27,6 +27,25 @@ STYLE_BGR = {"metal": (168.0, 166.0, 160.0), "black": (42.0, 40.0, 40.0)}
 
 _SUPERSAMPLE = 4  # anti-aliasing of the sprite outline
 
+# Sprite geometry and look, in units of the shaft radius R (design constants of the tool model).
+JAW_LEN_R = 2.2            # jaw length
+WRIST_LEN_R = 1.2          # wrist (clevis) length
+SHAFT_EXTRA_R = 4.0        # shaft length beyond the image diagonal
+DIFFUSE_FLOOR = 0.3        # cylinder shading: brightness at the silhouette
+SPECULAR_OFFSET = 0.35     # specular stripe position across the shaft (r / R)
+SPECULAR_WIDTH = 0.12      # its width (r / R)
+BAND_PERIOD_R = 3.2        # dark marking bands along the shaft: period
+BAND_WIDTH_R = 0.45        # and width
+BAND_GAIN = 0.35           # brightness factor inside a band
+BAND_OFFSET = 10.0         # and its floor, grey levels
+WRIST_GAIN = 0.6           # the wrist is darker
+SERRATION_PERIOD_R = 0.35  # jaw serrations (at least 3 px)
+GRAIN_SIGMA_PX = 1.2       # blur of the surface grain
+SCRATCH_SIGMA_PX = (8.0, 0.7)  # scratches: long along the shaft, thin across
+SCRATCH_SHARE = 0.6        # scratch amplitude relative to grain_amp
+ENTRY_JITTER_DEG = 25.0    # entry direction jitter around the border normal
+TARGET_JITTER = 0.1        # lateral jitter of a pass's path centre (share of min(W, H))
+
 
 @dataclasses.dataclass(frozen=True)
 class InstrumentSprite:
@@ -89,16 +108,16 @@ def build_sprite(cfg: SynthConfig, style: str, rng: np.random.Generator) -> Inst
     """Draw the instrument sprite: jaws, wrist and shaft with shading, specular stripe, grain and markings.
 
     Shading across the shaft models a metal cylinder lit from the camera: with
-    ``rn = r / R``, brightness ``0.3 + 0.7 sqrt(1 - rn^2)`` plus a specular stripe
-    ``specular_gain * 255 * exp(-((rn - 0.35) / 0.12)^2)``. Grain (blurred
+    ``rn = r / R``, brightness ``f + (1 - f) sqrt(1 - rn^2)`` (``f = DIFFUSE_FLOOR``)
+    plus a specular stripe ``specular_gain * 255 * exp(-((rn - SPECULAR_OFFSET) / SPECULAR_WIDTH)^2)``. Grain (blurred
     noise), dark marking bands across the shaft and jaw serrations give the
     tool texture that a local tracker locks onto.
     """
     w, h = cfg.width_px, cfg.height_px
     half_w = max(2.0, cfg.shaft_width_frac * min(w, h) / 2)
-    jaw_len = 2.2 * half_w
-    wrist_len = 1.2 * half_w
-    length = math.hypot(w, h) + jaw_len + 4 * half_w
+    jaw_len = JAW_LEN_R * half_w
+    wrist_len = WRIST_LEN_R * half_w
+    length = math.hypot(w, h) + jaw_len + SHAFT_EXTRA_R * half_w
     pad = 3
     ws = int(math.ceil(length)) + 2 * pad
     hs = int(math.ceil(2 * half_w)) + 2 * pad
@@ -124,25 +143,26 @@ def build_sprite(cfg: SynthConfig, style: str, rng: np.random.Generator) -> Inst
     r_coord = np.arange(hs, dtype=np.float32) - origin[1]
     rn = np.clip(r_coord / hw, -1, 1)[:, None] * np.ones((1, ws), np.float32)
     ss_grid = np.ones((hs, 1), np.float32) * s_coord[None, :]
-    diffuse = 0.3 + 0.7 * np.sqrt(np.clip(1 - rn ** 2, 0, 1))
-    spec = cfg.specular_gain * 255.0 * np.exp(-((rn - 0.35) / 0.12) ** 2)
+    diffuse = DIFFUSE_FLOOR + (1 - DIFFUSE_FLOOR) * np.sqrt(np.clip(1 - rn ** 2, 0, 1))
+    spec = cfg.specular_gain * 255.0 * np.exp(-((rn - SPECULAR_OFFSET) / SPECULAR_WIDTH) ** 2)
     base = np.array(STYLE_BGR[style], np.float32)
     bgr = diffuse[..., None] * base + spec[..., None]
     # marking bands across the shaft (dark rings) and longitudinal scratches
-    period = 3.2 * hw
-    band = (np.mod(ss_grid - jaw_len - wrist_len, period) < 0.45 * hw) & (ss_grid > jaw_len + wrist_len)
-    bgr = np.where(band[..., None], bgr * 0.35 + 10.0, bgr)
+    period = BAND_PERIOD_R * hw
+    band = (np.mod(ss_grid - jaw_len - wrist_len, period) < BAND_WIDTH_R * hw) & (ss_grid > jaw_len + wrist_len)
+    bgr = np.where(band[..., None], bgr * BAND_GAIN + BAND_OFFSET, bgr)
     # wrist darker, jaws with serrations
     wrist_zone = (ss_grid >= jaw_len) & (ss_grid < jaw_len + wrist_len)
-    bgr = np.where(wrist_zone[..., None], bgr * 0.6, bgr)
+    bgr = np.where(wrist_zone[..., None], bgr * WRIST_GAIN, bgr)
     jaw_zone = ss_grid < jaw_len
-    serr = 0.75 + 0.25 * np.sign(np.sin(2 * math.pi * ss_grid / max(3.0, 0.35 * hw)))
+    serr = 0.75 + 0.25 * np.sign(np.sin(2 * math.pi * ss_grid / max(3.0, SERRATION_PERIOD_R * hw)))
     bgr = np.where(jaw_zone[..., None], bgr * serr[..., None], bgr)
     grain = rng.standard_normal((hs, ws)).astype(np.float32)
-    grain = cv.GaussianBlur(grain, (0, 0), 1.2)
+    grain = cv.GaussianBlur(grain, (0, 0), GRAIN_SIGMA_PX)
     grain *= cfg.grain_amp / max(float(grain.std()), 1e-6)
-    scratches = cv.GaussianBlur(rng.standard_normal((hs, ws)).astype(np.float32), (0, 0), sigmaX=8.0, sigmaY=0.7)
-    scratches *= 0.6 * cfg.grain_amp / max(float(scratches.std()), 1e-6)
+    scratches = cv.GaussianBlur(rng.standard_normal((hs, ws)).astype(np.float32), (0, 0),
+                                sigmaX=SCRATCH_SIGMA_PX[0], sigmaY=SCRATCH_SIGMA_PX[1])
+    scratches *= SCRATCH_SHARE * cfg.grain_amp / max(float(scratches.std()), 1e-6)
     bgr = np.clip(bgr + (grain + scratches)[..., None], 0, 255).astype(np.float32)
     return InstrumentSprite(bgr=bgr, alpha=alpha.astype(np.float32), solid=solid, origin_sr=origin,
                             half_width_px=half_w, jaw_len_px=jaw_len)
@@ -176,7 +196,7 @@ def plan_passes(cfg: SynthConfig, half_width_px: float, jaw_len_px: float,
     for k in range(n):
         start = (cfg.pass_start_frac + k * (dur + cfg.pass_gap_frac)) * t_last
         end = start + dur * t_last
-        phi = sides[(first_side + k) % 3] + math.radians(rng.uniform(-25, 25))
+        phi = sides[(first_side + k) % 3] + math.radians(rng.uniform(-ENTRY_JITTER_DEG, ENTRY_JITTER_DEG))
         axis = np.array([math.cos(phi), math.sin(phi)])
         normal = np.array([-axis[1], axis[0]])
         # path centre on the entry axis through the image centre: insertion 0 = entry border,
@@ -185,7 +205,7 @@ def plan_passes(cfg: SynthConfig, half_width_px: float, jaw_len_px: float,
         reach_out = _exit_distance(img_c, -axis, w, h)
         f = cfg.insertion_frac
         along = (1 - 2 * f) * reach_in if f <= 0.5 else -(2 * f - 1) * reach_out
-        target = img_c + axis * along + normal * rng.uniform(-0.1, 0.1) * min(w, h)
+        target = img_c + axis * along + normal * rng.uniform(-TARGET_JITTER, TARGET_JITTER) * min(w, h)
         sweep = cfg.sweep_frac * min(w, h)
         margin = jaw_len_px + 2 * half_width_px + 2
         rho_out = max(_exit_distance(target + normal * sweep, axis, w, h),

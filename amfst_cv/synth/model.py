@@ -12,6 +12,17 @@ import numpy as np
 
 from .config import SynthConfig
 
+# Ranges of the per-clip random draws (design constants of the scene model; lengths are
+# shares of the image size in texture pixels, frequencies in cycles per clip).
+BREATH_CENTRE_RANGE = 0.15            # breathing centre offset from the view centre
+BREATH_ANISO_RANGE = (0.6, 1.0)       # y weight of the breathing strain (x weight 1)
+PUSH_CENTRE_RANGE = 0.32              # push centres within +-this share of the view
+PAN_FREQ_RANGE = (0.4, 0.9)
+ROLL_FREQ_RANGE = (0.4, 0.8)
+LIGHT_FREQ_RANGE = (0.5, 1.2)
+N_RELIEF_WAVES = 3                    # sinusoids of the disparity relief
+RELIEF_WAVELENGTH_RANGE = (0.5, 1.2)  # share of the image width
+
 __all__ = ["SceneParams", "draw_scene", "deformation", "camera", "camera_matrix", "forward_map",
            "inverse_map", "light_gain", "tint", "tissue_disparity", "smooth_window", "zoom_profile"]
 
@@ -90,28 +101,28 @@ def draw_scene(cfg: SynthConfig, texture_wh: tuple[int, int], rng: np.random.Gen
     tex_c = np.array([cfg.texture_centre_x_frac * (texture_wh[0] - 1), cfg.texture_centre_y_frac * (texture_wh[1] - 1)])
     img_c = np.array([(w - 1) / 2.0, (h - 1) / 2.0])
     view = np.array([w, h], dtype=np.float64)
-    breath_c = tex_c + rng.uniform(-0.15, 0.15, 2) * view
+    breath_c = tex_c + rng.uniform(-BREATH_CENTRE_RANGE, BREATH_CENTRE_RANGE, 2) * view
     breath_phase = float(rng.uniform(0, 2 * math.pi))
-    breath_aniso = np.array([1.0, rng.uniform(0.6, 1.0)])
+    breath_aniso = np.array([1.0, rng.uniform(*BREATH_ANISO_RANGE)])
     k = int(rng.integers(cfg.n_pushes_min, cfg.n_pushes_max + 1))
-    push_c = tex_c + rng.uniform(-0.32, 0.32, (k, 2)) * view
+    push_c = tex_c + rng.uniform(-PUSH_CENTRE_RANGE, PUSH_CENTRE_RANGE, (k, 2)) * view
     push_sigma = rng.uniform(cfg.push_sigma_frac_min, cfg.push_sigma_frac_max, k) * w
     angle = rng.uniform(0, 2 * math.pi, k)
     push_vec = (cfg.push_amp_over_sigma * push_sigma)[:, None] * np.stack([np.cos(angle), np.sin(angle)], 1)
     t_last = cfg.n_frames - 1
     push_dur = rng.uniform(cfg.push_duration_frac_min, cfg.push_duration_frac_max, k) * t_last
     push_t0 = rng.uniform(0, 1, k) * np.maximum(t_last - push_dur, 0)
-    pan_freq = rng.uniform(0.4, 0.9, 2)
+    pan_freq = rng.uniform(*PAN_FREQ_RANGE, 2)
     pan_phase = rng.uniform(0, 2 * math.pi, 2)
-    roll_freq = float(rng.uniform(0.4, 0.8))
+    roll_freq = float(rng.uniform(*ROLL_FREQ_RANGE))
     roll_phase = float(rng.uniform(0, 2 * math.pi))
-    light_freq = rng.uniform(0.5, 1.2, 2)
+    light_freq = rng.uniform(*LIGHT_FREQ_RANGE, 2)
     light_phase = rng.uniform(0, 2 * math.pi, 2)
     tint_dir = rng.uniform(-1, 1, 3)
     tint_dir /= max(np.abs(tint_dir).max(), 1e-9)
-    n_relief = 3
+    n_relief = N_RELIEF_WAVES
     relief_angle = rng.uniform(0, 2 * math.pi, n_relief)
-    relief_wavelength = rng.uniform(0.5, 1.2, n_relief) * w
+    relief_wavelength = rng.uniform(*RELIEF_WAVELENGTH_RANGE, n_relief) * w
     relief_k = (2 * math.pi / relief_wavelength)[:, None] * np.stack([np.cos(relief_angle), np.sin(relief_angle)], 1)
     relief_phase = rng.uniform(0, 2 * math.pi, n_relief)
     tilt_angle = rng.uniform(0, 2 * math.pi)
