@@ -67,6 +67,7 @@ from .._validate import as_points_xy, check_frame, check_mask, points_inside
 from ..config import Config, check_choice, check_positive
 from ..flow.base import FLOW_BACKENDS, FlowBackend, make_flow
 from .memory import FrameMemory, FrameRecord
+from .propagation import incoherent_movers, propagate_hidden
 from .selection import (amfst_choose_frames, amfst_objective_matrix, best_candidate, chained_score, endpoint_error,
                         excluded_candidates, mfst_candidate_frames, mfst_reach_px, occlusion_rule)
 
@@ -100,10 +101,24 @@ class TrackerConfig(Config):
         not fit).
     fb_check : bool
         Chain only: apply the forward-backward ``tau_px`` rule (``chain+fb``).
-    initial_guess : {"latest", "none"}
-        Start each forward track from the point's latest position estimate
-        (``latest``; lets long back-checks start near the answer) or from zero
-        motion (``none``).
+    initial_guess : {"neighbours", "latest", "none"}
+        Where each forward track starts: ``latest``, the point's latest
+        position (held while occluded); ``neighbours``, the same for visible
+        points while hidden points are carried along with the visible
+        tissue (:mod:`amfst_cv.tracking.propagation`); ``none``, zero motion.
+        A guess near the answer lets long back-checks (frame 0 to t) converge.
+    guess_neighbours : int
+        ``neighbours`` guess: visible neighbours in the local correction.
+    guess_sigma_px : float
+        ``neighbours`` guess: Gaussian scale of the neighbour weights, pixels.
+    guess_ransac_px : float
+        ``neighbours`` guess: RANSAC threshold of the global affine fit, pixels.
+    coherence_px : float
+        Motion-coherence check (beyond the paper; 0 = off): a point visible at
+        ``t-1`` and ``t`` whose motion departs from the scene's affine motion
+        by more than this is marked occluded and held
+        (:func:`~amfst_cv.tracking.propagation.incoherent_movers`); catches
+        points dragged by an instrument that the forward-backward test passes.
     penalty_px : float
         Finite stand-in for an excluded entry in the A-MFST objective.
     workers : int
@@ -117,6 +132,10 @@ class TrackerConfig(Config):
     pins: bool = False
     fb_check: bool = False
     initial_guess: str = "latest"
+    guess_neighbours: int = 8
+    guess_sigma_px: float = 40.0
+    guess_ransac_px: float = 3.0
+    coherence_px: float = 0.0
     penalty_px: float = 1.0e4
     workers: int = 1
 
@@ -127,7 +146,12 @@ class TrackerConfig(Config):
         for name in ("anchor", "pins", "fb_check"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{owner}.{name} must be a bool, got {getattr(self, name)!r}")
-        check_choice(owner, "initial_guess", self.initial_guess, ("latest", "none"))
+        check_choice(owner, "initial_guess", self.initial_guess, ("neighbours", "latest", "none"))
+        if not isinstance(self.guess_neighbours, int) or self.guess_neighbours < 1:
+            raise ValueError(f"{owner}.guess_neighbours must be an int >= 1, got {self.guess_neighbours!r}")
+        check_positive(owner, "guess_sigma_px", self.guess_sigma_px)
+        check_positive(owner, "guess_ransac_px", self.guess_ransac_px)
+        check_positive(owner, "coherence_px", self.coherence_px, allow_zero=True)
         check_positive(owner, "penalty_px", self.penalty_px)
         if not isinstance(self.workers, int) or isinstance(self.workers, bool) or self.workers < 1:
             raise ValueError(f"{owner}.workers must be an int >= 1, got {self.workers!r}")
@@ -249,6 +273,7 @@ class _Tracker:
         self._flow_seconds = 0.0
         features = self._prepare(frame)
         self._positions = query.copy()
+        self._guess = query.copy()
         self._visible = np.ones(n, bool)
         self._last_visible_frame = np.zeros(n, np.int64)
         self.memory.add(FrameRecord(0, features, query.copy(), np.ones(n, bool), np.zeros(n, np.float32)))
@@ -282,7 +307,7 @@ class _Tracker:
         self._flow_calls = 0
         features = self._prepare(frame)
         candidates = self._candidate_frames(t)
-        guess = self._positions if self.config.initial_guess == "latest" else None
+        guess = None if self.config.initial_guess == "none" else self._guess
         results = self._map(lambda f: self._forward_backward(f, features, guess), candidates)
         preds = np.stack([r[0] for r in results])  # (F, N, 2)
         epe = np.stack([r[1] for r in results])  # (F, N)
@@ -297,6 +322,11 @@ class _Tracker:
         cols = np.arange(epe.shape[1])
         chosen_epe = epe[rows, cols]
         visible = ~occluded & ~excluded[rows, cols] & (chosen_epe <= self.config.tau_px)
+        if self.config.coherence_px > 0:
+            movers = np.flatnonzero(visible & self._visible)
+            bad = incoherent_movers(self._positions[movers], preds[rows[movers], movers],
+                                    ransac_px=self.config.guess_ransac_px, coherence_px=self.config.coherence_px)
+            visible[movers[bad]] = False
         positions = np.where(visible[:, None], preds[rows, cols], self._positions).astype(np.float32)
         cand = np.asarray(candidates, np.int64)
         source = np.where(visible, cand[rows], -1).astype(np.int32)
@@ -304,6 +334,7 @@ class _Tracker:
         epe_out = np.where(visible, chosen_epe, best_any).astype(np.float32)
         sigma = np.where(visible, score[rows, cols], np.inf).astype(np.float32)
 
+        self._update_guess(positions, visible)
         self._positions = positions
         self._visible = visible
         self._last_visible_frame[visible] = t
@@ -313,6 +344,21 @@ class _Tracker:
         return Step(t, positions.copy(), visible.copy(), epe_out, source, cand, epe, score, mask_matrix, preds,
                     tuple(int(f) for f in reliable), self.memory.frames, self._flow_calls, 1,
                     self._take_flow_seconds(), time.perf_counter() - start)
+
+    def _update_guess(self, positions: np.ndarray, visible: np.ndarray) -> None:
+        """Initial guesses for the next frame (see ``TrackerConfig.initial_guess``)."""
+        if self.config.initial_guess != "neighbours":
+            self._guess = positions
+            return
+        guess = np.where(visible[:, None], positions, self._guess).astype(np.float32)
+        hidden = ~visible
+        if hidden.any():
+            movers = self._visible & visible
+            guess[hidden] = propagate_hidden(self._positions[movers], positions[movers], np.ones(int(movers.sum()), bool),
+                                             self._guess[hidden], neighbours=self.config.guess_neighbours,
+                                             sigma_px=self.config.guess_sigma_px,
+                                             ransac_px=self.config.guess_ransac_px)
+        self._guess = guess
 
     def close(self) -> None:
         """Release the worker threads (if ``workers > 1``)."""

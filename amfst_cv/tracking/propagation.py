@@ -1,0 +1,129 @@
+"""Carrying hidden points along with the visible tissue (the ``neighbours`` initial guess).
+
+A point under an instrument keeps its last visible position in the output
+(SPEC 4.4), but the *initial guess* handed to the flow backend when it is
+re-found does not have to be that stale position: the tissue around it kept
+moving (zoom, breathing, pushes), and a guess far from the answer makes a
+long back-check from frame 0 fail even when the point is in plain view again.
+
+The guess ``g_t(p)`` of a hidden point is moved each frame by the motion of
+the visible points, in two parts:
+
+1. a global affine motion ``A_t`` fitted to the points visible at ``t-1`` and
+   ``t`` (``cv.estimateAffine2D`` with RANSAC: camera pan, roll and zoom);
+2. a local correction, the Gaussian-weighted mean of the affine residuals
+   ``r_j = x_t(j) - A_t x_{t-1}(j)`` of its ``m`` nearest visible neighbours
+   (breathing and local pushes), with weights ``exp(-d^2 / 2 s^2)``.
+
+``g_t(p) = A_t g_{t-1}(p) + sum_j w_j r_j / sum_j w_j``. Visible points use
+their tracked position. This is a scene-level motion prior; it changes only
+where the flow starts looking, never what the forward-backward check accepts.
+"""
+from __future__ import annotations
+
+import cv2 as cv
+import numpy as np
+
+__all__ = ["fit_scene_affine", "propagate_hidden", "incoherent_movers"]
+
+#: Fewer visible movers than this and the affine fit is not trusted (the guess is held).
+MIN_MOVERS = 6
+
+
+def fit_scene_affine(prev_xy: np.ndarray, curr_xy: np.ndarray, *, ransac_px: float):
+    """Global affine frame-to-frame motion of the visible points (RANSAC).
+
+    Parameters
+    ----------
+    prev_xy, curr_xy : numpy.ndarray, shape (M, 2), float32, pixels
+        Positions at ``t-1`` and ``t`` of points visible at both.
+    ransac_px : float, keyword-only
+        RANSAC reprojection threshold, pixels.
+
+    Returns
+    -------
+    affine : numpy.ndarray, shape (2, 3), float64, or None
+        ``x_t = A[:, :2] x_{t-1} + A[:, 2]``; None when fewer than
+        ``MIN_MOVERS`` points are given or the fit fails.
+    inliers : numpy.ndarray, shape (M,), bool, or None
+    """
+    if prev_xy.shape[0] < MIN_MOVERS:
+        return None, None
+    affine, inliers = cv.estimateAffine2D(np.ascontiguousarray(prev_xy, np.float32),
+                                          np.ascontiguousarray(curr_xy, np.float32),
+                                          method=cv.RANSAC, ransacReprojThreshold=ransac_px)
+    if affine is None:
+        return None, None
+    return affine, inliers.reshape(-1).astype(bool)
+
+
+def incoherent_movers(prev_xy: np.ndarray, curr_xy: np.ndarray, *, ransac_px: float,
+                      coherence_px: float) -> np.ndarray:
+    """Points whose frame-to-frame motion departs from the scene's affine motion by more than ``coherence_px``.
+
+    Tissue moves smoothly with the camera; a point dragged along by an
+    instrument sliding over it moves with the instrument instead. The test is
+    ``||x_t - A_t x_{t-1}|| > coherence_px`` with ``A_t`` from
+    :func:`fit_scene_affine`.
+
+    Parameters
+    ----------
+    prev_xy, curr_xy : numpy.ndarray, shape (M, 2), float32, pixels
+    ransac_px, coherence_px : float, keyword-only
+        RANSAC threshold of the fit and the tolerated departure, pixels.
+
+    Returns
+    -------
+    numpy.ndarray, shape (M,), bool
+        True = incoherent (all False when the fit is not possible).
+    """
+    affine, _ = fit_scene_affine(prev_xy, curr_xy, ransac_px=ransac_px)
+    if affine is None:
+        return np.zeros(prev_xy.shape[0], bool)
+    pred = prev_xy @ affine[:, :2].T + affine[:, 2]
+    return np.linalg.norm(curr_xy - pred, axis=1) > coherence_px
+
+
+def propagate_hidden(prev_xy: np.ndarray, curr_xy: np.ndarray, movers: np.ndarray, hidden_xy: np.ndarray, *,
+                     neighbours: int, sigma_px: float, ransac_px: float) -> np.ndarray:
+    """Move hidden points' guesses with the motion of the visible points.
+
+    Parameters
+    ----------
+    prev_xy, curr_xy : numpy.ndarray, shape (M, 2), float32, pixels
+        Positions at ``t-1`` and ``t`` of the points visible at both.
+    movers : numpy.ndarray, shape (M,), bool
+        Which of those rows to use (e.g. all True).
+    hidden_xy : numpy.ndarray, shape (K, 2), float32, pixels
+        Guesses at ``t-1`` of the hidden points.
+    neighbours : int, keyword-only
+        Number ``m`` of nearest visible points in the local correction.
+    sigma_px : float, keyword-only
+        Gaussian scale ``s`` of the neighbour weights, pixels.
+    ransac_px : float, keyword-only
+        RANSAC reprojection threshold of the affine fit, pixels.
+
+    Returns
+    -------
+    numpy.ndarray, shape (K, 2), float32, pixels
+        Guesses at ``t``; unchanged when fewer than ``MIN_MOVERS`` points moved.
+    """
+    if hidden_xy.shape[0] == 0:
+        return hidden_xy.astype(np.float32)
+    src = np.ascontiguousarray(prev_xy[movers], np.float32)
+    dst = np.ascontiguousarray(curr_xy[movers], np.float32)
+    affine, _ = fit_scene_affine(src, dst, ransac_px=ransac_px)
+    if affine is None:
+        return hidden_xy.astype(np.float32)
+    moved = hidden_xy @ affine[:, :2].T + affine[:, 2]
+    residual = dst - (src @ affine[:, :2].T + affine[:, 2])
+    m = min(neighbours, src.shape[0])
+    # (K, M) squared distances from the hidden guesses to the visible points at t-1
+    d2 = np.square(hidden_xy[:, None, :] - src[None, :, :]).sum(axis=2)
+    nearest = np.argpartition(d2, m - 1, axis=1)[:, :m]
+    w = np.exp(-np.take_along_axis(d2, nearest, axis=1) / (2.0 * sigma_px ** 2))
+    wsum = w.sum(axis=1, keepdims=True)
+    local = (w[:, :, None] * residual[nearest]).sum(axis=1) / np.maximum(wsum, 1e-12)
+    # far from every visible point the local term fades to zero (weights vanish)
+    local = np.where(wsum > 1e-6, local, 0.0)
+    return (moved + local).astype(np.float32)

@@ -1,0 +1,153 @@
+#!/usr/bin/env python3
+"""Core tracker benchmark on synthetic clips with dense ground truth.
+
+Renders ``--clips`` synthetic clips (``amfst_cv.synth``: zoom, roll, pan,
+breathing, pushes, moving light, two instrument passes, noise) and runs each
+tracker on each, printing one row per tracker:
+
+* accuracy at the last frame: MEE (px), delta_avg (%), and for points occluded
+  at least once: MEE, delta_avg and <delta^64 (%); TAP-Vid AJ (%);
+* latency per frame (median and P95 in ms, first 15 frames skipped) and the
+  share spent inside the flow backend; frames of features held at the end.
+
+Frames of a clip are rendered once and reused by every tracker (so the render
+time is not in the latency). Metrics are pooled over clips by averaging the
+per-clip values; latency percentiles are over all frames of all clips.
+
+Examples
+--------
+    python tools/bench_core.py                      # 3 clips, 150 frames, 1024 points, 640x512
+    python tools/bench_core.py --clips 1 --frames 60 --trackers chain,amfst4
+    python tools/bench_core.py --set tau_px=3 --trackers amfst4 --json out.json
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from amfst_cv.evaluation.track_metrics import track_metrics  # noqa: E402
+from amfst_cv.synth import SynthConfig, SyntheticClip  # noqa: E402
+from amfst_cv.tracking import TrackerConfig, tracker_from_spec  # noqa: E402
+
+DEFAULT_TRACKERS = "chain,chain+fb,mfst4,mfst7,amfst3,amfst4,amfst5,amfst6,amfst7"
+SKIP_FRAMES = 15  # STIR's latency convention
+
+
+def parse_settings(items: list[str]) -> dict:
+    out = {}
+    for item in items:
+        key, _, value = item.partition("=")
+        if not _:
+            raise SystemExit(f"--set needs KEY=VALUE, got {item!r}")
+        out[key] = json.loads(value) if value not in ("epe", "chained", "latest", "none") else value
+    return out
+
+
+def render_clip(seed: int, args) -> dict:
+    cfg = SynthConfig.default(seed=seed, n_frames=args.frames, width_px=args.width, height_px=args.height,
+                              n_points=args.points)
+    clip = SyntheticClip(cfg)
+    frames = list(clip.frames())
+    masks = [clip.mask(t) for t in range(cfg.n_frames)] if args.masks else None
+    return {"frames": frames, "masks": masks, "query_xy": clip.query_xy, "tracks_xy": clip.tracks_xy,
+            "occluded": clip.occluded, "size_hw": (cfg.height_px, cfg.width_px)}
+
+
+def run_tracker(spec: str, clip: dict, config: TrackerConfig, flow_config: dict | None):
+    tracker = tracker_from_spec(spec, config=config, flow_config=flow_config)
+    masks = clip["masks"]
+    positions, visible, seconds, flow_seconds = [], [], [], []
+    step = tracker.init(clip["frames"][0], clip["query_xy"])
+    positions.append(step.positions_xy)
+    visible.append(step.visible)
+    for t in range(1, len(clip["frames"])):
+        t0 = time.perf_counter()
+        step = tracker.track(clip["frames"][t], mask=None if masks is None else masks[t])
+        seconds.append(time.perf_counter() - t0)
+        flow_seconds.append(step.flow_seconds)
+        positions.append(step.positions_xy)
+        visible.append(step.visible)
+    tracker.close()
+    metrics = track_metrics(np.stack(positions), np.stack(visible), clip["tracks_xy"], clip["occluded"],
+                            clip["size_hw"])
+    return metrics, np.array(seconds[SKIP_FRAMES:]), np.array(flow_seconds[SKIP_FRAMES:]), len(step.memory_frames)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--clips", type=int, default=3, help="number of synthetic clips (seeds)")
+    parser.add_argument("--seed0", type=int, default=100, help="first seed (tuning used seeds 0..9; keep them apart)")
+    parser.add_argument("--frames", type=int, default=150)
+    parser.add_argument("--points", type=int, default=1024)
+    parser.add_argument("--width", type=int, default=640)
+    parser.add_argument("--height", type=int, default=512)
+    parser.add_argument("--trackers", default=DEFAULT_TRACKERS)
+    parser.add_argument("--masks", action="store_true", help="give the trackers the true instrument masks")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="TrackerConfig field override (JSON value), e.g. tau_px=3 or anchor=false")
+    parser.add_argument("--lk", action="append", default=[], metavar="KEY=VALUE", help="LKConfig override")
+    parser.add_argument("--json", type=Path, help="also write the rows as JSON")
+    args = parser.parse_args(argv)
+
+    config = TrackerConfig.from_dict(parse_settings(args.set))
+    flow_config = parse_settings(args.lk) or None
+    specs = [s.strip() for s in args.trackers.split(",") if s.strip()]
+    per_tracker = {s: {"metrics": [], "seconds": [], "flow": [], "held": 0} for s in specs}
+    for c in range(args.clips):
+        clip = render_clip(args.seed0 + c, args)
+        for spec in specs:
+            m, sec, fl, held = run_tracker(spec, clip, config, flow_config)
+            rec = per_tracker[spec]
+            rec["metrics"].append(m)
+            rec["seconds"].append(sec)
+            rec["flow"].append(fl)
+            rec["held"] = held
+        del clip
+
+    rows = []
+    for spec, rec in per_tracker.items():
+        ms = rec["metrics"]
+        sec = np.concatenate(rec["seconds"])
+        fl = np.concatenate(rec["flow"])
+        rows.append({
+            "tracker": spec,
+            "mee_px": float(np.mean([m.end_mee_px for m in ms])),
+            "delta_avg": float(np.mean([m.end_delta_avg for m in ms])),
+            "occ_mee_px": float(np.nanmean([m.occluded_end_mee_px for m in ms])),
+            "occ_delta_avg": float(np.nanmean([m.occluded_end_delta_avg for m in ms])),
+            "occ_within_64": float(np.nanmean([m.occluded_within_64 for m in ms])),
+            "aj": float(np.mean([m.average_jaccard for m in ms])),
+            "occ_acc": float(np.mean([m.occlusion_accuracy for m in ms])),
+            "n_once_occluded": int(np.sum([m.n_once_occluded for m in ms])),
+            "median_ms": float(np.median(sec) * 1e3),
+            "p95_ms": float(np.percentile(sec, 95) * 1e3),
+            "flow_share": float(np.sum(fl) / np.sum(sec)),
+            "frames_held": rec["held"],
+        })
+
+    print(f"# {args.clips} clip(s) x {args.frames} frames, {args.points} points, {args.width}x{args.height}, "
+          f"seeds {args.seed0}..{args.seed0 + args.clips - 1}, masks={'truth' if args.masks else 'none'}, "
+          f"config={config.to_dict()}")
+    header = ("tracker", "MEE px", "d_avg", "occ MEE", "occ d_avg", "occ <d64", "AJ", "occ acc", "med ms",
+              "P95 ms", "flow %", "held")
+    print("| " + " | ".join(header) + " |")
+    print("|" + "---|" * len(header))
+    for r in rows:
+        print(f"| {r['tracker']} | {r['mee_px']:.2f} | {r['delta_avg']:.1f} | {r['occ_mee_px']:.2f} | "
+              f"{r['occ_delta_avg']:.1f} | {r['occ_within_64']:.1f} | {r['aj']:.1f} | {r['occ_acc']:.1f} | "
+              f"{r['median_ms']:.1f} | {r['p95_ms']:.1f} | {100 * r['flow_share']:.0f} | {r['frames_held']} |")
+    if args.json:
+        args.json.write_text(json.dumps({"args": vars(args) | {"json": str(args.json)}, "rows": rows}, indent=2,
+                                        default=str))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
