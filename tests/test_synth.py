@@ -310,3 +310,24 @@ def test_stir_loader_reads_the_layout(tmp_path):
     assert loaded.n_frames == 10 and tuple(loaded.size_wh) == (160, 128)
     assert loaded.calibration.baseline_mm == pytest.approx(4.14)
     assert loaded.dense_truth is not None and loaded.dense_truth.tracks_xy.shape == (10, 64, 2)
+
+
+def test_default_two_passes_and_chain_lk_is_dragged_by_the_instrument():
+    """Hard but fair: frame-to-frame LK follows visible tissue to < 1 px but loses once-occluded points."""
+    from amfst_cv.flow import LKConfig, make_flow
+
+    clip = SyntheticClip(SynthConfig.small(seed=0))
+    present = np.array([clip.mask(t).any() for t in range(clip.n_frames)])
+    assert np.count_nonzero(present[1:] & ~present[:-1]) == 2
+    flow = make_flow("lk", config=LKConfig(preprocess="normalized"))
+    prev = flow.prepare(clip.frame(0))
+    pts = clip.query_xy.copy()
+    for t in range(1, clip.n_frames):
+        cur = flow.prepare(clip.frame(t))
+        pts, _ = flow.track(prev, cur, pts)
+        prev = cur
+    err = np.linalg.norm(pts - clip.tracks_xy[-1], axis=1)
+    once = clip.occluded.any(0)
+    assert 5 <= once.sum() <= len(once) - 5
+    assert np.median(err[~once]) < 1.0
+    assert np.median(err[once]) > 5.0
