@@ -63,7 +63,7 @@ def available_segmenters() -> tuple[str, ...]:
 
 
 def _import_backends() -> None:
-    from . import classical  # noqa: F401  (they register themselves; onnxruntime loads lazily)
+    from . import classical, sam2_onnx  # noqa: F401  (they register themselves; onnxruntime loads lazily)
 
 
 def check_depth(depth_mm, shape_hw: tuple[int, int], name: str = "depth_mm") -> np.ndarray | None:
