@@ -69,3 +69,13 @@ def test_style_validation():
     with pytest.raises(ValueError, match="point_bgr"):
         AnnotationStyle(point_bgr=(0, 0, 300))
     assert AnnotationStyle.from_dict({"point_bgr": [1, 2, 3]}).point_bgr == (1, 2, 3)
+
+
+def test_sizes_scale_with_wide_frames():
+    style = AnnotationStyle(point_radius_px=4, hollow_thickness_px=1, line_thickness_px=2, text_scale=0.8)
+    assert style.sizes_for(320) == (4, 1, 2, 0.8)               # never smaller than given
+    assert style.sizes_for(1280) == (8, 2, 4, 1.6)              # 1280 / 640 = 2
+    assert AnnotationStyle(reference_width_px=None).sizes_for(1280)[0] == 4
+    out = draw_tracks(np.full((40, 1280, 3), GREY, np.uint8), np.array([[[100.0, 20.0]]]), np.ones((1, 1), bool),
+                      style=AnnotationStyle(show_text=False))
+    assert tuple(out[20, 107]) == (0, 0, 255) and tuple(out[20, 110]) == (GREY, GREY, GREY)   # radius 8

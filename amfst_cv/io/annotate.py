@@ -68,6 +68,10 @@ class AnnotationStyle(Config):
         Write the frame index and the visible/occluded counts in the top-left corner.
     text_scale : float
         ``cv.putText`` font scale.
+    reference_width_px : int or None
+        The sizes above are for frames this wide; wider frames scale them by
+        ``W / reference_width_px`` (rounded; never below the given sizes), so marks stay
+        legible on 1280 px endoscope frames. None: sizes in pixels whatever the frame.
     """
 
     point_radius_px: int = 4
@@ -81,6 +85,7 @@ class AnnotationStyle(Config):
     mask_alpha: float = 0.35
     show_text: bool = True
     text_scale: float = 0.8
+    reference_width_px: int | None = 640
 
     def __post_init__(self) -> None:
         owner = type(self).__name__
@@ -99,6 +104,15 @@ class AnnotationStyle(Config):
         if not isinstance(self.show_text, bool):
             raise ValueError(f"{owner}.show_text must be a bool, got {self.show_text!r}")
         check_positive(owner, "text_scale", self.text_scale)
+        ref = self.reference_width_px
+        if ref is not None and (isinstance(ref, bool) or not isinstance(ref, int) or ref < 1):
+            raise ValueError(f"{owner}.reference_width_px must be an int >= 1 or None, got {ref!r}")
+
+    def sizes_for(self, width_px: int) -> tuple[int, int, int, float]:
+        """``(point_radius_px, hollow_thickness_px, line_thickness_px, text_scale)`` for a frame ``width_px`` wide."""
+        factor = 1.0 if self.reference_width_px is None else max(1.0, width_px / self.reference_width_px)
+        return (int(round(self.point_radius_px * factor)), int(round(self.hollow_thickness_px * factor)),
+                int(round(self.line_thickness_px * factor)), self.text_scale * factor)
 
 
 def draw_tracks(frame: np.ndarray, trail_xy: np.ndarray, trail_visible: np.ndarray, *,
@@ -142,6 +156,7 @@ def draw_tracks(frame: np.ndarray, trail_xy: np.ndarray, trail_visible: np.ndarr
             px = out[m].astype(np.float32)
             out[m] = np.clip((1.0 - style.mask_alpha) * px + style.mask_alpha * tint + 0.5, 0, 255).astype(np.uint8)
 
+    radius_px, hollow_px, line_px, text_scale = style.sizes_for(w)
     n_steps = trail_xy.shape[0]
     finite = np.isfinite(trail_xy).all(axis=2)
     fixed = np.round(np.where(np.isfinite(trail_xy), trail_xy, 0.0) * _SHIFT_SCALE).astype(np.int32)
@@ -156,21 +171,23 @@ def draw_tracks(frame: np.ndarray, trail_xy: np.ndarray, trail_visible: np.ndarr
         frac = (s + 1) / n_segments
         colour = tuple(float(c) for c in tail + frac * (head - tail))
         segments = np.stack([fixed[s, ok], fixed[s + 1, ok]], axis=1)  # (M, 2, 2)
-        cv.polylines(out, list(segments), False, colour, style.line_thickness_px, cv.LINE_AA, _SHIFT_BITS)
+        cv.polylines(out, list(segments), False, colour, line_px, cv.LINE_AA, _SHIFT_BITS)
 
     now_xy = fixed[-1]
-    radius = int(style.point_radius_px * _SHIFT_SCALE)
+    radius = int(radius_px * _SHIFT_SCALE)
     for p in np.flatnonzero(finite[-1]):
         centre = (int(now_xy[p, 0]), int(now_xy[p, 1]))
-        thickness = -1 if trail_visible[-1, p] else style.hollow_thickness_px
+        thickness = -1 if trail_visible[-1, p] else hollow_px
         cv.circle(out, centre, radius, style.point_bgr, thickness, cv.LINE_AA, _SHIFT_BITS)
 
     if style.show_text and label:
-        origin = (_TEXT_MARGIN_PX, int(_TEXT_MARGIN_PX + _TEXT_LINE_PX * style.text_scale))
+        factor = text_scale / style.text_scale
+        origin = (int(_TEXT_MARGIN_PX * factor), int((_TEXT_MARGIN_PX + _TEXT_LINE_PX * style.text_scale) * factor))
         # dark outline under white text: readable on bright tissue and on the black border
-        cv.putText(out, label, origin, cv.FONT_HERSHEY_SIMPLEX, style.text_scale, (0, 0, 0), _TEXT_OUTLINE_PX,
-                   cv.LINE_AA)
-        cv.putText(out, label, origin, cv.FONT_HERSHEY_SIMPLEX, style.text_scale, (255, 255, 255), 1, cv.LINE_AA)
+        cv.putText(out, label, origin, cv.FONT_HERSHEY_SIMPLEX, text_scale, (0, 0, 0),
+                   int(round(_TEXT_OUTLINE_PX * factor)), cv.LINE_AA)
+        cv.putText(out, label, origin, cv.FONT_HERSHEY_SIMPLEX, text_scale, (255, 255, 255),
+                   max(1, int(round(factor))), cv.LINE_AA)
     return out
 
 
