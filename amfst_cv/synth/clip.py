@@ -194,10 +194,9 @@ class SyntheticClip:
     def _render(self, t: int, coarse_u: np.ndarray, coarse_gain: np.ndarray, *, right: bool) -> np.ndarray:
         cfg = self.config
         h, w = self.shape_hw
-        coarse = np.concatenate([coarse_u, coarse_gain[..., None], np.zeros_like(coarse_gain)[..., None]], -1)
-        # 4 channels (u_x, u_y, light gain, unused): OpenCV's fast path; split gives contiguous planes
-        map_x, map_y, g, _ = cv.split(self._upsample(coarse))
-        img = cv.remap(self._texture, map_x, map_y, cv.INTER_LINEAR, borderMode=cv.BORDER_REFLECT).astype(np.float32)
+        # the (H, W, 2) map and the (H, W, 3) light are used as upsampled (no split/merge copies)
+        img = cv.remap(self._texture, self._upsample(coarse_u), None, cv.INTER_LINEAR,
+                       borderMode=cv.BORDER_REFLECT).astype(np.float32)
         active = self._active(t)
         if active is not None:
             plan, tip = active
@@ -214,8 +213,8 @@ class SyntheticClip:
                                       borderMode=cv.BORDER_CONSTANT)
                 patch = img[y0:y1, x0:x1]
                 patch += alpha[..., None] * (tool - patch)  # in place: img = a tool + (1 - a) img
-        tb, tg, tr = model.tint(t, cfg, self.scene)
-        lit = cv.multiply(img, cv.merge((g * tb, g * tg, g * tr)))
+        light = self._upsample(coarse_gain[..., None] * model.tint(t, cfg, self.scene))
+        lit = cv.multiply(img, light)
         if cfg.noise_sigma > 0:
             rng = np.random.default_rng([cfg.seed, _STREAM_NOISE, t, int(right)])
             noise_bytes = np.frombuffer(rng.bytes(h * w * 3), np.uint8).reshape(h, w, 3)
