@@ -483,3 +483,26 @@ def test_demo_epe_matrix_writes_its_picture(tmp_path):
     assert demo.main(["--frames", "12", "--points", "16", "--out", str(out)]) == 0
     img = cv.imread(str(out))
     assert img is not None and img.shape[0] > 500 and img.shape[1] > 1000
+
+
+def test_sam2_segmenter_flags_and_session_flags(clips, tmp_path, capsys):
+    """--sam2-encoder/--sam2-decoder reach the sam2-onnx segmenter, --threads its sessions (tiny graphs)."""
+    pytest.importorskip("onnx")
+    from onnx_graphs import sam2_decoder_model, sam2_encoder_model, save
+
+    enc = save(sam2_encoder_model(), tmp_path / "enc.onnx")
+    dec = save(sam2_decoder_model(), tmp_path / "dec.onnx")
+    out = tmp_path / "out"
+    rc, cap = _run([clips["mono"], "--grid", GRID_PX, "--segmenter", "sam2-onnx", "--sam2-encoder", enc,
+                    "--sam2-decoder", dec, "--threads", 1, "--out", out], capsys)
+    assert rc == 0, cap.err
+    seg = json.loads((out / "run.json").read_text())["parameters"]["segmenter_config"]
+    assert (seg["encoder_path"], seg["decoder_path"]) == (str(enc), str(dec))
+    assert seg["session"]["intra_op_threads"] == 1
+    # mono, no prompts: SAM2 gives an empty mask, so the points are tracked as without a segmenter
+    assert Tracks.load_npz(out / "tracks.npz").visible[1:].mean() > 0.8
+    rc, cap = _run([clips["mono"], "--threads", 2, "--out", tmp_path / "b"], capsys)
+    assert rc == 2 and "--threads only applies to ONNX plug-ins" in cap.err
+    rc, cap = _run([clips["mono"], "--sam2-encoder", enc, "--out", tmp_path / "b"], capsys)
+    assert rc == 2 and "--sam2-encoder only applies with a --segmenter" in cap.err
+    assert not (tmp_path / "b").exists()

@@ -6,7 +6,8 @@
                 [--points FILE | --grid PX | --features N] [--tracker {chain,mfst,amfst}] [--frames K]
                 [--tau-px T] [--flow NAME] [--segmenter NAME] [--disparity NAME] [--depth-max-mm Z]
                 [--config FILE] --out DIR
-                [--flow-model FILE] [--encoder-model FILE] [--points-model FILE] [--providers P] [--threads N]
+                [--flow-model FILE] [--encoder-model FILE] [--points-model FILE]
+                [--sam2-encoder FILE] [--sam2-decoder FILE] [--providers P] [--threads N]
 
 Pipeline per frame: decode (:func:`amfst_cv.io.video.open_frames`, streaming) ->
 rectify the stereo pair when ``--calib`` is given (``StereoRectifier``; the
@@ -92,6 +93,8 @@ OUTPUT_NAMES = ("tracks.npz", "tracks.csv", "annotated.mp4", "run.json")
 #: Model-file flags and the ONNX flow backend config fields they fill
 #: (:class:`~amfst_cv.flow.OnnxDenseConfig`, :class:`~amfst_cv.flow.OnnxSparseConfig`).
 _ONNX_MODEL_FIELDS = {"flow_model": "model_path", "encoder_model": "encoder_path", "points_model": "points_path"}
+#: The same for the SAM2 segmenter (:class:`~amfst_cv.segmentation.sam2_onnx.SAM2Config`).
+_SAM2_MODEL_FIELDS = {"sam2_encoder": "encoder_path", "sam2_decoder": "decoder_path"}
 _TABLES = ("tracker_config", "flow_config", "annotation", "field_of_view", "feature_config", "segmenter_config",
            "disparity_config", "prompt_config")
 
@@ -141,6 +144,8 @@ TRACK_OPTIONS: dict[str, Option] = {
     "flow_model": Option(None, _as_str),
     "encoder_model": Option(None, _as_str),
     "points_model": Option(None, _as_str),
+    "sam2_encoder": Option(None, _as_str),
+    "sam2_decoder": Option(None, _as_str),
     "providers": Option(None, _as_str),
     "threads": Option(None, _as_int),
 }
@@ -189,10 +194,12 @@ def add_parser(subparsers, common: argparse.ArgumentParser) -> argparse.Argument
     onnx.add_argument("--encoder-model", default=None, metavar="FILE", help="sparse flow encoder (--flow onnx-sparse)")
     onnx.add_argument("--points-model", default=None, metavar="FILE",
                       help="sparse flow point head (--flow onnx-sparse)")
+    onnx.add_argument("--sam2-encoder", default=None, metavar="FILE", help="SAM2 image encoder (--segmenter sam2-onnx)")
+    onnx.add_argument("--sam2-decoder", default=None, metavar="FILE", help="SAM2 mask decoder (--segmenter sam2-onnx)")
     onnx.add_argument("--providers", default=None, metavar="LIST",
-                      help="onnxruntime execution providers, comma-separated (default cpu)")
+                      help="onnxruntime execution providers for every ONNX plug-in, comma-separated (default cpu)")
     onnx.add_argument("--threads", type=int, default=None, metavar="N",
-                      help="onnxruntime intra-op threads (0 = all cores)")
+                      help="onnxruntime intra-op threads of every ONNX plug-in (0 = all cores)")
     p.set_defaults(run=run)
     return p
 
@@ -247,6 +254,35 @@ def _tracker_choice(opts: dict) -> tuple[str, int, dict]:
     return name, int(k), extra
 
 
+def _onnx_values(values: dict, fields: tuple[str, ...], opts: dict, model_flags: dict[str, str], what: str) -> dict:
+    """Fold model-file flags (dest -> config field) and --providers/--threads into a config mapping.
+
+    Model flags must name existing files and fit ``fields``; ``--providers``/``--threads``
+    go into the ``session`` table when the component has one.
+    """
+    values = dict(values)
+    for dest, field in model_flags.items():
+        if opts[dest] is None:
+            continue
+        if field not in fields:
+            raise InputError(f"--{dest.replace('_', '-')} does not apply to {what}")
+        if not Path(opts[dest]).is_file():
+            raise InputError(f"model file {opts[dest]} does not exist")
+        values[field] = opts[dest]
+    if "session" in fields and (opts["providers"] is not None or opts["threads"] is not None):
+        session = dict(values.get("session") or {})
+        if opts["providers"] is not None:
+            session["providers"] = opts["providers"]
+        if opts["threads"] is not None:
+            session["intra_op_threads"] = opts["threads"]
+        values["session"] = session
+    return values
+
+
+def _flag_list(dests) -> str:
+    return ", ".join("--" + d.replace("_", "-") for d in dests)
+
+
 def _flow_choice(opts: dict, tables: dict) -> tuple[str, Any]:
     """Flow backend name and its configuration (ONNX model flags folded in), validated."""
     from ..flow import FLOW_BACKENDS
@@ -255,29 +291,12 @@ def _flow_choice(opts: dict, tables: dict) -> tuple[str, Any]:
     if name not in FLOW_BACKENDS:
         raise InputError(f"unknown flow backend {name!r}; choose one of {', '.join(FLOW_BACKENDS.names())}")
     config_cls = _config_class_of(FLOW_BACKENDS.get(name))
-    values = dict(tables.get("flow_config") or {})
-    onnx_given = {k: opts[k] for k in ("flow_model", "encoder_model", "points_model", "providers", "threads")
-                  if opts[k] is not None}
-    if onnx_given:
-        fields = config_cls.field_names() if config_cls is not None else ()
-        if "session" not in fields:
-            flags = ", ".join("--" + k.replace("_", "-") for k in onnx_given)
-            verb = "applies" if len(onnx_given) == 1 else "apply"
-            raise InputError(f"{flags} only {verb} to the ONNX flow backends, not to --flow {name}")
-        for dest, field in _ONNX_MODEL_FIELDS.items():
-            if opts[dest] is None:
-                continue
-            if field not in fields:
-                raise InputError(f"--{dest.replace('_', '-')} does not apply to --flow {name}")
-            if not Path(opts[dest]).is_file():
-                raise InputError(f"model file {opts[dest]} does not exist")
-            values[field] = opts[dest]
-        session = dict(values.get("session") or {})
-        if opts["providers"] is not None:
-            session["providers"] = opts["providers"]
-        if opts["threads"] is not None:
-            session["intra_op_threads"] = opts["threads"]
-        values["session"] = session
+    fields = config_cls.field_names() if config_cls is not None else ()
+    model_given = [d for d in _ONNX_MODEL_FIELDS if opts[d] is not None]
+    if model_given and "session" not in fields:
+        verb = "applies" if len(model_given) == 1 else "apply"
+        raise InputError(f"{_flag_list(model_given)} only {verb} to the ONNX flow backends, not to --flow {name}")
+    values = _onnx_values(tables.get("flow_config") or {}, fields, opts, _ONNX_MODEL_FIELDS, f"--flow {name}")
     if config_cls is None:
         if values:
             raise InputError(f"flow backend {name!r} takes no configuration")
@@ -289,9 +308,11 @@ def _segmenter_choice(opts: dict, tables: dict):
     """The segmenter object, or None for ``none``."""
     name = opts["segmenter"]
     unused = [t for t in ("segmenter_config", "disparity_config", "prompt_config") if tables.get(t)]
+    sam2_given = [d for d in _SAM2_MODEL_FIELDS if opts[d] is not None]
     if name == "none":
-        if unused or opts["depth_max_mm"] is not None:
+        if unused or opts["depth_max_mm"] is not None or sam2_given:
             given = [f"[{t}]" for t in unused] + (["--depth-max-mm"] if opts["depth_max_mm"] is not None else [])
+            given += ["--" + d.replace("_", "-") for d in sam2_given]
             verb = "applies" if len(given) == 1 else "apply"
             raise InputError(f"{', '.join(given)} only {verb} with a --segmenter")
         return None
@@ -301,12 +322,26 @@ def _segmenter_choice(opts: dict, tables: dict):
     if name not in names:
         raise InputError(f"unknown segmenter {name!r}; choose one of {', '.join(names)}")
     config_cls = _config_class_of(SEGMENTERS.get(name))
-    values = tables.get("segmenter_config")
+    fields = config_cls.field_names() if config_cls is not None else ()
+    values = _onnx_values(tables.get("segmenter_config") or {}, fields, opts, _SAM2_MODEL_FIELDS,
+                          f"--segmenter {name}")
     if config_cls is None:
         if values:
             raise InputError(f"segmenter {name!r} takes no configuration")
         return make_segmenter(name)
     return make_segmenter(name, config=_config_from(config_cls, values, f"segmenter {name!r} configuration"))
+
+
+def _check_session_flags(opts: dict, flow_config, segmenter) -> None:
+    """--providers/--threads need at least one ONNX component (flow backend or segmenter)."""
+    given = [d for d in ("providers", "threads") if opts[d] is not None]
+    if not given:
+        return
+    components = [flow_config, getattr(segmenter, "config", None)]
+    if not any(c is not None and "session" in c.field_names() for c in components if isinstance(c, Config)):
+        verb = "applies" if len(given) == 1 else "apply"
+        raise InputError(f"{_flag_list(given)} only {verb} to ONNX plug-ins (--flow onnx-dense/onnx-sparse, "
+                         f"--segmenter sam2-onnx), not to --flow {opts['flow']} with --segmenter {opts['segmenter']}")
 
 
 class _SegmentationStage:
@@ -456,6 +491,7 @@ def run(args: argparse.Namespace) -> int:
     tracker_config = _config_from(TrackerConfig, tracker_values, "tracker configuration")
     style = _config_from(AnnotationStyle, tables.get("annotation"), "[annotation]")
     segmenter = _segmenter_choice(opts, tables)
+    _check_session_flags(opts, flow_config, segmenter)
     source = open_frames(args.input, right=opts["right"], sbs=bool(opts["sbs"]), start_frame=opts["start_frame"],
                          end_frame=opts["end_frame"])
     rectifier = _rectifier(opts, source)
