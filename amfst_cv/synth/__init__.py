@@ -39,8 +39,9 @@ coordinates: ``tracks_xy[t, p] = A_t(u_p + D(u_p, t))`` (float64, exact).
 
 Rendering uses the **inverse** map per pixel ``x``: ``u' = A_t^{-1} x``, then the
 fixed-point iteration ``u <- u' - D(u, t)`` (a contraction; error x0.2 per
-iteration), solved on a grid of ``render_grid_px`` spacing and bilinearly
-upsampled (exact for the affine part, < 0.01 px for the smooth deformation),
+iteration), solved on a grid of ``SynthConfig.grid_px`` spacing (a power of
+two chosen from the sharpest push) and bilinearly upsampled (exact for the
+affine part, about 0.02 px for the smooth deformation; tested < 0.05 px),
 then ``cv.remap`` of the texture (``BORDER_REFLECT`` as a safety net; the
 pan and roll stay inside the texture by construction).
 

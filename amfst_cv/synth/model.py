@@ -191,7 +191,8 @@ def _deform_parts(ux: np.ndarray, uy: np.ndarray, t: float, cfg: SynthConfig,
 def deformation(u_xy: np.ndarray, t: float, cfg: SynthConfig, sp: SceneParams) -> np.ndarray:
     """Tissue displacement ``D(u, t)`` at texture points ``u``.
 
-    ``D(u, t) = beta(t) (u - c_b) * a_b * exp(-|u - c_b|^2 / (2 sigma_b^2)) + sum_k gamma_k(t) v_k exp(-|u - p_k|^2 / (2 sigma_k^2))``
+    ``D(u, t) = beta(t) (u - c_b) * a_b * exp(-|u - c_b|^2 / (2 sigma_b^2))``
+    ``+ sum_k gamma_k(t) v_k exp(-|u - p_k|^2 / (2 sigma_k^2))``
     (breathing plus local pushes, see the package docstring).
 
     Parameters
@@ -211,7 +212,7 @@ def deformation(u_xy: np.ndarray, t: float, cfg: SynthConfig, sp: SceneParams) -
 
 
 def camera(t: float, cfg: SynthConfig, sp: SceneParams) -> tuple[float, float, np.ndarray]:
-    """Camera state at frame ``t``: zoom ``s_t``, roll ``theta_t`` (radians), texture point ``c_t`` at the image centre."""
+    """Camera state at frame ``t``: zoom ``s_t``, roll ``theta_t`` (radians), texture point ``c_t`` at the centre."""
     tau = _tau(t, cfg)
     s = zoom_profile(tau, cfg)
     theta = math.radians(cfg.roll_max_deg) * math.sin(2 * math.pi * sp.roll_freq * tau + sp.roll_phase)
