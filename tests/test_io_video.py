@@ -169,3 +169,33 @@ def test_atomic_writer_failure_keeps_old_file(tmp_path):
         with AtomicVideoWriter(path, fps=10.0, size_wh=(64, 48)) as vw:
             vw.write(np.zeros((48, 60, 3), np.uint8))
     assert path.read_bytes() == b"old"
+
+
+class _ShortStream:
+    """A stream whose 'container' reports 5 frames but only 4 decode (an over-estimated count)."""
+
+    def __init__(self, path, n_decodable=4, n_total=5):
+        self.path, self.n_total, self.fps, self.size_wh = path, n_total, 10.0, (8, 6)
+        self.n_decodable = n_decodable
+
+    def frames(self, start, stop, *, allow_short=False):
+        for i in range(start, stop):
+            if i >= self.n_decodable:
+                if allow_short:
+                    return
+                raise InputError(f"video {self.path} ended at frame {i}")
+            yield np.full((6, 8, 3), i, np.uint8)
+
+
+def test_reading_to_the_end_tolerates_an_overestimated_count():
+    from amfst_cv.io.video import FrameSource
+
+    to_end = FrameSource(_ShortStream("a"), None, sbs=False, start_frame=0, end_frame=5, to_end=True)
+    assert [int(f[0, 0, 0]) for f in to_end] == [0, 1, 2, 3]
+    explicit = FrameSource(_ShortStream("a"), None, sbs=False, start_frame=0, end_frame=5)
+    with pytest.raises(InputError, match="ended at frame 4"):
+        list(explicit)
+    stereo = FrameSource(_ShortStream("l", 3), _ShortStream("r", 4), sbs=False, start_frame=0, end_frame=5,
+                         to_end=True)
+    with pytest.raises(InputError, match="left view l ended before right view r"):
+        list(stereo)

@@ -46,9 +46,13 @@ Conventions and decisions
   ``fallback_fps``. A video whose container reports no frame rate gets
   ``fallback_fps`` as well.
 - The frame count of a video file comes from its container
-  (``CAP_PROP_FRAME_COUNT``). A stream that decodes fewer frames than that
-  raises :class:`InputError` at the point where it ends early (a truncated or
-  corrupt file), rather than silently yielding a shorter clip.
+  (``CAP_PROP_FRAME_COUNT``), which for some containers is an estimate
+  (duration x frame rate). When reading *to the end* (``end_frame=None``), a
+  stream that decodes fewer frames simply ends there, with a logged warning
+  (``n_frames`` was then an over-estimate); with an explicit ``end_frame`` the
+  user asked for frames that do not decode, and that is an
+  :class:`InputError` (a truncated or corrupt file). Two-file stereo views that
+  end at different frames are an :class:`InputError` in both cases.
 
 Writing
 -------
@@ -136,7 +140,7 @@ class _VideoFileStream:
         self.shape = frame.shape
         self.size_wh = (int(frame.shape[1]), int(frame.shape[0]))
 
-    def frames(self, start: int, stop: int) -> Iterator[np.ndarray]:
+    def frames(self, start: int, stop: int, *, allow_short: bool = False) -> Iterator[np.ndarray]:
         cap = cv.VideoCapture(str(self.path))
         try:
             if not cap.isOpened():
@@ -147,6 +151,10 @@ class _VideoFileStream:
             for index in range(start, stop):
                 ok, frame = cap.read()
                 if not ok or frame is None:
+                    if allow_short:
+                        log.warning("video %s ended at frame %d; its container reported %d frames",
+                                    self.path, index, self.n_total)
+                        return
                     raise InputError(f"video {self.path} ended at frame {index}, but its container reports "
                                      f"{self.n_total} frames (truncated or corrupt file?)")
                 yield frame
@@ -181,7 +189,8 @@ class _ImageFolderStream:
                 f"image folder {self.path} has mixed sizes: {self.files[index].name} is "
                 f"{frame.shape[1]}x{frame.shape[0]}, {self.files[0].name} is {self.size_wh[0]}x{self.size_wh[1]}")
 
-    def frames(self, start: int, stop: int) -> Iterator[np.ndarray]:
+    def frames(self, start: int, stop: int, *, allow_short: bool = False) -> Iterator[np.ndarray]:
+        # a folder's count is exact: allow_short changes nothing
         for index in range(start, stop):
             frame = self._read(index)
             self._check(frame, index)
@@ -213,7 +222,8 @@ class FrameSource:
     size_wh : (int, int)
         Width and height in pixels of one view (half the file's width for side-by-side input).
     n_frames : int
-        Number of selected frames, ``end_frame - start_frame``.
+        Number of selected frames, ``end_frame - start_frame`` (from the container's count;
+        see the module docstring for streams that end earlier).
     n_total : int
         Number of frames in the input before selection.
     start_frame, end_frame : int
@@ -223,7 +233,7 @@ class FrameSource:
     layout : {"mono", "two-files", "side-by-side"}
     """
 
-    def __init__(self, left, right, *, sbs: bool, start_frame: int, end_frame: int) -> None:
+    def __init__(self, left, right, *, sbs: bool, start_frame: int, end_frame: int, to_end: bool = False) -> None:
         self._left = left
         self._right = right
         self._sbs = sbs
@@ -231,6 +241,7 @@ class FrameSource:
         self.start_frame = int(start_frame)
         self.end_frame = int(end_frame)
         self.n_frames = self.end_frame - self.start_frame
+        self._to_end = bool(to_end)
         self.fps = float(left.fps)
         self.is_stereo = sbs or right is not None
         self.layout = "side-by-side" if sbs else ("two-files" if right is not None else "mono")
@@ -252,14 +263,14 @@ class FrameSource:
         return self.n_frames
 
     def __iter__(self) -> Iterator:
-        left_frames = self._left.frames(self.start_frame, self.end_frame)
+        left_frames = self._left.frames(self.start_frame, self.end_frame, allow_short=self._to_end)
         if self._sbs:
             half = self.size_wh[0]
             for frame in left_frames:
                 # copies: the halves are contiguous arrays that later stages may modify freely
                 yield frame[:, :half].copy(), frame[:, half:].copy()
         elif self._right is not None:
-            right_frames = self._right.frames(self.start_frame, self.end_frame)
+            right_frames = self._right.frames(self.start_frame, self.end_frame, allow_short=self._to_end)
             yield from _zip_strict(left_frames, right_frames, self._left.path, self._right.path)
         else:
             yield from left_frames
@@ -295,6 +306,8 @@ def _zip_strict(left: Iterator, right: Iterator, left_path, right_path) -> Itera
                 raise InputError(f"left and right views differ in size at selected frame {index}: "
                                  f"{frame_l.shape[1]}x{frame_l.shape[0]} vs {frame_r.shape[1]}x{frame_r.shape[0]}")
             yield frame_l, frame_r
+        if next(right, None) is not None:
+            raise InputError(f"left view {left_path} ended before right view {right_path}")
     finally:
         left.close()
         right.close()
@@ -372,7 +385,7 @@ def open_frames(
                          f"{n_total})")
     if stop <= start:
         raise InputError(f"end frame {stop} must be greater than start frame {start} (end is exclusive)")
-    source = FrameSource(left, right_stream, sbs=sbs, start_frame=start, end_frame=stop)
+    source = FrameSource(left, right_stream, sbs=sbs, start_frame=start, end_frame=stop, to_end=end_frame is None)
     log.debug("opened %r", source)
     return source
 
