@@ -125,6 +125,8 @@ def test_mono_outputs_exist_agree_and_follow_the_motion(clips, tmp_path, capsys)
     np.testing.assert_allclose(csv_.positions_xy, npz.positions_xy, atol=1e-4)
     np.testing.assert_array_equal(csv_.visible, npz.visible)
     np.testing.assert_array_equal(csv_.source_frame, npz.source_frame)
+    np.testing.assert_allclose(csv_.epe_px, npz.epe_px, atol=1e-4)        # inf (no valid candidate) matches inf
+    np.testing.assert_array_equal(csv_.frame_indices, npz.frame_indices)
     np.testing.assert_array_equal(npz.frame_indices, np.arange(N_FRAMES))
     # the tracks follow the true translation
     expected = npz.query_xy + (N_FRAMES - 1) * np.float32(SHIFT_XY)
