@@ -60,6 +60,10 @@ def test_rows_pool_occluded_errors_and_keep_paper_column_order(tmp_path):
     # MCD adds mean_b min_a = (30 + 40) / 2; both errors are within 32 and 64 px -> delta_avg 40
     assert "| chain | 65.81 | 30.81 | 40.0 | 2.0 |  |  |  |" in md
     assert "b (chain): clip b: broken" in md
+    # dense table: end errors 1, 4, 70, 2 pooled -> MEE 19.25, 3 of 4 within every threshold <= 64 -> 75 %;
+    # mean EPE and AJ were not finite in any clip -> blank; OA is the clip mean; 2 once-occluded points
+    assert "| A-MFST4 | 19.25 | 75.0 |  | 90.0 |  | 2 |" in md
+    assert "Dense ground truth" in format_table(report)
 
     write_results_json(tmp_path / "results.json", report, records)
     data = json.loads((tmp_path / "results.json").read_text())

@@ -49,7 +49,8 @@ from .stir_metrics import STIRClipScore, STIRMetricsConfig, summarise_stir
 from .track_metrics import accuracy_at, delta_avg
 
 __all__ = ["ReportConfig", "TableRow", "EvalReport", "build_report", "format_table", "format_markdown",
-           "write_results_json", "plot_mee_over_duration", "tracker_label", "TABLE_COLUMNS", "ZERO_MOTION"]
+           "write_results_json", "plot_mee_over_duration", "tracker_label", "TABLE_COLUMNS", "DENSE_COLUMNS",
+           "ZERO_MOTION"]
 
 ZERO_MOTION = "zero motion"
 
@@ -62,6 +63,15 @@ TABLE_COLUMNS: tuple[tuple[str, str, int], ...] = (
     ("occluded_delta_avg", "occ. δ_avg", 1),
     ("occluded_within_64", "occ. <δ64", 1),
     ("occluded_mee_px", "occ. MEE px", 2),
+)
+#: Second table (dense truth only, with correspondence): (key in ``extra["dense"]``, header, decimals).
+DENSE_COLUMNS: tuple[tuple[str, str, int], ...] = (
+    ("end_mee_px", "end MEE px", 2),
+    ("end_delta_avg", "end δ_avg", 1),
+    ("mean_epe_px", "mean EPE px", 2),
+    ("occlusion_accuracy", "OA", 1),
+    ("average_jaccard", "AJ", 1),
+    ("n_once_occluded", "n occ.", 0),
 )
 _OCCLUSION_THRESHOLD_PX = 64
 
@@ -238,6 +248,9 @@ def build_report(records: Sequence[dict], trackers: Sequence[str], *,
     if has_dense:
         notes.append("Occluded columns: dense ground truth (gt.npz), points occluded at least once and visible at "
                      "the end, end errors pooled over clips.")
+        notes.append("Dense table: tracks of the truth's points scored with correspondence: end MEE and end δ_avg "
+                     "(points visible at the end, pooled), mean EPE over visible frames, occlusion accuracy OA and "
+                     "TAP-Vid average Jaccard AJ (means over clips), number of once-occluded points.")
     else:
         notes.append("Occluded columns blank: these clips have no dense ground truth (real STIR annotates only "
                      "start and end segmentations).")
@@ -256,11 +269,19 @@ def _header() -> list[str]:
     return ["method"] + [title for _, title, _ in TABLE_COLUMNS]
 
 
-def format_table(report: EvalReport) -> str:
-    """Fixed-width console table (rows, then the zero-motion control)."""
-    lines = [_header()] + [_cells(r) for r in report.rows]
-    if report.zero_motion is not None:
-        lines.append(_cells(report.zero_motion))
+def _dense_lines(report: EvalReport) -> list[list[str]]:
+    lines = [["method"] + [title for _, title, _ in DENSE_COLUMNS]]
+    for row in report.rows:
+        dense = row.extra.get("dense", {})
+        cells = [row.method]
+        for key, _, decimals in DENSE_COLUMNS:
+            value = dense.get(key)
+            cells.append("" if value is None else f"{value:.{decimals}f}")
+        lines.append(cells)
+    return lines
+
+
+def _fixed_width(lines: list[list[str]]) -> str:
     widths = [max(len(line[i]) for line in lines) for i in range(len(lines[0]))]
     out = []
     for n, line in enumerate(lines):
@@ -271,6 +292,17 @@ def format_table(report: EvalReport) -> str:
     return "\n".join(out)
 
 
+def format_table(report: EvalReport) -> str:
+    """Fixed-width console table (rows, then the zero-motion control); with dense truth, a second table."""
+    lines = [_header()] + [_cells(r) for r in report.rows]
+    if report.zero_motion is not None:
+        lines.append(_cells(report.zero_motion))
+    text = _fixed_width(lines)
+    if report.has_dense_truth:
+        text += "\n\nDense ground truth (with correspondence):\n" + _fixed_width(_dense_lines(report))
+    return text
+
+
 def format_markdown(report: EvalReport) -> str:
     """Markdown table in the paper's column order, followed by the notes and failed clips."""
     header = _header()
@@ -278,6 +310,14 @@ def format_markdown(report: EvalReport) -> str:
     for row in report.rows + ((report.zero_motion,) if report.zero_motion is not None else ()):
         lines.append("| " + " | ".join(_cells(row)) + " |")
     lines.append("")
+    if report.has_dense_truth:
+        dense = _dense_lines(report)
+        lines.append("Dense ground truth (with correspondence):")
+        lines.append("")
+        lines.append("| " + " | ".join(dense[0]) + " |")
+        lines.append("|" + "---|" * len(dense[0]))
+        lines.extend("| " + " | ".join(cells) + " |" for cells in dense[1:])
+        lines.append("")
     lines.extend(f"- {note}" for note in report.notes)
     if report.failed:
         lines.append(f"- Failed clips ({len(report.failed)}):")
