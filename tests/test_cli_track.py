@@ -169,6 +169,8 @@ def test_sbs_with_calibration_rectifies(clips, tmp_path, capsys):
 def test_two_files_folder_and_frame_selection(clips, tmp_path, capsys):
     rc, cap = _run([clips["mono"], "--right", clips["right"], "--grid", GRID_PX, "--out", tmp_path / "a"], capsys)
     assert rc == 0, cap.err
+    params = json.loads((tmp_path / "a" / "run.json").read_text())["parameters"]
+    assert (params["tracker_kind"], params["k"]) == ("amfst", 4)                  # the defaults
     rc, cap = _run([clips["folder"], "--start-frame", 2, "--end-frame", 5, "--tracker", "mfst", "--frames", 2,
                     "--grid", GRID_PX, "--out", tmp_path / "b"], capsys)
     assert rc == 0, cap.err
@@ -187,6 +189,7 @@ def test_points_file_and_features(clips, tmp_path, capsys):
     assert rc == 0, cap.err
     tracks = Tracks.load_npz(tmp_path / "a" / "tracks.npz")
     np.testing.assert_array_equal(tracks.query_xy, [[30, 30], [50.5, 40]])
+    assert json.loads((tmp_path / "a" / "run.json").read_text())["parameters"]["k"] == 1   # chain's default
     rc, cap = _run([clips["mono"], "--features", 7, "--out", tmp_path / "b"], capsys)
     assert rc == 0, cap.err
     assert Tracks.load_npz(tmp_path / "b" / "tracks.npz").n_points == 7

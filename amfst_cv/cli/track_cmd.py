@@ -230,15 +230,15 @@ def _config_class_of(cls) -> type[Config] | None:
     return None
 
 
-def _tracker_choice(opts: dict) -> tuple[str, int, dict]:
-    """Tracker kind, k and extra options from --tracker / --frames, validated."""
+def _tracker_choice(opts: dict) -> tuple[str, int | None, dict]:
+    """Tracker kind, k (None: the tracker's default) and extra options from --tracker / --frames, validated."""
     from ..tracking import K_RANGES, TRACKER_KINDS, parse_tracker_spec
 
     spec = opts["tracker"].strip().lower()
     frames = opts["frames"]
     if spec in TRACKER_KINDS:
         name, extra = spec, {}
-        k = frames if frames is not None else (1 if name == "chain" else 4)
+        k = frames
     else:
         try:
             name, k_spec, extra = parse_tracker_spec(spec)
@@ -249,9 +249,9 @@ def _tracker_choice(opts: dict) -> tuple[str, int, dict]:
             raise InputError(f"--tracker {spec} fixes k = {k_spec}, but --frames is {frames}")
         k = k_spec
     low, high = K_RANGES[name]
-    if not low <= k <= high:
+    if k is not None and not low <= k <= high:
         raise InputError(f"--frames {k} is out of range for the {name} tracker (allowed {low}..{high})")
-    return name, int(k), extra
+    return name, k, extra
 
 
 def _onnx_values(values: dict, fields: tuple[str, ...], opts: dict, model_flags: dict[str, str], what: str) -> dict:
@@ -510,6 +510,7 @@ def run(args: argparse.Namespace) -> int:
                                variant=tracker_extra.get("variant"))
     except ValueError as exc:
         raise InputError(" ".join(str(exc).split())) from None
+    k = tracker.k  # the tracker's default when --frames was not given
     log.info("%r; %d points (%s); tracker %s k=%d, flow %s", source, len(query_xy), points_info["source"], kind, k,
              flow_name)
 
