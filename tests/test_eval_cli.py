@@ -26,25 +26,47 @@ def two_clips(tmp_path):
     return data
 
 
+@pytest.fixture
+def synth_clips(tmp_path):
+    """Two small clips from the synthetic generator (instrument passes, zoom, light change), STIR layout."""
+    from amfst_cv.synth import SynthConfig
+    from amfst_cv.synth.writer import write_stir_layout
+
+    cfg = SynthConfig.small(n_frames=30)
+    write_stir_layout(tmp_path / "synth_data", [cfg, cfg.replace(seed=1, n_frames=40)])
+    return tmp_path / "synth_data"
+
+
 def _numbers(out_dir):
     return {(r["clip"], r["tracker"]): {k: r[k] for k in NUMBER_FIELDS} for r in load_records(out_dir)}
 
 
-def test_eval_pool_and_dask_give_identical_numbers(two_clips, tmp_path, capsys):
+def test_eval_pool_and_dask_give_identical_numbers(synth_clips, tmp_path, capsys):
     distributed = pytest.importorskip("distributed")
     out_pool = tmp_path / "pool"
-    assert main(["eval", str(two_clips), "--trackers", TRACKERS, "--workers", "2", "--out", str(out_pool)]) == 0
+    assert main(["eval", str(synth_clips), "--trackers", TRACKERS, "--workers", "2", "--out", str(out_pool)]) == 0
     printed = capsys.readouterr().out
-    assert "A-MFST4" in printed and "zero motion" in printed
+    assert "A-MFST4" in printed and "zero motion" in printed and "Dense ground truth" in printed
 
     out_dask = tmp_path / "dask"
     with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False,
                                   dashboard_address=None) as cluster:
-        code = main(["eval", str(two_clips), "--trackers", TRACKERS, "--dask", cluster.scheduler_address,
+        code = main(["eval", str(synth_clips), "--trackers", TRACKERS, "--dask", cluster.scheduler_address,
                      "--out", str(out_dask), "-q"])
     assert code == 0
     pool, dask = _numbers(out_pool), _numbers(out_dask)
     assert len(pool) == 4 and pool == dask
+    results = json.loads((out_pool / "results.json").read_text())
+    assert results["table"]["has_dense_truth"] is True
+    for row in results["table"]["rows"]:
+        assert row["n_clips"] == 2 and row["mee_px"] >= 0 and 0 <= row["delta_avg"] <= 100
+        assert row["extra"]["dense"]["n_once_occluded"] > 0      # the instrument passes over points
+        assert row["occluded_mee_px"] is not None and row["il_ms"] > 0
+
+
+def test_eval_table_and_plot_on_known_motion(two_clips, tmp_path):
+    out_pool = tmp_path / "pool"
+    assert main(["eval", str(two_clips), "--trackers", TRACKERS, "--out", str(out_pool), "-q"]) == 0
 
     # the table: paper's column order, A-MFST4 recovers the occluded point the chain loses
     results = json.loads((out_pool / "results.json").read_text())

@@ -166,3 +166,26 @@ def test_malformed_clips_name_the_clip(tmp_path):
         load_stir_clip(clips["04"])
     with pytest.raises(InputError, match="no clips under"):
         discover_stir_clips(tmp_path / "02" / "right")
+
+
+def test_loader_reads_the_synth_writer_tree(tmp_path):
+    from amfst_cv.synth import SynthConfig
+    from amfst_cv.synth.writer import write_stir_layout
+
+    cfg = SynthConfig.small(n_frames=8, n_points=24)
+    write_stir_layout(tmp_path, [cfg, cfg.replace(seed=1)])
+    clips = discover_stir_clips(tmp_path)
+    assert [c.name for c in clips] == ["synth/left/seq00", "synth/left/seq01"]
+    for clip in clips:
+        loaded = load_stir_clip(clip)
+        with np.load(clip.dense_truth_path) as gt:
+            ids = gt["blob_ids"]
+            tracks, occluded = gt["tracks_xy"], gt["occluded"]
+        # the writer draws one blob per chosen truth point at its rounded position: STIR's centre rule
+        # must give exactly those, at the first frame and (for the points still visible) at the last
+        np.testing.assert_array_equal(_sorted(loaded.start_xy), _sorted(np.round(tracks[0, ids])))
+        end_ids = ids[~occluded[-1, ids]]
+        np.testing.assert_array_equal(_sorted(loaded.end_xy), _sorted(np.round(tracks[-1, end_ids])))
+        assert loaded.n_frames == 8 and loaded.size_wh == (160, 128)
+        assert loaded.duration_s == pytest.approx(8 / 25.0)
+        np.testing.assert_array_equal(loaded.dense_truth.occluded, occluded)
