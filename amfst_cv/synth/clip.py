@@ -75,7 +75,8 @@ class SyntheticClip:
         tw = max(cfg.width_px + 2, int(round(texture.shape[1] * scale)))
         th = max(cfg.height_px + 2, int(round(texture.shape[0] * scale)))
         interp = cv.INTER_AREA if scale < 1 else cv.INTER_CUBIC
-        self._texture = cv.resize(texture, (tw, th), interpolation=interp)
+        # float32 so that the per-frame remap needs no conversion (and keeps sub-grey-level precision)
+        self._texture = cv.resize(texture, (tw, th), interpolation=interp).astype(np.float32)
         self.scene = model.draw_scene(cfg, (tw, th), np.random.default_rng([cfg.seed, _STREAM_SCENE]))
         rng_sprite = np.random.default_rng([cfg.seed, _STREAM_SPRITE])
         styles = ("metal", "black") if cfg.instrument_style == "alternate" else (cfg.instrument_style,)
@@ -88,9 +89,8 @@ class SyntheticClip:
         gh = int(math.ceil((cfg.height_px - 1) / step)) + 1
         gx, gy = np.meshgrid(np.arange(gw) * float(step), np.arange(gh) * float(step))
         self._grid_xy = np.stack([gx, gy], -1).astype(np.float32)  # (gh, gw, 2) image pixels
-        xs = np.arange(cfg.width_px, dtype=np.float32) / step
-        ys = np.arange(cfg.height_px, dtype=np.float32) / step
-        self._up_x, self._up_y = np.meshgrid(xs, ys)
+        # pixel x samples grid coordinate x / step (inverse-map form of cv.warpAffine)
+        self._up_matrix = np.array([[1.0 / step, 0.0, 0.0], [0.0, 1.0 / step, 0.0]])
         self._noise_lut = _noise_lut(cfg.noise_sigma)
 
     # ------------------------------------------------------------------ shape
@@ -116,9 +116,19 @@ class SyntheticClip:
 
     # ------------------------------------------------------------------ maps
     def _upsample(self, coarse: np.ndarray) -> np.ndarray:
-        """Bilinear upsampling of a (gh, gw, C<=4) float32 grid field to (H, W, C)."""
-        return cv.remap(np.ascontiguousarray(coarse, np.float32), self._up_x, self._up_y, cv.INTER_LINEAR,
-                        borderMode=cv.BORDER_REPLICATE)
+        """Bilinear upsampling of a (gh, gw) or (gh, gw, 1|3|4) float32 grid field to (H, W[, C]).
+
+        ``cv.warpAffine`` with the scale ``1 / step`` (its 1/32-pixel fixed-point
+        weights are exact for a power-of-two step); it is several times faster
+        than ``cv.remap`` with precomputed maps.
+        """
+        h, w = self.shape_hw
+        return cv.warpAffine(np.ascontiguousarray(coarse, np.float32), self._up_matrix, (w, h),
+                             flags=cv.INTER_LINEAR | cv.WARP_INVERSE_MAP, borderMode=cv.BORDER_REPLICATE)
+
+    def _upsample_map(self, coarse_u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Dense ``(map_x, map_y)`` (H, W) float32 from a (gh, gw, 2) grid (two one-channel warps: fast path)."""
+        return (self._upsample(coarse_u[..., 0]), self._upsample(coarse_u[..., 1]))
 
     def texture_map(self, t: int) -> np.ndarray:
         """Texture coordinates ``u`` seen at every pixel of the left view at frame ``t``.
@@ -134,7 +144,7 @@ class SyntheticClip:
         """
         t = self._check_t(t)
         u = model.inverse_map(self._grid_xy, t, self.config, self.scene)
-        return np.ascontiguousarray(self._upsample(u))
+        return np.stack(self._upsample_map(u), -1)
 
     def _active(self, t: int) -> tuple[PassPlan, np.ndarray] | None:
         for plan in self.passes:
@@ -195,8 +205,8 @@ class SyntheticClip:
         cfg = self.config
         h, w = self.shape_hw
         # the (H, W, 2) map and the (H, W, 3) light are used as upsampled (no split/merge copies)
-        img = cv.remap(self._texture, self._upsample(coarse_u), None, cv.INTER_LINEAR,
-                       borderMode=cv.BORDER_REFLECT).astype(np.float32)
+        map_x, map_y = self._upsample_map(coarse_u)
+        img = cv.remap(self._texture, map_x, map_y, cv.INTER_LINEAR, borderMode=cv.BORDER_REFLECT)
         active = self._active(t)
         if active is not None:
             plan, tip = active
@@ -291,7 +301,7 @@ class SyntheticClip:
         t = self._check_t(t)
         cfg, sp = self.config, self.scene
         u = model.inverse_map(self._grid_xy, t, cfg, sp)
-        disp = self._upsample(model.tissue_disparity(u, t, cfg, sp)[..., None])
+        disp = self._upsample(model.tissue_disparity(u, t, cfg, sp))
         disp = np.ascontiguousarray(disp.reshape(self.shape_hw))
         plane = self.instrument_disparity_plane(t)
         if plane is not None:
