@@ -43,6 +43,8 @@ def test_shapes_and_dtypes(small_clip):
     frames = list(c.frames())
     assert len(frames) == t_len
     np.testing.assert_array_equal(frames[7], f)
+    rights = c.right_frames()
+    np.testing.assert_array_equal(next(rights), c.right_frame(0))
 
 
 def test_query_points_inside_margin_and_textured(small_clip):
@@ -125,6 +127,7 @@ def test_zoom_range(small_clip):
 def test_instrument_passes_enter_and_leave():
     c = SyntheticClip(SynthConfig.small(seed=2, n_passes=3, pass_gap_frac=0.05))
     present = np.array([c.mask(t).any() for t in range(c.n_frames)])
+    np.testing.assert_array_equal(c.instrument_frames(), present)
     assert not present[0] and not present[-1]
     rising = np.flatnonzero(present[1:] & ~present[:-1])
     assert len(rising) == 3

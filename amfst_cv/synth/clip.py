@@ -272,6 +272,21 @@ class SyntheticClip:
             x_l[..., 0] = x_r[..., 0] + d
         return x_l
 
+    def right_frames(self) -> Iterator[np.ndarray]:
+        """Yield the right views of all frames in order, one at a time."""
+        for t in range(self.config.n_frames):
+            yield self.right_frame(t)
+
+    def instrument_frames(self) -> np.ndarray:
+        """Which frames show the instrument (its mask is not empty).
+
+        Returns
+        -------
+        numpy.ndarray, shape (T,), bool
+        """
+        return np.array([self._active(t) is not None and bool(self._warp_mask(t, right=False).any())
+                         for t in range(self.config.n_frames)])
+
     def right_frame(self, t: int) -> np.ndarray:
         """Right view at frame ``t``, consistent with :meth:`disparity`: ``x_r = x_l - d(x_l)``.
 
