@@ -39,8 +39,11 @@ Each record (strict JSON: non-finite numbers are written as null) is written ato
 as soon as its job finishes (by the driving process, so workers need no
 shared output folder). On a new run with the same ``OUT``, finished ``ok``
 records are loaded instead of recomputed; failed ones are tried again. A record
-made with different settings (its ``fingerprint``) is an
-:class:`~amfst_cv.errors.InputError`: use another ``--out``.
+made with different settings (its ``fingerprint``: the tracker name and
+every :class:`EvalConfig` field but ``opencv_threads``) is an
+:class:`~amfst_cv.errors.InputError`: use another ``--out``. The fingerprint
+covers settings, not the code: after changing a tracker's code, start a new
+output folder.
 
 Parallelism
 -----------
@@ -66,6 +69,7 @@ import json
 import logging
 import multiprocessing
 import os
+import re
 import time
 from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping, Sequence
@@ -91,6 +95,7 @@ log = logging.getLogger(__name__)
 RECORD_VERSION = 1
 CLIPS_DIR = "clips"
 _KEY_SEPARATOR = "__"
+_FILE_UNSAFE = re.compile(r"[^A-Za-z0-9+._-]")
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -104,7 +109,8 @@ class EvalConfig(Config):
     flow : str
         Flow backend name (``lk``, ``dis``, ...).
     segmenter : str
-        Instrument segmenter name, ``"none"`` for none.
+        Instrument segmenter name, ``"none"`` for none. It runs on the left view
+        only (no depth, no prompts), ``init`` on frame 0 and ``segment`` after.
     tau_px : float or None
         Forward-backward threshold override for the trackers (None = tracker default).
     dense_truth : bool
@@ -160,7 +166,8 @@ class EvalJob:
 
     @property
     def key(self) -> str:
-        return f"{self.clip.key}{_KEY_SEPARATOR}{self.tracker}"
+        """``<clip key>__<tracker>``, with characters other than letters, digits and ``+-._`` as ``_``."""
+        return _FILE_UNSAFE.sub("_", f"{self.clip.key}{_KEY_SEPARATOR}{self.tracker}")
 
 
 def result_path(out_dir: str | os.PathLike, job: EvalJob) -> Path:
