@@ -388,7 +388,7 @@ def plot_mee_over_duration(path: str | os.PathLike, records: Sequence[dict], tra
             ax.scatter(d, mee, s=10, alpha=0.3, color=line.get_color())
         zero = {r["clip"]: r for r in ok}
         ax.scatter([r["duration_s"] for r in zero.values()], [r["zero_motion"]["mee_px"] for r in zero.values()],
-                   s=14, marker="x", color="grey", label=ZERO_MOTION)
+                   s=14, marker="x", color="black", label=ZERO_MOTION)
         ax.set_xlabel("clip duration (s)")
         ax.set_ylabel("MEE (px)")
         ax.set_title("Mean endpoint error over clip duration")
