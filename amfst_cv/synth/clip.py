@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import functools
+import logging
 import math
 import statistics
 from pathlib import Path
@@ -18,9 +19,12 @@ from .instrument import InstrumentSprite, PassPlan, build_sprite, plan_passes, p
 
 __all__ = ["SyntheticClip", "default_texture_path"]
 
+log = logging.getLogger(__name__)
+
 # independent random streams (seeded as [seed, stream, ...]) so that adding a
 # draw to one part never changes the others
 _STREAM_SCENE, _STREAM_PASSES, _STREAM_SPRITE, _STREAM_NOISE = 1, 2, 3, 4
+_MARGIN_FRAME_STEP = 5  # frames between checks of the view's texture margin
 
 
 def default_texture_path() -> Path:
@@ -92,6 +96,29 @@ class SyntheticClip:
         # pixel x samples grid coordinate x / step (inverse-map form of cv.warpAffine)
         self._up_matrix = np.array([[1.0 / step, 0.0, 0.0], [0.0, 1.0 / step, 0.0]])
         self._noise_lut = _noise_lut(cfg.noise_sigma)
+        if self.texture_margin_px < 0:
+            log.warning("the view leaves the texture by up to %.0f px in some frames (rendered with "
+                        "BORDER_REFLECT); lower pan_frac/roll_max_deg or view_fraction, or move the texture "
+                        "centre", -self.texture_margin_px)
+
+    @functools.cached_property
+    def texture_margin_px(self) -> float:
+        """Least distance between the view's footprint and the texture border over the clip, texture pixels.
+
+        Negative when some frame sees beyond the texture (those pixels are reflected);
+        checked on the image border every few frames.
+        """
+        h, w = self.shape_hw
+        border = np.concatenate([np.stack([np.linspace(0, w - 1, 33), np.full(33, y)], -1) for y in (0, h - 1)]
+                                + [np.stack([np.full(33, x), np.linspace(0, h - 1, 33)], -1) for x in (0, w - 1)])
+        tw, th = self.scene.texture_wh
+        worst = math.inf
+        last = self.config.n_frames - 1
+        for t in sorted(set(range(0, last, _MARGIN_FRAME_STEP)) | {last}):  # the camera moves smoothly
+            u = model.inverse_map(border, t, self.config, self.scene)
+            worst = min(worst, float(u[:, 0].min()), float(u[:, 1].min()),
+                        float(tw - 1 - u[:, 0].max()), float(th - 1 - u[:, 1].max()))
+        return worst
 
     # ------------------------------------------------------------------ shape
     @property
