@@ -221,7 +221,10 @@ def _track_points(clip, job: EvalJob, query_full_xy: np.ndarray) -> tuple[np.nda
                          f"{clip.size_wh[0]}x{clip.size_wh[1]} image, first at row {int(np.flatnonzero(~inside)[0])}")
     tracker = _make_tracker(job)
     segmenter = _make_segmenter(job.config.segmenter)
-    query_xy = clip.to_work_xy(query_full_xy, scale)
+    # at a reduced scale a point on the outermost pixel centre maps up to half a work pixel outside
+    # ((0 + 0.5) s - 0.5 < 0): clamp it onto the border pixel centre
+    work_w, work_h = clip.work_size_wh(scale)
+    query_xy = np.clip(clip.to_work_xy(query_full_xy, scale), 0.0, [work_w - 1, work_h - 1]).astype(np.float32)
     positions, visible, seconds = [], [], []
     try:
         for index, frame in enumerate(clip.frames(scale=scale)):
