@@ -113,9 +113,11 @@ def test_truth_follows_the_rendered_texture():
     assert np.linalg.norm(c.tracks_xy[-1] - c.tracks_xy[0], axis=1).mean() > 3.0
 
 
-def test_view_stays_inside_the_texture():
+def test_view_stays_inside_the_texture(caplog):
     assert SyntheticClip(SynthConfig.small(seed=3)).texture_margin_px > 0
+    assert "leaves the texture" not in caplog.text
     assert SyntheticClip(SynthConfig.small(seed=3, pan_frac=0.5, view_fraction=0.9)).texture_margin_px < 0
+    assert "leaves the texture" in caplog.text
 
 
 def test_zoom_range(small_clip):
