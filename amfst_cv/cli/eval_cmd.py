@@ -15,6 +15,7 @@ from pathlib import Path
 
 from .. import __version__
 from ..errors import InputError
+from .common import check_out_dir, progress
 
 DEFAULT_TRACKERS = "chain,mfst4,mfst7,amfst3,amfst4,amfst5,amfst6,amfst7"
 HALF_RESOLUTION_SCALE = 0.5
@@ -56,28 +57,22 @@ def run(args: argparse.Namespace) -> int:
                             segmenter=args.segmenter, tau_px=args.tau_px, dense_truth=not args.no_dense_truth)
     except ValueError as exc:
         raise InputError(str(exc)) from exc
+    check_out_dir(args.out)
     clips = discover_stir_clips(args.data)
     args.out.mkdir(parents=True, exist_ok=True)
-
-    bar = None
-    if not args.quiet:
-        from tqdm import tqdm
-
-        bar = tqdm(total=len(clips) * len(trackers), unit="job", desc="eval", file=sys.stderr)
+    bar = progress(None, total=len(clips) * len(trackers), desc="eval", quiet=args.quiet, unit="job")
 
     def on_record(record: dict, reused: bool) -> None:
-        if bar is not None:
-            bar.update(1)
-            if record["status"] != "ok":
-                bar.write(f"failed: {record['clip']} ({record['tracker']}): {record['error']}", file=sys.stderr)
+        bar.update(1)
+        if record["status"] != "ok" and not args.quiet:
+            bar.write(f"failed: {record['clip']} ({record['tracker']}): {record['error']}", file=sys.stderr)
 
     started = time.perf_counter()
     try:
         records = run_evaluation(clips, trackers, args.out, config=config, workers=args.workers,
                                  dask_address=args.dask, on_record=on_record)
     finally:
-        if bar is not None:
-            bar.close()
+        bar.close()
     wall_s = time.perf_counter() - started
     report = build_report(records, trackers, latency=config.latency)
     meta = {"amfst_cv": __version__, "data": str(args.data), "trackers": trackers, "config": config.to_dict(),
