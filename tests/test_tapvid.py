@@ -81,3 +81,20 @@ def test_kinetics_style_jpeg_frames_and_bad_files(tmp_path):
                                         "points": np.zeros((1, 3, 2)), "occluded": np.zeros((1, 3), bool)}}))
     with pytest.raises(InputError, match=r"'points' must be \(N, 2, 2\)"):
         load_tapvid_pickle(bad)
+
+
+def test_export_a_synthetic_stir_clip(tmp_path):
+    from amfst_cv.evaluation.stir import discover_stir_clips, load_stir_clip
+    from amfst_cv.evaluation.tapvid import tapvid_clip_from_stir
+    from amfst_cv.synth import SynthConfig
+    from amfst_cv.synth.writer import write_stir_layout
+
+    write_stir_layout(tmp_path / "data", [SynthConfig.small(n_frames=6, n_points=16)])
+    loaded = load_stir_clip(discover_stir_clips(tmp_path / "data")[0])
+    clip = tapvid_clip_from_stir(loaded)
+    save_tapvid_pickle(tmp_path / "synth.pkl", [clip])
+    (back,) = load_tapvid_pickle(tmp_path / "synth.pkl")
+    assert back.name == loaded.clip.key == "synth-left-seq00"
+    assert back.video_bgr.shape == (6, 128, 160, 3)
+    np.testing.assert_allclose(back.positions_xy, loaded.dense_truth.tracks_xy, atol=1e-4)
+    np.testing.assert_array_equal(back.visible, ~loaded.dense_truth.occluded)

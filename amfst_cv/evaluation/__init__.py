@@ -12,8 +12,9 @@ from .stir import (DenseTruth, LoadedSTIRClip, STIRClip, discover_stir_clips, lo
                    segmentation_centres_xy)
 from .stir_metrics import (STIRClipScore, STIRMetricsConfig, STIRSummary, chamfer_distance_px,
                            nearest_neighbour_distances_px, score_stir_clip, summarise_stir, zero_motion_control)
-from .tapvid import (TapVidClip, load_tapvid_pickle, save_tapvid_pickle, tapvid_normalised_to_xy, tapvid_to_tracks,
-                     tracks_to_tapvid, xy_to_tapvid_normalised, xy_to_tapvid_query_tyx)
+from .tapvid import (TapVidClip, load_tapvid_pickle, save_tapvid_pickle, tapvid_clip_from_stir,
+                     tapvid_normalised_to_xy, tapvid_to_tracks, tracks_to_tapvid, xy_to_tapvid_normalised,
+                     xy_to_tapvid_query_tyx)
 
 __all__ += ["LatencyConfig", "LatencyStats", "latency_stats", "pooled_latency_stats",
             "EvalReport", "ReportConfig", "build_report", "format_markdown", "format_table", "plot_mee_over_duration",
@@ -21,5 +22,6 @@ __all__ += ["LatencyConfig", "LatencyStats", "latency_stats", "pooled_latency_st
             "DenseTruth", "LoadedSTIRClip", "STIRClip", "discover_stir_clips", "load_stir_clip",
             "segmentation_centres_xy", "STIRClipScore", "STIRMetricsConfig", "STIRSummary", "chamfer_distance_px",
             "nearest_neighbour_distances_px", "score_stir_clip", "summarise_stir", "zero_motion_control",
-            "TapVidClip", "load_tapvid_pickle", "save_tapvid_pickle", "tapvid_normalised_to_xy", "tapvid_to_tracks",
-            "tracks_to_tapvid", "xy_to_tapvid_normalised", "xy_to_tapvid_query_tyx"]
+            "TapVidClip", "load_tapvid_pickle", "save_tapvid_pickle", "tapvid_clip_from_stir",
+            "tapvid_normalised_to_xy", "tapvid_to_tracks", "tracks_to_tapvid", "xy_to_tapvid_normalised",
+            "xy_to_tapvid_query_tyx"]

@@ -53,6 +53,7 @@ __all__ = [
     "xy_to_tapvid_query_tyx",
     "load_tapvid_pickle",
     "save_tapvid_pickle",
+    "tapvid_clip_from_stir",
 ]
 
 _PIXEL_CENTRE_OFFSET = 0.5  # raster (corner-origin) minus our (centre-origin) coordinates
@@ -307,3 +308,23 @@ def save_tapvid_pickle(path: str | os.PathLike, clips: Sequence[TapVidClip], *, 
     with atomic_write_path(path) as tmp:
         with tmp.open("wb") as fh:
             pickle.dump(data, fh, protocol=pickle.HIGHEST_PROTOCOL)
+
+
+def tapvid_clip_from_stir(clip) -> TapVidClip:
+    """A synthetic STIR-layout clip with dense truth as a :class:`TapVidClip` (to export our benchmark).
+
+    Parameters
+    ----------
+    clip : amfst_cv.evaluation.stir.LoadedSTIRClip
+        A loaded clip whose ``dense_truth`` is present (``gt.npz``).
+
+    Returns
+    -------
+    TapVidClip
+        The left video (decoded into memory: ``T * H * W * 3`` bytes) and the truth's tracks.
+    """
+    truth = getattr(clip, "dense_truth", None)
+    if truth is None:
+        raise InputError(f"clip {getattr(clip, 'name', clip)}: no dense truth (gt.npz) to export as TAP-Vid")
+    video = np.stack(list(clip.frames()))
+    return TapVidClip(clip.clip.key, video, np.asarray(truth.tracks_xy, np.float32), ~np.asarray(truth.occluded))
