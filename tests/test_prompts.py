@@ -84,3 +84,13 @@ def test_validation():
         PromptConfig(n_positive=0)
     with pytest.raises(ValueError, match="depth_mm must be a float"):
         depth_prompts(np.zeros((4, 4), np.uint8))
+
+
+def test_slanted_tissue_without_a_valley_gives_no_prompts():
+    """Tissue from 40 to 150 mm (one broad mode, like the SurgT sample): Otsu splits it, the valley test rejects it."""
+    rng = np.random.default_rng(5)
+    depth = np.linspace(40.0, 150.0, 200, dtype=np.float32)[None, :].repeat(100, 0)
+    depth += rng.normal(0, 1.0, depth.shape).astype(np.float32)
+    assert np.isnan(otsu_depth_threshold(depth))
+    assert np.isfinite(otsu_depth_threshold(depth, max_valley_ratio=1.0))  # the split the valley test rejects
+    assert depth_prompts(depth).empty

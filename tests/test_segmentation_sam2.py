@@ -56,7 +56,7 @@ def test_reprompt_from_previous_mask_uses_mask_input(tmp_path):
     without.init(frame, prompts=[[160.0, 120.0]])
     # re-prompted with the previous mask's medoids; the previous logits (mask_input) keep it in place
     second_with, second_without = with_mask.segment(frame), without.segment(frame)
-    # the tiny decoder centres its circle on the first (top-most) medoid, 0.43 IoU away without mask_input
+    # the tiny decoder centres its circle on the first (top-most) medoid: IoU 0.47 without mask_input
     # (measured); the previous logits pull it back to 0.68
     assert _iou(second_with, first) > _iou(second_without, first) + 0.15
     assert _iou(second_with, first) > 0.6

@@ -8,8 +8,10 @@
 """
 from .base import SEGMENTERS, NoSegmenter, Segmenter, available_segmenters, make_segmenter, segment_frames
 from .classical import ClassicalConfig, ClassicalSegmenter, merge_collinear_segments, shaft_hypotheses
-from .prompts import PromptConfig, Prompts, depth_prompts, kmedoids_centres, mask_prompts, otsu_depth_threshold
+from .prompts import (PromptConfig, Prompts, depth_prompts, draw_prompts, kmedoids_centres, mask_prompts,
+                      otsu_depth_threshold)
 
 __all__ = ["SEGMENTERS", "NoSegmenter", "Segmenter", "available_segmenters", "make_segmenter", "segment_frames",
            "ClassicalConfig", "ClassicalSegmenter", "merge_collinear_segments", "shaft_hypotheses",
-           "PromptConfig", "Prompts", "depth_prompts", "kmedoids_centres", "mask_prompts", "otsu_depth_threshold"]
+           "PromptConfig", "Prompts", "depth_prompts", "draw_prompts", "kmedoids_centres", "mask_prompts",
+           "otsu_depth_threshold"]

@@ -28,9 +28,13 @@ in between* are rare on tissue. The segmenter therefore combines:
    ``grey_min_fraction`` of its pixels are grey: CIE Lab chroma
    ``|a - 128| + |b - 128| < grey_chroma_max`` (metal reflects the light's
    colour; black plastic has no chroma).
-5. **Depth** (stereo only). Pixels nearer than the depth threshold (from the
-   frame-0 prompts, or ``depth_max_mm``) are added: an instrument floats in
-   front of the tissue.
+5. **Depth** (stereo only). Pixels nearer than the depth threshold are
+   added: an instrument floats in front of the tissue. The threshold is
+   ``depth_max_mm``, else the frame-0 prompts' threshold, else (the tool is
+   often absent on frame 0) with ``depth_auto_threshold`` the automatic rule
+   of :func:`~amfst_cv.segmentation.prompts.otsu_depth_threshold` on each
+   frame (Otsu split accepted only for a well separated near class in a
+   histogram valley, so tissue alone adds nothing).
 6. **Refinement** (optional, ``grabcut_iterations > 0``): ``cv.grabCut``
    (Rother et al., SIGGRAPH 2004) in the bounding box of the mask, with the
    mask as probable foreground and its ``grabcut_band_px`` surrounding band as
@@ -65,6 +69,7 @@ from .._validate import check_frame
 from ..config import Config, check_positive, check_range
 from ..errors import MissingDependencyError
 from .base import SEGMENTERS, check_depth, check_flow
+from .prompts import otsu_depth_threshold
 
 __all__ = ["ClassicalConfig", "ClassicalSegmenter", "field_of_view_mask", "shaft_hypotheses", "grey_mask",
            "merge_collinear_segments", "grey_sided_segments"]
@@ -114,6 +119,8 @@ class ClassicalConfig(Config):
         prompts (no depth cue without either).
     depth_open_px : int
         Radius of the opening that cleans the near mask.
+    depth_auto_threshold : bool
+        Without a fixed or frame-0 threshold, find one on each frame's depth (see step 5).
     grabcut_iterations : int
         ``cv.grabCut`` iterations (0 = no refinement).
     grabcut_band_px : int
@@ -146,6 +153,7 @@ class ClassicalConfig(Config):
     grey_min_fraction: float = 0.3
     depth_max_mm: float | None = None
     depth_open_px: int = 2
+    depth_auto_threshold: bool = True
     grabcut_iterations: int = 0
     grabcut_band_px: int = 8
     dilate_px: int = 2
@@ -366,6 +374,7 @@ class ClassicalSegmenter:
     """
 
     name = "classical"
+    config_class = ClassicalConfig
 
     def __init__(self, config: ClassicalConfig | None = None) -> None:
         if config is None:
@@ -440,8 +449,13 @@ class ClassicalSegmenter:
             self._inner_fov = cv.erode(fov, cv.getStructuringElement(cv.MORPH_ELLIPSE, (2 * r + 1,) * 2)) if r else fov
 
         mask = self._shafts(small, grey)
-        if depth_mm is not None and self._depth_max_mm is not None:
-            mask |= self._near(depth_mm, size)
+        if depth_mm is not None:
+            threshold = self._depth_max_mm
+            if threshold is None and cfg.depth_auto_threshold:
+                found = otsu_depth_threshold(depth_mm)
+                threshold = found if math.isfinite(found) else None
+            if threshold is not None:
+                mask |= self._near(depth_mm, size, threshold)
         if mask.any() and cfg.grabcut_iterations > 0:
             mask = self._grabcut(small, mask)
 
@@ -495,10 +509,10 @@ class ClassicalSegmenter:
                 out[y:y + bh, x:x + bw] |= inside.astype(np.uint8)
         return out
 
-    def _near(self, depth_mm: np.ndarray, size_wh: tuple[int, int]) -> np.ndarray:
+    def _near(self, depth_mm: np.ndarray, size_wh: tuple[int, int], threshold_mm: float) -> np.ndarray:
         depth = cv.resize(depth_mm.astype(np.float32), size_wh, interpolation=cv.INTER_NEAREST)
         with np.errstate(invalid="ignore"):
-            near = ((depth < self._depth_max_mm) & (self._inner_fov > 0)).astype(np.uint8)
+            near = ((depth < threshold_mm) & (self._inner_fov > 0)).astype(np.uint8)
         r = self.config.depth_open_px
         if r:
             near = cv.morphologyEx(near, cv.MORPH_OPEN, cv.getStructuringElement(cv.MORPH_ELLIPSE, (2 * r + 1,) * 2))

@@ -14,9 +14,14 @@ Threshold
   i.e. the ``Z_max`` that maximises the between-class variance
   ``w_near w_far (mu_near - mu_far)^2`` (the middle of the maximising range
   when empty bins between the classes make it a plateau). Otsu always splits, even when the
-  view holds no instrument, so the split is accepted only if the classes are
-  well apart: ``mu_near <= (1 - min_depth_gap_ratio) * mu_far``; otherwise
-  there is no near object and no positive prompt.
+  view holds no instrument (a slanted tissue surface has a broad, single-mode
+  histogram), so the split is accepted only if the classes are apart,
+  ``mu_near <= (1 - min_depth_gap_ratio) * mu_far``, *and* the threshold sits
+  in a valley: the histogram there (smoothed over ``valley_smooth_bins``) is
+  at most ``max_valley_ratio`` times the lower of the two classes' peaks.
+  Otherwise there is no near object and no positive prompt (measured: the
+  SurgT sample's frame 0, tissue from 40 to 155 mm with no instrument, has no
+  valley and gives no prompts).
 
 Prompt points
 -------------
@@ -39,7 +44,7 @@ import numpy as np
 
 from ..config import Config, check_positive, check_range
 
-__all__ = ["PromptConfig", "Prompts", "depth_prompts", "otsu_depth_threshold", "kmedoids_centres",
+__all__ = ["PromptConfig", "Prompts", "depth_prompts", "otsu_depth_threshold", "kmedoids_centres", "draw_prompts",
            "mask_prompts"]
 
 log = logging.getLogger(__name__)
@@ -65,6 +70,11 @@ class PromptConfig(Config):
         ``[p, 100 - p]`` percentiles of the valid depths (outliers out).
     histogram_bins : int
         Automatic threshold only: bins of the depth histogram.
+    max_valley_ratio : float
+        Automatic threshold only: the smoothed histogram at the threshold may
+        be at most this share of the lower class peak (1 = no valley needed).
+    valley_smooth_bins : int
+        Automatic threshold only: width of the box filter for the valley test, bins.
     close_radius_px : int
         Radius of the closing that fills small invalid-depth holes in the near mask, pixels.
     open_radius_px : int
@@ -85,6 +95,8 @@ class PromptConfig(Config):
     min_depth_gap_ratio: float = 0.15
     clip_percentile: float = 1.0
     histogram_bins: int = 256
+    max_valley_ratio: float = 0.5
+    valley_smooth_bins: int = 9
     close_radius_px: int = 2
     open_radius_px: int = 2
     min_component_px: int = 100
@@ -102,6 +114,10 @@ class PromptConfig(Config):
             if isinstance(value, bool) or not isinstance(value, int) or value < low:
                 raise ValueError(f"{owner}.{name} must be an int >= {low}, got {value!r}")
         check_range(owner, "min_depth_gap_ratio", self.min_depth_gap_ratio, 0.0, 0.99)
+        check_range(owner, "max_valley_ratio", self.max_valley_ratio, 0.0, 1.0)
+        if isinstance(self.valley_smooth_bins, bool) or not isinstance(self.valley_smooth_bins, int) \
+                or self.valley_smooth_bins < 1:
+            raise ValueError(f"{owner}.valley_smooth_bins must be an int >= 1, got {self.valley_smooth_bins!r}")
         check_range(owner, "clip_percentile", self.clip_percentile, 0.0, 25.0)
         check_positive(owner, "negative_margin_ratio", self.negative_margin_ratio, allow_zero=True)
 
@@ -152,20 +168,22 @@ class Prompts:
 
 
 def otsu_depth_threshold(depth_mm: np.ndarray, *, bins: int = 256, clip_percentile: float = 1.0,
-                         min_depth_gap_ratio: float = 0.15) -> float:
+                         min_depth_gap_ratio: float = 0.15, max_valley_ratio: float = 0.5,
+                         valley_smooth_bins: int = 9) -> float:
     """Otsu's threshold of the valid depths, or NaN when the classes are not apart.
 
     Parameters
     ----------
     depth_mm : numpy.ndarray, shape (H, W), float, millimetres (NaN invalid)
-    bins, clip_percentile, min_depth_gap_ratio
+    bins, clip_percentile, min_depth_gap_ratio, max_valley_ratio, valley_smooth_bins
         See :class:`PromptConfig`.
 
     Returns
     -------
     float
-        Threshold in millimetres; NaN if fewer than two valid depths, or the
-        near class mean is not ``min_depth_gap_ratio`` nearer than the far one.
+        Threshold in millimetres; NaN if fewer than two valid depths, the
+        near class mean is not ``min_depth_gap_ratio`` nearer than the far one,
+        or the threshold is not in a histogram valley.
     """
     valid = depth_mm[np.isfinite(depth_mm)].astype(np.float64)
     if valid.size < 2:
@@ -194,6 +212,12 @@ def otsu_depth_threshold(depth_mm: np.ndarray, *, bins: int = 256, clip_percenti
         hi += 1
     k = (lo + hi) // 2
     if mu0[k] > (1.0 - min_depth_gap_ratio) * mu1[k]:
+        return float("nan")
+    smooth = np.convolve(hist.astype(np.float64), np.ones(valley_smooth_bins) / valley_smooth_bins, mode="same")
+    # the split lies between bins k and k + 1
+    at_split = 0.5 * (smooth[k] + smooth[k + 1])
+    lower_peak = min(smooth[:k + 1].max(), smooth[k + 1:].max())
+    if at_split > max_valley_ratio * lower_peak:
         return float("nan")
     return float(edges[k + 1])
 
@@ -284,7 +308,9 @@ def depth_prompts(depth_mm: np.ndarray, *, config: PromptConfig | None = None,
     if automatic:
         masked = np.where(finite, depth, np.nan)
         threshold = otsu_depth_threshold(masked, bins=cfg.histogram_bins, clip_percentile=cfg.clip_percentile,
-                                         min_depth_gap_ratio=cfg.min_depth_gap_ratio)
+                                         min_depth_gap_ratio=cfg.min_depth_gap_ratio,
+                                         max_valley_ratio=cfg.max_valley_ratio,
+                                         valley_smooth_bins=cfg.valley_smooth_bins)
     else:
         threshold = float(cfg.depth_max_mm)
     empty = np.zeros((0, 2), np.float32)
@@ -313,3 +339,40 @@ def depth_prompts(depth_mm: np.ndarray, *, config: PromptConfig | None = None,
             far = finite & (depth > threshold * (1.0 + cfg.negative_margin_ratio))
         negative = mask_prompts(far, cfg.n_negative, max_points=cfg.max_kmedoids_points, seed=cfg.seed + 1)
     return Prompts(positive, negative, threshold, near, depth, automatic)
+
+
+def draw_prompts(frame_bgr: np.ndarray, prompts: Prompts, *, radius_px: int = 7,
+                 mask_alpha: float = 0.35) -> np.ndarray:
+    """The frame with the near-pixel mask tinted and the prompt points drawn (the paper's figure 2).
+
+    Positive prompts are filled green discs with a white ring, negative prompts
+    red crosses; the near mask is a translucent yellow overlay.
+
+    Parameters
+    ----------
+    frame_bgr : numpy.ndarray, shape (H, W, 3), uint8
+    prompts : Prompts
+    radius_px : int, keyword-only
+        Marker radius, pixels.
+    mask_alpha : float, keyword-only
+        Opacity of the near-mask tint.
+
+    Returns
+    -------
+    numpy.ndarray, shape (H, W, 3), uint8 BGR (a copy)
+    """
+    if not isinstance(frame_bgr, np.ndarray) or frame_bgr.ndim != 3 or frame_bgr.dtype != np.uint8:
+        raise ValueError("frame_bgr must be a uint8 (H, W, 3) array")
+    if prompts.near_mask.shape != frame_bgr.shape[:2]:
+        raise ValueError(f"prompts are for a {prompts.near_mask.shape} image, the frame is {frame_bgr.shape[:2]}")
+    out = frame_bgr.copy()
+    m = prompts.near_mask
+    if m.any():
+        tint = np.array((0, 230, 255), np.float32)
+        out[m] = np.clip((1.0 - mask_alpha) * out[m] + mask_alpha * tint + 0.5, 0, 255).astype(np.uint8)
+    for x, y in np.rint(prompts.positive_xy).astype(int):
+        cv.circle(out, (int(x), int(y)), radius_px + 2, (255, 255, 255), -1, cv.LINE_AA)
+        cv.circle(out, (int(x), int(y)), radius_px, (0, 200, 0), -1, cv.LINE_AA)
+    for x, y in np.rint(prompts.negative_xy).astype(int):
+        cv.drawMarker(out, (int(x), int(y)), (0, 0, 255), cv.MARKER_TILTED_CROSS, 2 * radius_px + 4, 3, cv.LINE_AA)
+    return out

@@ -17,7 +17,7 @@ from ..config import check_positive
 from .calibration import StereoRectifier
 from .disparity import DisparityBackend, check_stereo_pair, depth_from_disparity
 
-__all__ = ["StereoDepth", "DepthResult"]
+__all__ = ["StereoDepth", "DepthResult", "colorize_depth"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -109,3 +109,41 @@ class StereoDepth:
         if self.rectifier is not None and to_input_view:
             depth_left = self.rectifier.unrectify_left(depth)
         return DepthResult(left_r, right_r, disp, depth, depth_left)
+
+
+def colorize_depth(depth_mm: np.ndarray, *, range_mm: tuple[float, float] | None = None
+                   ) -> tuple[np.ndarray, tuple[float, float]]:
+    """A depth map as a colour picture (near = warm, far = cold, invalid = black).
+
+    Parameters
+    ----------
+    depth_mm : numpy.ndarray, shape (H, W), float, millimetres (NaN invalid)
+    range_mm : (float, float), keyword-only, optional
+        Depths mapped to the ends of the colour map; default the 2nd and 98th
+        percentiles of the valid depths.
+
+    Returns
+    -------
+    image : numpy.ndarray, shape (H, W, 3), uint8 BGR
+        ``cv.COLORMAP_TURBO`` of ``(far - Z) / (far - near)``.
+    range_mm : (float, float)
+        The range used, millimetres.
+    """
+    if not isinstance(depth_mm, np.ndarray) or depth_mm.ndim != 2 or depth_mm.dtype.kind != "f":
+        raise ValueError("depth_mm must be a float (H, W) array")
+    valid = np.isfinite(depth_mm)
+    if range_mm is None:
+        if valid.any():
+            lo, hi = (float(v) for v in np.percentile(depth_mm[valid], [2.0, 98.0]))
+        else:
+            lo, hi = 0.0, 1.0
+    else:
+        lo, hi = float(range_mm[0]), float(range_mm[1])
+    if not hi > lo:
+        hi = lo + 1.0
+    import cv2 as cv
+
+    scaled = np.clip((hi - np.where(valid, depth_mm, hi)) / (hi - lo), 0.0, 1.0)
+    image = cv.applyColorMap((scaled * 255.0 + 0.5).astype(np.uint8), cv.COLORMAP_TURBO)
+    image[~valid] = 0
+    return image, (lo, hi)

@@ -198,6 +198,7 @@ class SGBMDisparity:
     """
 
     name = "sgbm"
+    config_class = SGBMConfig
 
     def __init__(self, config: SGBMConfig | None = None) -> None:
         if config is None:

@@ -1,0 +1,198 @@
+"""``amfst segment``: one instrument mask per frame, plus an overlay video.
+
+::
+
+    amfst segment INPUT [--right VIDEO | --sbs] [--calib FILE | --focal-px F --baseline-mm B]
+                  [--segmenter NAME] [--set KEY=VALUE ...] [--encoder-model FILE --decoder-model FILE]
+                  [--prompt-points FILE] [--depth-max-mm Z] [--disparity NAME] [--disparity-model FILE]
+                  [--start-frame S] [--end-frame E] --out DIR
+
+Outputs in ``DIR``: ``masks/000000.png``, ``000001.png``, ... (uint8, 255 =
+instrument; the number is the original frame index), ``overlay.mp4`` (the
+frames with the mask tinted) and ``segment.json`` (parameters, per-frame
+latency, mask coverage).
+
+Decisions
+---------
+- Views: mono input is segmented as is. Stereo input with ``--calib`` is
+  rectified and segmented in the rectified left view (the view ``amfst track``
+  tracks in), with each frame's depth (``--disparity``) and the frame-0 depth
+  prompts (``--depth-max-mm`` or automatic); with ``--focal-px``/``--baseline-mm``
+  the views are taken as rectified. Stereo input without geometry is
+  segmented on its left view without depth.
+- ``--prompt-points FILE`` (CSV ``x,y`` or ``.npy (N, 2)``, in the segmented
+  view) gives frame-0 positive prompts, e.g. for ``sam2-onnx`` on mono video;
+  it replaces the depth prompts.
+- ``--set KEY=VALUE`` sets a field of the segmenter's configuration
+  (:class:`~amfst_cv.segmentation.ClassicalConfig`,
+  :class:`~amfst_cv.segmentation.sam2_onnx.SAM2Config`); VALUE is parsed as
+  JSON, else taken as a string. ``--encoder-model``/``--decoder-model`` fill
+  the SAM2 model paths.
+- Writes are atomic: masks go to a temporary folder beside ``DIR/masks`` that
+  replaces it only when every frame succeeded; the video and the report are
+  staged and renamed at the end.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError
+from .common import StagedOutputs, check_out_dir, progress
+from .depth_cmd import add_stereo_arguments, open_stereo_depth, write_png
+
+__all__ = ["add_parser", "run", "overlay_mask"]
+
+
+def add_parser(subparsers, common: argparse.ArgumentParser) -> None:
+    p = subparsers.add_parser("segment", parents=[common], help="instrument mask per frame (+ overlay video)",
+                              description="Instrument masks for every frame of a mono or stereo clip: "
+                                          "DIR/masks/000000.png ... (255 = instrument) and DIR/overlay.mp4.")
+    p.add_argument("input", metavar="INPUT", help="video file or image folder (left view for stereo)")
+    add_stereo_arguments(p, required=False)
+    p.add_argument("--segmenter", default="classical", metavar="NAME",
+                   help="classical (default, weight-free), sam2-onnx (needs --encoder-model/--decoder-model), none")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="a field of the segmenter's configuration, e.g. --set dilate_px=3 (repeatable)")
+    p.add_argument("--encoder-model", metavar="FILE", default=None, help="sam2-onnx: SAM2 image encoder .onnx")
+    p.add_argument("--decoder-model", metavar="FILE", default=None, help="sam2-onnx: SAM2 prompt decoder .onnx")
+    p.add_argument("--prompt-points", metavar="FILE", default=None,
+                   help="frame-0 positive prompts (CSV x,y or .npy), in the segmented view")
+    p.add_argument("--depth-max-mm", type=float, default=None,
+                   help="near threshold for the depth prompts, mm (stereo with geometry; default automatic)")
+    p.add_argument("--start-frame", type=int, default=0, help="first frame (default 0)")
+    p.add_argument("--end-frame", type=int, default=None, help="one past the last frame (default: to the end)")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    p.set_defaults(run=run)
+
+
+def overlay_mask(frame_bgr: np.ndarray, mask: np.ndarray, *, colour_bgr=(0, 255, 0), alpha: float = 0.35
+                 ) -> np.ndarray:
+    """``(1 - alpha) * frame + alpha * colour`` on mask pixels; (H, W, 3) uint8 copy."""
+    out = frame_bgr.copy()
+    if mask.any():
+        tint = np.array(colour_bgr, np.float32)
+        out[mask] = np.clip((1.0 - alpha) * out[mask] + alpha * tint + 0.5, 0, 255).astype(np.uint8)
+    return out
+
+
+def _parse_overrides(items: list[str]) -> dict:
+    values = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise InputError(f"--set expects KEY=VALUE, got {item!r}")
+        try:
+            values[key.strip()] = json.loads(value)
+        except json.JSONDecodeError:
+            values[key.strip()] = value
+    return values
+
+
+def _make_segmenter(args):
+    from ..segmentation.base import SEGMENTERS, available_segmenters
+
+    name = args.segmenter
+    if name not in available_segmenters():
+        raise InputError(f"unknown segmenter {name!r}; choose one of {', '.join(available_segmenters())}")
+    cls = SEGMENTERS.get(name)
+    values = _parse_overrides(args.overrides)
+    models = {k: v for k, v in (("encoder_path", args.encoder_model), ("decoder_path", args.decoder_model))
+              if v is not None}
+    if models and name != "sam2-onnx":
+        raise InputError(f"--encoder-model/--decoder-model apply to --segmenter sam2-onnx, not {name}")
+    values.update(models)
+    if name == "none":
+        if values:
+            raise InputError("the 'none' segmenter takes no configuration")
+        return cls()
+    config_cls = cls.config_class
+    try:
+        config = config_cls.from_dict(values)
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"segmenter {name!r} configuration: {exc}") from exc
+    return cls(config=config)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``amfst segment``; returns the exit code."""
+    from ..io.points import load_points
+    from ..io.video import AtomicVideoWriter, open_frames
+    from ..segmentation.prompts import PromptConfig, depth_prompts
+
+    out = check_out_dir(args.out)
+    source = open_frames(args.input, right=args.right, sbs=bool(args.sbs), start_frame=args.start_frame,
+                         end_frame=args.end_frame)
+    geometry = args.calib is not None or args.focal_px is not None or args.baseline_mm is not None
+    if geometry and not source.is_stereo:
+        raise InputError("--calib / --focal-px / --baseline-mm need stereo input: give --right VIDEO or --sbs")
+    if args.depth_max_mm is not None and not geometry:
+        raise InputError("--depth-max-mm needs stereo input with --calib (or --focal-px and --baseline-mm)")
+    rectifier, depth = open_stereo_depth(args, source.size_wh) if geometry else (None, None)
+    segmenter = _make_segmenter(args)
+    prompt_points = None
+    if args.prompt_points is not None:
+        prompt_points = load_points(args.prompt_points, shape_hw=source.shape_hw)
+    try:
+        prompt_config = PromptConfig(depth_max_mm=args.depth_max_mm)
+    except ValueError as exc:
+        raise InputError(str(exc)) from exc
+
+    out.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=".masks.staged-", dir=out))
+    latencies_ms, coverage = [], []
+    report = {"input": source.describe(), "segmenter": args.segmenter, "rectified": rectifier is not None,
+              "depth": depth is not None}
+    try:
+        with StagedOutputs(out) as staged:
+            with AtomicVideoWriter(staged.path("overlay.mp4"), fps=source.fps, size_wh=source.size_wh) as video:
+                frames = progress(zip(source.frame_indices, source), total=source.n_frames, desc="segment",
+                                  quiet=args.quiet)
+                for i, (index, item) in enumerate(frames):
+                    left, right = item if source.is_stereo else (item, None)
+                    start = time.perf_counter()
+                    depth_mm = None
+                    if depth is not None:
+                        result = depth.compute(left, right, to_input_view=False)
+                        left, depth_mm = result.left_r, result.depth_mm
+                    if i == 0:
+                        prompts = prompt_points
+                        if prompts is None and depth_mm is not None:
+                            prompts = depth_prompts(depth_mm, config=prompt_config)
+                            report["prompt_threshold_mm"] = None if prompts.empty else prompts.threshold_mm
+                        mask = segmenter.init(left, prompts=prompts, depth_mm=depth_mm)
+                    else:
+                        mask = segmenter.segment(left, depth_mm=depth_mm)
+                    latencies_ms.append((time.perf_counter() - start) * 1000.0)
+                    mask = np.asarray(mask, bool)
+                    coverage.append(float(mask.mean()))
+                    write_png(staging / f"{int(index):06d}.png", mask.astype(np.uint8) * 255)
+                    video.write(overlay_mask(left, mask))
+            lat = np.asarray(latencies_ms)
+            report.update({"n_frames": len(latencies_ms), "latency_ms": {
+                "median": float(np.median(lat)), "mean": float(lat.mean()), "p95": float(np.percentile(lat, 95))},
+                "mask_coverage_mean": float(np.mean(coverage)),
+                "segmenter_config": getattr(getattr(segmenter, "config", None), "to_dict", dict)()})
+            staged.path("segment.json").write_text(json.dumps(report, indent=2, default=str) + "\n", encoding="utf-8")
+            staged.commit()
+        final = out / "masks"
+        old = None
+        if final.exists():
+            old = Path(tempfile.mkdtemp(prefix=".masks.old-", dir=out))
+            final.rename(old / "masks")
+        staging.rename(final)
+        if old is not None:
+            shutil.rmtree(old)
+    finally:
+        if staging.exists():
+            shutil.rmtree(staging)
+    if not args.quiet:
+        print(f"{len(latencies_ms)} masks ({args.segmenter}), median {np.median(latencies_ms):.1f} ms/frame, "
+              f"mean coverage {np.mean(coverage):.2%} -> {out}")
+    return 0
