@@ -5,8 +5,9 @@ defines ``add_parser(subparsers)`` (registering its arguments and setting
 ``run`` as the handler) and ``run(args) -> int``. They are listed in
 :data:`COMMAND_MODULES`.
 
-Exit codes: 0 ok, 1 runtime error, 2 bad usage or bad input (one-line message
-on stderr; the traceback only with ``-v``).
+Exit codes: 0 ok, 1 runtime error, 2 bad usage or bad input, including an
+optional piece that is not installed (one-line message on stderr; the
+traceback only with ``-v``).
 """
 from __future__ import annotations
 
@@ -17,7 +18,7 @@ import sys
 from typing import Sequence
 
 from .. import __version__
-from ..errors import InputError
+from ..errors import InputError, MissingDependencyError
 
 __all__ = ["main", "build_parser", "COMMAND_MODULES"]
 
@@ -63,7 +64,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
     try:
         return int(args.run(args))
-    except (InputError, FileNotFoundError, NotADirectoryError, IsADirectoryError) as exc:
+    except (InputError, MissingDependencyError, FileNotFoundError, NotADirectoryError, IsADirectoryError) as exc:
         if args.verbose:
             log.exception("bad input")
         print(f"amfst {args.command}: error: {_one_line(exc)}", file=sys.stderr)
