@@ -12,6 +12,7 @@ def test_synth_single_clip_stereo(tmp_path, capsys):
     code = main(["synth", str(out), "--preset", "small", "--frames", "8", "--points", "16", "--seed", "4",
                  "--stereo", "-q"])
     assert code == 0
+    assert capsys.readouterr().out == ""  # -q
     assert (out / "video.mp4").stat().st_size > 0 and (out / "right.mp4").stat().st_size > 0
     with np.load(out / "gt.npz") as gt:
         assert gt["tracks_xy"].shape == (8, 16, 2)
@@ -22,11 +23,15 @@ def test_synth_single_clip_stereo(tmp_path, capsys):
         assert json.loads(str(gt["config"]))["seed"] == 4
 
 
-def test_synth_mono_has_no_right_video(tmp_path):
+def test_synth_mono_has_no_right_video(tmp_path, capsys):
     out = tmp_path / "mono"
-    assert main(["synth", str(out), "--preset", "small", "--frames", "5", "--points", "8", "-q",
+    assert main(["synth", str(out), "--preset", "small", "--frames", "5", "--points", "8",
                  "--set", "noise_sigma=0"]) == 0
     assert (out / "video.mp4").is_file() and not (out / "right.mp4").exists()
+    assert "occluded at least once" in capsys.readouterr().out
+    with np.load(out / "gt.npz") as gt:
+        import json
+        assert json.loads(str(gt["config"]))["noise_sigma"] == 0
 
 
 def test_synth_stir_layout(tmp_path, capsys):

@@ -80,7 +80,7 @@ def _build_config(args: argparse.Namespace):
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..synth import SynthWriteConfig, write_clip, write_stir_layout
+    from ..synth import SynthWriteConfig, load_truth, write_clip, write_stir_layout
 
     cfg = _build_config(args)
     out = check_out_dir(args.out)
@@ -99,7 +99,9 @@ def run(args: argparse.Namespace) -> int:
             where = f"{len(seqs)} clip(s) under {out / wc.dir_name}"
         else:
             write_clip(out, cfg, write_config=wc, on_frame=bar.update)
-            where = f"{out / 'video.mp4'}{' + right.mp4' if wc.stereo else ''} and {out / 'gt.npz'}"
+            truth = load_truth(out / "gt.npz")
+            where = (f"{out / 'video.mp4'}{' + right.mp4' if wc.stereo else ''} and {out / 'gt.npz'}; "
+                     f"{100 * truth.occluded.any(0).mean():.1f} % of the points are occluded at least once")
     finally:
         bar.close()
     if not args.quiet:
