@@ -87,10 +87,13 @@ def test_validation():
 
 
 def test_slanted_tissue_without_a_valley_gives_no_prompts():
-    """Tissue from 40 to 150 mm (one broad mode, like the SurgT sample): Otsu splits it, the valley test rejects it."""
+    """Tissue from 40 to 150 mm (one broad mode, like the SurgT sample): Otsu splits it, the checks reject it."""
     rng = np.random.default_rng(5)
     depth = np.linspace(40.0, 150.0, 200, dtype=np.float32)[None, :].repeat(100, 0)
     depth += rng.normal(0, 1.0, depth.shape).astype(np.float32)
     assert np.isnan(otsu_depth_threshold(depth))
-    assert np.isfinite(otsu_depth_threshold(depth, max_valley_ratio=1.0))  # the split the valley test rejects
+    relaxed = dict(min_depth_gap_ratio=0.0, max_near_fraction=1.0)
+    assert np.isnan(otsu_depth_threshold(depth, **relaxed))  # the valley test alone rejects it
+    assert np.isfinite(otsu_depth_threshold(depth, max_valley_ratio=1.0, **relaxed))  # the split itself exists
+    assert np.isnan(otsu_depth_threshold(depth, max_valley_ratio=1.0, min_depth_gap_ratio=0.0))  # near half: too big
     assert depth_prompts(depth).empty

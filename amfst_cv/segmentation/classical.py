@@ -214,9 +214,10 @@ def field_of_view_mask(frame_bgr: np.ndarray, *, min_value: int) -> np.ndarray:
 def grey_mask(frame_bgr: np.ndarray, *, chroma_max: int) -> np.ndarray:
     """Pixels of low Lab chroma ``|a - 128| + |b - 128| < chroma_max``, shape (H, W) bool."""
     lab = cv.cvtColor(frame_bgr, cv.COLOR_BGR2LAB)
-    a = lab[..., 1].astype(np.int16) - 128
-    b = lab[..., 2].astype(np.int16) - 128
-    return (np.abs(a) + np.abs(b)) < chroma_max
+    _, a, b = cv.split(lab)
+    # uint8 OpenCV arithmetic (saturating; |a-128| + |b-128| <= 254 fits) is several times faster than int16 numpy
+    chroma = cv.add(cv.absdiff(a, 128), cv.absdiff(b, 128))
+    return chroma < chroma_max
 
 
 def grey_sided_segments(segs_xyxy: np.ndarray, grey: np.ndarray, *, offset_px: float, min_fraction: float,

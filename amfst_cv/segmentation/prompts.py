@@ -16,7 +16,8 @@ Threshold
   when empty bins between the classes make it a plateau). Otsu always splits, even when the
   view holds no instrument (a slanted tissue surface has a broad, single-mode
   histogram), so the split is accepted only if the classes are apart,
-  ``mu_near <= (1 - min_depth_gap_ratio) * mu_far``, *and* the threshold sits
+  ``mu_near <= (1 - min_depth_gap_ratio) * mu_far``, the near class is the
+  minority (at most ``max_near_fraction`` of the valid pixels), *and* the threshold sits
   in a valley: the histogram there (smoothed over ``valley_smooth_bins``) is
   at most ``max_valley_ratio`` times the lower of the two classes' peaks.
   Otherwise there is no near object and no positive prompt (measured: the
@@ -32,7 +33,8 @@ actual near pixel (unlike a k-means centroid, which can fall between two
 shafts, off the instrument). At most ``max_kmedoids_points`` pixels, drawn
 with a seeded generator, enter the O(n^2) dissimilarity matrix. Optional
 negative prompts are medoids of the far pixels (deeper than
-``Z_max * (1 + negative_margin_ratio)``).
+``Z_max * (1 + negative_margin_ratio)`` and at least
+``negative_min_distance_px`` from the near mask).
 """
 from __future__ import annotations
 
@@ -65,6 +67,10 @@ class PromptConfig(Config):
     min_depth_gap_ratio : float
         Automatic threshold only: accept the Otsu split when the near class
         mean is at least this fraction nearer than the far class mean.
+    max_near_fraction : float
+        Automatic threshold only: ... and when the near class holds at most
+        this share of the valid pixels (an instrument is the minority; a split
+        of the tissue surface is not).
     clip_percentile : float
         Automatic threshold only: histogram range is the
         ``[p, 100 - p]`` percentiles of the valid depths (outliers out).
@@ -83,6 +89,9 @@ class PromptConfig(Config):
         Near components smaller than this are dropped, pixels.
     negative_margin_ratio : float
         Far pixels for negative prompts lie beyond ``Z_max * (1 + ratio)``.
+    negative_min_distance_px : int
+        ... and at least this far from the near mask, pixels (stereo matching
+        blurs depth edges, so far-looking pixels hug the instrument).
     max_kmedoids_points : int
         Pixels subsampled for K-medoids (the dissimilarity matrix is n x n).
     seed : int
@@ -92,7 +101,8 @@ class PromptConfig(Config):
     depth_max_mm: float | None = None
     n_positive: int = 3
     n_negative: int = 2
-    min_depth_gap_ratio: float = 0.15
+    min_depth_gap_ratio: float = 0.25
+    max_near_fraction: float = 0.3
     clip_percentile: float = 1.0
     histogram_bins: int = 256
     max_valley_ratio: float = 0.5
@@ -101,6 +111,7 @@ class PromptConfig(Config):
     open_radius_px: int = 2
     min_component_px: int = 100
     negative_margin_ratio: float = 0.1
+    negative_min_distance_px: int = 20
     max_kmedoids_points: int = 800
     seed: int = 0
 
@@ -109,11 +120,13 @@ class PromptConfig(Config):
         if self.depth_max_mm is not None:
             check_positive(owner, "depth_max_mm", self.depth_max_mm)
         for name, low in (("n_positive", 1), ("n_negative", 0), ("histogram_bins", 8), ("close_radius_px", 0), ("open_radius_px", 0),
-                          ("min_component_px", 0), ("max_kmedoids_points", 10), ("seed", 0)):
+                          ("min_component_px", 0), ("max_kmedoids_points", 10), ("seed", 0),
+                          ("negative_min_distance_px", 0)):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < low:
                 raise ValueError(f"{owner}.{name} must be an int >= {low}, got {value!r}")
         check_range(owner, "min_depth_gap_ratio", self.min_depth_gap_ratio, 0.0, 0.99)
+        check_range(owner, "max_near_fraction", self.max_near_fraction, 0.0, 1.0)
         check_range(owner, "max_valley_ratio", self.max_valley_ratio, 0.0, 1.0)
         if isinstance(self.valley_smooth_bins, bool) or not isinstance(self.valley_smooth_bins, int) \
                 or self.valley_smooth_bins < 1:
@@ -168,14 +181,14 @@ class Prompts:
 
 
 def otsu_depth_threshold(depth_mm: np.ndarray, *, bins: int = 256, clip_percentile: float = 1.0,
-                         min_depth_gap_ratio: float = 0.15, max_valley_ratio: float = 0.5,
-                         valley_smooth_bins: int = 9) -> float:
+                         min_depth_gap_ratio: float = 0.25, max_valley_ratio: float = 0.5,
+                         valley_smooth_bins: int = 9, max_near_fraction: float = 0.3) -> float:
     """Otsu's threshold of the valid depths, or NaN when the classes are not apart.
 
     Parameters
     ----------
     depth_mm : numpy.ndarray, shape (H, W), float, millimetres (NaN invalid)
-    bins, clip_percentile, min_depth_gap_ratio, max_valley_ratio, valley_smooth_bins
+    bins, clip_percentile, min_depth_gap_ratio, max_valley_ratio, valley_smooth_bins, max_near_fraction
         See :class:`PromptConfig`.
 
     Returns
@@ -183,7 +196,8 @@ def otsu_depth_threshold(depth_mm: np.ndarray, *, bins: int = 256, clip_percenti
     float
         Threshold in millimetres; NaN if fewer than two valid depths, the
         near class mean is not ``min_depth_gap_ratio`` nearer than the far one,
-        or the threshold is not in a histogram valley.
+        the near class holds more than ``max_near_fraction`` of the valid
+        depths, or the threshold is not in a histogram valley.
     """
     valid = depth_mm[np.isfinite(depth_mm)].astype(np.float64)
     if valid.size < 2:
@@ -212,6 +226,8 @@ def otsu_depth_threshold(depth_mm: np.ndarray, *, bins: int = 256, clip_percenti
         hi += 1
     k = (lo + hi) // 2
     if mu0[k] > (1.0 - min_depth_gap_ratio) * mu1[k]:
+        return float("nan")
+    if w0[k] > max_near_fraction * w0[-1]:
         return float("nan")
     smooth = np.convolve(hist.astype(np.float64), np.ones(valley_smooth_bins) / valley_smooth_bins, mode="same")
     # the split lies between bins k and k + 1
@@ -310,7 +326,8 @@ def depth_prompts(depth_mm: np.ndarray, *, config: PromptConfig | None = None,
         threshold = otsu_depth_threshold(masked, bins=cfg.histogram_bins, clip_percentile=cfg.clip_percentile,
                                          min_depth_gap_ratio=cfg.min_depth_gap_ratio,
                                          max_valley_ratio=cfg.max_valley_ratio,
-                                         valley_smooth_bins=cfg.valley_smooth_bins)
+                                         valley_smooth_bins=cfg.valley_smooth_bins,
+                                         max_near_fraction=cfg.max_near_fraction)
     else:
         threshold = float(cfg.depth_max_mm)
     empty = np.zeros((0, 2), np.float32)
@@ -337,6 +354,9 @@ def depth_prompts(depth_mm: np.ndarray, *, config: PromptConfig | None = None,
     if cfg.n_negative > 0 and positive.shape[0] > 0:
         with np.errstate(invalid="ignore"):
             far = finite & (depth > threshold * (1.0 + cfg.negative_margin_ratio))
+        r = cfg.negative_min_distance_px
+        if r > 0:
+            far &= cv.dilate(near_u8, cv.getStructuringElement(cv.MORPH_ELLIPSE, (2 * r + 1,) * 2)) == 0
         negative = mask_prompts(far, cfg.n_negative, max_points=cfg.max_kmedoids_points, seed=cfg.seed + 1)
     return Prompts(positive, negative, threshold, near, depth, automatic)
 
