@@ -97,3 +97,16 @@ def test_registry_and_validation():
         SGBMDisparity().compute(a, a[:, :50])
     with pytest.raises(TypeError, match="float"):
         depth_from_disparity(np.zeros((2, 2), np.int16), focal_px=1.0, baseline_mm=1.0)
+
+
+def test_sgbm_pad_left_covers_the_left_band(shared_data):
+    left, right, gt = _middlebury(shared_data)
+    disp = SGBMDisparity(SGBMConfig(pad_left=True)).compute(left, right)
+    assert disp.shape == gt.shape
+    finite = np.isfinite(gt)
+    valid = finite & np.isfinite(disp)
+    err = np.abs(disp[valid] - gt[valid])
+    # measured: coverage 0.95 (0.80 without padding: the left 128 columns), mean |err| 1.40 px
+    assert valid.sum() / finite.sum() > 0.9
+    assert err.mean() <= 2.0
+    assert np.isfinite(disp[:, 60:128]).mean() > 0.5  # inside the band SGBM leaves empty without padding
