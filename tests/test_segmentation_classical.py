@@ -118,3 +118,16 @@ def test_registry_and_validation():
         seg.segment(frame[:100])
     with pytest.raises(ValueError, match="depth_mm must have shape"):
         seg.segment(frame, depth_mm=np.zeros((5, 5), np.float32))
+
+
+def test_extend_shaft_follows_the_grey_bar_and_stops():
+    from amfst_cv.segmentation.classical import extend_shaft
+
+    grey = np.zeros((100, 200), bool)
+    grey[40:60, 20:180] = True  # a grey bar from x = 20 to 179
+    hull = np.array([[[80, 42]], [[120, 42]], [[120, 57]], [[80, 57]]], np.int32)  # edges found on 40 px only
+    rect = extend_shaft(hull, grey, np.ones_like(grey), step_px=8.0, min_fraction=0.6, max_steps=50)
+    xs = rect.reshape(-1, 2)[:, 0]
+    assert 12 <= xs.min() <= 28 and 172 <= xs.max() <= 188  # within one step of the bar's ends
+    rect = extend_shaft(hull, grey, np.ones_like(grey), step_px=8.0, min_fraction=0.6, max_steps=2)
+    assert rect.reshape(-1, 2)[:, 0].max() <= 120 + 2 * 8 + 1

@@ -149,9 +149,10 @@ def latency_table(frames, repeats: int) -> None:
         print(f"| {label} | {np.median(ms):.1f} | {np.percentile(ms, 95):.1f} | {ms.min():.1f} |")
 
 
-def tracking_table(seeds, size_wh, n_frames) -> None:
+def tracking_table(seeds, size_wh, n_frames, *, extend_max_steps: int = 0) -> None:
     w, h = size_wh
-    print(f"\n### Masks in the trackers: synthetic stereo clips {w}x{h}, {n_frames} frames, seeds {list(seeds)}\n")
+    print(f"\n### Masks in the trackers: synthetic stereo clips {w}x{h}, {n_frames} frames, seeds {list(seeds)}"
+          f"{f', classical extend_max_steps={extend_max_steps}' if extend_max_steps else ''}\n")
     rows: dict[str, list] = {}
     ious_all = []
     for seed in seeds:
@@ -162,7 +163,7 @@ def tracking_table(seeds, size_wh, n_frames) -> None:
         max_disp = max(float(np.nanmax(clip.disparity(t))) for t in range(0, n_frames, 4))
         sgbm = SGBMConfig(num_disparities_px=int(16 * np.ceil((max_disp + 8) / 16)), p1_penalty=200.0, p2_penalty=800.0)
         stereo = StereoDepth(SGBMDisparity(sgbm), focal_px=cfg.focal_frac * w, baseline_mm=cfg.baseline_mm)
-        seg = ClassicalSegmenter(ClassicalConfig(work_width_px=w))
+        seg = ClassicalSegmenter(ClassicalConfig(work_width_px=w, extend_max_steps=extend_max_steps))
         masks = []
         for t in range(n_frames):
             depth = stereo.compute(frames[t], clip.right_frame(t)).depth_mm
@@ -192,6 +193,8 @@ def main(argv=None) -> int:
     p.add_argument("--synth-size", type=int, nargs=2, default=[320, 256], metavar=("W", "H"))
     p.add_argument("--synth-frames", type=int, default=80)
     p.add_argument("--skip-tracking", action="store_true", help="only tables 1-3")
+    p.add_argument("--extend-max-steps", type=int, default=0,
+                   help="table 4: the classical segmenter's axis extension (ClassicalConfig.extend_max_steps; 0 = off)")
     args = p.parse_args(argv)
     print(f"# bench_segmentation (OpenCV {cv.__version__}, {os.cpu_count()} CPUs, cv threads {cv.getNumThreads()})")
     sgbm_table(args.repeats)
@@ -202,7 +205,7 @@ def main(argv=None) -> int:
         iou_table(frames)
         latency_table(frames, args.repeats)
     if not args.skip_tracking:
-        tracking_table(args.seeds, tuple(args.synth_size), args.synth_frames)
+        tracking_table(args.seeds, tuple(args.synth_size), args.synth_frames, extend_max_steps=args.extend_max_steps)
     return 0
 
 

@@ -114,6 +114,9 @@ class ClassicalConfig(Config):
         Lab chroma ``|a - 128| + |b - 128|`` below which a pixel is grey (8-bit Lab units).
     grey_min_fraction : float
         Smallest share of grey pixels in a shaft hypothesis.
+    extend_step_px, extend_min_grey_fraction, extend_max_steps
+        Axis extension of each kept shaft (:func:`extend_shaft`): step length,
+        grey share the next strip needs, most steps per end (0 = off).
     depth_max_mm : float or None
         Near threshold for the depth cue; None = take it from the frame-0
         prompts (no depth cue without either).
@@ -151,6 +154,9 @@ class ClassicalConfig(Config):
     shaft_min_overlap_ratio: float = 0.0
     grey_chroma_max: int = 30
     grey_min_fraction: float = 0.3
+    extend_step_px: float = 8.0
+    extend_min_grey_fraction: float = 0.6
+    extend_max_steps: int = 0
     depth_max_mm: float | None = None
     depth_open_px: int = 2
     depth_auto_threshold: bool = True
@@ -182,6 +188,11 @@ class ClassicalConfig(Config):
             raise ValueError(f"{owner}.shaft_max_width_px must exceed shaft_min_width_px")
         check_range(owner, "shaft_min_overlap_ratio", self.shaft_min_overlap_ratio, 0.0, 1.0)
         check_range(owner, "grey_min_fraction", self.grey_min_fraction, 0.0, 1.0)
+        check_positive(owner, "extend_step_px", self.extend_step_px)
+        check_range(owner, "extend_min_grey_fraction", self.extend_min_grey_fraction, 0.0, 1.0)
+        if isinstance(self.extend_max_steps, bool) or not isinstance(self.extend_max_steps, int) \
+                or self.extend_max_steps < 0:
+            raise ValueError(f"{owner}.extend_max_steps must be an int >= 0, got {self.extend_max_steps!r}")
         if self.depth_max_mm is not None:
             check_positive(owner, "depth_max_mm", self.depth_max_mm)
 
@@ -311,6 +322,60 @@ def merge_collinear_segments(segs_xyxy: np.ndarray, *, angle_tol_deg: float, off
         a, b = p[i] + t.min() * axis[i], p[i] + t.max() * axis[i]
         out.append(np.array([a[0], a[1], b[0], b[1]], np.float32))
     return np.array(out, np.float32).reshape(-1, 4)
+
+
+def extend_shaft(hull: np.ndarray, grey: np.ndarray, valid: np.ndarray, *, step_px: float,
+                 min_fraction: float, max_steps: int) -> np.ndarray:
+    """Extend a shaft hypothesis along its axis while the strip ahead stays grey.
+
+    The hull's minimum-area rectangle gives the axis ``u`` and the width; the
+    rectangle grows by ``step_px`` at each end for as long as the next strip
+    (full width, ``step_px`` long) is at least ``min_fraction`` grey pixels and
+    inside ``valid`` (the field of view) — so a shaft whose edges are found on
+    only part of its length (dark marking bands, blur) is completed up to the
+    point where it leaves the grey (tissue, or the image border).
+
+    Parameters
+    ----------
+    hull : numpy.ndarray, shape (K, 1, 2), int32, pixels
+    grey, valid : numpy.ndarray, shape (H, W), bool
+    step_px, min_fraction : float
+    max_steps : int
+        Largest number of steps per end.
+
+    Returns
+    -------
+    numpy.ndarray, shape (4, 1, 2), int32
+        Corners of the extended rectangle.
+    """
+    (cx, cy), (rw, rh), angle = cv.minAreaRect(hull.reshape(-1, 2).astype(np.float32))
+    a = math.radians(angle)
+    u = np.array([math.cos(a), math.sin(a)], np.float32)
+    length, width = rw, rh
+    if rh > rw:
+        u = np.array([-u[1], u[0]], np.float32)
+        length, width = rh, rw
+    n = np.array([-u[1], u[0]], np.float32)
+    c = np.array([cx, cy], np.float32)
+    h, w = grey.shape
+    across = np.linspace(-width / 2, width / 2, 5, dtype=np.float32)
+    along = np.linspace(0.0, step_px, 4, dtype=np.float32)
+    ends = [length / 2, length / 2]
+    for e, sign in enumerate((1.0, -1.0)):
+        for _ in range(max_steps):
+            t = ends[e] + along
+            pts = c + sign * t[:, None, None] * u + across[None, :, None] * n  # (4, 5, 2)
+            x = np.rint(pts[..., 0]).astype(np.intp)
+            y = np.rint(pts[..., 1]).astype(np.intp)
+            inside = (x >= 0) & (x < w) & (y >= 0) & (y < h)
+            if not inside.all():
+                break
+            if not valid[y, x].all() or grey[y, x].mean() < min_fraction:
+                break
+            ends[e] += step_px
+    corners = np.array([c + ends[0] * u + width / 2 * n, c + ends[0] * u - width / 2 * n,
+                        c - ends[1] * u - width / 2 * n, c - ends[1] * u + width / 2 * n], np.float32)
+    return np.rint(corners).astype(np.int32).reshape(4, 1, 2)
 
 
 def shaft_hypotheses(lines_xyxy: np.ndarray, *, parallel_tol_deg: float, min_width_px: float,
@@ -508,6 +573,10 @@ class ClassicalSegmenter:
             inside = tmp[y:y + bh, x:x + bw] > 0
             if inside.any() and grey_px[y:y + bh, x:x + bw][inside].mean() >= cfg.grey_min_fraction:
                 out[y:y + bh, x:x + bw] |= inside.astype(np.uint8)
+                if cfg.extend_max_steps > 0:
+                    rect = extend_shaft(hull, grey_px, self._inner_fov > 0, step_px=cfg.extend_step_px,
+                                        min_fraction=cfg.extend_min_grey_fraction, max_steps=cfg.extend_max_steps)
+                    cv.fillConvexPoly(out, rect, 1)
         return out
 
     def _near(self, depth_mm: np.ndarray, size_wh: tuple[int, int], threshold_mm: float) -> np.ndarray:
