@@ -99,7 +99,7 @@ def test_prompts_on_synthetic_stereo_find_the_instrument(stereo_folders, tmp_pat
 @pytest.mark.parametrize("argv,message", [
     (["segment", "LEFT", "--calib", str(SURGT / "calibration.yaml"), "--out", "OUT"], "need stereo input"),
     (["segment", "LEFT", "--segmenter", "nope", "--out", "OUT"], "unknown segmenter 'nope'"),
-    (["segment", "LEFT", "--encoder-model", "e.onnx", "--out", "OUT"], "apply to --segmenter sam2-onnx"),
+    (["segment", "LEFT", "--sam2-encoder", "e.onnx", "--out", "OUT"], "apply to --segmenter sam2-onnx"),
     (["segment", "LEFT", "--segmenter", "sam2-onnx", "--out", "OUT"], "needs the user's SAM2 encoder"),
     (["depth", "LEFT", "--right", "RIGHT", "--out", "OUT"], "needs --calib FILE, or --focal-px"),
     (["depth", "LEFT", "--right", "RIGHT", "--focal-px", "100", "--baseline-mm", "4", "--disparity", "onnx",
@@ -112,3 +112,21 @@ def test_bad_input_exits_2(stereo_folders, tmp_path, capsys, argv, message):
     subst = {"LEFT": str(root / "left"), "RIGHT": str(root / "right"), "OUT": str(tmp_path / "o")}
     assert main([subst.get(a, a) for a in argv]) == 2
     assert message in capsys.readouterr().err
+
+
+def test_segment_with_sam2_onnx_and_prompt_points(stereo_folders, tmp_path):
+    from onnx_graphs import sam2_decoder_model, sam2_encoder_model, save
+
+    root, _, _, _ = stereo_folders
+    enc = save(sam2_encoder_model(), tmp_path / "enc.onnx")
+    dec = save(sam2_decoder_model(radius_px=100.0), tmp_path / "dec.onnx")
+    points = tmp_path / "points.csv"
+    points.write_text("x,y\n128,96\n")
+    out = tmp_path / "sam2"
+    assert main(["segment", str(root / "left"), "--end-frame", "2", "--segmenter", "sam2-onnx", "--sam2-encoder",
+                 str(enc), "--sam2-decoder", str(dec), "--prompt-points", str(points), "--out", str(out), "-q"]) == 0
+    mask0 = cv.imread(str(out / "masks" / "000000.png"), cv.IMREAD_UNCHANGED) > 0
+    ys, xs = np.nonzero(mask0)
+    # the tiny decoder's mask is an ellipse of radii 100 * 256/1024 = 25 px, 100 * 192/1024 = 18.75 px at the point
+    assert abs(xs.mean() - 128) < 1.5 and abs(ys.mean() - 96) < 1.5
+    assert mask0.sum() == pytest.approx(np.pi * 25 * 18.75, rel=0.08)

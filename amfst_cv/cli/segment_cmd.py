@@ -3,7 +3,7 @@
 ::
 
     amfst segment INPUT [--right VIDEO | --sbs] [--calib FILE | --focal-px F --baseline-mm B]
-                  [--segmenter NAME] [--set KEY=VALUE ...] [--encoder-model FILE --decoder-model FILE]
+                  [--segmenter NAME] [--set KEY=VALUE ...] [--sam2-encoder FILE --sam2-decoder FILE]
                   [--prompt-points FILE] [--depth-max-mm Z] [--disparity NAME] [--disparity-model FILE]
                   [--start-frame S] [--end-frame E] --out DIR
 
@@ -26,7 +26,7 @@ Decisions
 - ``--set KEY=VALUE`` sets a field of the segmenter's configuration
   (:class:`~amfst_cv.segmentation.ClassicalConfig`,
   :class:`~amfst_cv.segmentation.sam2_onnx.SAM2Config`); VALUE is parsed as
-  JSON, else taken as a string. ``--encoder-model``/``--decoder-model`` fill
+  JSON, else taken as a string. ``--sam2-encoder``/``--sam2-decoder`` fill
   the SAM2 model paths.
 - Writes are atomic: masks go to a temporary folder beside ``DIR/masks`` that
   replaces it only when every frame succeeded; the video and the report are
@@ -57,11 +57,11 @@ def add_parser(subparsers, common: argparse.ArgumentParser) -> None:
     p.add_argument("input", metavar="INPUT", help="video file or image folder (left view for stereo)")
     add_stereo_arguments(p, required=False)
     p.add_argument("--segmenter", default="classical", metavar="NAME",
-                   help="classical (default, weight-free), sam2-onnx (needs --encoder-model/--decoder-model), none")
+                   help="classical (default, weight-free), sam2-onnx (needs --sam2-encoder/--sam2-decoder), none")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="a field of the segmenter's configuration, e.g. --set dilate_px=3 (repeatable)")
-    p.add_argument("--encoder-model", metavar="FILE", default=None, help="sam2-onnx: SAM2 image encoder .onnx")
-    p.add_argument("--decoder-model", metavar="FILE", default=None, help="sam2-onnx: SAM2 prompt decoder .onnx")
+    p.add_argument("--sam2-encoder", metavar="FILE", default=None, help="sam2-onnx: SAM2 image encoder .onnx")
+    p.add_argument("--sam2-decoder", metavar="FILE", default=None, help="sam2-onnx: SAM2 prompt decoder .onnx")
     p.add_argument("--prompt-points", metavar="FILE", default=None,
                    help="frame-0 positive prompts (CSV x,y or .npy), in the segmented view")
     p.add_argument("--depth-max-mm", type=float, default=None,
@@ -103,10 +103,10 @@ def _make_segmenter(args):
         raise InputError(f"unknown segmenter {name!r}; choose one of {', '.join(available_segmenters())}")
     cls = SEGMENTERS.get(name)
     values = _parse_overrides(args.overrides)
-    models = {k: v for k, v in (("encoder_path", args.encoder_model), ("decoder_path", args.decoder_model))
+    models = {k: v for k, v in (("encoder_path", args.sam2_encoder), ("decoder_path", args.sam2_decoder))
               if v is not None}
     if models and name != "sam2-onnx":
-        raise InputError(f"--encoder-model/--decoder-model apply to --segmenter sam2-onnx, not {name}")
+        raise InputError(f"--sam2-encoder/--sam2-decoder apply to --segmenter sam2-onnx, not {name}")
     values.update(models)
     if name == "none":
         if values:

@@ -4,7 +4,8 @@
   K-medoids prompt points (:func:`depth_prompts`).
 * Segmenters (:func:`make_segmenter`): ``none`` (:class:`NoSegmenter`),
   ``classical`` (:class:`ClassicalSegmenter`, weight-free), ``sam2-onnx``
-  (:class:`SAM2ONNXSegmenter`, user-supplied SAM2 encoder/decoder files).
+  (:class:`amfst_cv.segmentation.sam2_onnx.SAM2ONNXSegmenter`, user-supplied
+  SAM2 encoder/decoder files; imported by :func:`make_segmenter`).
 """
 from .base import SEGMENTERS, NoSegmenter, Segmenter, available_segmenters, make_segmenter, segment_frames
 from .classical import ClassicalConfig, ClassicalSegmenter, merge_collinear_segments, shaft_hypotheses

@@ -63,7 +63,8 @@ def available_segmenters() -> tuple[str, ...]:
 
 
 def _import_backends() -> None:
-    from . import classical, sam2_onnx  # noqa: F401  (they register themselves; onnxruntime loads lazily)
+    # imported on first use so that `import amfst_cv.segmentation` does not load onnxruntime
+    from . import classical, sam2_onnx  # noqa: F401  (they register themselves)
 
 
 def check_depth(depth_mm, shape_hw: tuple[int, int], name: str = "depth_mm") -> np.ndarray | None:
