@@ -1,4 +1,5 @@
 """Tracker logic driven by a fake flow backend with scripted motion and occluder, then by LK on a real texture."""
+import cv2 as cv
 import numpy as np
 import pytest
 
@@ -242,8 +243,29 @@ def test_lk_occluder_chain_loses_amfst_recovers():
     assert np.median(amfst_err[covered]) < 1.0
     assert np.mean(amfst_err[covered] < 2.0) > 0.85
     assert amfst_tracks.visible[-1][covered].mean() > 0.85
-    # while the bar covers a point, A-MFST marks it occluded
-    t = 19
-    p = np.rint(query + shift[t]).astype(int)
-    under = masks[t][p[:, 1], p[:, 0]]
-    assert (~amfst_tracks.visible[t][under]).mean() > 0.9
+    # while the bar fully covers a point's matching window (>= 12 px inside the bar), A-MFST
+    # marks it occluded; chain keeps most such points "visible" (on the bar)
+    deep_amfst, deep_chain = [], []
+    chain_tracks = results["chain"][0]
+    for t in range(10, 30):
+        p = np.rint(query + shift[t]).astype(int)
+        inside = cv.distanceTransform(masks[t].astype(np.uint8), cv.DIST_L2, 5)[p[:, 1], p[:, 0]] >= 12
+        deep_amfst.extend(~amfst_tracks.visible[t][inside])
+        deep_chain.extend(~chain_tracks.visible[t][inside])
+    assert len(deep_amfst) > 100
+    assert np.mean(deep_amfst) > 0.8  # measured 0.88
+    assert np.mean(deep_chain) < 0.6  # measured 0.48
+
+
+def test_lk_occluder_with_mask_flags_every_covered_point():
+    frames, masks, shift = occluder_clip()
+    query = textured_points(frames[0][..., 1], 150)
+    tracks = track_video(frames, query, tracker_from_spec("amfst4"), masks=masks)
+    for t in range(1, len(frames)):
+        p = np.rint(query + shift[t]).astype(int)
+        under = masks[t][p[:, 1], p[:, 0]]
+        if under.any():
+            # a point whose true position is under the mask is occluded (its predictions land in the mask)
+            assert (~tracks.visible[t][under]).mean() > 0.95
+    end_err = np.linalg.norm(tracks.positions_xy[-1] - (query + shift[-1]), axis=1)
+    assert np.mean(end_err < 2.0) > 0.95

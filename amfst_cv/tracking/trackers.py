@@ -85,6 +85,10 @@ PAPER_VARIANT: dict[str, Any] = {"anchor": False, "score": "epe", "pins": False}
 class TrackerConfig(Config):
     """Parameters shared by the trackers.
 
+    The defaults are the variant that won on the synthetic benchmark's tuning
+    seeds (0-2; see ``docs/method.md``): ``tau_px=1``, ``chained`` score,
+    anchor and pins on, ``neighbours`` initial guess, ``coherence_px=2``.
+
     Attributes
     ----------
     tau_px : float
@@ -126,16 +130,16 @@ class TrackerConfig(Config):
         Results are identical; OpenCV releases the GIL inside its calls.
     """
 
-    tau_px: float = 2.0
-    score: str = "epe"
+    tau_px: float = 1.0
+    score: str = "chained"
     anchor: bool = True
-    pins: bool = False
+    pins: bool = True
     fb_check: bool = False
-    initial_guess: str = "latest"
+    initial_guess: str = "neighbours"
     guess_neighbours: int = 8
     guess_sigma_px: float = 40.0
     guess_ransac_px: float = 3.0
-    coherence_px: float = 0.0
+    coherence_px: float = 2.0
     penalty_px: float = 1.0e4
     workers: int = 1
 
