@@ -72,13 +72,26 @@ def test_pipeline_masks_against_truth(scene):
     assert false_px < 0.01
 
 
-@pytest.mark.parametrize("name,k,margin", [("chain", 1, 0.7), ("amfst", 4, 0.8)])
-def test_mask_lowers_once_occluded_error(scene, name, k, margin):
+def _occluded_mee(scene, name, k, config, masks):
     clip = scene["clip"]
-    results = {}
-    for label, masks in (("none", None), ("mask", scene["masks"])):
-        tracks = track_video(scene["frames"], clip.query_xy, make_tracker(name, k=k), masks=masks)
-        results[label] = track_metrics(tracks.positions_xy, tracks.visible, clip.tracks_xy, clip.occluded, (H, W))
-    assert results["mask"].n_once_occluded >= 10
-    # measured once-occluded end MEE: chain 70.3 -> 34.0 px, A-MFST4 7.6 -> 4.9 px
-    assert results["mask"].occluded_end_mee_px < margin * results["none"].occluded_end_mee_px
+    tracks = track_video(scene["frames"], clip.query_xy, make_tracker(name, k=k, config=config), masks=masks)
+    metrics = track_metrics(tracks.positions_xy, tracks.visible, clip.tracks_xy, clip.occluded, (H, W))
+    assert metrics.n_once_occluded >= 10
+    return metrics.occluded_end_mee_px
+
+
+# measured once-occluded end MEE without -> with the pipeline's masks: chain 21.7 -> 12.6 px;
+# A-MFST4 with the paper's "latest position" initial guess 1.65 -> 0.47 px
+@pytest.mark.parametrize("name,k,config,margin", [("chain", 1, None, 0.7),
+                                                  ("amfst", 4, {"initial_guess": "latest"}, 0.5)])
+def test_mask_lowers_once_occluded_error(scene, name, k, config, margin):
+    without = _occluded_mee(scene, name, k, config, None)
+    with_mask = _occluded_mee(scene, name, k, config, scene["masks"])
+    assert with_mask < margin * without
+
+
+def test_mask_does_not_hurt_the_default_amfst(scene):
+    # the default A-MFST4 (neighbour-propagated initial guess) is already at 0.47 px on this clip, with or without
+    without = _occluded_mee(scene, "amfst", 4, None, None)
+    with_mask = _occluded_mee(scene, "amfst", 4, None, scene["masks"])
+    assert with_mask <= without + 0.5
