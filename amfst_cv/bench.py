@@ -52,7 +52,7 @@ from .config import Config
 from .evaluation.latency import LatencyConfig, latency_stats
 from .errors import InputError
 
-__all__ = ["BenchConfig", "BENCH_TRACKERS", "BENCH_POINTS", "BENCH_SIZES", "parse_sizes", "render_bench_clip",
+__all__ = ["BenchConfig", "BenchVariant", "parse_variant", "BENCH_TRACKERS", "BENCH_POINTS", "BENCH_SIZES", "parse_sizes", "render_bench_clip",
            "run_bench", "format_table", "environment"]
 
 log = logging.getLogger(__name__)
@@ -187,12 +187,73 @@ def _memory_pass(make: Callable[[], Any], frames: Sequence[np.ndarray], query_xy
     return float(peak - base)
 
 
+@dataclasses.dataclass(frozen=True)
+class BenchVariant:
+    """A named setting compared against others in the same run (interleaved).
+
+    Attributes
+    ----------
+    name : str
+        Label of the rows.
+    tracker_config : dict
+        :class:`~amfst_cv.tracking.TrackerConfig` fields over the run's base.
+    flow_config : dict
+        :class:`~amfst_cv.flow.lk.LKConfig` fields over the run's base.
+    cv_threads : int or None
+        ``cv.setNumThreads`` during this variant's passes (None = leave as is).
+    """
+
+    name: str
+    tracker_config: dict = dataclasses.field(default_factory=dict)
+    flow_config: dict = dataclasses.field(default_factory=dict)
+    cv_threads: int | None = None
+
+
+def parse_variant(text: str) -> BenchVariant:
+    """``"NAME:KEY=VALUE,KEY=VALUE"`` -> :class:`BenchVariant`.
+
+    Keys are TrackerConfig fields, ``lk.FIELD`` for LKConfig fields, or
+    ``cv_threads``; values are JSON (else strings). ``"base"`` (no colon) is the
+    run's base setting.
+
+    Raises
+    ------
+    InputError
+        Malformed text.
+    """
+    import json
+
+    name, sep, body = text.partition(":")
+    name = name.strip()
+    if not name:
+        raise InputError(f"variant {text!r} has no name (NAME:KEY=VALUE,...)")
+    tracker, flow, threads = {}, {}, None
+    for item in filter(None, (i.strip() for i in body.split(","))) if sep else ():
+        key, eq, raw = item.partition("=")
+        if not eq:
+            raise InputError(f"variant {name!r}: {item!r} is not KEY=VALUE")
+        try:
+            value = json.loads(raw)
+        except json.JSONDecodeError:
+            value = raw
+        if key == "cv_threads":
+            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+                raise InputError(f"variant {name!r}: cv_threads must be an int >= 0, got {raw!r}")
+            threads = value
+        elif key.startswith("lk."):
+            flow[key[3:]] = value
+        else:
+            tracker[key] = value
+    return BenchVariant(name, tracker, flow, threads)
+
+
 def run_bench(trackers: Sequence[str] = BENCH_TRACKERS, points: Sequence[int] = BENCH_POINTS,
               sizes: Sequence[tuple[int, int]] = BENCH_SIZES, *, config: BenchConfig | None = None,
               tracker_config: Mapping[str, Any] | None = None, flow_config: Mapping[str, Any] | None = None,
+              variants: Sequence[BenchVariant] | None = None,
               on_row: Callable[[dict], None] | None = None,
               on_frames: Callable[[int], None] | None = None) -> list[dict]:
-    """Run the benchmark and return one row per (size, points, tracker).
+    """Run the benchmark and return one row per (size, points, variant, tracker).
 
     Parameters
     ----------
@@ -204,9 +265,12 @@ def run_bench(trackers: Sequence[str] = BENCH_TRACKERS, points: Sequence[int] = 
         Image sizes ``(width, height)``, pixels.
     config : BenchConfig, keyword-only
     tracker_config : mapping, keyword-only
-        :class:`~amfst_cv.tracking.TrackerConfig` fields (e.g. ``{"workers": 2}``).
+        Base :class:`~amfst_cv.tracking.TrackerConfig` fields (e.g. ``{"workers": 2}``).
     flow_config : mapping, keyword-only
-        :class:`~amfst_cv.flow.lk.LKConfig` fields.
+        Base :class:`~amfst_cv.flow.lk.LKConfig` fields.
+    variants : sequence of BenchVariant, keyword-only
+        Settings to compare over the base; their passes are interleaved with
+        every tracker's (default: the base alone, named ``base``).
     on_row : callable, keyword-only
         Called with each finished row (progress reporting).
     on_frames : callable, keyword-only
@@ -217,20 +281,30 @@ def run_bench(trackers: Sequence[str] = BENCH_TRACKERS, points: Sequence[int] = 
     list of dict
         JSON-serialisable rows; see the module docstring for the fields.
     """
+    import cv2 as cv
+
+    from .flow.lk import LKConfig
     from .tracking import TrackerConfig, parse_tracker_spec, tracker_from_spec
 
     config = config or BenchConfig()
+    variants = list(variants) if variants else [BenchVariant("base")]
+    if len({v.name for v in variants}) != len(variants):
+        raise InputError("variant names must be distinct")
+    settings = {}
     try:
         for spec in trackers:
             parse_tracker_spec(spec)
-        base = TrackerConfig.from_dict(dict(tracker_config or {}))
-        from .flow.lk import LKConfig
-        lk = LKConfig.from_dict(dict(flow_config)) if flow_config else None
+        for v in variants:
+            tcfg = TrackerConfig.from_dict({**dict(tracker_config or {}), **v.tracker_config})
+            fcfg = {**dict(flow_config or {}), **v.flow_config}
+            settings[v.name] = (tcfg, LKConfig.from_dict(fcfg) if fcfg else None, v.cv_threads)
     except (TypeError, ValueError) as exc:
         raise InputError(str(exc)) from exc
     for n in points:
         if isinstance(n, bool) or not isinstance(n, int) or n < 1:
             raise InputError(f"point count must be an int >= 1, got {n!r}")
+    default_threads = cv.getNumThreads()
+    jobs = [(v.name, spec) for v in variants for spec in trackers]
     rows = []
     for size in sizes:
         for n_points in points:
@@ -238,25 +312,30 @@ def run_bench(trackers: Sequence[str] = BENCH_TRACKERS, points: Sequence[int] = 
             frames, query = render_bench_clip(size, n_points, n_frames=config.n_frames, seed=config.seed)
             log.info("rendered %dx%d, %d points, %d frames in %.1f s", size[0], size[1], n_points, len(frames),
                      time.perf_counter() - t0)
-            makers = {spec: (lambda spec=spec: tracker_from_spec(spec, config=base, flow_config=lk))
-                      for spec in trackers}
-            timed: dict[str, list[dict]] = {spec: [] for spec in trackers}
+            makers = {(name, spec): (lambda name=name, spec=spec: tracker_from_spec(
+                spec, config=settings[name][0], flow_config=settings[name][1])) for name, spec in jobs}
+            timed: dict[tuple[str, str], list[dict]] = {job: [] for job in jobs}
             load_before = os.getloadavg()
             for _ in range(config.repeats):
-                for spec in trackers:
-                    timed[spec].append(_timed_pass(makers[spec], frames, query))
+                for job in jobs:
+                    threads = settings[job[0]][2]
+                    cv.setNumThreads(default_threads if threads is None else threads)
+                    try:
+                        timed[job].append(_timed_pass(makers[job], frames, query))
+                    finally:
+                        cv.setNumThreads(default_threads)
                     if on_frames is not None:
                         on_frames(len(frames) - 1)
             load_after = os.getloadavg()
-            for spec in trackers:
-                passes = timed[spec]
+            for job in jobs:
+                passes = timed[job]
                 keep = slice(config.skip_frames, None)
                 wall = np.concatenate([np.asarray(p["wall"])[keep] for p in passes])
                 cpu = np.concatenate([np.asarray(p["cpu"])[keep] for p in passes])
                 flow = np.concatenate([np.asarray(p["flow"])[keep] for p in passes])
                 stats = latency_stats(wall, config=LatencyConfig(skip_frames=0))  # already skipped per pass
                 row = {
-                    "tracker": spec, "points": n_points, "size": f"{size[0]}x{size[1]}",
+                    "tracker": job[1], "variant": job[0], "points": n_points, "size": f"{size[0]}x{size[1]}",
                     "frames": config.n_frames, "timed_frames": int(wall.size), "repeats": config.repeats,
                     "median_ms": stats.median_ms, "mean_ms": stats.mean_ms, "p95_ms": stats.p95_ms,
                     "p99_ms": stats.p99_ms, "fps": 1000.0 / stats.median_ms,
@@ -270,7 +349,7 @@ def run_bench(trackers: Sequence[str] = BENCH_TRACKERS, points: Sequence[int] = 
                     "loadavg_1min": [round(load_before[0], 2), round(load_after[0], 2)],
                 }
                 if config.memory_pass:
-                    row["traced_peak_mib"] = _memory_pass(makers[spec], frames, query) / _MIB
+                    row["traced_peak_mib"] = _memory_pass(makers[job], frames, query) / _MIB
                     if on_frames is not None:
                         on_frames(len(frames) - 1)
                 row["maxrss_mib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * _MAXRSS_UNIT / _MIB
@@ -294,7 +373,7 @@ def environment() -> dict:
 
 def format_table(rows: Iterable[dict]) -> str:
     """Markdown table of benchmark rows."""
-    header = ("tracker", "points", "size", "med ms", "P95 ms", "P99 ms", "fps", "cpu ms", "flow ms", "overhead %",
+    header = ("tracker", "variant", "points", "size", "med ms", "P95 ms", "P99 ms", "fps", "cpu ms", "flow ms", "overhead %",
               "calls", "held", "feat MiB", "traced MiB", "maxrss MiB")
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
 
@@ -302,7 +381,7 @@ def format_table(rows: Iterable[dict]) -> str:
         return "-" if v is None else f"{v:.1f}"
 
     for r in rows:
-        lines.append(f"| {r['tracker']} | {r['points']} | {r['size']} | {r['median_ms']:.1f} | {r['p95_ms']:.1f} | "
+        lines.append(f"| {r['tracker']} | {r.get('variant', 'base')} | {r['points']} | {r['size']} | {r['median_ms']:.1f} | {r['p95_ms']:.1f} | "
                      f"{r['p99_ms']:.1f} | {r['fps']:.1f} | {r['cpu_ms']:.1f} | {r['flow_ms']:.1f} | "
                      f"{100 * r['overhead_share']:.1f} | {r['flow_calls']} | {r['frames_held']} | "
                      f"{r['features_mib']:.1f} | {mib(r['traced_peak_mib'])} | {mib(r['maxrss_mib'])} |")

@@ -33,7 +33,7 @@ def test_cli_writes_rows(tmp_path, capsys):
     assert r["features_mib"] * 1024 * 1024 == pytest.approx(33 * 160 * 128)
     assert record["environment"]["cpu_count"] >= 1
     text = capsys.readouterr().out
-    assert "| mfst7 | 24 | 160x128 |" in text and str(out) in text
+    assert "| mfst7 | base | 24 | 160x128 |" in text and str(out) in text
 
 
 def test_library_interleaved_repeats_without_memory_pass():
@@ -43,7 +43,20 @@ def test_library_interleaved_repeats_without_memory_pass():
     assert len(rows) == 1
     assert rows[0]["timed_frames"] == 2 * (11 - 2)
     assert rows[0]["traced_peak_mib"] is None and rows[0]["flow_calls"] == 2
-    assert "| chain+fb | 8 | 96x64 |" in format_table(rows)
+    assert "| chain+fb | base | 8 | 96x64 |" in format_table(rows)
+
+
+def test_variants_interleaved_in_one_run(tmp_path):
+    out = tmp_path / "v.json"
+    code = main(["bench", "--sizes", "96x64", "--points", "8", "--frames", "12", "--skip", "2", "--no-memory",
+                 "--trackers", "amfst3", "--variant", "seq:workers=1", "--variant", "par:workers=2,cv_threads=1",
+                 "--variant", "small:lk.window_px=9", "--json", str(out), "-q"])
+    assert code == 0
+    record = json.loads(out.read_text())
+    assert [r["variant"] for r in record["rows"]] == ["seq", "par", "small"]
+    assert record["settings"]["variants"][1] == {"name": "par", "tracker_config": {"workers": 2},
+                                                 "flow_config": {}, "cv_threads": 1}
+    assert all(r["flow_calls"] == 6 and r["frames_held"] == 3 for r in record["rows"])
 
 
 @pytest.mark.parametrize("argv, match", [
@@ -54,6 +67,9 @@ def test_library_interleaved_repeats_without_memory_pass():
     (["--set", "bogus=1"], "bogus"),
     (["--lk", "window_px=4"], "window_px"),
     (["--frames", "10", "--skip", "9"], "skip_frames"),
+    (["--variant", "a:workers=0"], "workers"),
+    (["--variant", "a:workers"], "KEY=VALUE"),
+    (["--variant", "a:cv_threads=-1"], "cv_threads"),
 ])
 def test_bad_options_exit_2(tmp_path, capsys, argv, match):
     code = main(["bench", "--json", str(tmp_path / "b.json"), "-q", *argv])

@@ -14,6 +14,7 @@ Examples
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -43,6 +44,10 @@ def add_parser(subparsers, common) -> None:
                    help="TrackerConfig field (JSON value), e.g. --set workers=2 (repeatable)")
     p.add_argument("--lk", dest="lk_set", action="append", default=[], metavar="KEY=VALUE",
                    help="LKConfig field (JSON value), e.g. --lk window_px=15 (repeatable)")
+    p.add_argument("--variant", dest="variants", action="append", default=[], metavar="NAME:KEY=VALUE,...",
+                   help="a named setting compared in the same run, interleaved with the others (repeatable); keys: "
+                        "TrackerConfig fields, lk.FIELD, cv_threads; e.g. --variant seq:workers=1 "
+                        "--variant par:workers=2,cv_threads=1")
     p.add_argument("--json", type=Path, default=Path("bench.json"), help="JSON output file (default: bench.json)")
     p.set_defaults(run=run)
 
@@ -74,7 +79,7 @@ def _parse_points(text: str) -> list[int]:
 def run(args: argparse.Namespace) -> int:
     import cv2 as cv
 
-    from ..bench import BenchConfig, environment, format_table, parse_sizes, run_bench
+    from ..bench import BenchConfig, environment, format_table, parse_sizes, parse_variant, run_bench
     from ..io.atomic import atomic_write_text
     from .common import progress
 
@@ -94,19 +99,21 @@ def run(args: argparse.Namespace) -> int:
         if args.cv_threads < 0:
             raise InputError(f"--cv-threads must be >= 0, got {args.cv_threads}")
         cv.setNumThreads(args.cv_threads)
+    variants = [parse_variant(v) for v in args.variants]
     tracker_set = _parse_settings(args.tracker_set, "--set")
     lk_set = _parse_settings(args.lk_set, "--lk")
     passes = config.repeats + (1 if config.memory_pass else 0)
-    total = len(sizes) * len(points) * len(trackers) * passes * (config.n_frames - 1)
+    total = len(sizes) * len(points) * len(trackers) * max(1, len(variants)) * passes * (config.n_frames - 1)
     bar = progress(None, total=total, desc="bench", quiet=args.quiet)
     try:
         rows = run_bench(trackers, points, sizes, config=config, tracker_config=tracker_set, flow_config=lk_set,
-                         on_frames=bar.update)
+                         variants=variants, on_frames=bar.update)
     finally:
         bar.close()
     env = environment()
     record = {"settings": {"trackers": trackers, "points": points, "sizes": [f"{w}x{h}" for w, h in sizes],
-                           "bench": config.to_dict(), "tracker_config": tracker_set, "lk_config": lk_set},
+                           "bench": config.to_dict(), "tracker_config": tracker_set, "lk_config": lk_set,
+                           "variants": [dataclasses.asdict(v) for v in variants]},
               "environment": env, "rows": rows}
     atomic_write_text(args.json, json.dumps(record, indent=2, allow_nan=False) + "\n")
     if not args.quiet:
