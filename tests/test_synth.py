@@ -70,6 +70,9 @@ def test_deterministic_same_config_same_arrays():
     np.testing.assert_array_equal(a.frame(13), b.frame(13))
     c = SyntheticClip(SynthConfig.small(seed=6))
     assert np.abs(c.tracks_xy - a.tracks_xy).max() > 1.0
+    # picklable (process pools), same frames after the round trip
+    import pickle
+    np.testing.assert_array_equal(pickle.loads(pickle.dumps(a)).frame(21), b.frame(21))
 
 
 def test_inverse_render_map_round_trip_below_005_px(small_clip):

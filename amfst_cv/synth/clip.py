@@ -5,6 +5,7 @@ import functools
 import logging
 import math
 import statistics
+import threading
 from pathlib import Path
 from typing import Iterator
 
@@ -96,6 +97,7 @@ class SyntheticClip:
         # pixel x samples grid coordinate x / step (inverse-map form of cv.warpAffine)
         self._up_matrix = np.array([[1.0 / step, 0.0, 0.0], [0.0, 1.0 / step, 0.0]])
         self._noise_lut = _noise_lut(cfg.noise_sigma)
+        self._local = threading.local()  # per-thread render buffers (see _buffers)
         if self.texture_margin_px < 0:
             log.warning("the view leaves the texture by up to %.0f px in some frames (rendered with "
                         "BORDER_REFLECT); lower pan_frac/roll_max_deg or view_fraction, or move the texture "
@@ -120,6 +122,30 @@ class SyntheticClip:
                         float(tw - 1 - u[:, 0].max()), float(th - 1 - u[:, 1].max()))
         return worst
 
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        state.pop("_local", None)
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._local = threading.local()
+
+    def _buffers(self) -> dict[str, np.ndarray]:
+        """Float32 work images reused from frame to frame (one set per thread).
+
+        Allocating and releasing four 4 MB images per frame costs about a quarter
+        of the render time in page faults; the returned frame is always new.
+        """
+        bufs = getattr(self._local, "bufs", None)
+        if bufs is None:
+            h, w = self.shape_hw
+            bufs = {"map_x": np.empty((h, w), np.float32), "map_y": np.empty((h, w), np.float32),
+                    "img": np.empty((h, w, 3), np.float32), "light": np.empty((h, w, 3), np.float32),
+                    "noise": np.empty((h, w, 3), np.float32)}
+            self._local.bufs = bufs
+        return bufs
+
     # ------------------------------------------------------------------ shape
     @property
     def shape_hw(self) -> tuple[int, int]:
@@ -142,7 +168,7 @@ class SyntheticClip:
         return int(t)
 
     # ------------------------------------------------------------------ maps
-    def _upsample(self, coarse: np.ndarray) -> np.ndarray:
+    def _upsample(self, coarse: np.ndarray, dst: np.ndarray | None = None) -> np.ndarray:
         """Bilinear upsampling of a (gh, gw) or (gh, gw, 1|3|4) float32 grid field to (H, W[, C]).
 
         ``cv.warpAffine`` with the scale ``1 / step`` (its 1/32-pixel fixed-point
@@ -150,12 +176,13 @@ class SyntheticClip:
         than ``cv.remap`` with precomputed maps.
         """
         h, w = self.shape_hw
-        return cv.warpAffine(np.ascontiguousarray(coarse, np.float32), self._up_matrix, (w, h),
+        return cv.warpAffine(np.ascontiguousarray(coarse, np.float32), self._up_matrix, (w, h), dst=dst,
                              flags=cv.INTER_LINEAR | cv.WARP_INVERSE_MAP, borderMode=cv.BORDER_REPLICATE)
 
-    def _upsample_map(self, coarse_u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _upsample_map(self, coarse_u: np.ndarray, bufs: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Dense ``(map_x, map_y)`` (H, W) float32 from a (gh, gw, 2) grid (two one-channel warps: fast path)."""
-        return (self._upsample(coarse_u[..., 0]), self._upsample(coarse_u[..., 1]))
+        return (self._upsample(coarse_u[..., 0], None if bufs is None else bufs["map_x"]),
+                self._upsample(coarse_u[..., 1], None if bufs is None else bufs["map_y"]))
 
     def texture_map(self, t: int) -> np.ndarray:
         """Texture coordinates ``u`` seen at every pixel of the left view at frame ``t``.
@@ -231,9 +258,9 @@ class SyntheticClip:
     def _render(self, t: int, coarse_u: np.ndarray, coarse_gain: np.ndarray, *, right: bool) -> np.ndarray:
         cfg = self.config
         h, w = self.shape_hw
-        # the (H, W, 2) map and the (H, W, 3) light are used as upsampled (no split/merge copies)
-        map_x, map_y = self._upsample_map(coarse_u)
-        img = cv.remap(self._texture, map_x, map_y, cv.INTER_LINEAR, borderMode=cv.BORDER_REFLECT)
+        bufs = self._buffers()
+        map_x, map_y = self._upsample_map(coarse_u, bufs)
+        img = cv.remap(self._texture, map_x, map_y, cv.INTER_LINEAR, dst=bufs["img"], borderMode=cv.BORDER_REFLECT)
         active = self._active(t)
         if active is not None:
             plan, tip = active
@@ -250,12 +277,12 @@ class SyntheticClip:
                                       borderMode=cv.BORDER_CONSTANT)
                 patch = img[y0:y1, x0:x1]
                 patch += alpha[..., None] * (tool - patch)  # in place: img = a tool + (1 - a) img
-        light = self._upsample(coarse_gain[..., None] * model.tint(t, cfg, self.scene))
-        lit = cv.multiply(img, light)
+        light = self._upsample(coarse_gain[..., None] * model.tint(t, cfg, self.scene), bufs["light"])
+        lit = cv.multiply(img, light, dst=img)
         if cfg.noise_sigma > 0:
             rng = np.random.default_rng([cfg.seed, _STREAM_NOISE, t, int(right)])
             noise_bytes = np.frombuffer(rng.bytes(h * w * 3), np.uint8).reshape(h, w, 3)
-            return cv.add(lit, cv.LUT(noise_bytes, self._noise_lut), dtype=cv.CV_8U)  # saturating
+            return cv.add(lit, cv.LUT(noise_bytes, self._noise_lut, dst=bufs["noise"]), dtype=cv.CV_8U)  # saturates
         return cv.convertScaleAbs(lit)  # lit >= 0: rounds and saturates to uint8
 
     def frame(self, t: int) -> np.ndarray:
