@@ -26,7 +26,8 @@ They differ in the candidates (step 2) and the choice (step 4):
     paper's tables. Without the forward-backward check (``fb_check=False``)
     only backend failures and the mask mark occlusion; ``chain+fb`` applies
     the ``tau_px`` rule. It tracks every point from its latest (possibly held)
-    position, as a frame-to-frame tracker has nothing else to go on.
+    position, as a frame-to-frame tracker has nothing else to go on. It is
+    the paper's baseline, so the motion-coherence check is not applied to it.
 ``mfst`` (Multi-Flow Sparse Tracker)
     ``F`` = the first ``k`` of ``[0, t-1, t-2, t-4, ...]``; each point takes
     its lowest-score candidate.
@@ -67,6 +68,7 @@ from .._validate import as_points_xy, check_frame, check_mask, points_inside
 from ..config import Config, check_choice, check_positive
 from ..flow.base import FLOW_BACKENDS, FlowBackend, make_flow
 from .memory import FrameMemory, FrameRecord
+from .prior import ConstantVelocityKalman, KalmanPriorConfig
 from .propagation import incoherent_movers, propagate_hidden
 from .selection import (amfst_choose_frames, amfst_objective_matrix, best_candidate, chained_score, endpoint_error,
                         excluded_candidates, mfst_candidate_frames, mfst_reach_px, occlusion_rule)
@@ -118,11 +120,25 @@ class TrackerConfig(Config):
     guess_ransac_px : float
         ``neighbours`` guess: RANSAC threshold of the global affine fit, pixels.
     coherence_px : float
-        Motion-coherence check (beyond the paper; 0 = off): a point visible at
+        MFST/A-MFST motion-coherence check (beyond the paper; 0 = off; the
+        chain baseline never applies it): a point visible at
         ``t-1`` and ``t`` whose motion departs from the scene's affine motion
         by more than this is marked occluded and held
         (:func:`~amfst_cv.tracking.propagation.incoherent_movers`); catches
         points dragged by an instrument that the forward-backward test passes.
+    prior : {"none", "kalman"}
+        Motion prior of hidden points (SPEC 4.7): ``kalman`` runs a
+        constant-velocity Kalman filter per point (vectorised,
+        :mod:`amfst_cv.tracking.prior`), updated with every visible position;
+        while a point is occluded its guess for the next frame is the
+        filter's one-frame-ahead prediction (it replaces the ``latest`` /
+        ``neighbours`` guess of hidden points; visible points keep theirs).
+    prior_process_var_px2 : float
+        ``kalman`` prior: white acceleration variance, (px/frame^2)^2.
+    prior_measurement_var_px2 : float
+        ``kalman`` prior: variance of a tracked position, px^2.
+    prior_velocity_decay : float
+        ``kalman`` prior: per-frame velocity factor in (0, 1] (1 = constant velocity).
     penalty_px : float
         Finite stand-in for an excluded entry in the A-MFST objective.
     workers : int
@@ -140,6 +156,10 @@ class TrackerConfig(Config):
     guess_sigma_px: float = 40.0
     guess_ransac_px: float = 3.0
     coherence_px: float = 2.0
+    prior: str = "none"
+    prior_process_var_px2: float = 0.05
+    prior_measurement_var_px2: float = 0.25
+    prior_velocity_decay: float = 1.0
     penalty_px: float = 1.0e4
     workers: int = 1
 
@@ -156,9 +176,23 @@ class TrackerConfig(Config):
         check_positive(owner, "guess_sigma_px", self.guess_sigma_px)
         check_positive(owner, "guess_ransac_px", self.guess_ransac_px)
         check_positive(owner, "coherence_px", self.coherence_px, allow_zero=True)
+        check_choice(owner, "prior", self.prior, ("none", "kalman"))
+        if self.prior == "kalman" and self.initial_guess == "none":
+            raise ValueError(f"{owner}.prior='kalman' seeds the initial guess; it needs initial_guess "
+                             f"'latest' or 'neighbours', not 'none'")
+        self.kalman_config()  # validates the prior's noise parameters
         check_positive(owner, "penalty_px", self.penalty_px)
         if not isinstance(self.workers, int) or isinstance(self.workers, bool) or self.workers < 1:
             raise ValueError(f"{owner}.workers must be an int >= 1, got {self.workers!r}")
+
+    def kalman_config(self) -> KalmanPriorConfig:
+        """The :class:`~amfst_cv.tracking.prior.KalmanPriorConfig` of the ``prior_*`` fields."""
+        try:
+            return KalmanPriorConfig(process_var_px2=self.prior_process_var_px2,
+                                     measurement_var_px2=self.prior_measurement_var_px2,
+                                     velocity_decay=self.prior_velocity_decay)
+        except ValueError as exc:
+            raise ValueError(f"{type(self).__name__}: {exc}") from None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -199,7 +233,9 @@ class Step:
         Backend ``prepare`` calls made at this frame (always 1: features
         are computed once per frame and reused by every back-check).
     flow_seconds : float
-        Wall time spent inside the backend's ``prepare`` and ``track``.
+        Wall time during which a backend ``prepare`` or ``track`` call was
+        running (with concurrent calls, the union of their intervals; so
+        ``seconds - flow_seconds`` is the manager's own time).
     seconds : float
         Wall time of the whole step.
     """
@@ -246,7 +282,10 @@ class _Tracker:
         self._t = -1
         self._executor: concurrent.futures.ThreadPoolExecutor | None = None
         self._flow_seconds = 0.0
-        self._flow_calls = 0
+        # (start, end) of each backend track call of the current step; list.append is
+        # atomic under the GIL, so worker threads can record without a lock.
+        self._track_intervals: list[tuple[float, float]] = []
+        self._prior: ConstantVelocityKalman | None = None
 
     # -- public interface -------------------------------------------------
     @property
@@ -275,9 +314,13 @@ class _Tracker:
         n = query.shape[0]
         self.memory.clear()
         self._flow_seconds = 0.0
+        self._track_intervals = []
         features = self._prepare(frame)
         self._positions = query.copy()
         self._guess = query.copy()
+        if self.config.prior == "kalman":
+            self._prior = ConstantVelocityKalman(self.config.kalman_config())
+            self._prior.start(query)
         self._visible = np.ones(n, bool)
         self._last_visible_frame = np.zeros(n, np.int64)
         self.memory.add(FrameRecord(0, features, query.copy(), np.ones(n, bool), np.zeros(n, np.float32)))
@@ -308,7 +351,7 @@ class _Tracker:
         frame = check_frame(frame, "frame", like=self._like)
         mask_b = None if mask is None else check_mask(mask, self._shape_hw)
         t = self._t + 1
-        self._flow_calls = 0
+        self._track_intervals = []
         features = self._prepare(frame)
         candidates = self._candidate_frames(t)
         guess = None if self.config.initial_guess == "none" else self._guess
@@ -326,7 +369,7 @@ class _Tracker:
         cols = np.arange(epe.shape[1])
         chosen_epe = epe[rows, cols]
         visible = ~occluded & ~excluded[rows, cols] & (chosen_epe <= self.config.tau_px)
-        if self.config.coherence_px > 0:
+        if self.config.coherence_px > 0 and self.kind != "chain":
             movers = np.flatnonzero(visible & self._visible)
             bad = incoherent_movers(self._positions[movers], preds[rows[movers], movers],
                                     ransac_px=self.config.guess_ransac_px, coherence_px=self.config.coherence_px)
@@ -346,11 +389,20 @@ class _Tracker:
         self.memory.keep(self._keep_frames(t, reliable))
         self._t = t
         return Step(t, positions.copy(), visible.copy(), epe_out, source, cand, epe, score, mask_matrix, preds,
-                    tuple(int(f) for f in reliable), self.memory.frames, self._flow_calls, 1,
+                    tuple(int(f) for f in reliable), self.memory.frames, len(self._track_intervals), 1,
                     self._take_flow_seconds(), time.perf_counter() - start)
 
     def _update_guess(self, positions: np.ndarray, visible: np.ndarray) -> None:
-        """Initial guesses for the next frame (see ``TrackerConfig.initial_guess``)."""
+        """Initial guesses for the next frame (see ``TrackerConfig.initial_guess`` and ``prior``)."""
+        if self._prior is not None:
+            self._prior.predict()
+            self._prior.update(positions, visible)
+            hidden = ~visible
+            guess = positions.copy()
+            if hidden.any():
+                guess[hidden] = self._prior.next_positions_xy()[hidden]
+            self._guess = guess
+            return
         if self.config.initial_guess != "neighbours":
             self._guess = positions
             return
@@ -384,7 +436,9 @@ class _Tracker:
         return features
 
     def _take_flow_seconds(self) -> float:
-        value, self._flow_seconds = self._flow_seconds, 0.0
+        """Prepare time plus the wall time covered by the step's track calls (their union)."""
+        value = self._flow_seconds + _union_seconds(self._track_intervals)
+        self._flow_seconds = 0.0
         return value
 
     def _map(self, fn: Callable, items: Sequence[int]) -> list:
@@ -398,11 +452,7 @@ class _Tracker:
     def _timed_track(self, src, dst, pts_xy, init_xy):
         t0 = time.perf_counter()
         out = self.flow.track(src, dst, pts_xy, init_xy=init_xy)
-        # += on floats from several threads: each thread adds its own duration;
-        # the GIL makes the read-modify-write of a Python float attribute atomic enough
-        # for a statistic, and the step's result never depends on it.
-        self._flow_seconds += time.perf_counter() - t0
-        self._flow_calls += 1
+        self._track_intervals.append((t0, time.perf_counter()))
         return out
 
     def _uses_fb(self) -> bool:
@@ -421,12 +471,19 @@ class _Tracker:
         g = None if guess is None else guess[idx]
         y, valid_fwd = self._timed_track(record.features, features_t, x, g)
         if self._uses_fb():
-            # The backward track starts where the forward one would land if the
-            # guess had been exact, shifted by the forward's departure from the
-            # guess: neither direction is handed the answer.
-            back_init = None if g is None else (x + (y - g)).astype(np.float32)
-            z, valid_bwd = self._timed_track(features_t, record.features, y, back_init)
-            err = endpoint_error(x, z, valid_fwd & valid_bwd)
+            # Only points whose forward track is valid go back: the others have
+            # E = inf whatever the backward track says, and LK tracks each point
+            # independently, so the result is the same as tracking all of them.
+            ok = np.flatnonzero(valid_fwd)
+            err = np.full(idx.size, np.inf, np.float32)
+            if ok.size:
+                x_ok, y_ok = x[ok], y[ok]
+                # The backward track starts where the forward one would land if the
+                # guess had been exact, shifted by the forward's departure from the
+                # guess: neither direction is handed the answer.
+                back_init = None if g is None else (x_ok + (y_ok - g[ok])).astype(np.float32)
+                z, valid_bwd = self._timed_track(features_t, record.features, y_ok, back_init)
+                err[ok] = endpoint_error(x_ok, z, valid_bwd)
         else:
             err = np.where(valid_fwd, 0.0, np.inf).astype(np.float32)
         preds[idx] = y
@@ -445,6 +502,16 @@ class _Tracker:
 
     def _keep_frames(self, t: int, reliable: Sequence[int]) -> set[int]:
         raise NotImplementedError
+
+
+def _union_seconds(intervals: Sequence[tuple[float, float]]) -> float:
+    """Total length of the union of ``(start, end)`` time intervals, seconds."""
+    total, reach = 0.0, -np.inf
+    for start, end in sorted(intervals):
+        if end > reach:
+            total += end - max(start, reach)
+            reach = end
+    return total
 
 
 def _sample_mask(mask: np.ndarray, preds_xy: np.ndarray) -> np.ndarray:
