@@ -11,8 +11,9 @@ Prints four Markdown tables (medians unless said otherwise):
    (its best threshold, chosen on all frames: an optimistic baseline).
 3. Segmenter latency per frame at 640x512 (CholecSeg8k frames resized), whole ``segment`` call.
 4. Tracking on synthetic stereo clips (``amfst_cv.synth``): once-occluded end MEE, end MEE and
-   end delta_avg for chain / A-MFST4, each without a mask, with the pipeline's masks (SGBM depth ->
-   classical segmenter, frame-0 depth prompts) and with the true masks.
+   end delta_avg for chain, A-MFST4 (defaults) and A-MFST4 with the paper's latest-position initial
+   guess, each without a mask, with the pipeline's masks (SGBM depth -> classical segmenter, frame-0
+   depth prompts) and with the true masks.
 
 Usage::
 
@@ -170,9 +171,10 @@ def tracking_table(seeds, size_wh, n_frames, *, extend_max_steps: int = 0) -> No
             masks.append(seg.init(frames[t], prompts=depth_prompts(depth), depth_mm=depth) if t == 0
                          else seg.segment(frames[t], depth_mm=depth))
         ious_all += [iou(m, tr) for m, tr in zip(masks, truth) if tr.any()]
-        for name, k in (("chain", 1), ("A-MFST4", 4)):
+        for name, kind, k, tcfg in (("chain", "chain", 1, None), ("A-MFST4", "amfst", 4, None),
+                                    ("A-MFST4 (latest-position guess)", "amfst", 4, {"initial_guess": "latest"})):
             for label, ms in (("", None), ("+mask", masks), ("+true mask", truth)):
-                tracker = make_tracker("chain" if name == "chain" else "amfst", k=k)
+                tracker = make_tracker(kind, k=k, config=tcfg)
                 tracks = track_video(frames, clip.query_xy, tracker, masks=ms)
                 m = track_metrics(tracks.positions_xy, tracks.visible, clip.tracks_xy, clip.occluded, (h, w))
                 rows.setdefault(name + label, []).append(m)

@@ -2,8 +2,8 @@
 
 Laparoscopic instruments are long, straight, rigid shafts of grey metal or
 black plastic; tissue is red, yellow or pink, curved and soft. Colour alone
-is a weak cue (a plain low-saturation threshold scores IoU ~0.07 on
-CholecSeg8k: white fat, the whitish gallbladder, dark liver and specular
+is a weak cue (a plain low-saturation threshold scores IoU about 0.07-0.10 on
+CholecSeg8k, 0.096 at its best threshold: white fat, the whitish gallbladder, dark liver and specular
 highlights are all low in saturation), but *straight parallel edges with grey
 in between* are rare on tissue. The segmenter therefore combines:
 
@@ -22,12 +22,16 @@ in between* are rare on tissue. The segmenter therefore combines:
    ``line_min_length_px`` are dropped.
 3. **Shaft hypotheses.** Two segments ``i, j`` that are parallel within
    ``parallel_tol_deg`` and whose perpendicular distance lies in
-   ``[shaft_min_width_px, shaft_max_width_px]`` bound a shaft; the
-   hypothesis region is the convex hull of their four end points.
+   ``[shaft_min_width_px, shaft_max_width_px]`` and that lie side by side
+   (their projections on the axis overlap, ``shaft_min_overlap_ratio``)
+   bound a shaft; the hypothesis region is the convex hull of their four
+   end points.
 4. **Colour check.** A hypothesis is kept when at least
    ``grey_min_fraction`` of its pixels are grey: CIE Lab chroma
    ``|a - 128| + |b - 128| < grey_chroma_max`` (metal reflects the light's
-   colour; black plastic has no chroma).
+   colour; black plastic has no chroma). Optionally (``extend_max_steps > 0``,
+   off by default) each kept shaft grows along its axis while the strip
+   ahead stays grey (:func:`extend_shaft`).
 5. **Depth** (stereo only). Pixels nearer than the depth threshold are
    added: an instrument floats in front of the tissue. The threshold is
    ``depth_max_mm``, else the frame-0 prompts' threshold, else (the tool is
@@ -72,7 +76,7 @@ from .base import SEGMENTERS, check_depth, check_flow
 from .prompts import otsu_depth_threshold
 
 __all__ = ["ClassicalConfig", "ClassicalSegmenter", "field_of_view_mask", "shaft_hypotheses", "grey_mask",
-           "merge_collinear_segments", "grey_sided_segments"]
+           "merge_collinear_segments", "grey_sided_segments", "extend_shaft"]
 
 log = logging.getLogger(__name__)
 
