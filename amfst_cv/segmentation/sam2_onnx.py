@@ -50,7 +50,7 @@ import numpy as np
 
 from .. import _onnx
 from .._validate import as_points_xy, check_frame
-from ..config import Config, check_positive
+from ..config import Config
 from ..errors import InputError
 from .base import SEGMENTERS, check_depth, check_flow
 from .prompts import PromptConfig, Prompts, depth_prompts, mask_prompts
