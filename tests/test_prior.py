@@ -121,3 +121,86 @@ def test_bad_calls():
         prior.update(np.zeros((4, 2), np.float32), np.ones(4, bool))
     with pytest.raises(TypeError, match="KalmanPriorConfig"):
         ConstantVelocityKalman({"process_var_px2": 1.0})
+
+
+# -- the prior inside the trackers ------------------------------------------------------------------------------
+from amfst_cv.tracking import TrackerConfig, make_tracker  # noqa: E402
+
+
+class GuessRecordingFlow:
+    """Fake backend: every point moves ``VELOCITY_XY`` px per frame; during frames 10..17 the points with x < 80
+    are covered (their tracks are invalid). Records the initial guesses handed to the forward tracks from frame 0
+    (the anchor: every point is tracked from it, so the guess of every point is seen)."""
+
+    name = "recording"
+    VELOCITY_XY = np.array([1.5, -0.75], np.float32)
+
+    def __init__(self):
+        self.guesses = {}
+
+    def prepare(self, frame):
+        return int(frame[0, 0, 0])
+
+    def track(self, src, dst, pts_xy, init_xy=None):
+        out = (pts_xy + self.VELOCITY_XY * (dst - src)).astype(np.float32)
+        valid = np.ones(len(out), bool)
+        if dst > src and 10 <= dst <= 17:
+            valid = out[:, 0] >= 80
+        if src == 0 and init_xy is not None:
+            self.guesses[dst] = init_xy.copy()
+        return out, valid
+
+
+QUERY_XY = np.array([[20, 60], [40, 70], [60, 50], [120, 60], [140, 80]], np.float32)
+HIDDEN = np.array([0, 1, 2])
+
+
+def run_recording(config):
+    flow = GuessRecordingFlow()
+    tracker = make_tracker("amfst", k=3, flow=flow, config=config)
+    frame = np.zeros((120, 200, 3), np.uint8)
+    steps = [tracker.init(frame, QUERY_XY)]
+    for t in range(1, 24):
+        f = frame.copy()
+        f[0, 0, 0] = t
+        steps.append(tracker.track(f))
+    return flow, steps
+
+
+@pytest.mark.parametrize("initial_guess", ["latest", "neighbours"])
+def test_kalman_prior_seeds_the_guess_of_hidden_points(initial_guess):
+    base = dict(tau_px=1.0, coherence_px=0.0, initial_guess=initial_guess)
+    kalman_flow, kalman_steps = run_recording(TrackerConfig(prior="kalman", **base))
+    plain_flow, plain_steps = run_recording(TrackerConfig(**base))
+    for steps in (kalman_steps, plain_steps):
+        assert (~steps[12].visible[HIDDEN]).all() and steps[12].visible[3:].all()
+        assert steps[-1].visible.all()  # they come back after the cover
+    # the guess at frame 17 (last covered frame) of points 0 and 1 (point 2 is back at 16): truth is QUERY + 17 v
+    still = HIDDEN[:2]
+    assert (~kalman_steps[16].visible[still]).all() and kalman_steps[16].visible[2]
+    true_17 = QUERY_XY[still] + 17 * GuessRecordingFlow.VELOCITY_XY
+    err_kalman = np.linalg.norm(kalman_flow.guesses[17][still] - true_17, axis=1)
+    err_plain = np.linalg.norm(plain_flow.guesses[17][still] - true_17, axis=1)
+    # nine noiseless constant-velocity measurements: the extrapolation over 8 hidden frames is within 0.5 px
+    assert err_kalman.max() < 0.5
+    if initial_guess == "latest":
+        # the held position (frame 9) is 8 frames * |v| = 13.4 px behind
+        np.testing.assert_allclose(err_plain, 8 * np.linalg.norm(GuessRecordingFlow.VELOCITY_XY), rtol=1e-5)
+    # visible points keep their latest position as the guess
+    np.testing.assert_array_equal(kalman_flow.guesses[17][3:], kalman_steps[16].positions_xy[3:])
+    # the outputs of the hidden points are held, prior or not (the prior only moves the guess)
+    np.testing.assert_array_equal(kalman_steps[15].positions_xy[still], kalman_steps[9].positions_xy[still])
+    # ... until they are re-found at their true positions
+    np.testing.assert_allclose(kalman_steps[-1].positions_xy, QUERY_XY + 23 * GuessRecordingFlow.VELOCITY_XY, atol=1e-4)
+
+
+def test_tracker_prior_config():
+    cfg = TrackerConfig(prior="kalman", prior_process_var_px2=0.3, prior_velocity_decay=0.9)
+    assert cfg.kalman_config() == KalmanPriorConfig(process_var_px2=0.3, measurement_var_px2=0.25,
+                                                    velocity_decay=0.9)
+    with pytest.raises(ValueError, match="prior"):
+        TrackerConfig(prior="particle")
+    with pytest.raises(ValueError, match="initial_guess"):
+        TrackerConfig(prior="kalman", initial_guess="none")
+    with pytest.raises(ValueError, match="velocity_decay"):
+        TrackerConfig(prior_velocity_decay=2.0)

@@ -1,0 +1,62 @@
+"""Concurrent candidate flow calls (``workers > 1``) give the same steps as the sequential path, bit for bit."""
+import numpy as np
+import pytest
+
+from amfst_cv.tracking import TrackerConfig, tracker_from_spec
+from amfst_cv.tracking.video import iter_steps
+from scenes import occluder_clip, textured_points
+
+ARRAY_FIELDS = ("positions_xy", "visible", "epe_px", "source_frame", "candidate_frames", "epe_matrix",
+                "score_matrix", "predictions_xy")
+OTHER_FIELDS = ("reliable_frames", "memory_frames", "flow_calls", "prepare_calls")
+
+
+@pytest.fixture(scope="module")
+def clip():
+    frames, masks, _shift = occluder_clip(n_frames=24)
+    query = textured_points(frames[0][..., 1], 80)
+    return frames, masks, query
+
+
+def run(spec, clip, config, with_masks=False):
+    frames, masks, query = clip
+    tracker = tracker_from_spec(spec, config=config)
+    try:
+        return list(iter_steps(frames, query, tracker, masks if with_masks else None))
+    finally:
+        tracker.close()
+
+
+def assert_same_steps(a, b):
+    assert len(a) == len(b)
+    for sa, sb in zip(a, b):
+        for name in ARRAY_FIELDS:
+            np.testing.assert_array_equal(getattr(sa, name), getattr(sb, name), err_msg=f"{name} @ {sa.frame_index}")
+        for name in OTHER_FIELDS:
+            assert getattr(sa, name) == getattr(sb, name), (name, sa.frame_index)
+        if sa.mask_matrix is None:
+            assert sb.mask_matrix is None
+        else:
+            np.testing.assert_array_equal(sa.mask_matrix, sb.mask_matrix)
+
+
+@pytest.mark.parametrize("spec, options, with_masks", [
+    ("amfst4", {}, False),
+    ("mfst4", {"score": "epe", "pins": False, "initial_guess": "latest", "coherence_px": 0.0}, True),
+    ("amfst5", {"prior": "kalman"}, True),
+])
+def test_lk_concurrent_equals_sequential(clip, spec, options, with_masks):
+    sequential = run(spec, clip, TrackerConfig(**options), with_masks)
+    concurrent = run(spec, clip, TrackerConfig(workers=3, **options), with_masks)
+    assert_same_steps(sequential, concurrent)
+    # the run is not trivial: the bar hides points and they come back
+    hidden = np.array([(~s.visible).sum() for s in sequential])
+    assert hidden.max() > 10 and (~sequential[-1].visible).sum() < hidden.max()
+    assert sequential[-1].flow_calls == 2 * len(sequential[-1].candidate_frames)
+
+
+def test_concurrent_flow_seconds_is_wall_time_within_the_step(clip):
+    """With workers > 1 the flow time is a wall time inside the step, so overhead = seconds - flow >= 0."""
+    steps = run("amfst4", clip, TrackerConfig(workers=2))
+    for s in steps[1:]:
+        assert 0.0 < s.flow_seconds <= s.seconds
