@@ -150,14 +150,18 @@ def latency_table(frames, repeats: int) -> None:
         print(f"| {label} | {np.median(ms):.1f} | {np.percentile(ms, 95):.1f} | {ms.min():.1f} |")
 
 
-def tracking_table(seeds, size_wh, n_frames, *, extend_max_steps: int = 0) -> None:
+def tracking_table(seeds, size_wh, n_frames, *, extend_max_steps: int = 0, default_preset: bool = False) -> None:
+    if default_preset:  # the benchmark preset of amfst_cv.synth: 640x512, 150 frames, 1024 points
+        probe = SynthConfig.default()
+        size_wh, n_frames = (probe.width_px, probe.height_px), probe.n_frames
     w, h = size_wh
     print(f"\n### Masks in the trackers: synthetic stereo clips {w}x{h}, {n_frames} frames, seeds {list(seeds)}"
           f"{f', classical extend_max_steps={extend_max_steps}' if extend_max_steps else ''}\n")
     rows: dict[str, list] = {}
     ious_all = []
     for seed in seeds:
-        cfg = SynthConfig.small(seed=seed, width_px=w, height_px=h, n_frames=n_frames)
+        cfg = (SynthConfig.default(seed=seed) if default_preset
+               else SynthConfig.small(seed=seed, width_px=w, height_px=h, n_frames=n_frames))
         clip = SyntheticClip(cfg)
         frames = [clip.frame(t) for t in range(n_frames)]
         truth = [clip.mask(t) for t in range(n_frames)]
@@ -195,6 +199,8 @@ def main(argv=None) -> int:
     p.add_argument("--synth-size", type=int, nargs=2, default=[320, 256], metavar=("W", "H"))
     p.add_argument("--synth-frames", type=int, default=80)
     p.add_argument("--skip-tracking", action="store_true", help="only tables 1-3")
+    p.add_argument("--default-preset", action="store_true",
+                   help="table 4 on SynthConfig.default clips (640x512, 150 frames, 1024 points; slow)")
     p.add_argument("--extend-max-steps", type=int, default=0,
                    help="table 4: the classical segmenter's axis extension (ClassicalConfig.extend_max_steps; 0 = off)")
     args = p.parse_args(argv)
@@ -207,7 +213,8 @@ def main(argv=None) -> int:
         iou_table(frames)
         latency_table(frames, args.repeats)
     if not args.skip_tracking:
-        tracking_table(args.seeds, tuple(args.synth_size), args.synth_frames, extend_max_steps=args.extend_max_steps)
+        tracking_table(args.seeds, tuple(args.synth_size), args.synth_frames, extend_max_steps=args.extend_max_steps,
+                       default_preset=args.default_preset)
     return 0
 
 
