@@ -96,13 +96,20 @@ def to_grey(frame: np.ndarray) -> np.ndarray:
 
 
 def _normalize_local(grey: np.ndarray, sigma_px: float, gain: float) -> np.ndarray:
+    # 128 + gain * hp / sqrt(var + 25), evaluated in that order in float32 but in place:
+    # the frame-sized temporaries cost more than the arithmetic (same bits as the plain expression).
     g = grey.astype(np.float32)
     mean = cv.GaussianBlur(g, (0, 0), sigma_px)
-    hp = g - mean
-    var = cv.GaussianBlur(hp * hp, (0, 0), sigma_px)
+    hp = np.subtract(g, mean, out=g)
+    var = cv.GaussianBlur(cv.multiply(hp, hp), (0, 0), sigma_px)
     # eps keeps flat regions flat instead of amplifying sensor noise in them
-    out = 128.0 + gain * hp / np.sqrt(var + 25.0)
-    return np.clip(out, 0, 255).astype(np.uint8)
+    np.add(var, 25.0, out=var)
+    np.sqrt(var, out=var)
+    out = np.multiply(hp, np.float32(gain), out=mean)
+    np.divide(out, var, out=out)
+    np.add(out, 128.0, out=out)
+    np.clip(out, 0, 255, out=out)
+    return out.astype(np.uint8)
 
 
 @FLOW_BACKENDS.register("lk")
