@@ -19,7 +19,9 @@ Stages (``--stage``)
     ``guess``   initial guesses / motion prior: ``none``, ``latest``,
                 ``neighbours``, Kalman prior (several noise settings);
     ``grid``    a one-dimensional sweep given by ``--grid KEY=V1,V2,...``
-                (a TrackerConfig field, or ``lk.FIELD`` for LKConfig).
+                (a TrackerConfig field, or ``lk.FIELD`` for LKConfig);
+    ``file``    candidates from ``--candidates FILE.json``: a list of
+                ``[name, {TrackerConfig fields}, {LKConfig fields}]``.
 
 Choice rule (printed): among candidates whose tuning-seed end delta_avg is
 within ``--tol-delta`` points of the best and once-occluded MEE within
@@ -126,6 +128,10 @@ def candidates_for(args) -> list[tuple[str, dict, dict]]:
         return [(f"tau_px={tau}", {"tau_px": tau}, {}) for tau in TAU_VALUES]
     if args.stage == "guess":
         return [(name, cfg, {}) for name, cfg in guess_candidates()]
+    if args.stage == "file":
+        if not args.candidates:
+            raise SystemExit("--stage file needs --candidates FILE.json")
+        return [(str(name), dict(cfg), dict(lk)) for name, cfg, lk in json.loads(args.candidates.read_text())]
     if not args.grid:
         raise SystemExit("--stage grid needs --grid KEY=V1,V2,...")
     key, _, values = args.grid.partition("=")
@@ -141,8 +147,9 @@ def candidates_for(args) -> list[tuple[str, dict, dict]]:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--stage", choices=("lk", "tau", "guess", "grid"), default="lk")
+    parser.add_argument("--stage", choices=("lk", "tau", "guess", "grid", "file"), default="lk")
     parser.add_argument("--grid", help="KEY=V1,V2,... for --stage grid (lk.FIELD for LKConfig fields)")
+    parser.add_argument("--candidates", type=Path, help="--stage file: JSON list of [name, config, lk]")
     parser.add_argument("--tracker", default="amfst4")
     parser.add_argument("--clips", type=int, default=2, help="number of tuning clips (seeds seed0..)")
     parser.add_argument("--seed0", type=int, default=0, help="first tuning seed (keep within 0..9)")
@@ -196,7 +203,7 @@ def main(argv=None) -> int:
               f"{r['cpu_ms']:.1f} |")
     best_delta = max(r["delta_avg"] for r in rows)
     best_mee = min(r["occ_mee_px"] for r in rows)
-    if args.stage == "lk":
+    if args.stage in ("lk", "file"):
         ok = [r for r in rows if r["delta_avg"] >= best_delta - args.tol_delta
               and r["occ_mee_px"] <= best_mee + args.tol_mee]
         chosen = min(ok, key=lambda r: r["cpu_ms"]) if ok else max(rows, key=lambda r: r["delta_avg"])
