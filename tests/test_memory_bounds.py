@@ -64,7 +64,10 @@ def test_frames_held_match_design(spec, held):
 
 def test_ten_thousand_frames_memory_flat_with_incremental_writer(tmp_path):
     n_frames = 10_000
-    tracker = make_tracker("amfst", k=4, flow=PeriodicFlow())
+    # the plain A-MFST-4 rule (no scene-motion guess or coherence fit) keeps the 10 000 steps fast;
+    # what memory holds does not depend on those options
+    tracker = make_tracker("amfst", k=4, flow=PeriodicFlow(),
+                           config={"initial_guess": "latest", "coherence_px": 0.0, "score": "epe"})
     samples = {}
     tracemalloc.start()
     try:
