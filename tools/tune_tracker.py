@@ -74,10 +74,9 @@ def guess_candidates() -> list[tuple[str, dict]]:
     out = [("none", {"initial_guess": "none"}), ("latest", {"initial_guess": "latest"}),
            ("neighbours", {"initial_guess": "neighbours"})]
     if "prior" in TrackerConfig.field_names():
-        for q in (0.01, 0.05, 0.25):
-            for decay in (1.0, 0.9):
-                out.append((f"kalman q={q} d={decay}", {"initial_guess": "latest", "prior": "kalman",
-                                                        "prior_process_var_px2": q, "prior_velocity_decay": decay}))
+        for q, decay in ((0.01, 1.0), (0.05, 1.0), (0.25, 1.0), (0.05, 0.9)):
+            out.append((f"kalman q={q} d={decay}", {"initial_guess": "latest", "prior": "kalman",
+                                                    "prior_process_var_px2": q, "prior_velocity_decay": decay}))
     return out
 
 
