@@ -47,6 +47,11 @@ class LKConfig(Config):
     levels : int
         Pyramid levels above the base (0 = single level). Motion up to about
         ``window_px / 2 * 2**levels`` pixels can be recovered without a guess.
+    guess_levels : int or None
+        Pyramid levels of a call that is given an initial guess (``init_xy``);
+        None = ``levels``. A guess near the answer (the trackers always give
+        one) needs no coarse levels, and on the synthetic tuning seeds they
+        made long back-checks worse as well as slower (README, Performance).
     max_iterations : int
         Gauss-Newton iterations per level.
     epsilon_px : float
@@ -66,6 +71,7 @@ class LKConfig(Config):
 
     window_px: int = 21
     levels: int = 3
+    guess_levels: int | None = None
     max_iterations: int = 30
     epsilon_px: float = 0.01
     min_eig_threshold: float = 1e-4
@@ -79,6 +85,9 @@ class LKConfig(Config):
             raise ValueError(f"{owner}.window_px must be an odd int >= 3, got {self.window_px!r}")
         if not isinstance(self.levels, int) or not 0 <= self.levels <= 8:
             raise ValueError(f"{owner}.levels must be an int in [0, 8], got {self.levels!r}")
+        if self.guess_levels is not None and (isinstance(self.guess_levels, bool) or not isinstance(
+                self.guess_levels, int) or not 0 <= self.guess_levels <= 8):
+            raise ValueError(f"{owner}.guess_levels must be None or an int in [0, 8], got {self.guess_levels!r}")
         if not isinstance(self.max_iterations, int) or self.max_iterations < 1:
             raise ValueError(f"{owner}.max_iterations must be an int >= 1, got {self.max_iterations!r}")
         check_positive(owner, "epsilon_px", self.epsilon_px)
@@ -157,11 +166,14 @@ class PyrLKFlow:
         p0 = np.ascontiguousarray(pts_xy, dtype=np.float32).reshape(-1, 1, 2)
         flags = 0
         p1 = None
+        levels = self.config.levels
         if init_xy is not None:
             p1 = np.ascontiguousarray(init_xy, dtype=np.float32).reshape(-1, 1, 2).copy()
             flags = cv.OPTFLOW_USE_INITIAL_FLOW
+            if self.config.guess_levels is not None:
+                levels = self.config.guess_levels
         p1, status, _err = cv.calcOpticalFlowPyrLK(
-            src, dst, p0, p1, winSize=self._win, maxLevel=self.config.levels,
+            src, dst, p0, p1, winSize=self._win, maxLevel=levels,
             criteria=self._criteria, flags=flags, minEigThreshold=self.config.min_eig_threshold,
         )
         out = p1.reshape(n, 2)
