@@ -27,7 +27,8 @@ They differ in the candidates (step 2) and the choice (step 4):
     only backend failures and the mask mark occlusion; ``chain+fb`` applies
     the ``tau_px`` rule. It tracks every point from its latest (possibly held)
     position, as a frame-to-frame tracker has nothing else to go on. It is
-    the paper's baseline, so the motion-coherence check is not applied to it.
+    the paper's baseline, so neither the motion-coherence check nor the
+    ``neighbours`` guess is applied to it (``neighbours`` acts as ``latest``).
 ``mfst`` (Multi-Flow Sparse Tracker)
     ``F`` = the first ``k`` of ``[0, t-1, t-2, t-4, ...]``; each point takes
     its lowest-score candidate.
@@ -403,7 +404,8 @@ class _Tracker:
                 guess[hidden] = self._prior.next_positions_xy()[hidden]
             self._guess = guess
             return
-        if self.config.initial_guess != "neighbours":
+        if self.config.initial_guess != "neighbours" or self.kind == "chain":
+            # the chain baseline starts from the latest (held) positions
             self._guess = positions
             return
         guess = np.where(visible[:, None], positions, self._guess).astype(np.float32)
