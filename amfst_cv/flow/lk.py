@@ -54,6 +54,11 @@ class LKConfig(Config):
         made long back-checks worse as well as slower (README, Performance).
     max_iterations : int
         Gauss-Newton iterations per level.
+    guess_max_iterations : int or None
+        Iterations per level of a call given an initial guess; None =
+        ``max_iterations``. Started near the answer, a few iterations refine
+        it; many let the window slide onto a passing instrument or a similar
+        texture (measured on the tuning seeds, README Performance).
     epsilon_px : float
         Stop iterating when the update is smaller than this, pixels.
     min_eig_threshold : float
@@ -73,6 +78,7 @@ class LKConfig(Config):
     levels: int = 3
     guess_levels: int | None = None
     max_iterations: int = 30
+    guess_max_iterations: int | None = None
     epsilon_px: float = 0.01
     min_eig_threshold: float = 1e-4
     preprocess: str = "normalized"
@@ -90,6 +96,10 @@ class LKConfig(Config):
             raise ValueError(f"{owner}.guess_levels must be None or an int in [0, 8], got {self.guess_levels!r}")
         if not isinstance(self.max_iterations, int) or self.max_iterations < 1:
             raise ValueError(f"{owner}.max_iterations must be an int >= 1, got {self.max_iterations!r}")
+        if self.guess_max_iterations is not None and (isinstance(self.guess_max_iterations, bool) or not isinstance(
+                self.guess_max_iterations, int) or self.guess_max_iterations < 1):
+            raise ValueError(f"{owner}.guess_max_iterations must be None or an int >= 1, "
+                             f"got {self.guess_max_iterations!r}")
         check_positive(owner, "epsilon_px", self.epsilon_px)
         check_positive(owner, "min_eig_threshold", self.min_eig_threshold, allow_zero=True)
         check_choice(owner, "preprocess", self.preprocess, _PREPROCESS)
@@ -149,6 +159,9 @@ class PyrLKFlow:
         self.config = config
         self._win = (config.window_px, config.window_px)
         self._criteria = (cv.TERM_CRITERIA_COUNT | cv.TERM_CRITERIA_EPS, config.max_iterations, config.epsilon_px)
+        guess_iterations = config.max_iterations if config.guess_max_iterations is None else config.guess_max_iterations
+        self._guess_criteria = (cv.TERM_CRITERIA_COUNT | cv.TERM_CRITERIA_EPS, guess_iterations, config.epsilon_px)
+        self._guess_levels = config.levels if config.guess_levels is None else config.guess_levels
 
     def prepare(self, frame: np.ndarray) -> np.ndarray:
         """Preprocessed grey frame, ``(H, W)`` uint8 (see the module docstring)."""
@@ -166,15 +179,14 @@ class PyrLKFlow:
         p0 = np.ascontiguousarray(pts_xy, dtype=np.float32).reshape(-1, 1, 2)
         flags = 0
         p1 = None
-        levels = self.config.levels
+        levels, criteria = self.config.levels, self._criteria
         if init_xy is not None:
             p1 = np.ascontiguousarray(init_xy, dtype=np.float32).reshape(-1, 1, 2).copy()
             flags = cv.OPTFLOW_USE_INITIAL_FLOW
-            if self.config.guess_levels is not None:
-                levels = self.config.guess_levels
+            levels, criteria = self._guess_levels, self._guess_criteria
         p1, status, _err = cv.calcOpticalFlowPyrLK(
             src, dst, p0, p1, winSize=self._win, maxLevel=levels,
-            criteria=self._criteria, flags=flags, minEigThreshold=self.config.min_eig_threshold,
+            criteria=criteria, flags=flags, minEigThreshold=self.config.min_eig_threshold,
         )
         out = p1.reshape(n, 2)
         valid = status.reshape(n).astype(bool) & np.isfinite(out).all(axis=1) & points_inside(out, dst.shape[:2])
