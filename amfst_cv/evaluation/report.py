@@ -393,7 +393,7 @@ def plot_mee_over_duration(path: str | os.PathLike, records: Sequence[dict], tra
         ax.set_ylabel("MEE (px)")
         ax.set_title("Mean endpoint error over clip duration")
         ax.grid(True, alpha=0.3)
-        ax.legend(fontsize="small")
+        ax.legend(fontsize="small", loc="upper left", bbox_to_anchor=(1.01, 1.0))  # outside: no data hidden
         fig.tight_layout()
         with atomic_write_path(path) as tmp:
             fig.savefig(tmp, dpi=config.plot_dpi, format="png")
