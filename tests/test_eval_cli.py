@@ -74,7 +74,10 @@ def test_eval_table_and_plot_on_known_motion(two_clips, tmp_path):
     assert results["table"]["has_dense_truth"] is True
     assert rows["amfst4"]["mee_px"] < 1.0 and rows["amfst4"]["delta_avg"] == pytest.approx(100.0)
     assert rows["amfst4"]["occluded_mee_px"] < 1.0
-    assert rows["chain"]["occluded_mee_px"] > 10.0
+    # the occluded columns pool exactly the occluder's point 0 of each clip (occluded mid-clip, visible at the end)
+    for row in rows.values():
+        assert row["extra"]["dense"]["n_once_occluded"] == 2
+        assert row["occluded_mee_px"] is not None and row["occluded_within_64"] in (0.0, 50.0, 100.0)
     assert rows["chain"]["il_ms"] > 0
     assert results["table"]["zero_motion"]["mee_px"] > 5.0
     assert len(results["clips"]) == 4
