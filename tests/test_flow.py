@@ -99,7 +99,7 @@ def test_flyingchairs_against_truth(shared_data, name):
     gt = read_flo(folder / "0000000-gt.flo")
     pts = textured_points(cv.cvtColor(img0, cv.COLOR_BGR2GRAY), 400, margin_px=16)
     truth = pts + gt[np.rint(pts[:, 1]).astype(int), np.rint(pts[:, 0]).astype(int)]
-    flow = make_flow(name)
+    flow = make_flow(name, config=LKConfig(max_residual=None)) if name == "lk" else make_flow(name)
     f0, f1 = flow.prepare(img0), flow.prepare(img1)
     out, valid = flow.track(f0, f1, pts)
     back, valid_back = flow.track(f1, f0, out)
@@ -111,6 +111,30 @@ def test_flyingchairs_against_truth(shared_data, name):
     assert consistent.mean() > 0.3
     assert np.median(err[consistent]) < 1.0
     assert np.median(err[inconsistent]) > 3 * np.median(err[consistent])
+
+
+def test_lk_residual_check_rejects_wrong_tracks(shared_data):
+    """LK's photometric residual check (max_residual, default 24) on FlyingChairs: the tracks it
+    rejects are the wrong ones (measured: 56 % kept, median EPE 0.90 px kept, 22.5 px rejected)."""
+    import cv2 as cv
+
+    folder = shared_data("flyingchairs_flow_samples")
+    img0 = cv.imread(str(folder / "0000000-img0.ppm"))
+    img1 = cv.imread(str(folder / "0000000-img1.ppm"))
+    gt = read_flo(folder / "0000000-gt.flo")
+    pts = textured_points(cv.cvtColor(img0, cv.COLOR_BGR2GRAY), 400, margin_px=16)
+    truth = pts + gt[np.rint(pts[:, 1]).astype(int), np.rint(pts[:, 0]).astype(int)]
+    plain, checked = PyrLKFlow(LKConfig(max_residual=None)), PyrLKFlow()
+    assert checked.config.max_residual == 24.0
+    f0, f1 = plain.prepare(img0), plain.prepare(img1)
+    out, valid = plain.track(f0, f1, pts)
+    out2, kept = checked.track(f0, f1, pts)
+    np.testing.assert_array_equal(out, out2)
+    err = np.linalg.norm(out - truth, axis=1)
+    rejected = valid & ~kept
+    assert kept.mean() > 0.3 and rejected.mean() > 0.3
+    assert np.median(err[kept]) < 1.0
+    assert np.median(err[rejected]) > 10.0
 
 
 def test_registry_and_config_errors():

@@ -72,26 +72,31 @@ def test_pipeline_masks_against_truth(scene):
     assert false_px < 0.01
 
 
-def _occluded_mee(scene, name, k, config, masks):
+def _occluded_mee(scene, name, k, config, masks, flow_config=None):
     clip = scene["clip"]
-    tracks = track_video(scene["frames"], clip.query_xy, make_tracker(name, k=k, config=config), masks=masks)
+    tracker = make_tracker(name, k=k, config=config, flow_config=flow_config)
+    tracks = track_video(scene["frames"], clip.query_xy, tracker, masks=masks)
     metrics = track_metrics(tracks.positions_xy, tracks.visible, clip.tracks_xy, clip.occluded, (H, W))
     assert metrics.n_once_occluded >= 10
     return metrics.occluded_end_mee_px
 
 
-# measured once-occluded end MEE without -> with the pipeline's masks: chain 21.7 -> 12.6 px;
-# A-MFST4 with the paper's "latest position" initial guess 1.65 -> 0.47 px
-@pytest.mark.parametrize("name,k,config,margin", [("chain", 1, None, 0.7),
-                                                  ("amfst", 4, {"initial_guess": "latest"}, 0.5)])
+# The mask's effect where occlusion is otherwise detected by forward-backward consistency alone:
+# the checks beyond the paper (LK's residual check, motion coherence, neighbours guess) off.
+# measured once-occluded end MEE without -> with the pipeline's masks: chain 46.1 -> 13.7 px;
+# A-MFST4, forward-backward only, 11.6 -> 2.7 px
+@pytest.mark.parametrize("name,k,config,margin", [
+    ("chain", 1, None, 0.7),
+    ("amfst", 4, {"initial_guess": "latest", "coherence_px": 0.0}, 0.5)])
 def test_mask_lowers_once_occluded_error(scene, name, k, config, margin):
-    without = _occluded_mee(scene, name, k, config, None)
-    with_mask = _occluded_mee(scene, name, k, config, scene["masks"])
+    fb_only = {"max_residual": None}
+    without = _occluded_mee(scene, name, k, config, None, fb_only)
+    with_mask = _occluded_mee(scene, name, k, config, scene["masks"], fb_only)
     assert with_mask < margin * without
 
 
 def test_mask_does_not_hurt_the_default_amfst(scene):
-    # the default A-MFST4 (neighbour-propagated initial guess) is already at 0.47 px on this clip, with or without
+    # the default A-MFST4 is already at 0.38 px on this clip without a mask (0.37 px with)
     without = _occluded_mee(scene, "amfst", 4, None, None)
     with_mask = _occluded_mee(scene, "amfst", 4, None, scene["masks"])
     assert with_mask <= without + 0.5

@@ -234,19 +234,23 @@ def test_lk_occluder_chain_loses_amfst_recovers():
         covered |= m[p[:, 1], p[:, 0]]
     assert covered.mean() > 0.3
     results = {}
-    for spec in ("chain", "amfst4"):
-        tracks = track_video(frames, query, tracker_from_spec(spec))
+    for spec, flow_config in (("chain", None), ("chain-plain", {"max_residual": None}), ("amfst4", None)):
+        tracks = track_video(frames, query, tracker_from_spec(spec.split("-")[0], flow_config=flow_config))
         results[spec] = (tracks, np.linalg.norm(tracks.positions_xy[-1] - true_end, axis=1))
     chain_err = results["chain"][1]
     amfst_tracks, amfst_err = results["amfst4"]
-    assert np.median(chain_err[covered]) > 10.0
+    # plain frame-to-frame LK is dragged by the bar; with LK's residual check it holds points
+    # when the bar arrives and resumes from a stale position (measured medians 32.8 and 2.8 px)
+    assert np.median(results["chain-plain"][1][covered]) > 10.0
+    assert np.median(chain_err[covered]) > 1.0
+    assert np.median(chain_err[covered]) > 20 * np.median(amfst_err[covered])
     assert np.median(amfst_err[covered]) < 1.0
     assert np.mean(amfst_err[covered] < 2.0) > 0.85
     assert amfst_tracks.visible[-1][covered].mean() > 0.85
     # while the bar fully covers a point's matching window (>= 12 px inside the bar), A-MFST
     # marks it occluded; chain keeps most such points "visible" (on the bar)
     deep_amfst, deep_chain = [], []
-    chain_tracks = results["chain"][0]
+    chain_tracks = results["chain-plain"][0]
     for t in range(10, 30):
         p = np.rint(query + shift[t]).astype(int)
         inside = cv.distanceTransform(masks[t].astype(np.uint8), cv.DIST_L2, 5)[p[:, 1], p[:, 0]] >= 12

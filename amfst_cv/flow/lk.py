@@ -64,6 +64,18 @@ class LKConfig(Config):
     min_eig_threshold : float
         Points whose window's normalised minimum eigenvalue of the structure
         tensor is below this are reported invalid (textureless).
+    max_residual : float or None
+        A track whose final photometric residual (OpenCV's ``err``: mean
+        absolute difference per window pixel between the source and
+        destination windows, grey levels of the preprocessed image) exceeds
+        this is reported invalid; None = no check. It catches tracks that
+        stopped on an instrument near the initial guess, whose backward track
+        then starts at the answer and passes the forward-backward test.
+        Default 24 (grey levels of the ``normalized`` image, about 0.6 local
+        standard deviations per pixel). On tuning seeds 0 and 2 it took
+        A-MFST4 from end MEE 2.7 to 0.6-1.1 px (16 gave 0.5-0.6 px, 12
+        rejected good returns); 24 rather than 16 because on real frames
+        fewer tracks are lost (docs/method.md).
     preprocess : {"grey", "normalized"}
         Feature image, see the module docstring. ``normalized`` is the
         default: on the synthetic clips (moving light, tint change) it cut
@@ -86,6 +98,7 @@ class LKConfig(Config):
     guess_max_iterations: int | None = 8
     epsilon_px: float = 0.03
     min_eig_threshold: float = 1e-4
+    max_residual: float | None = 24.0
     preprocess: str = "normalized"
     norm_sigma_px: float = 8.0
     norm_gain: float = 40.0
@@ -107,6 +120,8 @@ class LKConfig(Config):
                              f"got {self.guess_max_iterations!r}")
         check_positive(owner, "epsilon_px", self.epsilon_px)
         check_positive(owner, "min_eig_threshold", self.min_eig_threshold, allow_zero=True)
+        if self.max_residual is not None:
+            check_positive(owner, "max_residual", self.max_residual)
         check_choice(owner, "preprocess", self.preprocess, _PREPROCESS)
         check_positive(owner, "norm_sigma_px", self.norm_sigma_px)
         check_positive(owner, "norm_gain", self.norm_gain)
@@ -189,10 +204,12 @@ class PyrLKFlow:
             p1 = np.ascontiguousarray(init_xy, dtype=np.float32).reshape(-1, 1, 2).copy()
             flags = cv.OPTFLOW_USE_INITIAL_FLOW
             levels, criteria = self._guess_levels, self._guess_criteria
-        p1, status, _err = cv.calcOpticalFlowPyrLK(
+        p1, status, err = cv.calcOpticalFlowPyrLK(
             src, dst, p0, p1, winSize=self._win, maxLevel=levels,
             criteria=criteria, flags=flags, minEigThreshold=self.config.min_eig_threshold,
         )
         out = p1.reshape(n, 2)
         valid = status.reshape(n).astype(bool) & np.isfinite(out).all(axis=1) & points_inside(out, dst.shape[:2])
+        if self.config.max_residual is not None:
+            valid &= err.reshape(n) <= self.config.max_residual
         return out, valid
