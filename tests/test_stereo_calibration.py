@@ -164,3 +164,9 @@ def test_rectify_rejects_wrong_size():
     small = np.zeros((100, 100, 3), np.uint8)
     with pytest.raises(InputError, match="built for 1280x1024"):
         rect.rectify(small, small)
+
+
+def test_plain_yaml_is_a_clear_input_error():
+    """A plain-YAML file (SurgT's rectify.yaml: P1 P2 Q) is not an OpenCV FileStorage calibration."""
+    with pytest.raises(InputError, match=r"not an OpenCV FileStorage file \(no '%YAML' header\)"):
+        load_calibration(SAMPLES / "surgt" / "rectify.yaml")

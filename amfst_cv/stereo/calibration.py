@@ -178,9 +178,15 @@ def load_calibration(path, *, translation_unit: str | None = None) -> StereoCali
 
 
 def _load_opencv(path: Path, unit: str) -> StereoCalibration:
+    with open(path, "rb") as fh:
+        head = fh.read(16).lstrip()
+    if path.suffix.lower() in (".yaml", ".yml") and not head.startswith(b"%YAML"):
+        # plain YAML (e.g. a rectify.yaml with P1 P2 Q) makes OpenCV's parser fail inside the binding
+        raise InputError(f"calibration file {path}: not an OpenCV FileStorage file (no '%YAML' header); "
+                         f"expected the keys M1 D1 M2 D2 R T")
     try:
         fs = cv.FileStorage(str(path), cv.FILE_STORAGE_READ)
-    except cv.error as exc:
+    except (cv.error, SystemError) as exc:  # the binding wraps some parser errors in SystemError
         raise InputError(f"calibration file {path}: not an OpenCV FileStorage file ({_first_line(exc)})") from exc
     if not fs.isOpened():
         raise InputError(f"calibration file {path}: OpenCV cannot open it as FileStorage")
