@@ -110,3 +110,12 @@ def test_sgbm_pad_left_covers_the_left_band(shared_data):
     assert valid.sum() / finite.sum() > 0.9
     assert err.mean() <= 2.0
     assert np.isfinite(disp[:, 60:128]).mean() > 0.5  # inside the band SGBM leaves empty without padding
+
+
+def test_sgbm_range_wider_than_image_is_a_clear_error():
+    from amfst_cv.errors import InputError
+    from amfst_cv.stereo import SGBMDisparity
+
+    img = np.zeros((40, 100, 3), np.uint8)
+    with pytest.raises(InputError, match="does not fit images 100 px wide"):
+        SGBMDisparity().compute(img, img)

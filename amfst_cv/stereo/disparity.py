@@ -256,7 +256,13 @@ class SGBMDisparity:
             size = (max(2, w // c.downscale), max(2, h // c.downscale))
             left = cv.resize(left, size, interpolation=cv.INTER_AREA)
             right = cv.resize(right, size, interpolation=cv.INTER_AREA)
-        pad = c.min_disparity_px + c.num_disparities_px if c.pad_left else 0
+        search_px = c.min_disparity_px + c.num_disparities_px
+        if not c.pad_left and search_px >= left.shape[1]:
+            # OpenCV fails with an out-of-memory error instead of saying this
+            raise InputError(f"SGBM disparity range min_disparity_px + num_disparities_px = {search_px} px "
+                             f"does not fit images {left.shape[1]} px wide (after downscale {c.downscale}); "
+                             f"lower num_disparities_px or set pad_left")
+        pad = search_px if c.pad_left else 0
         if pad > 0:
             left = cv.copyMakeBorder(left, 0, 0, pad, 0, cv.BORDER_REPLICATE)
             right = cv.copyMakeBorder(right, 0, 0, pad, 0, cv.BORDER_REPLICATE)
