@@ -10,7 +10,8 @@ latency (timed passes, no memory tracing)
     wall time of each ``tracker.track`` call; median, mean, P95 and P99 over
     the frames after the first ``skip_frames`` (STIR's convention,
     :mod:`amfst_cv.evaluation.latency`), pooled over the repeats; frames/s
-    = 1000 / median. ``cpu_ms`` is the process CPU time per frame (median; all
+    = 1000 / median. ``min_ms`` and ``p05_ms`` (JSON only) are the fastest
+    frames: on a shared machine, the closest to the uncontended time. ``cpu_ms`` is the process CPU time per frame (median; all
     threads), which is much less sensitive than wall time to other programs
     sharing the machine.
 flow time and overhead
@@ -339,6 +340,7 @@ def run_bench(trackers: Sequence[str] = BENCH_TRACKERS, points: Sequence[int] = 
                     "frames": config.n_frames, "timed_frames": int(wall.size), "repeats": config.repeats,
                     "median_ms": stats.median_ms, "mean_ms": stats.mean_ms, "p95_ms": stats.p95_ms,
                     "p99_ms": stats.p99_ms, "fps": 1000.0 / stats.median_ms,
+                    "min_ms": float(wall.min() * 1e3), "p05_ms": float(np.percentile(wall, 5) * 1e3),
                     "cpu_ms": float(np.median(cpu) * 1e3),
                     "flow_ms": float(np.median(flow) * 1e3),
                     "overhead_share": float(1.0 - flow.sum() / wall.sum()),
