@@ -1,7 +1,7 @@
 """Incremental tracks writer for long runs: output memory stays flat, files appear atomically.
 
 :func:`amfst_cv.tracking.track_video` keeps every frame's positions in memory
-(``O(T N)``: 1024 points cost about 13 kB per frame, 130 MB for 10 000 frames).
+(``O(T N)``: 17 bytes per point per frame, 17 kB per frame at 1024 points, 174 MB for 10 000 frames).
 :class:`TracksStreamWriter` instead appends each frame's rows to spool files in
 the destination folder as they come:
 
