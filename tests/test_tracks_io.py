@@ -71,3 +71,14 @@ def test_bad_files(tmp_path):
     with pytest.raises(ValueError, match="visible must have shape"):
         Tracks(np.zeros((2, 3, 2)), np.zeros((2, 4), bool), np.zeros((2, 3)), np.zeros((2, 3)), np.arange(2),
                np.zeros((3, 2)))
+
+
+def test_atomic_write_gives_ordinary_permissions(tmp_path):
+    import os
+
+    from amfst_cv.io.atomic import atomic_write_text
+
+    umask = os.umask(0)
+    os.umask(umask)
+    atomic_write_text(tmp_path / "a.txt", "x")
+    assert (tmp_path / "a.txt").stat().st_mode & 0o777 == 0o666 & ~umask

@@ -14,6 +14,13 @@ from typing import Iterator
 
 __all__ = ["atomic_write_path", "atomic_write_text", "atomic_write_bytes"]
 
+# mkstemp creates files readable by their owner only; the final file gets the
+# permissions an ordinary open() would give it. The umask is read once, at
+# import (reading it means setting it, which is not thread-safe later).
+_UMASK = os.umask(0)
+os.umask(_UMASK)
+_FILE_MODE = 0o666 & ~_UMASK
+
 
 @contextlib.contextmanager
 def atomic_write_path(path: str | os.PathLike, *, suffix: str | None = None) -> Iterator[Path]:
@@ -42,6 +49,7 @@ def atomic_write_path(path: str | os.PathLike, *, suffix: str | None = None) -> 
     tmp = Path(tmp_name)
     try:
         yield tmp
+        os.chmod(tmp, _FILE_MODE)
         os.replace(tmp, final)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
