@@ -54,6 +54,7 @@ from typing import Sequence
 
 import numpy as np
 
+from .._validate import as_points_xy
 from ..config import Config, check_positive
 from .track_metrics import STIR_THRESHOLDS_PX, accuracy_at, delta_avg
 
@@ -95,18 +96,13 @@ class STIRMetricsConfig(Config):
 
 
 def _as_set_xy(points_xy, name: str) -> np.ndarray:
-    """Validate a point set: ``(N, 2)`` finite numbers, N >= 1; returns float64."""
-    arr = np.asarray(points_xy)
-    if arr.dtype.kind not in "fiu":
-        raise TypeError(f"{name} must be numeric, got dtype {arr.dtype}")
-    if arr.ndim != 2 or arr.shape[1] != 2:
-        raise ValueError(f"{name} must have shape (N, 2), got {arr.shape}")
-    if arr.shape[0] == 0:
-        raise ValueError(f"{name} is empty: STIR metrics need at least one point")
-    arr = arr.astype(np.float64)
-    if not np.isfinite(arr).all():
-        raise ValueError(f"{name} contains non-finite coordinates")
-    return arr
+    """Validate a point set with :func:`amfst_cv._validate.as_points_xy`; returns float64 ``(N, 2)``.
+
+    The validated float32 copy is not used: distances are computed from the caller's values in float64.
+    """
+    as_points_xy(points_xy, name)  # raises on a bad shape, an empty set or non-finite values
+    return np.asarray(points_xy, np.float64)
+
 
 
 def pairwise_distances_px(a_xy, b_xy) -> np.ndarray:
