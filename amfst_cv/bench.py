@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import dataclasses
 import gc
+import json
 import logging
 import os
 import resource
@@ -222,8 +223,6 @@ def parse_variant(text: str) -> BenchVariant:
     InputError
         Malformed text.
     """
-    import json
-
     name, sep, body = text.partition(":")
     name = name.strip()
     if not name:
