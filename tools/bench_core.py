@@ -46,7 +46,11 @@ def parse_settings(items: list[str]) -> dict:
         key, _, value = item.partition("=")
         if not _:
             raise SystemExit(f"--set needs KEY=VALUE, got {item!r}")
-        out[key] = json.loads(value) if value not in ("epe", "chained", "latest", "none") else value
+        # VALUE is JSON (3, 2.5, true, null) or, if it does not parse as JSON, a bare word (chained, grey)
+        try:
+            out[key] = json.loads(value)
+        except json.JSONDecodeError:
+            out[key] = value
     return out
 
 
