@@ -53,6 +53,9 @@ from amfst_cv.flow.lk import LKConfig  # noqa: E402
 from amfst_cv.synth import SynthConfig, SyntheticClip  # noqa: E402
 from amfst_cv.tracking import TrackerConfig, tracker_from_spec  # noqa: E402
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_core import parse_settings  # noqa: E402  (KEY=VALUE parsing shared with the core benchmark)
+
 SKIP_FRAMES = 15  # STIR's latency convention
 
 #: (name, LKConfig overrides): the default, fewer iterations, smaller windows, fewer levels.
@@ -77,19 +80,6 @@ def guess_candidates() -> list[tuple[str, dict]]:
         for q, decay in ((0.01, 1.0), (0.05, 1.0), (0.25, 1.0), (0.05, 0.9)):
             out.append((f"kalman q={q} d={decay}", {"initial_guess": "latest", "prior": "kalman",
                                                     "prior_process_var_px2": q, "prior_velocity_decay": decay}))
-    return out
-
-
-def parse_settings(items: list[str]) -> dict:
-    out = {}
-    for item in items:
-        key, sep, value = item.partition("=")
-        if not sep:
-            raise SystemExit(f"expected KEY=VALUE, got {item!r}")
-        try:
-            out[key] = json.loads(value)
-        except json.JSONDecodeError:
-            out[key] = value
     return out
 
 
