@@ -90,6 +90,9 @@ class LKConfig(Config):
         bilinearly enlarged). 1 = exact. Both fields are smooth on the scale of
         ``norm_sigma_px``, so 2 changes the normalised image by 0.17 grey levels
         on average (measured on a synthetic frame) at a quarter of the cost.
+        Default 2: chain 85 -> 146 frames/s and A-MFST4 22 -> 25 frames/s at
+        1024 points, 640x512, with equal or better accuracy on the tuning and
+        evaluation seeds (README Performance, docs/method.md).
     """
 
     # Defaults from tools/tune_tracker.py on tuning seeds 0..7 (A-MFST4, README Performance): a
@@ -108,7 +111,7 @@ class LKConfig(Config):
     preprocess: str = "normalized"
     norm_sigma_px: float = 8.0
     norm_gain: float = 40.0
-    norm_downsample: int = 1
+    norm_downsample: int = 2
 
     def __post_init__(self) -> None:
         owner = type(self).__name__
