@@ -119,7 +119,10 @@ def propagate_hidden(prev_xy: np.ndarray, curr_xy: np.ndarray, movers: np.ndarra
     residual = dst - (src @ affine[:, :2].T + affine[:, 2])
     m = min(neighbours, src.shape[0])
     # (K, M) squared distances from the hidden guesses to the visible points at t-1
-    d2 = np.square(hidden_xy[:, None, :] - src[None, :, :]).sum(axis=2)
+    # |h - s|^2 = |h|^2 + |s|^2 - 2 h.s, one matrix product instead of a (K, M, 2) temporary
+    h = hidden_xy.astype(np.float64)
+    v = src.astype(np.float64)
+    d2 = np.maximum((h * h).sum(axis=1)[:, None] + (v * v).sum(axis=1)[None, :] - 2.0 * (h @ v.T), 0.0)
     nearest = np.argpartition(d2, m - 1, axis=1)[:, :m]
     w = np.exp(-np.take_along_axis(d2, nearest, axis=1) / (2.0 * sigma_px ** 2))
     wsum = w.sum(axis=1, keepdims=True)
