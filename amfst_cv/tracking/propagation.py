@@ -24,7 +24,7 @@ from __future__ import annotations
 import cv2 as cv
 import numpy as np
 
-__all__ = ["fit_scene_affine", "propagate_hidden", "incoherent_movers"]
+__all__ = ["fit_scene_affine", "propagate_hidden", "incoherent_movers", "departs_from_affine"]
 
 #: Fewer visible movers than this and the affine fit is not trusted (the guess is held).
 MIN_MOVERS = 6
@@ -78,6 +78,24 @@ def incoherent_movers(prev_xy: np.ndarray, curr_xy: np.ndarray, *, ransac_px: fl
         True = incoherent (all False when the fit is not possible).
     """
     affine, _ = fit_scene_affine(prev_xy, curr_xy, ransac_px=ransac_px)
+    return departs_from_affine(prev_xy, curr_xy, affine, coherence_px=coherence_px)
+
+
+def departs_from_affine(prev_xy: np.ndarray, curr_xy: np.ndarray, affine: np.ndarray | None, *,
+                        coherence_px: float) -> np.ndarray:
+    """``||x_t - A x_{t-1}|| > coherence_px`` for a given affine (all False when ``affine`` is None).
+
+    Parameters
+    ----------
+    prev_xy, curr_xy : numpy.ndarray, shape (M, 2), float32, pixels
+    affine : numpy.ndarray, shape (2, 3), or None
+        From :func:`fit_scene_affine`.
+    coherence_px : float, keyword-only
+
+    Returns
+    -------
+    numpy.ndarray, shape (M,), bool
+    """
     if affine is None:
         return np.zeros(prev_xy.shape[0], bool)
     pred = prev_xy @ affine[:, :2].T + affine[:, 2]
@@ -85,7 +103,8 @@ def incoherent_movers(prev_xy: np.ndarray, curr_xy: np.ndarray, *, ransac_px: fl
 
 
 def propagate_hidden(prev_xy: np.ndarray, curr_xy: np.ndarray, movers: np.ndarray, hidden_xy: np.ndarray, *,
-                     neighbours: int, sigma_px: float, ransac_px: float) -> np.ndarray:
+                     neighbours: int, sigma_px: float, ransac_px: float,
+                     affine: np.ndarray | None = None) -> np.ndarray:
     """Move hidden points' guesses with the motion of the visible points.
 
     Parameters
@@ -102,6 +121,9 @@ def propagate_hidden(prev_xy: np.ndarray, curr_xy: np.ndarray, movers: np.ndarra
         Gaussian scale ``s`` of the neighbour weights, pixels.
     ransac_px : float, keyword-only
         RANSAC reprojection threshold of the affine fit, pixels.
+    affine : numpy.ndarray, shape (2, 3), optional, keyword-only
+        The frame's affine motion if already fitted (the tracker's coherence
+        check fits it on the same points); fitted here when None.
 
     Returns
     -------
@@ -112,7 +134,10 @@ def propagate_hidden(prev_xy: np.ndarray, curr_xy: np.ndarray, movers: np.ndarra
         return hidden_xy.astype(np.float32)
     src = np.ascontiguousarray(prev_xy[movers], np.float32)
     dst = np.ascontiguousarray(curr_xy[movers], np.float32)
-    affine, _ = fit_scene_affine(src, dst, ransac_px=ransac_px)
+    if src.shape[0] < MIN_MOVERS:
+        return hidden_xy.astype(np.float32)
+    if affine is None:
+        affine, _ = fit_scene_affine(src, dst, ransac_px=ransac_px)
     if affine is None:
         return hidden_xy.astype(np.float32)
     moved = hidden_xy @ affine[:, :2].T + affine[:, 2]

@@ -70,7 +70,7 @@ from ..config import Config, check_choice, check_positive
 from ..flow.base import FLOW_BACKENDS, FlowBackend, make_flow
 from .memory import FrameMemory, FrameRecord
 from .prior import ConstantVelocityKalman, KalmanPriorConfig
-from .propagation import incoherent_movers, propagate_hidden
+from .propagation import departs_from_affine, fit_scene_affine, propagate_hidden
 from .selection import (amfst_choose_frames, amfst_objective_matrix, best_candidate, chained_score, endpoint_error,
                         excluded_candidates, mfst_candidate_frames, mfst_reach_px, occlusion_rule)
 
@@ -370,10 +370,12 @@ class _Tracker:
         cols = np.arange(epe.shape[1])
         chosen_epe = epe[rows, cols]
         visible = ~occluded & ~excluded[rows, cols] & (chosen_epe <= self.config.tau_px)
+        self._step_affine = None  # the frame's scene motion, fitted once and shared with the guess
         if self.config.coherence_px > 0 and self.kind != "chain":
             movers = np.flatnonzero(visible & self._visible)
-            bad = incoherent_movers(self._positions[movers], preds[rows[movers], movers],
-                                    ransac_px=self.config.guess_ransac_px, coherence_px=self.config.coherence_px)
+            prev_xy, curr_xy = self._positions[movers], preds[rows[movers], movers]
+            self._step_affine, _ = fit_scene_affine(prev_xy, curr_xy, ransac_px=self.config.guess_ransac_px)
+            bad = departs_from_affine(prev_xy, curr_xy, self._step_affine, coherence_px=self.config.coherence_px)
             visible[movers[bad]] = False
         positions = np.where(visible[:, None], preds[rows, cols], self._positions).astype(np.float32)
         cand = np.asarray(candidates, np.int64)
@@ -415,7 +417,7 @@ class _Tracker:
             guess[hidden] = propagate_hidden(self._positions[movers], positions[movers], np.ones(int(movers.sum()), bool),
                                              self._guess[hidden], neighbours=self.config.guess_neighbours,
                                              sigma_px=self.config.guess_sigma_px,
-                                             ransac_px=self.config.guess_ransac_px)
+                                             ransac_px=self.config.guess_ransac_px, affine=self._step_affine)
         self._guess = guess
 
     def close(self) -> None:
