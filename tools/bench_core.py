@@ -54,34 +54,38 @@ def parse_settings(items: list[str]) -> dict:
     return out
 
 
-def render_clip(seed: int, args) -> dict:
-    cfg = SynthConfig.default(seed=seed, n_frames=args.frames, width_px=args.width, height_px=args.height,
-                              n_points=args.points)
+def render_clip(seed: int, *, frames: int, points: int, width: int, height: int, masks: bool = False) -> dict:
+    """Render one benchmark clip (frames held in memory so every tracker sees the same pixels)."""
+    cfg = SynthConfig.default(seed=seed, n_frames=frames, width_px=width, height_px=height, n_points=points)
     clip = SyntheticClip(cfg)
-    frames = list(clip.frames())
-    masks = [clip.mask(t) for t in range(cfg.n_frames)] if args.masks else None
-    return {"frames": frames, "masks": masks, "query_xy": clip.query_xy, "tracks_xy": clip.tracks_xy,
-            "occluded": clip.occluded, "size_hw": (cfg.height_px, cfg.width_px)}
+    return {"frames": list(clip.frames()), "masks": [clip.mask(t) for t in range(cfg.n_frames)] if masks else None,
+            "query_xy": clip.query_xy, "tracks_xy": clip.tracks_xy, "occluded": clip.occluded,
+            "size_hw": (cfg.height_px, cfg.width_px)}
 
 
-def run_tracker(spec: str, clip: dict, config: TrackerConfig, flow_config: dict | None):
+def run_tracker(spec: str, clip: dict, config: TrackerConfig, flow_config):
+    """Track one clip; returns (metrics, wall s, CPU s, flow s per frame after SKIP_FRAMES, frames held)."""
     tracker = tracker_from_spec(spec, config=config, flow_config=flow_config)
     masks = clip["masks"]
-    positions, visible, seconds, flow_seconds = [], [], [], []
-    step = tracker.init(clip["frames"][0], clip["query_xy"])
-    positions.append(step.positions_xy)
-    visible.append(step.visible)
-    for t in range(1, len(clip["frames"])):
-        t0 = time.perf_counter()
-        step = tracker.track(clip["frames"][t], mask=None if masks is None else masks[t])
-        seconds.append(time.perf_counter() - t0)
-        flow_seconds.append(step.flow_seconds)
+    positions, visible, seconds, cpu_seconds, flow_seconds = [], [], [], [], []
+    try:
+        step = tracker.init(clip["frames"][0], clip["query_xy"])
         positions.append(step.positions_xy)
         visible.append(step.visible)
-    tracker.close()
+        for t in range(1, len(clip["frames"])):
+            c0, t0 = time.process_time(), time.perf_counter()
+            step = tracker.track(clip["frames"][t], mask=None if masks is None else masks[t])
+            seconds.append(time.perf_counter() - t0)
+            cpu_seconds.append(time.process_time() - c0)
+            flow_seconds.append(step.flow_seconds)
+            positions.append(step.positions_xy)
+            visible.append(step.visible)
+    finally:
+        tracker.close()
     metrics = track_metrics(np.stack(positions), np.stack(visible), clip["tracks_xy"], clip["occluded"],
                             clip["size_hw"])
-    return metrics, np.array(seconds[SKIP_FRAMES:]), np.array(flow_seconds[SKIP_FRAMES:]), len(step.memory_frames)
+    return (metrics, np.array(seconds[SKIP_FRAMES:]), np.array(cpu_seconds[SKIP_FRAMES:]),
+            np.array(flow_seconds[SKIP_FRAMES:]), len(step.memory_frames))
 
 
 def main(argv=None) -> int:
@@ -105,9 +109,10 @@ def main(argv=None) -> int:
     specs = [s.strip() for s in args.trackers.split(",") if s.strip()]
     per_tracker = {s: {"metrics": [], "seconds": [], "flow": [], "held": 0} for s in specs}
     for c in range(args.clips):
-        clip = render_clip(args.seed0 + c, args)
+        clip = render_clip(args.seed0 + c, frames=args.frames, points=args.points, width=args.width,
+                           height=args.height, masks=args.masks)
         for spec in specs:
-            m, sec, fl, held = run_tracker(spec, clip, config, flow_config)
+            m, sec, _cpu, fl, held = run_tracker(spec, clip, config, flow_config)
             rec = per_tracker[spec]
             rec["metrics"].append(m)
             rec["seconds"].append(sec)

@@ -41,22 +41,18 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from amfst_cv.evaluation.track_metrics import track_metrics  # noqa: E402
 from amfst_cv.flow.lk import LKConfig  # noqa: E402
-from amfst_cv.synth import SynthConfig, SyntheticClip  # noqa: E402
-from amfst_cv.tracking import TrackerConfig, tracker_from_spec  # noqa: E402
+from amfst_cv.tracking import TrackerConfig  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_core import parse_settings  # noqa: E402  (KEY=VALUE parsing shared with the core benchmark)
+from bench_core import parse_settings, render_clip, run_tracker  # noqa: E402  (shared with the core benchmark)
 
-SKIP_FRAMES = 15  # STIR's latency convention
 
 #: (name, LKConfig overrides): the default, fewer iterations, smaller windows, fewer levels.
 LK_CANDIDATES = [
@@ -83,32 +79,6 @@ def guess_candidates() -> list[tuple[str, dict]]:
     return out
 
 
-def render(seed: int, args) -> dict:
-    cfg = SynthConfig.default(seed=seed, n_frames=args.frames, width_px=args.width, height_px=args.height,
-                              n_points=args.points)
-    clip = SyntheticClip(cfg)
-    return {"frames": list(clip.frames()), "query_xy": clip.query_xy, "tracks_xy": clip.tracks_xy,
-            "occluded": clip.occluded, "size_hw": (cfg.height_px, cfg.width_px), "seed": seed}
-
-
-def run_one(spec: str, clip: dict, config: TrackerConfig, lk: LKConfig):
-    tracker = tracker_from_spec(spec, config=config, flow_config=lk)
-    try:
-        step = tracker.init(clip["frames"][0], clip["query_xy"])
-        positions, visible, wall, cpu = [step.positions_xy], [step.visible], [], []
-        for frame in clip["frames"][1:]:
-            c0, t0 = time.process_time(), time.perf_counter()
-            step = tracker.track(frame)
-            wall.append(time.perf_counter() - t0)
-            cpu.append(time.process_time() - c0)
-            positions.append(step.positions_xy)
-            visible.append(step.visible)
-    finally:
-        tracker.close()
-    m = track_metrics(np.stack(positions), np.stack(visible), clip["tracks_xy"], clip["occluded"], clip["size_hw"])
-    return m, wall[SKIP_FRAMES:], cpu[SKIP_FRAMES:]
-
-
 def candidates_for(args) -> list[tuple[str, dict, dict]]:
     """(name, TrackerConfig overrides, LKConfig overrides) per candidate."""
     if args.stage == "lk":
@@ -126,7 +96,7 @@ def candidates_for(args) -> list[tuple[str, dict, dict]]:
     key, _, values = args.grid.partition("=")
     out = []
     for raw in values.split(","):
-        value = json.loads(raw) if raw not in ("epe", "chained", "latest", "none", "neighbours", "kalman") else raw
+        value = parse_settings([f"{key}={raw}"])[key]  # JSON or a bare word, as for --set
         if key.startswith("lk."):
             out.append((f"{key}={raw}", {}, {key[3:]: value}))
         else:
@@ -158,17 +128,18 @@ def main(argv=None) -> int:
     base_cfg = parse_settings(args.set)
     base_lk = parse_settings(args.lk)
     cands = candidates_for(args)
-    clips = [render(args.seed0 + c, args) for c in range(args.clips)]
+    clips = [render_clip(args.seed0 + c, frames=args.frames, points=args.points, width=args.width, height=args.height)
+             for c in range(args.clips)]
     rows = []
     for name, cfg_over, lk_over in cands:
         config = TrackerConfig.from_dict({**base_cfg, **cfg_over})
         lk = LKConfig.from_dict({**base_lk, **lk_over})
         ms, wall, cpu = [], [], []
         for clip in clips:
-            m, w, c = run_one(args.tracker, clip, config, lk)
+            m, w, c, _flow, _held = run_tracker(args.tracker, clip, config, lk)
             ms.append(m)
-            wall += w
-            cpu += c
+            wall.extend(w)
+            cpu.extend(c)
         row = {"candidate": name, "tracker_config": cfg_over, "lk_config": lk_over,
                "mee_px": float(np.mean([m.end_mee_px for m in ms])),
                "delta_avg": float(np.mean([m.end_delta_avg for m in ms])),
