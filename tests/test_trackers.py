@@ -273,3 +273,51 @@ def test_lk_occluder_with_mask_flags_every_covered_point():
             assert (~tracks.visible[t][under]).mean() > 0.95
     end_err = np.linalg.norm(tracks.positions_xy[-1] - (query + shift[-1]), axis=1)
     assert np.mean(end_err < 2.0) > 0.95
+
+
+class ConsistentDragFlow(ScriptedFlow):
+    """An instrument that drags points *consistently*: the backward track undoes the drag, so E = 0."""
+
+    def track(self, src, dst, pts_xy, init_xy=None):
+        if dst < src and src in self.band_frames:
+            out = pts_xy + VELOCITY * (dst - src)
+            x0 = self.band_x0(src)
+            undragged = pts_xy[:, 0] - self.drag_px
+            hit = (undragged >= x0) & (undragged < x0 + 30)
+            out = out.copy()
+            out[hit, 0] -= self.drag_px
+            self.calls += 1
+            return out.astype(np.float32), np.ones(len(out), bool)
+        return super().track(src, dst, pts_xy, init_xy)
+
+
+def test_coherence_check_flags_consistently_dragged_points():
+    """Forward-backward passes a drag the backward track undoes; the motion-coherence check catches it."""
+    gx, gy = np.meshgrid(np.arange(10, 150, 14.0), np.arange(10, 100, 15.0))
+    query = np.stack([gx.ravel(), gy.ravel()], axis=1).astype(np.float32)
+
+    def steps(config):
+        tracker = make_tracker("amfst", k=4, flow=ConsistentDragFlow(), config=config)
+        out = [tracker.init(frame(0), query)]
+        out += [tracker.track(frame(t)) for t in range(1, 20)]
+        return out
+
+    default, off = steps(None), steps({"coherence_px": 0.0})
+    flagged = 0
+    for t in range(10, 20):
+        def in_band(frame_index):
+            x = query[:, 0] + VELOCITY[0] * frame_index
+            x0 = ScriptedFlow.band_x0(frame_index)
+            return (frame_index in range(10, 20)) & (x >= x0) & (x < x0 + 30)
+
+        dest = query + VELOCITY * t
+        # points the band reaches at t (the check compares motion between t-1 and t)
+        entering = in_band(t) & ~in_band(t - 1) & default[t - 1].visible & off[t - 1].visible
+        if not entering.any():
+            continue
+        flagged += int(entering.sum())
+        assert (~default[t].visible[entering]).all()
+        assert off[t].visible[entering].all()
+        np.testing.assert_allclose(np.linalg.norm(off[t].positions_xy[entering] - dest[entering], axis=1), 25.0,
+                                   atol=1e-3)
+    assert flagged >= 10
