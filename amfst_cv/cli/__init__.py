@@ -23,7 +23,8 @@ from ..errors import InputError, MissingDependencyError
 __all__ = ["main", "build_parser", "COMMAND_MODULES"]
 
 #: Sub-command modules, in the order ``amfst --help`` lists them.
-COMMAND_MODULES: tuple[str, ...] = ("track", "model", "eval", "synth", "bench", "segment", "depth", "prompts")
+COMMAND_MODULES: tuple[str, ...] = ("track", "roundtrip", "model", "eval", "synth", "bench", "segment", "depth",
+                                     "prompts")
 
 log = logging.getLogger("amfst_cv.cli")
 

@@ -213,9 +213,40 @@ class PyrLKFlow:
             return _normalize_local(grey, self.config.norm_sigma_px, self.config.norm_gain, self.config.norm_downsample)
         return np.ascontiguousarray(grey)
 
+    #: Optional extension of the flow contract: ``track(..., wide=True)`` asks for a wide search.
+    supports_wide_search = True
+    #: Optional extension of the flow contract: features can be warped (:meth:`warp_features`).
+    supports_warp = True
+
+    def warp_features(self, features: np.ndarray, matrix: np.ndarray) -> np.ndarray:
+        """The features warped by a homography: ``out(M x) = features(x)``.
+
+        Parameters
+        ----------
+        features : numpy.ndarray, shape (H, W), uint8
+            From :meth:`prepare`.
+        matrix : numpy.ndarray, shape (3, 3)
+            Homography in pixels (source frame to destination frame).
+
+        Returns
+        -------
+        numpy.ndarray, shape (H, W), uint8
+            Pixels with no source are mid-grey (128, the normalised image's
+            mean), so that no artificial edge is made there.
+        """
+        h, w = features.shape[:2]
+        return cv.warpPerspective(features, np.asarray(matrix, np.float64), (w, h), flags=cv.INTER_LINEAR,
+                                  borderMode=cv.BORDER_CONSTANT, borderValue=128)
+
     def track(self, src: np.ndarray, dst: np.ndarray, pts_xy: np.ndarray,
-              init_xy: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """Track ``pts_xy`` from ``src`` to ``dst``; see :class:`FlowBackend`."""
+              init_xy: np.ndarray | None = None, *, wide: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """Track ``pts_xy`` from ``src`` to ``dst``; see :class:`FlowBackend`.
+
+        ``wide=True`` runs a guided call (``init_xy`` given) with the full
+        ``levels`` and ``max_iterations`` instead of ``guess_levels`` and
+        ``guess_max_iterations``: the tracker asks for it when it has no
+        reliable estimate of the frame's motion.
+        """
         n = pts_xy.shape[0]
         if n == 0:
             return np.zeros((0, 2), np.float32), np.zeros(0, bool)
@@ -226,7 +257,8 @@ class PyrLKFlow:
         if init_xy is not None:
             p1 = np.ascontiguousarray(init_xy, dtype=np.float32).reshape(-1, 1, 2).copy()
             flags = cv.OPTFLOW_USE_INITIAL_FLOW
-            levels, criteria = self._guess_levels, self._guess_criteria
+            if not wide:
+                levels, criteria = self._guess_levels, self._guess_criteria
         p1, status, err = cv.calcOpticalFlowPyrLK(
             src, dst, p0, p1, winSize=self._win, maxLevel=levels,
             criteria=criteria, flags=flags, minEigThreshold=self.config.min_eig_threshold,

@@ -70,9 +70,11 @@ untouched::
 from __future__ import annotations
 
 import contextlib
+import fnmatch
 import logging
 import math
 import os
+import re
 from pathlib import Path
 from typing import Iterator, Sequence
 
@@ -83,7 +85,7 @@ from ..errors import InputError
 from .atomic import atomic_write_path
 
 __all__ = ["FrameSource", "open_frames", "AtomicVideoWriter", "IMAGE_SUFFIXES", "DEFAULT_FALLBACK_FPS",
-           "list_image_files"]
+           "list_image_files", "name_pattern"]
 
 log = logging.getLogger(__name__)
 
@@ -98,19 +100,49 @@ DEFAULT_FALLBACK_FPS: float = 25.0
 MP4_FOURCC: str = "mp4v"
 
 
-def list_image_files(folder: str | os.PathLike) -> list[Path]:
+def name_pattern(name: str) -> str:
+    """A file name with every run of digits replaced by ``*`` (``frame_561_endo.png`` -> ``frame_*_endo.png``)."""
+    return re.sub(r"[0-9]+", "*", name)
+
+
+def list_image_files(folder: str | os.PathLike, glob: str | None = None) -> list[Path]:
     """Image files of ``folder`` (suffix in :data:`IMAGE_SUFFIXES`), sorted by name.
+
+    Parameters
+    ----------
+    folder : path-like
+    glob : str, optional
+        Shell pattern the file names must match (``"*_endo.png"``). Without it
+        the folder's *dominant* name pattern is taken: names are grouped by
+        :func:`name_pattern` and the largest group wins (ties: the shortest
+        pattern, then the first in order), so a folder holding frames beside
+        their masks (``frame_1_endo.png``, ``frame_1_endo_mask.png``, ...)
+        yields the frames only. Skipped files are logged.
 
     Raises
     ------
     InputError
-        The folder holds no image file.
+        No image file is left.
     """
     folder = Path(folder)
     files = sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
     if not files:
         raise InputError(f"image folder {folder} holds no image files ({', '.join(IMAGE_SUFFIXES)})")
-    return files
+    if glob is not None:
+        chosen = [p for p in files if fnmatch.fnmatchcase(p.name, glob)]
+        if not chosen:
+            raise InputError(f"image folder {folder}: no image file matches --glob {glob!r}")
+        what = f"--glob {glob!r}"
+    else:
+        groups: dict[str, list[Path]] = {}
+        for p in files:
+            groups.setdefault(name_pattern(p.name), []).append(p)
+        what, chosen = min(groups.items(), key=lambda kv: (-len(kv[1]), len(kv[0]), kv[0]))
+        what = f"the dominant name pattern {what!r}"
+    if len(chosen) < len(files):
+        log.warning("image folder %s: took %d images matching %s, skipped %d other image(s) (choose with --glob)",
+                    folder, len(chosen), what, len(files) - len(chosen))
+    return chosen
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -165,9 +197,9 @@ class _VideoFileStream:
 class _ImageFolderStream:
     """A folder of images sorted by name; the first and the last decoded at construction (size check)."""
 
-    def __init__(self, folder: Path, *, fallback_fps: float) -> None:
+    def __init__(self, folder: Path, *, fallback_fps: float, glob: str | None = None) -> None:
         self.path = folder
-        self.files = list_image_files(folder)
+        self.files = list_image_files(folder, glob)
         self.n_total = len(self.files)
         self.fps = fallback_fps
         first = self._read(0)
@@ -197,12 +229,12 @@ class _ImageFolderStream:
             yield frame
 
 
-def _open_stream(path: str | os.PathLike, role: str, *, fallback_fps: float):
+def _open_stream(path: str | os.PathLike, role: str, *, fallback_fps: float, glob: str | None = None):
     p = Path(path)
     if not p.exists():
         raise InputError(f"{role} {p} does not exist")
     if p.is_dir():
-        return _ImageFolderStream(p, fallback_fps=fallback_fps)
+        return _ImageFolderStream(p, fallback_fps=fallback_fps, glob=glob)
     if not os.access(p, os.R_OK):
         raise InputError(f"{role} {p} is not readable (permission denied)")
     return _VideoFileStream(p, fallback_fps=fallback_fps)
@@ -321,6 +353,7 @@ def open_frames(
     start_frame: int = 0,
     end_frame: int | None = None,
     fallback_fps: float = DEFAULT_FALLBACK_FPS,
+    glob: str | None = None,
 ) -> FrameSource:
     """Open and validate a video file or image folder, mono or stereo.
 
@@ -338,6 +371,9 @@ def open_frames(
         One past the last frame to read (exclusive); ``None`` = to the end.
     fallback_fps : float
         Frames/s for image folders and for videos without a frame rate.
+    glob : str, optional
+        Image folders: shell pattern of the frame file names (default: the
+        folder's dominant name pattern, :func:`list_image_files`).
 
     Returns
     -------
@@ -360,13 +396,14 @@ def open_frames(
     if not (isinstance(fallback_fps, (int, float)) and math.isfinite(fallback_fps) and fallback_fps > 0):
         raise ValueError(f"fallback_fps must be a positive number, got {fallback_fps!r}")
 
-    left = _open_stream(input, "video" if right is None and not sbs else "left video", fallback_fps=fallback_fps)
+    left = _open_stream(input, "video" if right is None and not sbs else "left video", fallback_fps=fallback_fps,
+                        glob=glob)
     if sbs and left.size_wh[0] % 2 != 0:
         raise InputError(f"side-by-side video {left.path} has an odd width ({left.size_wh[0]} px); "
                          f"it cannot be split into two equal views")
     right_stream = None
     if right is not None:
-        right_stream = _open_stream(right, "right video", fallback_fps=fallback_fps)
+        right_stream = _open_stream(right, "right video", fallback_fps=fallback_fps, glob=glob)
         if right_stream.size_wh != left.size_wh:
             raise InputError(
                 f"left and right views differ in size: {left.path} is {left.size_wh[0]}x{left.size_wh[1]}, "

@@ -24,7 +24,8 @@ from __future__ import annotations
 import cv2 as cv
 import numpy as np
 
-__all__ = ["fit_scene_affine", "propagate_hidden", "incoherent_movers", "departs_from_affine"]
+__all__ = ["fit_scene_affine", "propagate_hidden", "incoherent_movers", "departs_from_affine", "residual_field",
+           "departs_from_local_motion"]
 
 #: Fewer visible movers than this and the affine fit is not trusted (the guess is held).
 MIN_MOVERS = 6
@@ -155,3 +156,105 @@ def propagate_hidden(prev_xy: np.ndarray, curr_xy: np.ndarray, movers: np.ndarra
     # far from every visible point the local term fades to zero (weights vanish)
     local = np.where(wsum > 1e-6, local, 0.0)
     return (moved + local).astype(np.float32)
+
+
+def residual_field(src_xy: np.ndarray, residual_xy: np.ndarray, query_xy: np.ndarray, *, shape_hw: tuple[int, int],
+                   sigma_px: float, cell_px: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Gaussian-weighted local mean of residual vectors, sampled at query points, in time linear in points.
+
+    Normalised convolution on a coarse grid: the residuals ``r_j`` at ``s_j``
+    and unit weights are summed into cells of ``cell_px`` (default
+    ``sigma_px / 2``), both sums are blurred with a Gaussian of ``sigma_px``,
+    and their ratio is sampled bilinearly at each query point::
+
+        field(q) ~ sum_j exp(-|q - s_j|^2 / 2 sigma^2) r_j / sum_j exp(-|q - s_j|^2 / 2 sigma^2)
+
+    No point-to-point distance is formed, so the cost is ``O(M + K + cells)``
+    for ``M`` sources and ``K`` queries (100 000 points cost what 1000 do per point).
+
+    Parameters
+    ----------
+    src_xy : numpy.ndarray, shape (M, 2), float32, pixels
+        Where the residuals were measured.
+    residual_xy : numpy.ndarray, shape (M, 2), pixels
+    query_xy : numpy.ndarray, shape (K, 2), pixels
+    shape_hw : (int, int), keyword-only
+        Image size the points live in, pixels.
+    sigma_px : float, keyword-only
+        Gaussian scale, pixels.
+    cell_px : float, optional, keyword-only
+        Grid cell side, pixels.
+
+    Returns
+    -------
+    field : numpy.ndarray, shape (K, 2), float32, pixels
+        Local mean residual (0 where no source is near).
+    weight : numpy.ndarray, shape (K,), float32
+        Blurred source density at each query (about the number of sources
+        within one ``sigma_px``); small means the field is a guess.
+    """
+    k = query_xy.shape[0]
+    if k == 0 or src_xy.shape[0] == 0:
+        return np.zeros((k, 2), np.float32), np.zeros(k, np.float32)
+    cell = float(cell_px) if cell_px else max(1.0, sigma_px / 2.0)
+    h, w = shape_hw
+    gh, gw = int(np.ceil(h / cell)) + 1, int(np.ceil(w / cell)) + 1
+    cx = np.clip(np.rint(src_xy[:, 0] / cell), 0, gw - 1).astype(np.intp)
+    cy = np.clip(np.rint(src_xy[:, 1] / cell), 0, gh - 1).astype(np.intp)
+    flat = cy * gw + cx
+    sums = np.stack([np.bincount(flat, weights=residual_xy[:, 0], minlength=gh * gw),
+                     np.bincount(flat, weights=residual_xy[:, 1], minlength=gh * gw),
+                     np.bincount(flat, minlength=gh * gw).astype(np.float64)], axis=1)
+    grid = sums.reshape(gh, gw, 3).astype(np.float32)
+    grid = cv.GaussianBlur(grid, (0, 0), sigma_px / cell, borderType=cv.BORDER_CONSTANT)
+    # bilinear sample of the three channels at the queries (grid coordinates)
+    map_x = (query_xy[:, 0] / cell).astype(np.float32).reshape(1, -1)
+    map_y = (query_xy[:, 1] / cell).astype(np.float32).reshape(1, -1)
+    sampled = cv.remap(grid, map_x, map_y, cv.INTER_LINEAR, borderMode=cv.BORDER_REPLICATE).reshape(k, 3)
+    weight = sampled[:, 2]
+    # the blurred weight of a single isolated source is 1 / (2 pi (sigma/cell)^2) per cell at its centre
+    floor = 1e-3 / (2.0 * np.pi * (sigma_px / cell) ** 2)
+    field = np.where(weight[:, None] > floor, sampled[:, :2] / np.maximum(weight, floor)[:, None], 0.0)
+    density = weight * (2.0 * np.pi * (sigma_px / cell) ** 2)
+    return field.astype(np.float32), density.astype(np.float32)
+
+
+def departs_from_local_motion(prev_xy: np.ndarray, curr_xy: np.ndarray, affine: np.ndarray | None, *,
+                              shape_hw: tuple[int, int], coherence_px: float, sigma_px: float) -> np.ndarray:
+    """Points whose motion departs from their neighbourhood's by more than ``coherence_px``.
+
+    The expected motion of a point is the scene's affine motion plus the
+    local mean affine residual of the *other* movers around it
+    (:func:`residual_field`, a Gaussian of ``sigma_px``), so parallax, a
+    non-rigid scene or breathing is expected motion, while a point dragged by
+    an instrument across still tissue is not. Robust in two passes: the field
+    is computed again without the points the first pass flagged.
+
+    Parameters
+    ----------
+    prev_xy, curr_xy : numpy.ndarray, shape (M, 2), float32, pixels
+        Positions at ``t-1`` and ``t`` of points visible at both.
+    affine : numpy.ndarray, shape (2, 3), or None
+        From :func:`fit_scene_affine` (None: no test, all False).
+    shape_hw : (int, int), keyword-only
+    coherence_px, sigma_px : float, keyword-only
+        Tolerated departure and neighbourhood scale, pixels.
+
+    Returns
+    -------
+    numpy.ndarray, shape (M,), bool
+        True = incoherent.
+    """
+    m = prev_xy.shape[0]
+    if affine is None or m < MIN_MOVERS:
+        return np.zeros(m, bool)
+    residual = (curr_xy - (prev_xy @ affine[:, :2].T + affine[:, 2])).astype(np.float32)
+    keep = np.ones(m, bool)
+    bad = np.zeros(m, bool)
+    for _ in range(2):
+        field, _ = residual_field(prev_xy[keep], residual[keep], prev_xy, shape_hw=shape_hw, sigma_px=sigma_px)
+        bad = np.linalg.norm(residual - field, axis=1) > coherence_px
+        if bad.all():
+            break
+        keep = ~bad
+    return bad

@@ -69,8 +69,10 @@ from .._validate import as_points_xy, check_frame, check_mask, points_inside
 from ..config import Config, check_choice, check_positive
 from ..flow.base import FLOW_BACKENDS, FlowBackend, make_flow
 from .memory import FrameMemory, FrameRecord
+from .motion import IDENTITY, GlobalMotion, GlobalMotionConfig, apply_motion, estimate_global_motion, motion_image, \
+    warp_distortion
 from .prior import ConstantVelocityKalman, KalmanPriorConfig
-from .propagation import departs_from_affine, fit_scene_affine, propagate_hidden
+from .propagation import departs_from_affine, departs_from_local_motion, fit_scene_affine, propagate_hidden
 from .selection import (amfst_choose_frames, amfst_objective_matrix, best_candidate, chained_score, endpoint_error,
                         excluded_candidates, mfst_candidate_frames, mfst_reach_px, occlusion_rule)
 
@@ -127,6 +129,13 @@ class TrackerConfig(Config):
         by more than this is marked occluded and held
         (:func:`~amfst_cv.tracking.propagation.incoherent_movers`); catches
         points dragged by an instrument that the forward-backward test passes.
+    coherence_model : {"local", "affine"}
+        What a point's motion is compared with: ``affine``, the scene's
+        affine motion; ``local``, that plus the local mean residual motion of
+        the points around it (:func:`~amfst_cv.tracking.propagation.departs_from_local_motion`),
+        which accepts parallax and non-rigid scenes.
+    coherence_sigma_px : float
+        ``local`` coherence: Gaussian scale of the neighbourhood, pixels.
     prior : {"none", "kalman"}
         Motion prior of hidden points (SPEC 4.7): ``kalman`` runs a
         constant-velocity Kalman filter per point (vectorised,
@@ -145,6 +154,19 @@ class TrackerConfig(Config):
     workers : int
         Threads running the candidates' flow calls concurrently (1 = sequential).
         Results are identical; OpenCV releases the GIL inside its calls.
+    motion : GlobalMotionConfig
+        Global frame-to-frame motion estimated before the per-point calls
+        (:mod:`amfst_cv.tracking.motion`): every initial guess is moved by it,
+        so the narrow guided search solves only a residual; a frame without a
+        reliable estimate gets a wide search from backends that offer one.
+        ``motion.model = "none"`` turns it off.
+    anchor_warp : bool
+        MFST/A-MFST: warp a candidate frame's features by the estimated
+        ``f -> t`` map before matching when that map zooms, rolls or shears by
+        more than ``warp_min_distortion`` (backends with ``supports_warp``).
+    warp_min_distortion : float
+        ``||J - I||_2`` of the ``f -> t`` map (about the zoom change, or the
+        roll in radians) from which a candidate is warped.
     """
 
     tau_px: float = 1.0
@@ -157,18 +179,23 @@ class TrackerConfig(Config):
     guess_sigma_px: float = 40.0
     guess_ransac_px: float = 3.0
     coherence_px: float = 2.0
+    coherence_model: str = "local"
+    coherence_sigma_px: float = 40.0
     prior: str = "none"
     prior_process_var_px2: float = 0.05
     prior_measurement_var_px2: float = 0.25
     prior_velocity_decay: float = 1.0
     penalty_px: float = 1.0e4
     workers: int = 1
+    motion: GlobalMotionConfig = dataclasses.field(default_factory=GlobalMotionConfig)
+    anchor_warp: bool = True
+    warp_min_distortion: float = 0.05
 
     def __post_init__(self) -> None:
         owner = type(self).__name__
         check_positive(owner, "tau_px", self.tau_px)
         check_choice(owner, "score", self.score, ("epe", "chained"))
-        for name in ("anchor", "pins", "fb_check"):
+        for name in ("anchor", "pins", "fb_check", "anchor_warp"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{owner}.{name} must be a bool, got {getattr(self, name)!r}")
         check_choice(owner, "initial_guess", self.initial_guess, ("neighbours", "latest", "none"))
@@ -177,6 +204,8 @@ class TrackerConfig(Config):
         check_positive(owner, "guess_sigma_px", self.guess_sigma_px)
         check_positive(owner, "guess_ransac_px", self.guess_ransac_px)
         check_positive(owner, "coherence_px", self.coherence_px, allow_zero=True)
+        check_choice(owner, "coherence_model", self.coherence_model, ("local", "affine"))
+        check_positive(owner, "coherence_sigma_px", self.coherence_sigma_px)
         check_choice(owner, "prior", self.prior, ("none", "kalman"))
         if self.prior == "kalman" and self.initial_guess == "none":
             raise ValueError(f"{owner}.prior='kalman' seeds the initial guess; it needs initial_guess "
@@ -185,6 +214,9 @@ class TrackerConfig(Config):
         check_positive(owner, "penalty_px", self.penalty_px)
         if not isinstance(self.workers, int) or isinstance(self.workers, bool) or self.workers < 1:
             raise ValueError(f"{owner}.workers must be an int >= 1, got {self.workers!r}")
+        if not isinstance(self.motion, GlobalMotionConfig):
+            raise TypeError(f"{owner}.motion must be a GlobalMotionConfig (or a mapping of its fields)")
+        check_positive(owner, "warp_min_distortion", self.warp_min_distortion)
 
     def kalman_config(self) -> KalmanPriorConfig:
         """The :class:`~amfst_cv.tracking.prior.KalmanPriorConfig` of the ``prior_*`` fields."""
@@ -324,6 +356,9 @@ class _Tracker:
             self._prior.start(query)
         self._visible = np.ones(n, bool)
         self._last_visible_frame = np.zeros(n, np.int64)
+        self._motion_image = None if self.config.motion.model == "none" else motion_image(frame, self.config.motion)
+        self._from_query = {0: IDENTITY.copy()}  # frame f -> C_f, the map from the query frame to f
+        self.last_motion: GlobalMotion | None = None
         self.memory.add(FrameRecord(0, features, query.copy(), np.ones(n, bool), np.zeros(n, np.float32)))
         self._t = 0
         self._start()
@@ -354,9 +389,17 @@ class _Tracker:
         t = self._t + 1
         self._track_intervals = []
         features = self._prepare(frame)
+        motion = self._estimate_motion(frame)
+        wide = motion is not None and not motion.reliable and getattr(self.flow, "supports_wide_search", False)
+        g_t = IDENTITY if motion is None else motion.matrix
+        from_query_t = g_t @ self._from_query[t - 1]
         candidates = self._candidate_frames(t)
-        guess = None if self.config.initial_guess == "none" else self._guess
-        results = self._map(lambda f: self._forward_backward(f, features, guess), candidates)
+        if self.config.initial_guess == "none":
+            guess = None
+        else:
+            guess = self._guess if motion is None or not motion.reliable else apply_motion(g_t, self._guess)
+        warps = {f: self._candidate_warp(f, from_query_t) for f in candidates}
+        results = self._map(lambda f: self._forward_backward(f, features, guess, warps[f], wide), candidates)
         preds = np.stack([r[0] for r in results])  # (F, N, 2)
         epe = np.stack([r[1] for r in results])  # (F, N)
         mask_matrix = None if mask_b is None else _sample_mask(mask_b, preds)
@@ -375,7 +418,12 @@ class _Tracker:
             movers = np.flatnonzero(visible & self._visible)
             prev_xy, curr_xy = self._positions[movers], preds[rows[movers], movers]
             self._step_affine, _ = fit_scene_affine(prev_xy, curr_xy, ransac_px=self.config.guess_ransac_px)
-            bad = departs_from_affine(prev_xy, curr_xy, self._step_affine, coherence_px=self.config.coherence_px)
+            if self.config.coherence_model == "local":
+                bad = departs_from_local_motion(prev_xy, curr_xy, self._step_affine, shape_hw=self._shape_hw,
+                                                coherence_px=self.config.coherence_px,
+                                                sigma_px=self.config.coherence_sigma_px)
+            else:
+                bad = departs_from_affine(prev_xy, curr_xy, self._step_affine, coherence_px=self.config.coherence_px)
             visible[movers[bad]] = False
         positions = np.where(visible[:, None], preds[rows, cols], self._positions).astype(np.float32)
         cand = np.asarray(candidates, np.int64)
@@ -390,6 +438,8 @@ class _Tracker:
         self._last_visible_frame[visible] = t
         self.memory.add(FrameRecord(t, features, positions, visible, sigma))
         self.memory.keep(self._keep_frames(t, reliable))
+        self._from_query[t] = from_query_t
+        self._from_query = {f: self._from_query[f] for f in self.memory.frames}
         self._t = t
         return Step(t, positions.copy(), visible.copy(), epe_out, source, cand, epe, score, mask_matrix, preds,
                     tuple(int(f) for f in reliable), self.memory.frames, len(self._track_intervals), 1,
@@ -453,17 +503,50 @@ class _Tracker:
             return list(self._executor.map(fn, items))
         return [fn(f) for f in items]
 
-    def _timed_track(self, src, dst, pts_xy, init_xy):
+    def _timed_track(self, src, dst, pts_xy, init_xy, **extra):
         t0 = time.perf_counter()
-        out = self.flow.track(src, dst, pts_xy, init_xy=init_xy)
+        out = self.flow.track(src, dst, pts_xy, init_xy=init_xy, **extra)
         self._track_intervals.append((t0, time.perf_counter()))
         return out
 
     def _uses_fb(self) -> bool:
         return True
 
-    def _forward_backward(self, f: int, features_t: Any, guess: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
-        """Predictions ``y_f`` (N, 2) and errors ``E[f]`` (N,) for candidate frame ``f``."""
+    def _estimate_motion(self, frame: np.ndarray) -> GlobalMotion | None:
+        """The global motion ``t-1 -> t`` (None when ``motion.model`` is ``none``); keeps frame t's image."""
+        if self._motion_image is None:
+            return None
+        t0 = time.perf_counter()
+        image = motion_image(frame, self.config.motion)
+        motion = estimate_global_motion(self._motion_image, image, self.config.motion)
+        self._motion_image = image
+        self._flow_seconds += time.perf_counter() - t0
+        self.last_motion = motion
+        return motion
+
+    def _candidate_warp(self, f: int, from_query_t: np.ndarray) -> np.ndarray | None:
+        """The ``f -> t`` homography when candidate ``f`` is to be warped before matching, else None."""
+        if not self.config.anchor_warp or self.kind == "chain" or not getattr(self.flow, "supports_warp", False):
+            return None
+        f_to_t = from_query_t @ np.linalg.inv(self._from_query[f])
+        if warp_distortion(f_to_t, self._shape_hw) < self.config.warp_min_distortion:
+            return None
+        return f_to_t
+
+    def _track_call(self, src, dst, pts_xy, init_xy, wide: bool):
+        if wide:
+            return self._timed_track(src, dst, pts_xy, init_xy, wide=True)
+        return self._timed_track(src, dst, pts_xy, init_xy)
+
+    def _forward_backward(self, f: int, features_t: Any, guess: np.ndarray | None, warp: np.ndarray | None = None,
+                          wide: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """Predictions ``y_f`` (N, 2) and errors ``E[f]`` (N,) for candidate frame ``f``.
+
+        With ``warp`` (the ``f -> t`` homography) the candidate's features are
+        warped by it first and the points start at ``warp(x_f)``; the backward
+        result is mapped back through ``warp^-1``, so ``E`` is measured in
+        frame ``f`` as without warping.
+        """
         record = self.memory[f]
         n = record.positions_xy.shape[0]
         preds = np.full((n, 2), np.nan, np.float32)
@@ -473,7 +556,17 @@ class _Tracker:
             return preds, epe
         x = record.positions_xy[idx]
         g = None if guess is None else guess[idx]
-        y, valid_fwd = self._timed_track(record.features, features_t, x, g)
+        src_features, x_src, src_ok = record.features, x, None
+        if warp is not None:
+            t0 = time.perf_counter()
+            src_features = self.flow.warp_features(record.features, warp)
+            self._flow_seconds += time.perf_counter() - t0
+            x_src = apply_motion(warp, x)
+            src_ok = points_inside(x_src, self._shape_hw)
+            x_src = np.where(src_ok[:, None], x_src, x).astype(np.float32)
+        y, valid_fwd = self._track_call(src_features, features_t, x_src, g, wide)
+        if src_ok is not None:
+            valid_fwd = valid_fwd & src_ok
         if self._uses_fb():
             # Only points whose forward track is valid go back: the others have
             # E = inf whatever the backward track says, and LK tracks each point
@@ -481,13 +574,15 @@ class _Tracker:
             ok = np.flatnonzero(valid_fwd)
             err = np.full(idx.size, np.inf, np.float32)
             if ok.size:
-                x_ok, y_ok = x[ok], y[ok]
+                x_ok, y_ok = x_src[ok], y[ok]
                 # The backward track starts where the forward one would land if the
                 # guess had been exact, shifted by the forward's departure from the
                 # guess: neither direction is handed the answer.
                 back_init = None if g is None else (x_ok + (y_ok - g[ok])).astype(np.float32)
-                z, valid_bwd = self._timed_track(features_t, record.features, y_ok, back_init)
-                err[ok] = endpoint_error(x_ok, z, valid_bwd)
+                z, valid_bwd = self._track_call(features_t, src_features, y_ok, back_init, wide)
+                if warp is not None:
+                    z = apply_motion(np.linalg.inv(warp), z)
+                err[ok] = endpoint_error(x[ok], z, valid_bwd)
         else:
             err = np.where(valid_fwd, 0.0, np.inf).astype(np.float32)
         preds[idx] = y

@@ -1,0 +1,262 @@
+r"""Global frame-to-frame motion, estimated coarse to fine before the per-point flow calls.
+
+Why
+---
+The trackers hand every flow call an initial guess and search only a small
+residual around it (one pyramid level, a few iterations): a wide search lets
+LK windows slide onto instruments and look-alike texture. That is right when
+the guess is good, and wrong when the camera moves tens of pixels between
+frames (hand-held footage, a 10 frames/s stream, a quick shake), where the
+previous position is no guess at all. So each frame's *global* motion is
+estimated first, and the per-point calls start from it and solve only what
+the global motion does not explain (parallax, deformation).
+
+How (:func:`estimate_global_motion`)
+------------------------------------
+1. Both frames are reduced to grey at ``1 / downsample`` resolution (cheap,
+   and a coarse image reaches far: LK with ``levels`` pyramid levels and a
+   ``w`` px window recovers about ``w / 2 * 2**levels * downsample`` pixels).
+2. Up to ``max_corners`` strong corners of the previous frame
+   (``cv.goodFeaturesToTrack``) are tracked forward and back with pyramidal
+   LK; those whose forward-backward error is at most ``fb_px`` are kept.
+3. A homography (or an affine map) is fitted to them robustly
+   (``cv.findHomography`` / ``cv.estimateAffine2D`` with RANSAC,
+   ``ransac_px`` at full resolution): ``x_t ~ G_t x_{t-1}``.
+4. The estimate is *reliable* when at least ``min_inliers`` corners and a
+   share ``min_inlier_fraction`` of the tracked ones agree with it and its
+   scale stays within ``max_scale_change``. An unreliable frame (blur, a
+   cut, an instrument filling the view) falls back to the identity and asks
+   the flow backend for a wide search (more pyramid levels) instead.
+
+Anchor warping (:func:`warp_distortion`)
+----------------------------------------
+Chaining ``C_t = G_t C_{t-1}`` gives the map from the query frame to frame
+``t``; ``A_{f \to t} = C_t C_f^{-1}`` maps any stored frame to the current
+one. When its linear part departs from a pure translation (a 40 % zoom, a
+20 degree roll), square LK windows in ``f`` and ``t`` no longer hold the same
+tissue, so the tracker warps the candidate frame's features by ``A_{f\to t}``
+before matching and maps the backward result back through ``A^{-1}``; the
+forward-backward error is still measured in frame ``f`` (SPEC 4.2).
+``warp_distortion`` is the size of that linear departure,
+``|| J_A(c) - I ||_2`` at the image centre ``c``.
+
+References
+----------
+Bouguet, "Pyramidal implementation of the Lucas Kanade feature tracker", 2000.
+Shi, Tomasi, "Good features to track", CVPR 1994.
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import cv2 as cv
+import numpy as np
+
+from ..config import Config, check_choice, check_positive, check_range
+
+__all__ = ["GlobalMotionConfig", "GlobalMotion", "estimate_global_motion", "motion_image", "apply_motion",
+           "warp_distortion", "IDENTITY"]
+
+#: The 3x3 identity (no motion).
+IDENTITY = np.eye(3)
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class GlobalMotionConfig(Config):
+    """Parameters of :func:`estimate_global_motion`.
+
+    Attributes
+    ----------
+    model : {"homography", "affine", "none"}
+        Motion model of the robust fit; ``none`` turns the estimate off (the
+        guess is the previous position, as before).
+    downsample : int
+        The estimate runs at ``1 / downsample`` resolution.
+    max_corners : int
+        Corners tracked per frame.
+    corner_quality : float
+        ``qualityLevel`` of ``cv.goodFeaturesToTrack``.
+    corner_distance_px : float
+        Minimum distance between corners, pixels of the reduced image.
+    window_px : int
+        LK window side, pixels of the reduced image.
+    levels : int
+        LK pyramid levels above the reduced image.
+    max_iterations : int
+        LK iterations per level.
+    fb_px : float
+        Corners whose forward-backward error exceeds this are dropped, pixels
+        of the reduced image.
+    ransac_px : float
+        RANSAC reprojection threshold, full-resolution pixels.
+    min_inliers : int
+        Fewer inliers and the estimate is unreliable.
+    min_inlier_fraction : float
+        A smaller share of inliers among the tracked corners and the estimate is unreliable.
+    max_scale_change : float
+        An estimate whose area scale ``|det J|^(1/2)`` departs from 1 by more
+        than this factor per frame is unreliable.
+    """
+
+    model: str = "homography"
+    downsample: int = 2
+    max_corners: int = 300
+    corner_quality: float = 0.01
+    corner_distance_px: float = 6.0
+    window_px: int = 15
+    levels: int = 3
+    max_iterations: int = 20
+    fb_px: float = 1.0
+    ransac_px: float = 3.0
+    min_inliers: int = 20
+    min_inlier_fraction: float = 0.3
+    max_scale_change: float = 1.25
+
+    def __post_init__(self) -> None:
+        owner = type(self).__name__
+        check_choice(owner, "model", self.model, ("homography", "affine", "none"))
+        for name, low in (("downsample", 1), ("max_corners", 8), ("window_px", 3), ("max_iterations", 1),
+                          ("min_inliers", 4)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < low:
+                raise ValueError(f"{owner}.{name} must be an int >= {low}, got {value!r}")
+        if isinstance(self.levels, bool) or not isinstance(self.levels, int) or not 0 <= self.levels <= 8:
+            raise ValueError(f"{owner}.levels must be an int in [0, 8], got {self.levels!r}")
+        check_range(owner, "corner_quality", self.corner_quality, 1e-6, 1.0)
+        check_positive(owner, "corner_distance_px", self.corner_distance_px, allow_zero=True)
+        check_positive(owner, "fb_px", self.fb_px)
+        check_positive(owner, "ransac_px", self.ransac_px)
+        check_range(owner, "min_inlier_fraction", self.min_inlier_fraction, 0.0, 1.0)
+        if not (isinstance(self.max_scale_change, (int, float)) and self.max_scale_change > 1.0):
+            raise ValueError(f"{owner}.max_scale_change must be a number > 1, got {self.max_scale_change!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class GlobalMotion:
+    """One frame's global motion estimate.
+
+    Attributes
+    ----------
+    matrix : numpy.ndarray, shape (3, 3), float64
+        ``x_t ~ G x_{t-1}`` in full-resolution pixels (homogeneous); the
+        identity when not reliable.
+    reliable : bool
+    inliers : int
+        Corners that agree with the fit.
+    tracked : int
+        Corners that passed the forward-backward check.
+    """
+
+    matrix: np.ndarray
+    reliable: bool
+    inliers: int
+    tracked: int
+
+
+def motion_image(frame: np.ndarray, config: GlobalMotionConfig) -> np.ndarray:
+    """Grey image at ``1 / config.downsample`` resolution, uint8 ``(H', W')``.
+
+    Parameters
+    ----------
+    frame : numpy.ndarray, shape (H, W, 3) uint8 BGR or (H, W) uint8 grey
+    config : GlobalMotionConfig
+    """
+    grey = frame if frame.ndim == 2 else cv.cvtColor(frame, cv.COLOR_BGR2GRAY)
+    if config.downsample == 1:
+        return np.ascontiguousarray(grey)
+    h, w = grey.shape
+    return cv.resize(grey, (max(1, w // config.downsample), max(1, h // config.downsample)),
+                     interpolation=cv.INTER_AREA)
+
+
+def _unreliable(inliers: int = 0, tracked: int = 0) -> GlobalMotion:
+    return GlobalMotion(IDENTITY.copy(), False, int(inliers), int(tracked))
+
+
+def estimate_global_motion(prev: np.ndarray, curr: np.ndarray, config: GlobalMotionConfig) -> GlobalMotion:
+    """The global motion from ``prev`` to ``curr`` (see the module docstring).
+
+    Parameters
+    ----------
+    prev, curr : numpy.ndarray, shape (H', W'), uint8
+        :func:`motion_image` of the two frames.
+    config : GlobalMotionConfig
+
+    Returns
+    -------
+    GlobalMotion
+    """
+    if config.model == "none":
+        return _unreliable()
+    corners = cv.goodFeaturesToTrack(prev, config.max_corners, config.corner_quality, config.corner_distance_px)
+    if corners is None or len(corners) < config.min_inliers:
+        return _unreliable()
+    corners = corners.astype(np.float32)
+    params = dict(winSize=(config.window_px, config.window_px), maxLevel=config.levels,
+                  criteria=(cv.TERM_CRITERIA_COUNT | cv.TERM_CRITERIA_EPS, config.max_iterations, 0.03))
+    fwd, st1, _ = cv.calcOpticalFlowPyrLK(prev, curr, corners, None, **params)
+    back, st0, _ = cv.calcOpticalFlowPyrLK(curr, prev, fwd, None, **params)
+    fb = np.linalg.norm((back - corners).reshape(-1, 2), axis=1)
+    ok = st1.reshape(-1).astype(bool) & st0.reshape(-1).astype(bool) & (fb <= config.fb_px)
+    tracked = int(ok.sum())
+    if tracked < config.min_inliers:
+        return _unreliable(0, tracked)
+    # to full-resolution pixel centres: x_full = s * x_small + (s - 1) / 2 (area-averaged reduction)
+    s = float(config.downsample)
+    src = corners.reshape(-1, 2)[ok] * s + (s - 1.0) / 2.0
+    dst = fwd.reshape(-1, 2)[ok] * s + (s - 1.0) / 2.0
+    if config.model == "homography":
+        matrix, mask = cv.findHomography(src, dst, cv.RANSAC, config.ransac_px)
+    else:
+        affine, mask = cv.estimateAffine2D(src, dst, method=cv.RANSAC, ransacReprojThreshold=config.ransac_px)
+        matrix = None if affine is None else np.vstack([affine, [0.0, 0.0, 1.0]])
+    if matrix is None or mask is None or not np.all(np.isfinite(matrix)):
+        return _unreliable(0, tracked)
+    inliers = int(mask.sum())
+    centre = np.array([prev.shape[1], prev.shape[0]], np.float64) * s / 2.0
+    scale = float(np.sqrt(abs(np.linalg.det(_jacobian(matrix, centre)))))
+    reliable = (inliers >= config.min_inliers and inliers >= config.min_inlier_fraction * tracked
+                and 1.0 / config.max_scale_change <= scale <= config.max_scale_change)
+    if not reliable:
+        return _unreliable(inliers, tracked)
+    return GlobalMotion(np.asarray(matrix, np.float64), True, inliers, tracked)
+
+
+def apply_motion(matrix: np.ndarray, pts_xy: np.ndarray) -> np.ndarray:
+    """``x' ~ M x`` for points, float32 ``(N, 2)`` pixels.
+
+    Parameters
+    ----------
+    matrix : numpy.ndarray, shape (3, 3)
+    pts_xy : numpy.ndarray, shape (N, 2), pixels
+    """
+    pts = np.asarray(pts_xy, np.float64).reshape(-1, 2)
+    h = pts @ matrix[:2, :2].T + matrix[:2, 2]
+    w = pts @ matrix[2, :2] + matrix[2, 2]
+    return (h / w[:, None]).astype(np.float32)
+
+
+def _jacobian(matrix: np.ndarray, at_xy: np.ndarray) -> np.ndarray:
+    """2x2 Jacobian of the homography ``matrix`` at the point ``at_xy``."""
+    x = np.append(np.asarray(at_xy, np.float64), 1.0)
+    num = matrix[:2] @ x
+    den = matrix[2] @ x
+    return (matrix[:2, :2] * den - np.outer(num, matrix[2, :2])) / den ** 2
+
+
+def warp_distortion(matrix: np.ndarray, shape_hw: tuple[int, int]) -> float:
+    """``|| J(c) - I ||_2``: how far ``matrix`` is from a translation at the image centre ``c``.
+
+    Parameters
+    ----------
+    matrix : numpy.ndarray, shape (3, 3)
+    shape_hw : (int, int)
+
+    Returns
+    -------
+    float
+        0 for a pure translation; about ``|s - 1|`` for a zoom by ``s`` and
+        ``|theta|`` (radians) for a small roll.
+    """
+    centre = np.array([shape_hw[1] / 2.0, shape_hw[0] / 2.0])
+    return float(np.linalg.norm(_jacobian(matrix, centre) - np.eye(2), 2))

@@ -1,0 +1,120 @@
+#!/usr/bin/env python3
+"""Round trip (SPEC 7.4) of several trackers on the real clips in ``../shared/data``: one Markdown table.
+
+Clips: the hand-held apple video, the CholecSeg8k laparoscopic frames (the
+``*_endo.png`` frames only), the Sintel frames and the SurgT stereo sample's
+left view; with ``--extra`` also any video or image folder given. Each clip is
+scored as ``amfst roundtrip`` scores it: a grid (``--grid`` px, the field of
+view of frame 0), forward through the clip, back through the reversed clip,
+the share of all grid points returned within 2/4/8 px, next to OpenCV's
+lk_track recipe computed in the same run.
+
+Usage::
+
+    python tools/roundtrip_corpus.py [--trackers chain amfst4 mfst4] [--grid 32] [--max-frames 60]
+        [--set KEY=VALUE ...] [--lk KEY=VALUE ...] [--json out.json] [--clips apple cholec]
+
+``--set`` sets a ``TrackerConfig`` field, ``--lk`` an ``LKConfig`` field (values JSON or a bare word).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from amfst_cv.evaluation.roundtrip import REFERENCE_NAME, run_round_trip, tracker_end_fn  # noqa: E402
+from amfst_cv.io.points import grid_points  # noqa: E402
+from amfst_cv.io.video import open_frames  # noqa: E402
+
+DATA = REPO.parent / "shared" / "data"
+
+#: name -> (path, open_frames keyword arguments)
+REAL_CLIPS = {
+    "apple": (DATA / "cotracker_apple_demo" / "apple.mp4", {}),
+    "cholec": (DATA / "cholecseg8k_clip" / "frames", {"glob": "*_endo.png"}),
+    "sintel": (DATA / "sintel_raft_demo_frames", {}),
+    "surgt": (DATA / "surgt_stereo_sample" / "video.mp4", {"sbs": True}),
+}
+
+
+def load_clip(path: Path, kwargs: dict, max_frames: int | None) -> list[np.ndarray]:
+    source = open_frames(path, **kwargs)
+    frames = []
+    for item in source:
+        frames.append(item[0] if source.is_stereo else item)
+        if max_frames is not None and len(frames) >= max_frames:
+            break
+    return frames
+
+
+def parse_values(items: list[str]) -> dict:
+    out = {}
+    for item in items:
+        key, _, value = item.partition("=")
+        try:
+            out[key] = json.loads(value)
+        except json.JSONDecodeError:
+            out[key] = value
+    return out
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--trackers", nargs="+", default=["chain", "amfst4"])
+    p.add_argument("--clips", nargs="+", default=list(REAL_CLIPS))
+    p.add_argument("--extra", nargs="*", default=[], help="more videos / image folders (name=path)")
+    p.add_argument("--grid", type=int, default=32)
+    p.add_argument("--max-frames", type=int, default=None)
+    p.add_argument("--set", dest="config", action="append", default=[])
+    p.add_argument("--lk", action="append", default=[])
+    p.add_argument("--json", default=None)
+    args = p.parse_args(argv)
+    clips = {name: REAL_CLIPS[name] for name in args.clips}
+    for item in args.extra:
+        name, _, path = item.partition("=")
+        clips[name] = (Path(path), {})
+    config, lk = parse_values(args.config), parse_values(args.lk)
+    runners = {spec: tracker_end_fn(spec, config=config or None, flow="lk", flow_config=lk or None)
+               for spec in args.trackers}
+    rows, results = [], {}
+    for name, (path, kwargs) in clips.items():
+        if not path.exists():
+            print(f"skipping {name}: {path} not found", file=sys.stderr)
+            continue
+        frames = load_clip(path, kwargs, args.max_frames)
+        query = grid_points(frames[0], args.grid)
+        t0 = time.perf_counter()
+        res = run_round_trip(frames, query, runners)
+        seconds = time.perf_counter() - t0
+        results[name] = {k: {kk: vv for kk, vv in v.items() if kk != "return_error_px"} for k, v in res.items()}
+        ref4 = res[REFERENCE_NAME]["returned_pct"]["4"]
+        for tracker, r in res.items():
+            ratio = r["returned_pct"]["4"] / ref4 if ref4 > 0 else float("nan")
+            med = "-" if r["median_return_px"] is None else f"{r['median_return_px']:.2f}"
+            rows.append(f"| {name} ({len(frames)} fr, {r['points']} pts) | {tracker} | {r['far_visible_pct']:.1f} | "
+                        f"{r['returned_pct']['2']:.1f} | {r['returned_pct']['4']:.1f} | {r['returned_pct']['8']:.1f} | "
+                        f"{med} | {ratio:.2f} |")
+        print(f"{name}: {seconds:.1f} s", file=sys.stderr)
+    print("| clip | tracker | far visible % | ret ≤2 % | ret ≤4 % | ret ≤8 % | median px | ≤4 / ref |")
+    print("|---|---|---|---|---|---|---|---|")
+    print("\n".join(rows))
+    means = {}
+    for tracker in list(runners) + [REFERENCE_NAME]:
+        ratios = [results[c][tracker]["returned_pct"]["4"] / results[c][REFERENCE_NAME]["returned_pct"]["4"]
+                  for c in results if results[c][REFERENCE_NAME]["returned_pct"]["4"] > 0]
+        means[tracker] = float(np.mean(ratios)) if ratios else float("nan")
+    print("\nmean ratio (≤4 px returned / reference): " + ", ".join(f"{k} {v:.2f}" for k, v in means.items()))
+    if args.json:
+        Path(args.json).write_text(json.dumps({"clips": results, "mean_ratio": means}, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
