@@ -55,6 +55,7 @@ import numpy as np
 from ..config import Config, check_choice, check_positive, check_range
 
 __all__ = ["GlobalMotionConfig", "GlobalMotion", "estimate_global_motion", "motion_image", "apply_motion",
+           "predict_points",
            "warp_distortion", "IDENTITY"]
 
 #: The 3x3 identity (no motion).
@@ -96,6 +97,12 @@ class GlobalMotionConfig(Config):
     max_scale_change : float
         An estimate whose area scale ``|det J|^(1/2)`` departs from 1 by more
         than this factor per frame is unreliable.
+    local_sigma_px : float
+        Beyond the global map: the tracked corners' residual motion
+        ``x_t - G x_{t-1}`` is spread to every point by a Gaussian-weighted
+        local mean of this scale (:func:`~amfst_cv.tracking.propagation.residual_field`),
+        so that parallax and objects moving on their own are predicted too;
+        0 = global map only, pixels.
     """
 
     model: str = "homography"
@@ -111,6 +118,7 @@ class GlobalMotionConfig(Config):
     min_inliers: int = 20
     min_inlier_fraction: float = 0.3
     max_scale_change: float = 1.25
+    local_sigma_px: float = 0.0
 
     def __post_init__(self) -> None:
         owner = type(self).__name__
@@ -129,6 +137,7 @@ class GlobalMotionConfig(Config):
         check_range(owner, "min_inlier_fraction", self.min_inlier_fraction, 0.0, 1.0)
         if not (isinstance(self.max_scale_change, (int, float)) and self.max_scale_change > 1.0):
             raise ValueError(f"{owner}.max_scale_change must be a number > 1, got {self.max_scale_change!r}")
+        check_positive(owner, "local_sigma_px", self.local_sigma_px, allow_zero=True)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -145,12 +154,18 @@ class GlobalMotion:
         Corners that agree with the fit.
     tracked : int
         Corners that passed the forward-backward check.
+    corners_xy : numpy.ndarray, shape (M, 2), float32, pixels, or None
+        Those corners at ``t-1`` (full resolution), when reliable.
+    residual_xy : numpy.ndarray, shape (M, 2), float32, pixels, or None
+        Their motion not explained by ``matrix``: ``x_t - G x_{t-1}``.
     """
 
     matrix: np.ndarray
     reliable: bool
     inliers: int
     tracked: int
+    corners_xy: np.ndarray | None = None
+    residual_xy: np.ndarray | None = None
 
 
 def motion_image(frame: np.ndarray, config: GlobalMotionConfig) -> np.ndarray:
@@ -219,7 +234,35 @@ def estimate_global_motion(prev: np.ndarray, curr: np.ndarray, config: GlobalMot
                 and 1.0 / config.max_scale_change <= scale <= config.max_scale_change)
     if not reliable:
         return _unreliable(inliers, tracked)
-    return GlobalMotion(np.asarray(matrix, np.float64), True, inliers, tracked)
+    matrix = np.asarray(matrix, np.float64)
+    residual = dst - apply_motion(matrix, src)
+    return GlobalMotion(matrix, True, inliers, tracked, src.astype(np.float32), residual.astype(np.float32))
+
+
+def predict_points(motion: GlobalMotion, pts_xy: np.ndarray, *, shape_hw: tuple[int, int],
+                   local_sigma_px: float) -> np.ndarray:
+    """Where ``pts_xy`` at ``t-1`` are expected at ``t``: ``G x`` plus the corners' local residual.
+
+    Parameters
+    ----------
+    motion : GlobalMotion
+    pts_xy : numpy.ndarray, shape (N, 2), pixels
+    shape_hw : (int, int), keyword-only
+    local_sigma_px : float, keyword-only
+        0 = the global map alone.
+
+    Returns
+    -------
+    numpy.ndarray, shape (N, 2), float32, pixels
+    """
+    moved = apply_motion(motion.matrix, pts_xy)
+    if local_sigma_px <= 0 or not motion.reliable or motion.corners_xy is None:
+        return moved
+    from .propagation import residual_field
+
+    field, _ = residual_field(motion.corners_xy, motion.residual_xy, np.asarray(pts_xy, np.float32),
+                              shape_hw=shape_hw, sigma_px=local_sigma_px)
+    return (moved + field).astype(np.float32)
 
 
 def apply_motion(matrix: np.ndarray, pts_xy: np.ndarray) -> np.ndarray:

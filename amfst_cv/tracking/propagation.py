@@ -220,7 +220,8 @@ def residual_field(src_xy: np.ndarray, residual_xy: np.ndarray, query_xy: np.nda
 
 
 def departs_from_local_motion(prev_xy: np.ndarray, curr_xy: np.ndarray, affine: np.ndarray | None, *,
-                              shape_hw: tuple[int, int], coherence_px: float, sigma_px: float) -> np.ndarray:
+                              shape_hw: tuple[int, int], coherence_px: float, sigma_px: float,
+                              relative: float = 0.0) -> np.ndarray:
     """Points whose motion departs from their neighbourhood's by more than ``coherence_px``.
 
     The expected motion of a point is the scene's affine motion plus the
@@ -239,6 +240,11 @@ def departs_from_local_motion(prev_xy: np.ndarray, curr_xy: np.ndarray, affine: 
     shape_hw : (int, int), keyword-only
     coherence_px, sigma_px : float, keyword-only
         Tolerated departure and neighbourhood scale, pixels.
+    relative : float, keyword-only
+        The tolerance grows by this share of the local residual motion
+        ``||field(p)||``: where the neighbourhood itself moves fast against
+        the scene (a character in a film, a pushed organ), a departure of a
+        few pixels is motion blur and parallax, not a drag over still tissue.
 
     Returns
     -------
@@ -253,7 +259,8 @@ def departs_from_local_motion(prev_xy: np.ndarray, curr_xy: np.ndarray, affine: 
     bad = np.zeros(m, bool)
     for _ in range(2):
         field, _ = residual_field(prev_xy[keep], residual[keep], prev_xy, shape_hw=shape_hw, sigma_px=sigma_px)
-        bad = np.linalg.norm(residual - field, axis=1) > coherence_px
+        tolerance = coherence_px + relative * np.linalg.norm(field, axis=1)
+        bad = np.linalg.norm(residual - field, axis=1) > tolerance
         if bad.all():
             break
         keep = ~bad

@@ -70,7 +70,7 @@ from ..config import Config, check_choice, check_positive
 from ..flow.base import FLOW_BACKENDS, FlowBackend, make_flow
 from .memory import FrameMemory, FrameRecord
 from .motion import IDENTITY, GlobalMotion, GlobalMotionConfig, apply_motion, estimate_global_motion, motion_image, \
-    warp_distortion
+    predict_points, warp_distortion
 from .prior import ConstantVelocityKalman, KalmanPriorConfig
 from .propagation import departs_from_affine, departs_from_local_motion, fit_scene_affine, propagate_hidden
 from .selection import (amfst_choose_frames, amfst_objective_matrix, best_candidate, chained_score, endpoint_error,
@@ -136,6 +136,9 @@ class TrackerConfig(Config):
         which accepts parallax and non-rigid scenes.
     coherence_sigma_px : float
         ``local`` coherence: Gaussian scale of the neighbourhood, pixels.
+    coherence_relative : float
+        ``local`` coherence: the tolerance grows by this share of the
+        neighbourhood's own motion against the scene.
     prior : {"none", "kalman"}
         Motion prior of hidden points (SPEC 4.7): ``kalman`` runs a
         constant-velocity Kalman filter per point (vectorised,
@@ -178,9 +181,10 @@ class TrackerConfig(Config):
     guess_neighbours: int = 8
     guess_sigma_px: float = 40.0
     guess_ransac_px: float = 3.0
-    coherence_px: float = 2.0
+    coherence_px: float = 3.0
     coherence_model: str = "local"
     coherence_sigma_px: float = 40.0
+    coherence_relative: float = 0.5
     prior: str = "none"
     prior_process_var_px2: float = 0.05
     prior_measurement_var_px2: float = 0.25
@@ -206,6 +210,7 @@ class TrackerConfig(Config):
         check_positive(owner, "coherence_px", self.coherence_px, allow_zero=True)
         check_choice(owner, "coherence_model", self.coherence_model, ("local", "affine"))
         check_positive(owner, "coherence_sigma_px", self.coherence_sigma_px)
+        check_positive(owner, "coherence_relative", self.coherence_relative, allow_zero=True)
         check_choice(owner, "prior", self.prior, ("none", "kalman"))
         if self.prior == "kalman" and self.initial_guess == "none":
             raise ValueError(f"{owner}.prior='kalman' seeds the initial guess; it needs initial_guess "
@@ -397,7 +402,8 @@ class _Tracker:
         if self.config.initial_guess == "none":
             guess = None
         else:
-            guess = self._guess if motion is None or not motion.reliable else apply_motion(g_t, self._guess)
+            guess = self._guess if motion is None or not motion.reliable else predict_points(
+                motion, self._guess, shape_hw=self._shape_hw, local_sigma_px=self.config.motion.local_sigma_px)
         warps = {f: self._candidate_warp(f, from_query_t) for f in candidates}
         results = self._map(lambda f: self._forward_backward(f, features, guess, warps[f], wide), candidates)
         preds = np.stack([r[0] for r in results])  # (F, N, 2)
@@ -421,7 +427,8 @@ class _Tracker:
             if self.config.coherence_model == "local":
                 bad = departs_from_local_motion(prev_xy, curr_xy, self._step_affine, shape_hw=self._shape_hw,
                                                 coherence_px=self.config.coherence_px,
-                                                sigma_px=self.config.coherence_sigma_px)
+                                                sigma_px=self.config.coherence_sigma_px,
+                                                relative=self.config.coherence_relative)
             else:
                 bad = departs_from_affine(prev_xy, curr_xy, self._step_affine, coherence_px=self.config.coherence_px)
             visible[movers[bad]] = False

@@ -1,0 +1,167 @@
+"""Global motion before the guided calls, candidate warping, and the linear-cost local motion field."""
+import cv2 as cv
+import numpy as np
+import pytest
+
+from amfst_cv.flow.lk import PyrLKFlow
+from amfst_cv.tracking import tracker_from_spec
+from amfst_cv.tracking.motion import (GlobalMotionConfig, apply_motion, estimate_global_motion, motion_image,
+                                      predict_points, warp_distortion)
+from amfst_cv.tracking.propagation import departs_from_affine, departs_from_local_motion, residual_field
+
+from scenes import apply_affine, texture, textured_points, warp_affine
+
+SIZE_WH = (320, 256)
+
+
+def _base():
+    return texture(0.5)
+
+
+def _shifted_clip(step_xy, n_frames):
+    """Frames of the texture under a translation growing by ``step_xy`` per frame; (frames, matrices)."""
+    img = _base()
+    frames, mats = [], []
+    for t in range(n_frames):
+        m = np.array([[1.0, 0.0, -200 + step_xy[0] * t], [0.0, 1.0, -120 + step_xy[1] * t]])
+        frames.append(warp_affine(img, m, SIZE_WH))
+        mats.append(m)
+    return frames, mats
+
+
+def test_global_motion_recovers_a_large_translation_within_0_3_px():
+    frames, mats = _shifted_clip((27.0, -11.0), 2)
+    cfg = GlobalMotionConfig()
+    est = estimate_global_motion(motion_image(frames[0], cfg), motion_image(frames[1], cfg), cfg)
+    assert est.reliable and est.inliers >= cfg.min_inliers
+    pts = np.array([[50.0, 60.0], [160.0, 128.0], [280.0, 200.0]], np.float32)
+    err = np.linalg.norm(apply_motion(est.matrix, pts) - (pts + np.float32([27.0, -11.0])), axis=1)
+    assert err.max() < 0.3
+
+
+def test_global_motion_on_a_flat_frame_is_unreliable_identity():
+    flat = np.full((256, 320, 3), 120, np.uint8)
+    cfg = GlobalMotionConfig()
+    est = estimate_global_motion(motion_image(flat, cfg), motion_image(flat, cfg), cfg)
+    assert not est.reliable
+    np.testing.assert_array_equal(est.matrix, np.eye(3))
+
+
+def _run(frames, query, config=None):
+    tracker = tracker_from_spec("amfst4", config=config)
+    tracker.init(frames[0], query)
+    for frame in frames[1:]:
+        step = tracker.track(frame)
+    return step
+
+
+def test_tracker_follows_25_px_per_frame_only_with_global_motion():
+    """A 1-level guided search cannot reach 25 px; the global estimate moves the guess there (mean EPE < 0.5 px)."""
+    frames, mats = _shifted_clip((25.0, 9.0), 6)
+    grey0 = cv.cvtColor(frames[0], cv.COLOR_BGR2GRAY)
+    query = textured_points(grey0, 60, margin_px=100)
+    truth = query + np.float32([25.0 * 5, 9.0 * 5])
+    inside = (truth[:, 0] < SIZE_WH[0] - 10) & (truth[:, 1] < SIZE_WH[1] - 10)
+    on = _run(frames, query)
+    off = _run(frames, query, {"motion": {"model": "none"}})
+    err_on = np.linalg.norm(on.positions_xy - truth, axis=1)[inside & on.visible]
+    assert on.visible[inside].mean() > 0.9 and err_on.mean() < 0.5
+    err_off = np.linalg.norm(off.positions_xy - truth, axis=1)
+    assert (off.visible & (err_off < 1.0))[inside].mean() < 0.5
+
+
+def test_wide_search_reaches_what_the_narrow_guided_search_cannot():
+    frames, _ = _shifted_clip((30.0, 0.0), 2)
+    flow = PyrLKFlow()
+    a, b = flow.prepare(frames[0]), flow.prepare(frames[1])
+    grey0 = cv.cvtColor(frames[0], cv.COLOR_BGR2GRAY)
+    pts = textured_points(grey0, 40, margin_px=60)
+    pts = pts[pts[:, 0] < SIZE_WH[0] - 50]
+    truth = pts + np.float32([30.0, 0.0])
+    narrow, _ = flow.track(a, b, pts, init_xy=pts)
+    wide, valid = flow.track(a, b, pts, init_xy=pts, wide=True)
+    assert np.median(np.linalg.norm(wide - truth, axis=1)[valid]) < 0.3
+    assert np.median(np.linalg.norm(narrow - truth, axis=1)) > 5.0
+
+
+def _zoom_clip(n_frames, zoom_end):
+    img = _base()
+    c_img = np.array([SIZE_WH[0] / 2, SIZE_WH[1] / 2])
+    c_tex = np.array([330.0, 260.0])
+    frames, mats = [], []
+    for t in range(n_frames):
+        s = 1.0 + (zoom_end - 1.0) * t / (n_frames - 1)
+        m = np.hstack([s * np.eye(2), (c_img - s * c_tex)[:, None]])
+        frames.append(warp_affine(img, m, SIZE_WH))
+        mats.append(m)
+    return frames, mats
+
+
+def test_anchor_warp_keeps_frame_0_usable_under_a_45_percent_zoom():
+    """Without warping, square windows of frame 0 and of a 1.45x zoomed frame hold different tissue."""
+    frames, mats = _zoom_clip(12, 1.45)
+    grey0 = cv.cvtColor(frames[0], cv.COLOR_BGR2GRAY)
+    query = textured_points(grey0, 80, margin_px=90)
+    rows = {}
+    for warp in (True, False):
+        tracker = tracker_from_spec("amfst4", config={"anchor_warp": warp})
+        tracker.init(frames[0], query)
+        for frame in frames[1:]:
+            step = tracker.track(frame)
+        row0 = list(step.candidate_frames).index(0)
+        rows[warp] = step.epe_matrix[row0]
+    assert warp_distortion(np.vstack([mats[-1], [0, 0, 1]]) @ np.linalg.inv(np.vstack([mats[0], [0, 0, 1]])),
+                           (256, 320)) > 0.4
+    assert np.mean(rows[True] <= 1.0) > 0.8
+    assert np.mean(rows[True] <= 1.0) > np.mean(rows[False] <= 1.0) + 0.3
+
+
+def test_residual_field_reproduces_a_constant_field_and_fades_far_away():
+    rng = np.random.default_rng(0)
+    src = rng.uniform(0, 200, (500, 2)).astype(np.float32)
+    res = np.tile(np.float32([[1.5, -2.0]]), (500, 1))
+    q = np.float32([[100, 100], [50, 150], [900, 900]])
+    field, density = residual_field(src, res, q, shape_hw=(1000, 1000), sigma_px=20.0)
+    np.testing.assert_allclose(field[:2], [[1.5, -2.0], [1.5, -2.0]], atol=1e-3)
+    assert density[0] > 5 and density[2] < 1e-3
+    np.testing.assert_allclose(field[2], [0.0, 0.0], atol=1e-6)
+
+
+def test_local_coherence_accepts_parallax_but_flags_a_drag():
+    """Motion that varies smoothly across the view (parallax) is not a drag; a cluster moving alone is."""
+    rng = np.random.default_rng(1)
+    prev = rng.uniform(20, 620, (800, 2)).astype(np.float32)
+    curr = prev + np.float32([4.0, 1.0])
+    curr[:, 0] += 6.0 * np.sin(2 * np.pi * prev[:, 1] / 512.0)  # depth-dependent (non-affine) parallax, +-6 px
+    dragged = np.linalg.norm(prev - np.float32([300, 250]), axis=1) < 30
+    curr[dragged] += np.float32([6.0, 0.0])
+    affine = cv.estimateAffine2D(prev, curr, method=cv.RANSAC, ransacReprojThreshold=3.0)[0]
+    local = departs_from_local_motion(prev, curr, affine, shape_hw=(512, 640), coherence_px=3.0, sigma_px=40.0,
+                                      relative=0.5)
+    assert local[dragged].mean() > 0.8
+    assert local[~dragged].mean() < 0.02
+    flat = departs_from_affine(prev, curr, affine, coherence_px=2.0)
+    assert flat[~dragged].mean() > 0.1  # the global test alone takes parallax for drags
+
+
+def test_predict_points_adds_the_corners_local_motion():
+    frames, _ = _shifted_clip((10.0, 0.0), 2)
+    cfg = GlobalMotionConfig()
+    est = estimate_global_motion(motion_image(frames[0], cfg), motion_image(frames[1], cfg), cfg)
+    fake = est.__class__(est.matrix, True, est.inliers, est.tracked, est.corners_xy,
+                         np.where(est.corners_xy[:, :1] < 160, np.float32([[3.0, 0.0]]), np.float32([[0.0, 0.0]])))
+    p = np.float32([[40.0, 128.0], [300.0, 128.0]])
+    moved = predict_points(fake, p, shape_hw=(256, 320), local_sigma_px=20.0)
+    base = apply_motion(est.matrix, p)
+    assert moved[0, 0] - base[0, 0] == pytest.approx(3.0, abs=0.3)
+    assert abs(moved[1, 0] - base[1, 0]) < 0.3
+    np.testing.assert_allclose(predict_points(fake, p, shape_hw=(256, 320), local_sigma_px=0.0), base)
+
+
+def test_motion_config_rejects_bad_values():
+    with pytest.raises(ValueError, match="model"):
+        GlobalMotionConfig(model="similarity")
+    with pytest.raises(ValueError, match="unknown key"):
+        GlobalMotionConfig.from_dict({"levls": 3})
+    with pytest.raises(ValueError, match="max_scale_change"):
+        GlobalMotionConfig(max_scale_change=0.9)
