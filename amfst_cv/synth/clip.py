@@ -7,7 +7,7 @@ import math
 import statistics
 import threading
 from pathlib import Path
-from typing import Iterator
+from typing import Iterator, NamedTuple
 
 import cv2 as cv
 import numpy as np
@@ -16,7 +16,7 @@ from .._validate import points_inside
 from ..errors import InputError
 from . import model
 from .config import SynthConfig
-from .instrument import InstrumentSprite, PassPlan, build_sprite, plan_passes, pose_matrix, tip_pose
+from .instrument import InstrumentSprite, PassPlan, build_sprite, insertion, pass_tau, plan_passes, pose_matrix, tip_pose
 
 __all__ = ["SyntheticClip", "default_texture_path"]
 
@@ -26,6 +26,7 @@ log = logging.getLogger(__name__)
 # draw to one part never changes the others
 _STREAM_SCENE, _STREAM_PASSES, _STREAM_SPRITE, _STREAM_NOISE = 1, 2, 3, 4
 _MARGIN_FRAME_STEP = 5  # frames between checks of the view's texture margin
+_BLUR_PROBES = 5        # probe points per image axis for the motion-blur sample count
 
 
 def default_texture_path() -> Path:
@@ -43,6 +44,15 @@ def _noise_lut(sigma: float) -> np.ndarray:
     normal = statistics.NormalDist()
     z = [normal.inv_cdf((k + 0.5) / 256.0) for k in range(256)]
     return (sigma * np.array(z)).astype(np.float32).reshape(1, 256)
+
+
+class ToolPose(NamedTuple):
+    """One instrument in view at one instant: its pass, tip and (shake-rotated) axis and normal, image pixels."""
+
+    plan: PassPlan
+    tip_xy: np.ndarray
+    axis_xy: np.ndarray
+    normal_xy: np.ndarray
 
 
 class SyntheticClip:
@@ -87,8 +97,18 @@ class SyntheticClip:
         styles = ("metal", "black") if cfg.instrument_style == "alternate" else (cfg.instrument_style,)
         self._sprites: dict[str, InstrumentSprite] = {s: build_sprite(cfg, s, rng_sprite) for s in styles}
         any_sprite = next(iter(self._sprites.values()))
-        self.passes: list[PassPlan] = plan_passes(cfg, any_sprite.half_width_px, any_sprite.jaw_len_px,
-                                                  np.random.default_rng([cfg.seed, _STREAM_PASSES]))
+        self.passes: list[PassPlan] = plan_passes(
+            cfg, any_sprite.half_width_px, any_sprite.jaw_len_px, np.random.default_rng([cfg.seed, _STREAM_PASSES]),
+            rest_rng=np.random.default_rng([cfg.seed, model.STREAM_REST]),
+            concurrent_rng=np.random.default_rng([cfg.seed, model.STREAM_CONCURRENT]))
+        # a resting pass's tip stays on the tissue point under it at the start of the rest
+        # (seen without the shakes, which move the whole view, tool included)
+        self._rest_u: dict[int, np.ndarray] = {}
+        for i, plan in enumerate(self.passes):
+            if plan.hold_frames > 0:
+                tip = tip_pose(plan, plan.hold_start)
+                self._rest_u[i] = model.inverse_map(tip[None].astype(np.float64), plan.hold_start, cfg, self.scene,
+                                                    shake=False)
         step = cfg.grid_px
         gw = int(math.ceil((cfg.width_px - 1) / step)) + 1
         gh = int(math.ceil((cfg.height_px - 1) / step)) + 1
@@ -116,7 +136,11 @@ class SyntheticClip:
         tw, th = self.scene.texture_wh
         worst = math.inf
         last = self.config.n_frames - 1
-        for t in sorted(set(range(0, last, _MARGIN_FRAME_STEP)) | {last}):  # the camera moves smoothly
+        times = set(range(0, last, _MARGIN_FRAME_STEP)) | {last}  # the camera moves smoothly...
+        for t0 in self.scene.shake_t0:  # ...but for its shakes
+            times |= {t for t in range(int(t0), int(math.ceil(t0 + self.config.shake_duration_frames)) + 1)
+                      if 0 <= t <= last}
+        for t in sorted(times):
             u = model.inverse_map(border, t, self.config, self.scene)
             worst = min(worst, float(u[:, 0].min()), float(u[:, 1].min()),
                         float(tw - 1 - u[:, 0].max()), float(th - 1 - u[:, 1].max()))
@@ -142,7 +166,7 @@ class SyntheticClip:
             h, w = self.shape_hw
             bufs = {"map_x": np.empty((h, w), np.float32), "map_y": np.empty((h, w), np.float32),
                     "img": np.empty((h, w, 3), np.float32), "light": np.empty((h, w, 3), np.float32),
-                    "noise": np.empty((h, w, 3), np.float32)}
+                    "noise": np.empty((h, w, 3), np.float32), "acc": np.empty((h, w, 3), np.float32)}
             self._local.bufs = bufs
         return bufs
 
@@ -200,42 +224,93 @@ class SyntheticClip:
         u = model.inverse_map(self._grid_xy, t, self.config, self.scene)
         return np.stack(self._upsample_map(u), -1)
 
-    def _active(self, t: int) -> tuple[PassPlan, np.ndarray] | None:
-        for plan in self.passes:
+    def _rest_offset(self, index: int, plan: PassPlan, t: float) -> np.ndarray | None:
+        """Image motion (no shakes) of the tissue point a resting tip rests on, since the rest began.
+
+        Constant after the rest and fading with the withdrawal, so the tool
+        still leaves the image at the end of its pass.
+        """
+        u = self._rest_u.get(index)
+        if u is None or t <= plan.hold_start:
+            return None
+        cfg, sp = self.config, self.scene
+        t_stop = min(t, plan.hold_start + plan.hold_frames)
+        offset = (model.forward_map(u, t_stop, cfg, sp, shake=False)
+                  - model.forward_map(u, plan.hold_start, cfg, sp, shake=False))[0]
+        if t > plan.hold_start + plan.hold_frames:
+            offset = offset * insertion(pass_tau(plan, t))
+        return offset
+
+    def tool_poses(self, t: float) -> list[ToolPose]:
+        """Instruments in view at (possibly fractional) time ``t``, in drawing order (the last on top)."""
+        out = []
+        shake = model.shake_matrix(t, self.config, self.scene)
+        for i, plan in enumerate(self.passes):
             tip = tip_pose(plan, t)
-            if tip is not None:
-                return plan, tip
-        return None
+            if tip is None:
+                continue
+            axis, normal = plan.axis_xy, plan.normal_xy
+            off = self._rest_offset(i, plan, t)
+            if off is not None:
+                tip = tip + off
+            if shake is not None:  # the shake moves the whole view, the tools too
+                tip = shake[:, :2] @ tip + shake[:, 2]
+                axis, normal = shake[:, :2] @ axis, shake[:, :2] @ normal
+            out.append(ToolPose(plan, tip, axis, normal))
+        return out
 
     def _tool_disparity_tip(self, t: int) -> float:
         s = model.zoom_profile(t / (self.config.n_frames - 1), self.config)
         return s * self.config.disparity_mean_px + self.config.instrument_disparity_offset_px
 
-    def _warp_mask(self, t: int, *, right: bool) -> np.ndarray:
+    def _tool_masks(self, t: int, *, right: bool) -> list[np.ndarray]:
+        """Binary (H, W) shape of each instrument in view, in drawing order."""
         h, w = self.shape_hw
-        active = self._active(t)
-        if active is None:
-            return np.zeros((h, w), bool)
-        plan, tip = active
-        sprite = self._sprites[plan.style]
-        mat = self._tool_matrix(plan, tip, sprite, t, right=right)
-        return cv.warpAffine(sprite.solid, mat, (w, h), flags=cv.INTER_NEAREST, borderMode=cv.BORDER_CONSTANT,
-                             borderValue=0).astype(bool)
+        out = []
+        for pose in self.tool_poses(t):
+            sprite = self._sprites[pose.plan.style]
+            mat = self._tool_matrix(pose, sprite, t, right=right)
+            out.append(cv.warpAffine(sprite.solid, mat, (w, h), flags=cv.INTER_NEAREST,
+                                     borderMode=cv.BORDER_CONSTANT, borderValue=0).astype(bool))
+        return out
 
-    def _tool_matrix(self, plan: PassPlan, tip: np.ndarray, sprite: InstrumentSprite, t: int, *,
-                     right: bool) -> np.ndarray:
+    def _warp_mask(self, t: int, *, right: bool) -> np.ndarray:
+        masks = self._tool_masks(t, right=right)
+        if not masks:
+            return np.zeros(self.shape_hw, bool)
+        out = masks[0]
+        for m in masks[1:]:
+            out |= m
+        return out
+
+    def _tool_matrix(self, pose: ToolPose, sprite: InstrumentSprite, t: float, *, right: bool) -> np.ndarray:
         if not right:
-            return pose_matrix(plan, tip, sprite)
-        return pose_matrix(plan, tip, sprite, shift_x_px=self._tool_disparity_tip(t),
-                           shear_per_s=self.config.instrument_disparity_slope)
+            return pose_matrix(pose.plan, pose.tip_xy, sprite, axis_xy=pose.axis_xy, normal_xy=pose.normal_xy)
+        return pose_matrix(pose.plan, pose.tip_xy, sprite, shift_x_px=self._tool_disparity_tip(t),
+                           shear_per_s=self.config.instrument_disparity_slope, axis_xy=pose.axis_xy,
+                           normal_xy=pose.normal_xy)
 
     def mask(self, t: int) -> np.ndarray:
         """Instrument mask of the left view at frame ``t``: (H, W) bool, True = instrument pixel.
 
-        Exactly the instrument's binary shape (the rendered image is
-        anti-aliased along the same outline).
+        Exactly the instruments' binary shapes, all of them (the rendered image is
+        anti-aliased along the same outlines); at the frame's central time
+        under motion blur.
         """
         return self._warp_mask(self._check_t(t), right=False)
+
+    def instrument_layers(self, t: int) -> list[np.ndarray]:
+        """Visible pixels of each instrument at frame ``t`` (drawing order; a later one hides earlier ones).
+
+        Returns
+        -------
+        list of numpy.ndarray, each shape (H, W), bool; disjoint, their union is :meth:`mask`
+        """
+        masks = self._tool_masks(self._check_t(t), right=False)
+        for k in range(len(masks) - 1):
+            for above in masks[k + 1:]:
+                masks[k] &= ~above
+        return masks
 
     def right_mask(self, t: int) -> np.ndarray:
         """Instrument mask of the right view at frame ``t``: (H, W) bool."""
@@ -255,17 +330,50 @@ class SyntheticClip:
             return None
         return int(x0), int(y0), int(x1), int(y1)
 
-    def _render(self, t: int, coarse_u: np.ndarray, coarse_gain: np.ndarray, *, right: bool) -> np.ndarray:
+    def _coarse_u(self, t: float, *, right: bool) -> tuple[np.ndarray, np.ndarray]:
+        """Texture coordinates at the grid nodes of a view, and the left-view positions they are seen at."""
+        x_l = self._right_left_xy(t) if right else self._grid_xy
+        return model.inverse_map(x_l, t, self.config, self.scene), x_l
+
+    def _stereo_shift_px(self, t: float) -> float:
+        """Mean tissue disparity ``s_t d_0``: how far right-view highlights and smoke sit left of the left view's."""
+        return model.zoom_profile(t / (self.config.n_frames - 1), self.config) * self.config.disparity_mean_px
+
+    def _specular_patches(self, t: float, *, right: bool) -> list[tuple[slice, slice, np.ndarray]]:
+        """The light's highlights at ``t``: (rows, cols, (h, w, 1) float32 brightness) patches, white, before the light."""
         cfg = self.config
         h, w = self.shape_hw
+        centres, sigmas, angles = model.specular_blobs(t, cfg, self.scene)
+        if right:
+            centres = centres - np.array([self._stereo_shift_px(t), 0.0])
+        peak = np.float32(cfg.light_specular_gain * 255.0)
+        out = []
+        for (cx, cy), (sa, sb), ang in zip(centres, sigmas, angles):
+            reach = 3.5 * max(sa, sb)
+            x0, x1 = max(int(math.floor(cx - reach)), 0), min(int(math.ceil(cx + reach)) + 1, w)
+            y0, y1 = max(int(math.floor(cy - reach)), 0), min(int(math.ceil(cy + reach)) + 1, h)
+            if x1 <= x0 or y1 <= y0:
+                continue
+            dx = np.arange(x0, x1, dtype=np.float32)[None, :] - np.float32(cx)
+            dy = np.arange(y0, y1, dtype=np.float32)[:, None] - np.float32(cy)
+            c, s = np.float32(math.cos(ang)), np.float32(math.sin(ang))
+            qa = (c * dx + s * dy) / np.float32(sa)
+            qb = (c * dy - s * dx) / np.float32(sb)
+            blob = peak * np.exp(np.float32(-0.5) * (qa * qa + qb * qb))
+            out.append((slice(y0, y1), slice(x0, x1), blob[..., None]))
+        return out
+
+    def _render_scene(self, t: float, coarse_u: np.ndarray, *, right: bool,
+                      speculars: list[tuple[slice, slice, np.ndarray]], dst: np.ndarray) -> np.ndarray:
+        """Tissue, highlights and instruments at time ``t``, before the light, into ``dst``."""
         bufs = self._buffers()
         map_x, map_y = self._upsample_map(coarse_u, bufs)
-        img = cv.remap(self._texture, map_x, map_y, cv.INTER_LINEAR, dst=bufs["img"], borderMode=cv.BORDER_REFLECT)
-        active = self._active(t)
-        if active is not None:
-            plan, tip = active
-            sprite = self._sprites[plan.style]
-            mat = self._tool_matrix(plan, tip, sprite, t, right=right)
+        img = cv.remap(self._texture, map_x, map_y, cv.INTER_LINEAR, dst=dst, borderMode=cv.BORDER_REFLECT)
+        for rows, cols, blob in speculars:
+            img[rows, cols] += blob
+        for pose in self.tool_poses(t):
+            sprite = self._sprites[pose.plan.style]
+            mat = self._tool_matrix(pose, sprite, t, right=right)
             roi = self._tool_roi(mat, sprite)
             if roi is not None:
                 x0, y0, x1, y1 = roi
@@ -277,13 +385,99 @@ class SyntheticClip:
                                       borderMode=cv.BORDER_CONSTANT)
                 patch = img[y0:y1, x0:x1]
                 patch += alpha[..., None] * (tool - patch)  # in place: img = a tool + (1 - a) img
+        return img
+
+    def blur_samples(self, t: float) -> int:
+        """Sub-frame renders averaged for frame ``t`` (1 = sharp).
+
+        ``1 + ceil(m / motion_blur_step_px)`` (at most ``motion_blur_max_samples``)
+        with ``m`` the largest image motion over the exposure of probe points on
+        the tissue (camera, shakes, deformation) and of the instruments' tips
+        and of their shafts half an image diagonal from the tip; 1 when ``m`` is
+        below one step (a blur that short is left out).
+        """
+        cfg, sp = self.config, self.scene
+        e = cfg.motion_blur_exposure_frames
+        if e <= 0:
+            return 1
+        h, w = self.shape_hw
+        gx, gy = np.meshgrid(np.linspace(0, w - 1, _BLUR_PROBES), np.linspace(0, h - 1, _BLUR_PROBES))
+        u = model.inverse_map(np.stack([gx.ravel(), gy.ravel()], -1), t, cfg, sp)
+        a, b = t - e / 2, t + e / 2
+        motion = float(np.linalg.norm(model.forward_map(u, b, cfg, sp) - model.forward_map(u, a, cfg, sp), axis=-1).max())
+        reach = 0.5 * math.hypot(w, h)
+        poses_a = {id(p.plan): p for p in self.tool_poses(a)}
+        for pb in self.tool_poses(b):
+            pa = poses_a.get(id(pb.plan))
+            if pa is not None:
+                motion = max(motion, float(np.linalg.norm(pb.tip_xy - pa.tip_xy)),
+                             float(np.linalg.norm(pb.tip_xy + reach * pb.axis_xy - pa.tip_xy - reach * pa.axis_xy)))
+        if motion < cfg.motion_blur_step_px:
+            return 1
+        return min(1 + int(math.ceil(motion / cfg.motion_blur_step_px)), cfg.motion_blur_max_samples)
+
+    def _render(self, t: int, *, right: bool, clean: bool = False) -> np.ndarray:
+        """One view at frame ``t``; ``clean`` = sharp, without highlights and smoke (query point selection)."""
+        cfg = self.config
+        h, w = self.shape_hw
+        bufs = self._buffers()
+        coarse_u, x_l = self._coarse_u(t, right=right)
+        coarse_gain = model.light_gain(x_l, t, cfg, self.scene)
+        speculars = [] if clean or cfg.n_light_speculars == 0 else self._specular_patches(t, right=right)
+        n = 1 if clean else self.blur_samples(t)
+        if n == 1:
+            img = self._render_scene(t, coarse_u, right=right, speculars=speculars, dst=bufs["img"])
+        else:  # motion blur: the mean of n renders evenly spread over the exposure
+            e = cfg.motion_blur_exposure_frames
+            acc = bufs["acc"]
+            acc.fill(0.0)
+            for k in range(n):
+                tk = t + e * (k / (n - 1) - 0.5)
+                # the right view keeps the central time's stereo correspondence x_l (the
+                # disparity hardly changes within one exposure)
+                u_k = model.inverse_map(x_l, tk, cfg, self.scene)
+                acc += self._render_scene(tk, u_k, right=right, speculars=speculars, dst=bufs["img"])
+            img = cv.multiply(acc, 1.0 / n, dst=bufs["img"])
         light = self._upsample(coarse_gain[..., None] * model.tint(t, cfg, self.scene), bufs["light"])
         lit = cv.multiply(img, light, dst=img)
+        if not clean:
+            self._apply_smoke(lit, t, right=right)
         if cfg.noise_sigma > 0:
             rng = np.random.default_rng([cfg.seed, _STREAM_NOISE, t, int(right)])
             noise_bytes = np.frombuffer(rng.bytes(h * w * 3), np.uint8).reshape(h, w, 3)
             return cv.add(lit, cv.LUT(noise_bytes, self._noise_lut, dst=bufs["noise"]), dtype=cv.CV_8U)  # saturates
         return cv.convertScaleAbs(lit)  # lit >= 0: rounds and saturates to uint8
+
+    def _apply_smoke(self, img: np.ndarray, t: int, *, right: bool) -> None:
+        """Blend the lit image towards the smoke grey by the smoke's alpha at ``t`` (in place; no-op outside it)."""
+        cfg = self.config
+        nodes = self._grid_xy
+        if right:
+            nodes = nodes + np.array([self._stereo_shift_px(t), 0.0], np.float32)
+        alpha = model.smoke_alpha(nodes, t, cfg, self.scene)
+        if alpha is None:
+            return
+        a = self._upsample(alpha)[..., None]
+        img += a * (np.float32(cfg.smoke_grey_level) - img)
+
+    def smoke_alpha(self, t: int) -> np.ndarray:
+        """Smoke blend weight of the left view at frame ``t`` (zeros outside the smoke interval).
+
+        Returns
+        -------
+        numpy.ndarray, shape (H, W), float32
+        """
+        t = self._check_t(t)
+        alpha = model.smoke_alpha(self._grid_xy, t, self.config, self.scene)
+        return np.zeros(self.shape_hw, np.float32) if alpha is None else self._upsample(alpha)
+
+    def light_centre(self, t: int) -> np.ndarray:
+        """Image position of the light's centre at frame ``t``, shape (2,), float64."""
+        return model.light_centre(self._check_t(t), self.config, self.scene)
+
+    def specular_centres(self, t: int) -> np.ndarray:
+        """Left-view centres of the light's highlights at frame ``t``, shape (J, 2), float64 (J may be 0)."""
+        return model.specular_blobs(self._check_t(t), self.config, self.scene)[0]
 
     def frame(self, t: int) -> np.ndarray:
         """Left view at frame ``t`` (deterministic).
@@ -292,10 +486,7 @@ class SyntheticClip:
         -------
         numpy.ndarray, shape (H, W, 3), uint8, BGR
         """
-        t = self._check_t(t)
-        u = model.inverse_map(self._grid_xy, t, self.config, self.scene)
-        gain = model.light_gain(self._grid_xy, t, self.config, self.scene)
-        return self._render(t, u, gain, right=False)
+        return self._render(self._check_t(t), right=False)
 
     def frames(self) -> Iterator[np.ndarray]:
         """Yield the left views of all frames in order, one at a time (the video is never held)."""
@@ -332,13 +523,13 @@ class SyntheticClip:
             yield self.right_frame(t)
 
     def instrument_frames(self) -> np.ndarray:
-        """Which frames show the instrument (its mask is not empty).
+        """Which frames show an instrument (the mask is not empty).
 
         Returns
         -------
         numpy.ndarray, shape (T,), bool
         """
-        return np.array([self._active(t) is not None and bool(self._warp_mask(t, right=False).any())
+        return np.array([bool(self.tool_poses(t)) and bool(self._warp_mask(t, right=False).any())
                          for t in range(self.config.n_frames)])
 
     def right_frame(self, t: int) -> np.ndarray:
@@ -351,11 +542,7 @@ class SyntheticClip:
         -------
         numpy.ndarray, shape (H, W, 3), uint8, BGR
         """
-        t = self._check_t(t)
-        x_l = self._right_left_xy(t)
-        u = model.inverse_map(x_l, t, self.config, self.scene)
-        gain = model.light_gain(x_l, t, self.config, self.scene)
-        return self._render(t, u, gain, right=True)
+        return self._render(self._check_t(t), right=True)
 
     def disparity(self, t: int) -> np.ndarray:
         """Left-view disparity at frame ``t``: tissue field, and the nearer instrument on its pixels.
@@ -372,9 +559,8 @@ class SyntheticClip:
         u = model.inverse_map(self._grid_xy, t, cfg, sp)
         disp = self._upsample(model.tissue_disparity(u, t, cfg, sp))
         disp = np.ascontiguousarray(disp.reshape(self.shape_hw))
-        plane = self.instrument_disparity_plane(t)
-        if plane is not None:
-            ys, xs = np.nonzero(self._warp_mask(t, right=False))
+        for plane, m in zip(self.instrument_disparity_planes(t), self._tool_masks(t, right=False)):
+            ys, xs = np.nonzero(m)  # in drawing order: the one on top wins
             disp[ys, xs] = (plane[0] + plane[1] * xs + plane[2] * ys).astype(np.float32)
         return disp
 
@@ -398,29 +584,34 @@ class SyntheticClip:
                                       self.scene)
 
     def instrument_disparity_plane(self, t: int) -> np.ndarray | None:
-        """Instrument disparity as a plane ``d = c0 + c1 x + c2 y`` over its pixels, or None without a tool.
+        """Disparity plane ``d = c0 + c1 x + c2 y`` of the first instrument in view, or None without a tool.
 
-        From ``d = d_tip + slope * a . (x - p)`` with the shaft axis ``a`` and tip ``p``.
+        From ``d = d_tip + slope * a . (x - p)`` with the shaft axis ``a`` and tip ``p``
+        (:meth:`instrument_disparity_planes` gives every instrument's).
 
         Returns
         -------
         numpy.ndarray, shape (3,), float64, or None
         """
+        planes = self.instrument_disparity_planes(t)
+        return planes[0] if planes else None
+
+    def instrument_disparity_planes(self, t: int) -> list[np.ndarray]:
+        """Disparity plane of each instrument in view at frame ``t``, in drawing order (list of (3,) float64)."""
         t = self._check_t(t)
-        active = self._active(t)
-        if active is None:
-            return None
-        plan, tip = active
         k = self.config.instrument_disparity_slope
-        a = plan.axis_xy
-        return np.array([self._tool_disparity_tip(t) - k * float(a @ tip), k * a[0], k * a[1]])
+        out = []
+        for pose in self.tool_poses(t):
+            a = pose.axis_xy
+            out.append(np.array([self._tool_disparity_tip(t) - k * float(a @ pose.tip_xy), k * a[0], k * a[1]]))
+        return out
 
     # ------------------------------------------------------------------ truth
     @functools.cached_property
     def _query_u(self) -> np.ndarray:
         """(N, 2) float64 texture coordinates of the query points."""
         cfg = self.config
-        grey = cv.cvtColor(self.frame(0), cv.COLOR_BGR2GRAY)
+        grey = cv.cvtColor(self._render(0, right=False, clean=True), cv.COLOR_BGR2GRAY)  # no highlight/smoke/blur
         eig = cv.cornerMinEigenVal(grey, cfg.eig_block_px)
         h, w = self.shape_hw
         m = int(math.ceil(cfg.margin_frac * min(w, h)))
@@ -502,7 +693,7 @@ class SyntheticClip:
             xi = np.round(tr[t, :, 0]).astype(np.int64)
             yi = np.round(tr[t, :, 1]).astype(np.int64)
             under = np.zeros_like(inside)
-            if self._active(t) is not None:
+            if self.tool_poses(t):
                 m = self.mask(t)
                 under[inside] = m[yi[inside], xi[inside]]
             out[t] = ~inside | under

@@ -146,6 +146,71 @@ class SynthConfig(Config):
         Focal length as a fraction of ``W`` (the SurgT camera: 0.81).
     baseline_mm : float
         Stereo baseline, mm (the SurgT camera: 4.14).
+    pan_period_frames : float
+        Mean pan period, frames (each axis scaled by its drawn frequency, so
+        the two axes differ); 0 = the pan frequencies are drawn in cycles per
+        clip (0.4 to 0.9), a slow drift whatever the clip length. A short
+        period with a large ``pan_frac`` gives the hand-held camera's large
+        inter-frame motion.
+    n_shakes : int
+        Quick camera shakes per clip (0 = none): bursts of extra image
+        translation and rotation jitter at seeded times, spread over the clip.
+        They are part of the camera, so the truth and ``keep_in_view`` include them.
+    shake_duration_frames : float
+        Length of one shake, frames (a ``sin^2`` envelope).
+    shake_amp_frac : float
+        Peak extra translation of a shake per axis (fraction of ``W``, in image
+        pixels; the inter-frame motion is about ``2 pi f`` times this, ``f`` 0.15
+        to 0.3 cycles per frame: 0.03 gives 20 to 40 px per frame at 640 px).
+    shake_rot_deg : float
+        Peak extra rotation of a shake about the image centre, degrees.
+    motion_blur_exposure_frames : float
+        Shutter time, frames (0 = sharp frames): a frame averages sub-frame
+        renders of the scene and the instruments over ``t +- exposure / 2``, as
+        many as the fastest image motion needs (``motion_blur_step_px`` apart;
+        a frame moving less than one step is left sharp), so blur follows the
+        true motion (shakes, fast pans, instruments). The
+        light, its highlights and the smoke are applied once at ``t``; the
+        truth and masks are those of the frame's central time ``t``.
+    motion_blur_step_px : float
+        Largest image motion between two sub-frame renders, pixels.
+    motion_blur_max_samples : int
+        Cap on the sub-frame renders of one frame.
+    smoke_alpha_max : float
+        Peak blend weight of the smoke haze towards ``smoke_grey_level`` (0 = no
+        smoke). Smoke is a smooth, slowly drifting low-frequency field of
+        patches during one seeded interval; it does not occlude (the truth and
+        ``occluded`` are unchanged under it).
+    smoke_duration_frac : float
+        Length of the smoke interval (fraction of the clip; it fades in and out
+        over a quarter of it at each end).
+    smoke_grey_level : float
+        Grey level of the haze, 0..255.
+    smoke_scale_frac : float
+        Typical wavelength of the haze field (fraction of ``W``).
+    smoke_drift_px_per_frame : float
+        Drift speed of the haze field, pixels/frame.
+    n_light_speculars : int
+        Specular highlights tied to the light (0 = none): small saturated blobs
+        at fixed seeded offsets from the light centre, so they slide over the
+        tissue as the light moves; drawn over the tissue, under the
+        instruments. They do not occlude (the truth is unchanged).
+    light_specular_radius_frac : float
+        Blob radius (Gaussian sigma) as a fraction of ``min(W, H)``.
+    light_specular_spread_frac : float
+        Largest offset of a blob from the light centre (fraction of ``W``).
+    light_specular_gain : float
+        Peak of a blob, in units of 255 grey levels before the light (> 1 saturates its core).
+    n_concurrent_passes : int
+        Extra instrument passes, each overlapping in time a different regular
+        pass (seeded choice) and entering from another border, so two
+        instruments are in view at once; drawn on top of the pass they overlap.
+        ``occluded`` and the masks include every instrument.
+    rest_duration_frac : float
+        One seeded regular pass stops at full insertion and rests on the tissue
+        for this share of the clip (0 = no resting pass): its tip stays on the
+        tissue point under it (following the tissue's image motion, camera
+        included), then it leaves. The time comes out of the other passes'.
     """
 
     seed: int = 0
@@ -206,6 +271,26 @@ class SynthConfig(Config):
     instrument_disparity_slope: float = 0.03
     focal_frac: float = 0.81
     baseline_mm: float = 4.14
+    # harder conditions (SPEC 7.3): every default is a no-op
+    pan_period_frames: float = 0.0
+    n_shakes: int = 0
+    shake_duration_frames: float = 10.0
+    shake_amp_frac: float = 0.03
+    shake_rot_deg: float = 1.5
+    motion_blur_exposure_frames: float = 0.0
+    motion_blur_step_px: float = 2.0
+    motion_blur_max_samples: int = 12
+    smoke_alpha_max: float = 0.0
+    smoke_duration_frac: float = 0.3
+    smoke_grey_level: float = 215.0
+    smoke_scale_frac: float = 0.6
+    smoke_drift_px_per_frame: float = 1.5
+    n_light_speculars: int = 0
+    light_specular_radius_frac: float = 0.01
+    light_specular_spread_frac: float = 0.12
+    light_specular_gain: float = 1.6
+    n_concurrent_passes: int = 0
+    rest_duration_frac: float = 0.0
 
     def __post_init__(self) -> None:
         o = type(self).__name__
@@ -273,6 +358,33 @@ class SynthConfig(Config):
         check_positive(o, "instrument_disparity_slope", self.instrument_disparity_slope, allow_zero=True)
         check_positive(o, "focal_frac", self.focal_frac)
         check_positive(o, "baseline_mm", self.baseline_mm)
+        check_positive(o, "pan_period_frames", self.pan_period_frames, allow_zero=True)
+        _check_int(o, "n_shakes", self.n_shakes, 0, 50)
+        check_positive(o, "shake_duration_frames", self.shake_duration_frames)
+        check_range(o, "shake_amp_frac", self.shake_amp_frac, 0.0, 0.3)
+        check_range(o, "shake_rot_deg", self.shake_rot_deg, 0.0, 20.0)
+        check_range(o, "motion_blur_exposure_frames", self.motion_blur_exposure_frames, 0.0, 2.0)
+        check_positive(o, "motion_blur_step_px", self.motion_blur_step_px)
+        _check_int(o, "motion_blur_max_samples", self.motion_blur_max_samples, 2, 256)
+        check_range(o, "smoke_alpha_max", self.smoke_alpha_max, 0.0, 1.0)
+        check_range(o, "smoke_duration_frac", self.smoke_duration_frac, 0.01, 1.0)
+        check_range(o, "smoke_grey_level", self.smoke_grey_level, 0.0, 255.0)
+        check_positive(o, "smoke_scale_frac", self.smoke_scale_frac)
+        check_positive(o, "smoke_drift_px_per_frame", self.smoke_drift_px_per_frame, allow_zero=True)
+        _check_int(o, "n_light_speculars", self.n_light_speculars, 0, 50)
+        check_range(o, "light_specular_radius_frac", self.light_specular_radius_frac, 0.001, 0.2)
+        check_range(o, "light_specular_spread_frac", self.light_specular_spread_frac, 0.0, 1.0)
+        check_range(o, "light_specular_gain", self.light_specular_gain, 0.0, 10.0)
+        _check_int(o, "n_concurrent_passes", self.n_concurrent_passes, 0, self.n_passes)
+        check_range(o, "rest_duration_frac", self.rest_duration_frac, 0.0, 1.0)
+        if self.rest_duration_frac > 0:
+            if self.n_passes == 0:
+                raise ValueError(f"{o}.rest_duration_frac needs n_passes >= 1")
+            if (self.pass_end_frac - self.pass_start_frac - (self.n_passes - 1) * self.pass_gap_frac
+                    - self.rest_duration_frac) <= 0:
+                raise ValueError(f"{o}: {self.n_passes} passes with gaps of {self.pass_gap_frac} and a rest of "
+                                 f"{self.rest_duration_frac} do not fit in [{self.pass_start_frac}, "
+                                 f"{self.pass_end_frac}]")
         if self.disparity_mean_px <= self.disparity_tilt_px / 2 + self.disparity_bump_px:
             raise ValueError(f"{o}.disparity_mean_px must exceed disparity_tilt_px / 2 + disparity_bump_px "
                              f"(disparity must stay positive), got {self.disparity_mean_px!r}")
@@ -286,6 +398,42 @@ class SynthConfig(Config):
     def small(cls, **overrides: Any) -> "SynthConfig":
         """A fast test preset: 160x128, 40 frames, 64 points, two passes."""
         values: dict[str, Any] = {"n_frames": 40, "width_px": 160, "height_px": 128, "n_points": 64}
+        values.update(overrides)
+        return cls.from_dict(values)
+
+    @classmethod
+    def hard(cls, **overrides: Any) -> "SynthConfig":
+        """The hard preset (SPEC 7.3): what real footage has and the easy clips lack.
+
+        640x512, 1024 points, a long clip (300 frames) at a hand-held 10 frames/s:
+        a fast sway of the camera (``pan_frac`` 0.06 with ``pan_period_frames`` 30:
+        up to 10-15 px between frames, about 10 px in the median), zoom up to 1.5x
+        and roll up to 18 degrees, two quick shakes (10 frames each, 20 to 40 px
+        between frames) and motion blur over a half-frame exposure, a smoke haze
+        (alpha up to 0.5 in patches over 30 % of the clip), four specular
+        highlights tied to the light, three passes plus one overlapping pass
+        (two instruments at once), and one pass resting on the tissue for 15 %
+        of the clip (45 frames).
+
+        The pan amplitude is kept at 0.06 (a larger sway, e.g. 0.15, leaves only
+        about a tenth of the frame-0 view in view all clip long with this zoom and
+        roll, too few places for 1024 points with ``keep_in_view``); the short
+        period makes the inter-frame motion large instead. The query grid is
+        finer (``cells_per_point`` 5) for the same reason, the view narrower
+        (``view_fraction`` 0.45) and a little higher on the texture so that pan,
+        roll and shakes stay inside it.
+        """
+        values: dict[str, Any] = {
+            "n_frames": 300, "width_px": 640, "height_px": 512, "n_points": 1024, "fps": 10.0,
+            "view_fraction": 0.45, "texture_centre_y_frac": 0.58,
+            "zoom_max": 1.5, "roll_max_deg": 18.0, "pan_frac": 0.06, "pan_period_frames": 30.0,
+            "cells_per_point": 5.0,
+            "n_shakes": 2, "shake_duration_frames": 10.0, "shake_amp_frac": 0.03, "shake_rot_deg": 1.5,
+            "motion_blur_exposure_frames": 0.5,
+            "smoke_alpha_max": 0.5, "smoke_duration_frac": 0.3,
+            "n_light_speculars": 4,
+            "n_passes": 3, "n_concurrent_passes": 1, "rest_duration_frac": 0.15,
+        }
         values.update(overrides)
         return cls.from_dict(values)
 
