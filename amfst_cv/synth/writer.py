@@ -42,7 +42,14 @@ key                        shape, dtype        meaning
                                                ``disparity_grid_px``; dense = bilinear upsampling
 ``disparity_grid_px``      () int              ``g`` (a power of two)
 ``instrument_plane``       (T, 3) float32      instrument disparity ``c0 + c1 x + c2 y`` on mask
-                                               pixels (NaN rows: no instrument)
+                                               pixels (NaN rows: no instrument); with several
+                                               instruments in view, the first one's
+``instrument_planes``      (T, K, 3) float32   only when up to ``K >= 2`` instruments are in view
+                                               at once: each one's plane, in drawing order (NaN:
+                                               fewer in view)
+``instrument_layers_packed`` (T, K, H,         only then too: the pixels where instrument ``k`` is
+                           ceil(W/8)) uint8    the visible one (packed like ``masks_packed``;
+                                               disjoint, their union is the mask)
 ``point_disparity``        (T, N) float32      tissue disparity at each point
 ``zoom``                   (T,) float32        camera zoom ``s_t``
 ``blob_ids``               (B,) int64          points drawn as blobs (STIR layout; else empty)
@@ -157,11 +164,24 @@ def truth_arrays(clip: SyntheticClip, *, disparity_grid_px: int | None = None,
     t_len = cfg.n_frames
     masks = np.stack([np.packbits(clip.mask(t), axis=-1) for t in range(t_len)])
     planes = np.full((t_len, 3), np.nan, np.float32)
+    all_planes = [clip.instrument_disparity_planes(t) for t in range(t_len)]
     for t in range(t_len):
-        plane = clip.instrument_disparity_plane(t)
-        if plane is not None:
-            planes[t] = plane
+        if all_planes[t]:
+            planes[t] = all_planes[t][0]
     grid = np.stack([clip.tissue_disparity_grid(t, disparity_grid_px) for t in range(t_len)])
+    extra: dict[str, np.ndarray] = {}
+    k_max = max(len(p) for p in all_planes)
+    if k_max >= 2:  # two instruments at once: each one's plane and visible pixels
+        h, w = clip.shape_hw
+        multi = np.full((t_len, k_max, 3), np.nan, np.float32)
+        layers = np.zeros((t_len, k_max, h, (w + 7) // 8), np.uint8)
+        for t in range(t_len):
+            if not all_planes[t]:
+                continue
+            multi[t, :len(all_planes[t])] = all_planes[t]
+            for k, layer in enumerate(clip.instrument_layers(t)):
+                layers[t, k] = np.packbits(layer, axis=-1)
+        extra = {"instrument_planes": multi, "instrument_layers_packed": layers}
     return {
         "tracks_xy": np.asarray(clip.tracks_xy, np.float32),
         "occluded": np.asarray(clip.occluded, bool),
@@ -179,6 +199,7 @@ def truth_arrays(clip: SyntheticClip, *, disparity_grid_px: int | None = None,
         "baseline_mm": np.float64(cfg.baseline_mm),
         "config": np.array(json.dumps(cfg.to_dict(), sort_keys=True)),
         "format": np.array(TRUTH_FORMAT),
+        **extra,
     }
 
 
@@ -202,7 +223,8 @@ class SynthTruth:
     instrument_plane : numpy.ndarray, shape (T, 3), float32
     size_wh : (int, int)
     arrays : dict
-        Every array of the file.
+        Every array of the file (``instrument_planes`` and ``instrument_layers_packed``
+        too when two instruments are in view at once).
     """
 
     tracks_xy: np.ndarray
@@ -224,6 +246,12 @@ class SynthTruth:
         g = float(self.disparity_grid_px)
         xs, ys = np.meshgrid(np.arange(w, dtype=np.float32) / g, np.arange(h, dtype=np.float32) / g)
         disp = cv.remap(self.tissue_disparity_grid[t], xs, ys, cv.INTER_LINEAR, borderMode=cv.BORDER_REPLICATE)
+        if "instrument_layers_packed" in self.arrays:
+            for plane, packed in zip(self.arrays["instrument_planes"][t], self.arrays["instrument_layers_packed"][t]):
+                if np.all(np.isfinite(plane)):
+                    yy, xx = np.nonzero(np.unpackbits(packed, axis=-1, count=w))
+                    disp[yy, xx] = plane[0] + plane[1] * xx + plane[2] * yy
+            return disp
         plane = self.instrument_plane[t]
         if np.all(np.isfinite(plane)):
             yy, xx = np.nonzero(self.mask(t))
