@@ -4,8 +4,12 @@ Without ``--stir-layout``: one clip, ``OUT/video.mp4`` + ``OUT/gt.npz``
 (+ ``OUT/right.mp4`` with ``--stereo``). With ``--stir-layout``: ``--clips N``
 stereo clips (seeds ``S, S+1, ...``) as a STIR tree under ``OUT/<dir>/`` that
 ``amfst eval OUT`` reads. Videos are lossy mp4 (``mp4v``); the truth is exact.
-Any :class:`~amfst_cv.synth.SynthConfig` field can be set with
-``--set KEY=VALUE`` (VALUE parsed as JSON, else taken as a string).
+``--preset hard`` is :meth:`~amfst_cv.synth.SynthConfig.hard` (long hand-held
+clip, large zoom and roll, shakes with motion blur, smoke, highlights tied to
+the light, two instruments at once, one resting on the tissue); the explicit
+flags override a preset's values. Any :class:`~amfst_cv.synth.SynthConfig`
+field can be set with ``--set KEY=VALUE`` (VALUE parsed as JSON, else taken as
+a string).
 """
 from __future__ import annotations
 
@@ -16,7 +20,7 @@ import sys
 from ..errors import InputError
 from .common import check_out_dir, progress
 
-_PRESETS = ("default", "small")
+_PRESETS = ("default", "small", "hard")
 
 
 def add_parser(subparsers, common) -> None:
@@ -30,7 +34,9 @@ def add_parser(subparsers, common) -> None:
     p.add_argument("--clips", type=int, default=1, help="number of clips with --stir-layout (default: 1)")
     p.add_argument("--stereo", action="store_true", help="also write right.mp4 (single-clip mode)")
     p.add_argument("--preset", choices=_PRESETS, default="default",
-                   help="default: 640x512, 150 frames, 1024 points; small: 160x128, 40 frames, 64 points")
+                   help="default: 640x512, 150 frames, 1024 points; small: 160x128, 40 frames, 64 points; "
+                        "hard: 640x512, 300 frames at 10 fps, 1024 points, hand-held camera with shakes and motion "
+                        "blur, zoom 1.5x, roll 18 deg, smoke, highlights, two instruments at once, one resting")
     p.add_argument("--frames", type=int, default=None, help="frames per clip")
     p.add_argument("--seed", type=int, default=None, help="seed (clip i of a STIR tree uses seed + i)")
     p.add_argument("--width", type=int, default=None, help="image width, pixels")
@@ -74,7 +80,8 @@ def _build_config(args: argparse.Namespace):
         if value is not None:
             values[key] = value
     try:
-        return SynthConfig.small(**values) if args.preset == "small" else SynthConfig.default(**values)
+        preset = {"small": SynthConfig.small, "hard": SynthConfig.hard}.get(args.preset, SynthConfig.default)
+        return preset(**values)
     except (TypeError, ValueError) as exc:
         raise InputError(str(exc)) from exc
 
