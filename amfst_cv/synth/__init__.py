@@ -84,6 +84,47 @@ The right view shows the tissue point seen in the left view at ``x_l`` at
 shifted and sheared by its own disparity. Depth ``Z = f B / d`` with
 ``f = focal_frac * W`` and ``B = baseline_mm``.
 
+Hard preset
+-----------
+:meth:`SynthConfig.hard` (``amfst synth OUT --preset hard``) adds what real
+footage has and the easy clips lack. Each condition is its own field of
+:class:`SynthConfig`, with its own random stream, and its default is a no-op
+(the ``default`` and ``small`` presets render bit-identical frames and truth):
+
+* **long hand-held clip**: 300 frames at 10 frames/s; ``pan_period_frames``
+  (30) gives the pan a period in frames instead of cycles per clip, so the view
+  sways by about 10 px between frames (``pan_frac`` 0.06);
+* **zoom and roll**: ``zoom_max`` 1.5, ``roll_max_deg`` 18;
+* **camera shakes** (``n_shakes`` 2, ``shake_duration_frames`` 10,
+  ``shake_amp_frac`` 0.03, ``shake_rot_deg`` 1.5): bursts of image-space
+  translation and rotation jitter ``S_t`` composed onto the camera,
+  ``x = S_t A_t(u')``, 20 to 40 px between frames at 640 px; they move the
+  instruments too, and the truth and ``keep_in_view`` include them;
+* **motion blur** (``motion_blur_exposure_frames`` 0.5): a frame is the mean of
+  sub-frame renders of the tissue and instruments over ``t +- exposure / 2``,
+  as many as the fastest true image motion needs (``motion_blur_step_px``
+  apart, capped by ``motion_blur_max_samples``), so blur follows the shakes,
+  the sway and the tools; truth and masks are those of the central time;
+* **smoke** (``smoke_alpha_max`` 0.5 over ``smoke_duration_frac`` 0.3 of the
+  clip): a blend towards ``smoke_grey_level`` by a smooth drifting field of
+  sinusoids of about ``smoke_scale_frac * W`` wavelength, fading in and out;
+* **specular highlights tied to the light** (``n_light_speculars`` 4): white
+  saturating blobs at fixed offsets from the light centre ``l_t``, added to the
+  tissue before the instruments and the light, so they slide over the tissue;
+* **two instruments at once** (``n_concurrent_passes`` 1): an extra pass that
+  overlaps a regular one in time, from another border, drawn on top;
+* **a resting instrument** (``rest_duration_frac`` 0.15: 45 frames): one pass
+  stops at full insertion and its tip stays on the tissue point under it
+  (following that point's image motion), then leaves.
+
+Smoke and highlights do not occlude: ``tracks_xy`` and ``occluded`` are those
+of the same clip without them (the query points are picked on a clean, sharp
+frame 0). ``mask`` and ``occluded`` include every instrument;
+:meth:`SyntheticClip.instrument_layers` and ``gt.npz``'s
+``instrument_planes`` / ``instrument_layers_packed`` keep each one's pixels and
+disparity. A 300-frame 640x512 stereo hard clip renders and writes in about
+25 s on a 2-core machine.
+
 Files: :mod:`amfst_cv.synth.writer` writes a plain clip (``video.mp4``,
 ``right.mp4``, ``gt.npz``) or a STIR-layout tree that
 :mod:`amfst_cv.evaluation.stir` reads (``amfst synth OUT [--stir-layout]``).
