@@ -54,9 +54,11 @@ def parse_settings(items: list[str]) -> dict:
     return out
 
 
-def render_clip(seed: int, *, frames: int, points: int, width: int, height: int, masks: bool = False) -> dict:
+def render_clip(seed: int, *, frames: int, points: int, width: int, height: int, masks: bool = False,
+                preset: str = "default") -> dict:
     """Render one benchmark clip (frames held in memory so every tracker sees the same pixels)."""
-    cfg = SynthConfig.default(seed=seed, n_frames=frames, width_px=width, height_px=height, n_points=points)
+    make = SynthConfig.hard if preset == "hard" else SynthConfig.default
+    cfg = make(seed=seed, n_frames=frames, width_px=width, height_px=height, n_points=points)
     clip = SyntheticClip(cfg)
     return {"frames": list(clip.frames()), "masks": [clip.mask(t) for t in range(cfg.n_frames)] if masks else None,
             "query_xy": clip.query_xy, "tracks_xy": clip.tracks_xy, "occluded": clip.occluded,
@@ -92,7 +94,9 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--clips", type=int, default=3, help="number of synthetic clips (seeds)")
     parser.add_argument("--seed0", type=int, default=100, help="first seed (tuning used seeds 0..9; keep them apart)")
-    parser.add_argument("--frames", type=int, default=150)
+    parser.add_argument("--frames", type=int, default=None, help="frames per clip (default: the preset's)")
+    parser.add_argument("--preset", choices=("default", "hard"), default="default",
+                        help="synthetic preset: default (the easy family) or hard (SynthConfig.hard)")
     parser.add_argument("--points", type=int, default=1024)
     parser.add_argument("--width", type=int, default=640)
     parser.add_argument("--height", type=int, default=512)
@@ -104,13 +108,15 @@ def main(argv=None) -> int:
     parser.add_argument("--json", type=Path, help="also write the rows as JSON")
     args = parser.parse_args(argv)
 
+    if args.frames is None:
+        args.frames = 300 if args.preset == "hard" else 150
     config = TrackerConfig.from_dict(parse_settings(args.set))
     flow_config = parse_settings(args.lk) or None
     specs = [s.strip() for s in args.trackers.split(",") if s.strip()]
     per_tracker = {s: {"metrics": [], "seconds": [], "flow": [], "held": 0} for s in specs}
     for c in range(args.clips):
         clip = render_clip(args.seed0 + c, frames=args.frames, points=args.points, width=args.width,
-                           height=args.height, masks=args.masks)
+                           height=args.height, masks=args.masks, preset=args.preset)
         for spec in specs:
             m, sec, _cpu, fl, held = run_tracker(spec, clip, config, flow_config)
             rec = per_tracker[spec]
@@ -134,6 +140,7 @@ def main(argv=None) -> int:
             "occ_within_64": float(np.nanmean([m.occluded_within_64 for m in ms])),
             "aj": float(np.mean([m.average_jaccard for m in ms])),
             "occ_acc": float(np.mean([m.occlusion_accuracy for m in ms])),
+            "false_hidden_pct": float(np.mean([m.false_hidden_pct for m in ms])),
             "n_once_occluded": int(np.sum([m.n_once_occluded for m in ms])),
             "median_ms": float(np.median(sec) * 1e3),
             "p95_ms": float(np.percentile(sec, 95) * 1e3),
@@ -141,16 +148,18 @@ def main(argv=None) -> int:
             "frames_held": rec["held"],
         })
 
-    print(f"# {args.clips} clip(s) x {args.frames} frames, {args.points} points, {args.width}x{args.height}, "
+    print(f"# preset {args.preset}, {args.clips} clip(s) x {args.frames} frames, {args.points} points, {args.width}x{args.height}, "
           f"seeds {args.seed0}..{args.seed0 + args.clips - 1}, masks={'truth' if args.masks else 'none'}, "
           f"config={config.to_dict()}")
-    header = ("tracker", "MEE px", "d_avg", "occ MEE", "occ d_avg", "occ <d64", "AJ", "occ acc", "med ms",
+    header = ("tracker", "MEE px", "d_avg", "occ MEE", "occ d_avg", "occ <d64", "AJ", "occ acc", "false hid %",
+              "med ms",
               "P95 ms", "flow %", "held")
     print("| " + " | ".join(header) + " |")
     print("|" + "---|" * len(header))
     for r in rows:
         print(f"| {r['tracker']} | {r['mee_px']:.2f} | {r['delta_avg']:.1f} | {r['occ_mee_px']:.2f} | "
               f"{r['occ_delta_avg']:.1f} | {r['occ_within_64']:.1f} | {r['aj']:.1f} | {r['occ_acc']:.1f} | "
+              f"{r['false_hidden_pct']:.1f} | "
               f"{r['median_ms']:.1f} | {r['p95_ms']:.1f} | {100 * r['flow_share']:.0f} | {r['frames_held']} |")
     if args.json:
         args.json.write_text(json.dumps({"args": vars(args) | {"json": str(args.json)}, "rows": rows}, indent=2,

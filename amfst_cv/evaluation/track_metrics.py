@@ -28,7 +28,8 @@ from typing import Sequence
 import numpy as np
 
 __all__ = ["STIR_THRESHOLDS_PX", "TAPVID_THRESHOLDS_PX", "endpoint_errors", "accuracy_at", "delta_avg",
-           "once_occluded", "occlusion_accuracy", "average_jaccard", "TrackMetrics", "track_metrics"]
+           "once_occluded", "occlusion_accuracy", "average_jaccard", "TrackMetrics", "track_metrics",
+           "false_hidden_pct"]
 
 STIR_THRESHOLDS_PX: tuple[int, ...] = (4, 8, 16, 32, 64)
 TAPVID_THRESHOLDS_PX: tuple[int, ...] = (1, 2, 4, 8, 16)
@@ -142,6 +143,9 @@ class TrackMetrics:
         The same for points occluded at least once (NaN when there are none).
     occlusion_accuracy, average_jaccard : float
         Percent.
+    false_hidden_pct : float
+        Share of the (frame, point) pairs after the query frame whose truth is
+        visible but which the tracker marks hidden, percent: over-flagging.
     n_points, n_end_visible, n_once_occluded : int
     """
 
@@ -154,6 +158,7 @@ class TrackMetrics:
     occluded_within_64: float
     occlusion_accuracy: float
     average_jaccard: float
+    false_hidden_pct: float
     n_points: int
     n_end_visible: int
     n_once_occluded: int
@@ -162,6 +167,26 @@ class TrackMetrics:
         out = dataclasses.asdict(self)
         out["end_accuracy"] = {str(k): v for k, v in self.end_accuracy.items()}
         return out
+
+
+def false_hidden_pct(pred_visible: np.ndarray, gt_occluded: np.ndarray, *, query_frame: int = 0) -> float:
+    """Percent of (frame, point) pairs after ``query_frame`` hidden by the tracker while the truth is visible.
+
+    Parameters
+    ----------
+    pred_visible, gt_occluded : numpy.ndarray, shape (T, N), bool
+    query_frame : int, keyword-only
+
+    Returns
+    -------
+    float
+        NaN when the truth is never visible after the query frame.
+    """
+    truth_visible = ~np.asarray(gt_occluded, bool)[query_frame + 1:]
+    hidden = ~np.asarray(pred_visible, bool)[query_frame + 1:]
+    if not truth_visible.any():
+        return float("nan")
+    return float(100.0 * hidden[truth_visible].mean())
 
 
 def track_metrics(pred_xy: np.ndarray, pred_visible: np.ndarray, gt_xy: np.ndarray, gt_occluded: np.ndarray,
@@ -204,5 +229,6 @@ def track_metrics(pred_xy: np.ndarray, pred_visible: np.ndarray, gt_xy: np.ndarr
         occluded_within_64=accuracy_at(occ_err, (64,))[64],
         occlusion_accuracy=occlusion_accuracy(pred_visible, gt_occ, query_frame=query_frame),
         average_jaccard=average_jaccard(pred_xy, pred_visible, gt_xy, gt_occ, image_size_hw, query_frame=query_frame),
+        false_hidden_pct=false_hidden_pct(pred_visible, gt_occ, query_frame=query_frame),
         n_points=int(gt_xy.shape[1]), n_end_visible=int(end_vis.sum()), n_once_occluded=int(occ_once.sum()),
     )
