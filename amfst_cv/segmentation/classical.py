@@ -40,9 +40,11 @@ in between* are rare on tissue. The segmenter therefore combines:
    ``refine_grow_px`` of the mask whose smoothed instrument probability
    exceeds ``refine_min_probability`` (components touching the mask only).
    The models are per frame and local, so the reddish tint that the tissue
-   light gives the metal does not matter. Unlike grabCut below it has no
-   graph cut and no global colour model, runs in the mask's bounding box, and
-   raised the CholecSeg8k tuning-frame IoU from 0.64 to 0.73.
+   light gives the metal does not matter; the previous frame's models are
+   blended in (``refine_memory_weight``), so that a frame with poor hulls
+   borrows them. Unlike grabCut below it has no graph cut and no global colour
+   model and runs in the mask's bounding box; with the final dilation
+   dropped (below) it raised the CholecSeg8k tuning-frame IoU from 0.64 to 0.74.
 6. **Depth** (stereo only). Pixels nearer than the depth threshold are
    added: an instrument floats in front of the tissue. The threshold is
    ``depth_max_mm``, else the frame-0 prompts' threshold, else (the tool is
@@ -158,6 +160,9 @@ class ClassicalConfig(Config):
         A pixel is instrument when its smoothed probability exceeds this.
     refine_close_px : int
         Radius of the closing of each pass's mask (0 = none).
+    refine_memory_weight : float
+        Weight of the previous frame's colour histograms in this frame's (0 = each frame on its own):
+        a frame whose shaft hulls are poor borrows the colour models of the last good one.
     grabcut_iterations : int
         ``cv.grabCut`` iterations (0 = no refinement).
     grabcut_band_px : int
@@ -204,6 +209,7 @@ class ClassicalConfig(Config):
     refine_blur_sigma_px: float = 1.5
     refine_min_probability: float = 0.6
     refine_close_px: int = 1
+    refine_memory_weight: float = 0.5
     grabcut_iterations: int = 0
     grabcut_band_px: int = 8
     dilate_px: int = 0
@@ -249,6 +255,7 @@ class ClassicalConfig(Config):
                 raise ValueError(f"{owner}.{name} must be a power of two in [1, 128], got {value!r}")
         check_positive(owner, "refine_blur_sigma_px", self.refine_blur_sigma_px, allow_zero=True)
         check_range(owner, "refine_min_probability", self.refine_min_probability, 0.0, 1.0)
+        check_range(owner, "refine_memory_weight", self.refine_memory_weight, 0.0, 1.0)
 
 
 def field_of_view_mask(frame_bgr: np.ndarray, *, min_value: int) -> np.ndarray:
@@ -442,7 +449,8 @@ def _disk(radius_px: int) -> np.ndarray:
 
 def refine_by_colour(lab: np.ndarray, mask: np.ndarray, valid: np.ndarray, *, iterations: int, grow_px: int,
                      ring_inner_px: int, ring_outer_px: int, lightness_bin_lab: int, ab_bin_lab: int,
-                     blur_sigma_px: float, min_probability: float, close_px: int) -> np.ndarray:
+                     blur_sigma_px: float, min_probability: float, close_px: int, memory: dict | None = None,
+                     memory_weight: float = 0.0) -> np.ndarray:
     """Local colour refinement of a coarse instrument mask (a cheap, graph-free stand-in for grabCut).
 
     Each pass builds two colour histograms in CIE Lab: the instrument's from
@@ -467,9 +475,18 @@ def refine_by_colour(lab: np.ndarray, mask: np.ndarray, valid: np.ndarray, *, it
         Coarse mask (0/1).
     valid : numpy.ndarray, shape (H, W), uint8 or bool
         Where the result may lie and the tissue sample is taken (the field of view).
-    iterations, grow_px, ring_inner_px, ring_outer_px, lightness_bin_lab, ab_bin_lab, blur_sigma_px, \
-min_probability, close_px
+    iterations, grow_px, ring_inner_px, ring_outer_px, lightness_bin_lab, ab_bin_lab : int
         See the ``refine_*`` fields of :class:`ClassicalConfig`.
+    blur_sigma_px, min_probability : float
+        See the ``refine_*`` fields of :class:`ClassicalConfig`.
+    close_px : int
+        See ``refine_close_px``.
+    memory : dict, optional
+        Sequence state: ``memory["model"]`` holds the last pass's normalised
+        ``(h_inst, h_tissue)`` histograms, read at the start (when
+        ``memory_weight > 0``) and written at the end.
+    memory_weight : float
+        Weight of ``memory["model"]`` in every pass's histograms (``refine_memory_weight``).
 
     Returns
     -------
@@ -492,21 +509,28 @@ min_probability, close_px
            + (box[..., 1] // ab_bin_lab).astype(np.int32) * n_ab + (box[..., 2] // ab_bin_lab).astype(np.int32))
     n_bins = (256 // lightness_bin_lab) * n_ab * n_ab
     eps = 1e-4  # unseen colours get probability 1/2
+    previous = None
+    if memory is not None and memory_weight > 0 and memory.get("model") is not None \
+            and memory["model"][0].shape == (n_bins,):
+        previous = memory["model"]
+    model = None
     for _ in range(iterations):
         seed = current > 0
-        ring = (cv.dilate(current, _disk(ring_outer_px)) > 0) & inside
-        if ring_inner_px > 0:
-            ring &= ~(cv.dilate(current, _disk(ring_inner_px)) > 0)
-        else:
-            ring &= ~seed
+        # distance to the mask (0 on it): one transform instead of three large dilations
+        dist = cv.distanceTransform((~seed).astype(np.uint8), cv.DIST_L2, 5)
+        ring = (dist > max(ring_inner_px, 0.5)) & (dist <= ring_outer_px) & inside
         h_inst = np.bincount(idx[seed], minlength=n_bins).astype(np.float32)
         h_tissue = np.bincount(idx[ring], minlength=n_bins).astype(np.float32)
         h_inst /= max(float(h_inst.sum()), 1.0)
         h_tissue /= max(float(h_tissue.sum()), 1.0)
+        if previous is not None:
+            h_inst = (1 - memory_weight) * h_inst + memory_weight * previous[0]
+            h_tissue = (1 - memory_weight) * h_tissue + memory_weight * previous[1]
+        model = (h_inst, h_tissue)
         prob = ((h_inst + eps) / (h_inst + h_tissue + 2 * eps))[idx]
         if blur_sigma_px > 0:
             prob = cv.GaussianBlur(prob, (0, 0), blur_sigma_px)
-        reach_mask = cv.dilate(current, _disk(grow_px)) > 0 if grow_px > 0 else seed
+        reach_mask = dist <= grow_px
         new = (reach_mask & inside & (prob > min_probability)).astype(np.uint8)
         if close_px > 0:
             new = cv.morphologyEx(new, cv.MORPH_CLOSE, _disk(close_px))
@@ -518,6 +542,8 @@ min_probability, close_px
         if not new.any():
             break
         current = new
+    if memory is not None and model is not None:
+        memory["model"] = model
     out = np.zeros_like(mask, dtype=np.uint8)
     out[y0:y1, x0:x1] = current
     return out
@@ -581,7 +607,7 @@ class ClassicalSegmenter:
     Notes
     -----
     Sequence state: the field of view (first frame), the previous mask and
-    grey frame (propagation), the frame-0 depth threshold. ``reset`` clears it.
+    grey frame (propagation), the last colour models (refinement), the frame-0 depth threshold. ``reset`` clears it.
     """
 
     name = "classical"
@@ -607,6 +633,7 @@ class ClassicalSegmenter:
         """Forget the sequence (field of view, previous mask, depth threshold)."""
         self._shape_hw: tuple[int, int] | None = None
         self._inner_fov: np.ndarray | None = None
+        self._colour_memory: dict = {}
         self._prev_mask: np.ndarray | None = None
         self._prev_grey: np.ndarray | None = None
         self._age = 0
@@ -736,7 +763,8 @@ class ClassicalSegmenter:
                                 grow_px=cfg.refine_grow_px, ring_inner_px=cfg.refine_ring_inner_px,
                                 ring_outer_px=cfg.refine_ring_outer_px, lightness_bin_lab=cfg.refine_lightness_bin_lab,
                                 ab_bin_lab=cfg.refine_ab_bin_lab, blur_sigma_px=cfg.refine_blur_sigma_px,
-                                min_probability=cfg.refine_min_probability, close_px=cfg.refine_close_px)
+                                min_probability=cfg.refine_min_probability, close_px=cfg.refine_close_px,
+                                memory=self._colour_memory, memory_weight=cfg.refine_memory_weight)
 
     def _near(self, depth_mm: np.ndarray, size_wh: tuple[int, int], threshold_mm: float) -> np.ndarray:
         depth = cv.resize(depth_mm.astype(np.float32), size_wh, interpolation=cv.INTER_NEAREST)
