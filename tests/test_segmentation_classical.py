@@ -7,9 +7,12 @@ import pytest
 
 from amfst_cv.segmentation import (ClassicalConfig, ClassicalSegmenter, NoSegmenter, available_segmenters,
                                    make_segmenter, merge_collinear_segments, segment_frames, shaft_hypotheses)
+from amfst_cv.segmentation.classical import refine_by_colour
+
+from conftest import SHARED_DATA
 
 CHOLEC_FRAMES = range(561, 597)
-TUNING_FRAMES = range(561, 573)  # the defaults were chosen on these 12 frames; the rest are held out
+TUNING_FRAMES = range(561, 573)  # the defaults were chosen on these 12 frames (and synthetic clips); the rest are held out
 
 
 def _iou(a: np.ndarray, b: np.ndarray) -> float:
@@ -17,9 +20,9 @@ def _iou(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.logical_and(a, b).sum() / union) if union else 1.0
 
 
-def test_cholecseg8k_instrument_iou(shared_data):
-    folder = shared_data("cholecseg8k_clip") / "frames"
-    seg = ClassicalSegmenter()
+def _cholec_ious(folder, config: ClassicalConfig | None = None) -> np.ndarray:
+    """Per-frame IoU of one run of the segmenter over the 36 frames (classes 31 + 32, the instruments)."""
+    seg = ClassicalSegmenter(config)
     ious = []
     for i, n in enumerate(CHOLEC_FRAMES):
         frame = cv.imread(str(folder / f"frame_{n}_endo.png"))
@@ -28,12 +31,40 @@ def test_cholecseg8k_instrument_iou(shared_data):
         mask = seg.init(frame) if i == 0 else seg.segment(frame)
         assert mask.shape == truth.shape and mask.dtype == bool
         ious.append(_iou(mask, truth))
-    ious = np.array(ious)
-    held_out = ious[len(TUNING_FRAMES):]
-    # measured: mean 0.597 on all 36 frames, 0.636 on the tuning frames, 0.578 held out; min 0.37
-    assert ious.mean() >= 0.5  # SPEC 9 target
-    assert held_out.mean() >= 0.5
-    assert ious.min() >= 0.2
+    return np.array(ious)
+
+
+@pytest.fixture(scope="module")
+def cholec_folder():
+    folder = SHARED_DATA / "cholecseg8k_clip" / "frames"
+    if not folder.is_dir():
+        pytest.skip(f"needs the third-party data folder {folder} (present in CI, absent in a fresh clone)")
+    return folder
+
+
+@pytest.fixture(scope="module")
+def cholec_ious(cholec_folder):
+    return _cholec_ious(cholec_folder)
+
+
+def test_cholecseg8k_instrument_iou(cholec_ious):
+    # measured at the defaults: mean 0.719 on all 36 frames, 0.742 on the tuning frames, 0.707 held out; min 0.48
+    assert cholec_ious.mean() >= 0.65
+    assert cholec_ious[:len(TUNING_FRAMES)].mean() >= 0.65
+    assert cholec_ious.min() >= 0.3
+
+
+def test_cholecseg8k_held_out_iou_meets_the_target(cholec_ious):
+    """SPEC 9: IoU >= 0.65 on the CholecSeg8k frames not used for tuning (573-596)."""
+    held_out = cholec_ious[len(TUNING_FRAMES):]
+    assert len(held_out) == 24
+    assert held_out.mean() >= 0.65
+
+
+def test_held_out_target_needs_the_colour_refinement(cholec_folder):
+    # the same run without the refinement (and with it, no dilation: the old default was 2 px) misses the target
+    ious = _cholec_ious(cholec_folder, ClassicalConfig(refine_iterations=0))
+    assert ious[len(TUNING_FRAMES):].mean() < 0.65
 
 
 def _synthetic_scene(seed: int, shaft_xy=((60, 200), (260, 60)), width_px=14):
@@ -131,3 +162,79 @@ def test_extend_shaft_follows_the_grey_bar_and_stops():
     assert 12 <= xs.min() <= 28 and 172 <= xs.max() <= 188  # within one step of the bar's ends
     rect = extend_shaft(hull, grey, np.ones_like(grey), step_px=8.0, min_fraction=0.6, max_steps=2)
     assert rect.reshape(-1, 2)[:, 0].max() <= 120 + 2 * 8 + 1
+
+
+def _refine_kwargs(config: ClassicalConfig) -> dict:
+    names = ("iterations", "grow_px", "ring_inner_px", "ring_outer_px", "lightness_bin_lab", "ab_bin_lab",
+             "blur_sigma_px", "min_probability", "close_px")
+    return {name: getattr(config, f"refine_{name}") for name in names}
+
+
+def _metal_bar_lab():
+    """A Lab image: reddish tissue, a 20 px dark metal bar with a bright highlight stripe along its axis."""
+    rng = np.random.default_rng(0)
+    lab = np.empty((120, 200, 3), np.uint8)
+    lab[...] = (150, 170, 160)
+    truth = np.zeros((120, 200), np.uint8)
+    truth[50:70, 20:180] = 1
+    lab[truth > 0] = (90, 132, 130)
+    lab[57:63, 20:180] = (200, 128, 128)
+    lab = np.clip(lab.astype(int) + rng.integers(-3, 4, lab.shape), 0, 255).astype(np.uint8)
+    return lab, truth
+
+
+def test_colour_refinement_trims_a_coarse_mask_and_fails_when_disabled():
+    lab, truth = _metal_bar_lab()
+    coarse = cv.dilate(truth, np.ones((9, 9), np.uint8))  # a hull that spills 4 px into the tissue
+    valid = np.ones_like(truth)
+    kwargs = _refine_kwargs(ClassicalConfig())
+    assert _iou(coarse > 0, truth > 0) < 0.7
+    refined = refine_by_colour(lab, coarse, valid, **kwargs)
+    assert refined.dtype == np.uint8 and refined.shape == truth.shape
+    assert _iou(refined > 0, truth > 0) > 0.95
+    off = refine_by_colour(lab, coarse, valid, **{**kwargs, "iterations": 0})
+    assert _iou(off > 0, truth > 0) < 0.7
+    assert not refine_by_colour(lab, np.zeros_like(truth), valid, **kwargs).any()
+
+
+def test_colour_memory_rescues_a_frame_with_poor_hulls():
+    lab, truth = _metal_bar_lab()
+    valid = np.ones_like(truth)
+    poor = np.zeros_like(truth)
+    poor[57:63, 20:180] = 1  # only the highlight stripe was found: its own model has no dark metal
+    kwargs = _refine_kwargs(ClassicalConfig())
+    weight = ClassicalConfig().refine_memory_weight
+    assert weight > 0
+    alone = refine_by_colour(lab, poor, valid, **kwargs)
+    assert _iou(alone > 0, truth > 0) < 0.5
+    for w, expect_good in ((weight, True), (0.0, False)):  # with the memory disabled the frame stays poor
+        memory: dict = {}
+        refine_by_colour(lab, truth, valid, memory=memory, memory_weight=w, **kwargs)  # a good previous frame
+        assert memory["model"][0].shape == memory["model"][1].shape
+        after = refine_by_colour(lab, poor, valid, memory=memory, memory_weight=w, **kwargs)
+        assert (_iou(after > 0, truth > 0) > 0.9) == expect_good
+
+
+def test_near_mask_is_dilated_by_depth_dilate_px():
+    frame, _ = _synthetic_scene(4, shaft_xy=((0, 0), (0, 0)), width_px=1)
+    depth = np.full(frame.shape[:2], 100.0, np.float32)
+    depth[100:140, 150:220] = 40.0
+    near = depth < 60.0
+    for r in (0, 3):
+        cfg = ClassicalConfig(work_width_px=320, depth_max_mm=60.0, fov_margin_px=0, depth_dilate_px=r)
+        mask = ClassicalSegmenter(cfg).init(frame, depth_mm=depth)
+        assert mask[cv.erode(near.astype(np.uint8), np.ones((7, 7), np.uint8)) > 0].all()  # (the opening rounds corners)
+        ring = cv.dilate(near.astype(np.uint8), cv.getStructuringElement(cv.MORPH_ELLIPSE, (7, 7))) > 0
+        assert (mask[ring & ~near].mean() > 0.9) == (r == 3)
+        assert not mask[~cv.dilate(ring.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)].any()
+
+
+def test_refine_config_validation():
+    with pytest.raises(ValueError, match="refine_ring_outer_px must exceed"):
+        ClassicalConfig(refine_ring_inner_px=8, refine_ring_outer_px=8)
+    with pytest.raises(ValueError, match="power of two"):
+        ClassicalConfig(refine_ab_bin_lab=6)
+    with pytest.raises(ValueError, match="refine_memory_weight"):
+        ClassicalConfig(refine_memory_weight=1.5)
+    with pytest.raises(ValueError, match="depth_dilate_px"):
+        ClassicalConfig(depth_dilate_px=-1)
