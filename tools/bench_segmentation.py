@@ -7,8 +7,9 @@ Prints four Markdown tables (medians unless said otherwise):
    |error| and bad-2px rate against the ground truth; latency at 640x512 (the SurgT sample's frame 0,
    rectified, resized).
 2. Classical segmenter IoU on the CholecSeg8k clip (shared data; classes 31 + 32), all 36 frames, the
-   12 tuning frames (561-572) and the 24 held-out ones, next to a plain low-saturation threshold
-   (its best threshold, chosen on all frames: an optimistic baseline).
+   12 tuning frames (561-572) and the 24 held-out ones, at the defaults and at the previous defaults
+   (``PREVIOUS_DEFAULTS``: no colour refinement, 2 px dilation), next to a plain low-saturation
+   threshold (its best threshold, chosen on all frames: an optimistic baseline).
 3. Segmenter latency per frame at 640x512 (CholecSeg8k frames resized), whole ``segment`` call.
 4. Tracking on synthetic stereo clips (``amfst_cv.synth``): once-occluded end MEE, end MEE and
    end delta_avg for chain, A-MFST4 (defaults) and A-MFST4 with the paper's latest-position initial
@@ -18,6 +19,11 @@ Prints four Markdown tables (medians unless said otherwise):
 Usage::
 
     python tools/bench_segmentation.py [--repeats 20] [--seeds 0 1] [--synth-size 320 256] [--synth-frames 80]
+                                       [--classical-set KEY=VALUE ...] [--previous-defaults]
+
+``--classical-set`` overrides the classical segmenter's configuration in table 4 (e.g.
+``--classical-set refine_iterations=0``); ``--previous-defaults`` runs table 4 with ``PREVIOUS_DEFAULTS``,
+for the before/after comparison of the mask's effect on tracking.
 
 Run from the repository root; the shared data are looked up in ``../shared/data`` (tables 1-3 are
 skipped with a note when absent). Latencies depend on the machine and its load; the command prints
@@ -43,11 +49,14 @@ from amfst_cv.stereo import (SGBMConfig, SGBMDisparity, StereoDepth, StereoRecti
                              load_calibration)
 from amfst_cv.synth import SynthConfig, SyntheticClip  # noqa: E402
 from amfst_cv.tracking import make_tracker, track_video  # noqa: E402
+from bench_core import parse_settings  # noqa: E402  (tools/ is on sys.path when run as a script)
 
 DATA = REPO.parent / "shared" / "data"
 BENCH_WH = (640, 512)
 CHOLEC = range(561, 597)
 TUNING = range(561, 573)
+# the classical segmenter's defaults before the colour refinement (refine_by_colour, commit 6bd3072)
+PREVIOUS_DEFAULTS = {"refine_iterations": 0, "depth_dilate_px": 0, "dilate_px": 2}
 
 
 def iou(a: np.ndarray, b: np.ndarray) -> float:
@@ -113,8 +122,6 @@ def cholec_frames():
 
 def iou_table(frames) -> None:
     print("\n### Instrument IoU on CholecSeg8k (36 frames, 854x480, mono, no depth)\n")
-    seg = ClassicalSegmenter()
-    ious = np.array([iou(seg.init(f) if i == 0 else seg.segment(f), t) for i, (_, f, t, _) in enumerate(frames)])
     n_tune = len(TUNING)
     # the "plain low-saturation threshold" of SPEC 9, at its best threshold over the whole clip
     best = (0.0, None)
@@ -127,8 +134,13 @@ def iou_table(frames) -> None:
             best = (float(np.mean(vals)), s_max)
     print("| method | mean IoU all | tuning 561-572 | held-out 573-596 | median | min |")
     print("|---|---|---|---|---|---|")
-    print(f"| classical (defaults) | {ious.mean():.3f} | {ious[:n_tune].mean():.3f} | {ious[n_tune:].mean():.3f} "
-          f"| {np.median(ious):.3f} | {ious.min():.3f} |")
+    for label, cfg in (("classical (defaults)", ClassicalConfig()),
+                       ("classical, previous defaults (no colour refinement, dilate 2 px)",
+                        ClassicalConfig(**PREVIOUS_DEFAULTS))):
+        seg = ClassicalSegmenter(cfg)
+        ious = np.array([iou(seg.init(f) if i == 0 else seg.segment(f), t) for i, (_, f, t, _) in enumerate(frames)])
+        print(f"| {label} | {ious.mean():.3f} | {ious[:n_tune].mean():.3f} | {ious[n_tune:].mean():.3f} "
+              f"| {np.median(ious):.3f} | {ious.min():.3f} |")
     print(f"| HSV saturation < {best[1]} inside the FOV (best threshold) | {best[0]:.3f} | | | | |")
 
 
@@ -137,7 +149,9 @@ def latency_table(frames, repeats: int) -> None:
     big = [cv.resize(f, BENCH_WH, interpolation=cv.INTER_AREA) for _, f, _, _ in frames]
     print("| segmenter | median ms | p95 ms | min ms |")
     print("|---|---|---|---|")
-    for label, cfg in (("classical", ClassicalConfig()), ("classical + grabCut 1 it", ClassicalConfig(grabcut_iterations=1))):
+    for label, cfg in (("classical", ClassicalConfig()),
+                       ("classical, previous defaults", ClassicalConfig(**PREVIOUS_DEFAULTS)),
+                       ("classical + grabCut 1 it", ClassicalConfig(grabcut_iterations=1))):
         seg = ClassicalSegmenter(cfg)
         seg.init(big[0])
         ms = []
@@ -150,13 +164,18 @@ def latency_table(frames, repeats: int) -> None:
         print(f"| {label} | {np.median(ms):.1f} | {np.percentile(ms, 95):.1f} | {ms.min():.1f} |")
 
 
-def tracking_table(seeds, size_wh, n_frames, *, extend_max_steps: int = 0, default_preset: bool = False) -> None:
+def tracking_table(seeds, size_wh, n_frames, *, extend_max_steps: int = 0, default_preset: bool = False,
+                   classical: dict | None = None) -> None:
     if default_preset:  # the benchmark preset of amfst_cv.synth: 640x512, 150 frames, 1024 points
         probe = SynthConfig.default()
         size_wh, n_frames = (probe.width_px, probe.height_px), probe.n_frames
     w, h = size_wh
+    classical = dict(classical or {})
+    if extend_max_steps:
+        classical["extend_max_steps"] = extend_max_steps
+    settings = ", ".join(f"{k}={v}" for k, v in classical.items())
     print(f"\n### Masks in the trackers: synthetic stereo clips {w}x{h}, {n_frames} frames, seeds {list(seeds)}"
-          f"{f', classical extend_max_steps={extend_max_steps}' if extend_max_steps else ''}\n")
+          f"{f', classical {settings}' if settings else ''}\n")
     rows: dict[str, list] = {}
     ious_all = []
     for seed in seeds:
@@ -168,7 +187,7 @@ def tracking_table(seeds, size_wh, n_frames, *, extend_max_steps: int = 0, defau
         max_disp = max(float(np.nanmax(clip.disparity(t))) for t in range(0, n_frames, 4))
         sgbm = SGBMConfig(num_disparities_px=int(16 * np.ceil((max_disp + 8) / 16)), p1_penalty=200.0, p2_penalty=800.0)
         stereo = StereoDepth(SGBMDisparity(sgbm), focal_px=cfg.focal_frac * w, baseline_mm=cfg.baseline_mm)
-        seg = ClassicalSegmenter(ClassicalConfig(work_width_px=w, extend_max_steps=extend_max_steps))
+        seg = ClassicalSegmenter(ClassicalConfig.from_dict({"work_width_px": w, **classical}))
         masks = []
         for t in range(n_frames):
             depth = stereo.compute(frames[t], clip.right_frame(t)).depth_mm
@@ -203,7 +222,13 @@ def main(argv=None) -> int:
                    help="table 4 on SynthConfig.default clips (640x512, 150 frames, 1024 points; slow)")
     p.add_argument("--extend-max-steps", type=int, default=0,
                    help="table 4: the classical segmenter's axis extension (ClassicalConfig.extend_max_steps; 0 = off)")
+    p.add_argument("--classical-set", action="append", default=[], metavar="KEY=VALUE",
+                   help="table 4: a ClassicalConfig field for the pipeline's segmenter (repeatable)")
+    p.add_argument("--previous-defaults", action="store_true",
+                   help="table 4 with the classical segmenter's previous defaults (PREVIOUS_DEFAULTS)")
     args = p.parse_args(argv)
+    classical = {**(PREVIOUS_DEFAULTS if args.previous_defaults else {}), **parse_settings(args.classical_set)}
+    ClassicalConfig.from_dict(classical)  # unknown keys and bad values fail here, before the slow tables
     print(f"# bench_segmentation (OpenCV {cv.__version__}, {os.cpu_count()} CPUs, cv threads {cv.getNumThreads()})")
     sgbm_table(args.repeats)
     frames = cholec_frames()
@@ -214,7 +239,7 @@ def main(argv=None) -> int:
         latency_table(frames, args.repeats)
     if not args.skip_tracking:
         tracking_table(args.seeds, tuple(args.synth_size), args.synth_frames, extend_max_steps=args.extend_max_steps,
-                       default_preset=args.default_preset)
+                       default_preset=args.default_preset, classical=classical)
     return 0
 
 
