@@ -72,7 +72,8 @@ from .memory import FrameMemory, FrameRecord
 from .motion import IDENTITY, GlobalMotion, GlobalMotionConfig, apply_motion, estimate_global_motion, motion_image, \
     predict_points, warp_distortion
 from .prior import ConstantVelocityKalman, KalmanPriorConfig
-from .propagation import departs_from_affine, departs_from_local_motion, fit_scene_affine, propagate_hidden
+from .propagation import (MIN_MOVERS, departs_from_affine, departs_from_local_motion, fit_scene_affine,
+                          propagate_hidden, residual_field)
 from .selection import (amfst_choose_frames, amfst_objective_matrix, best_candidate, chained_score, endpoint_error,
                         excluded_candidates, mfst_candidate_frames, mfst_reach_px, occlusion_rule)
 
@@ -110,11 +111,17 @@ class TrackerConfig(Config):
         not fit).
     fb_check : bool
         Chain only: apply the forward-backward ``tau_px`` rule (``chain+fb``).
-    initial_guess : {"neighbours", "latest", "none"}
+    initial_guess : {"anchored", "neighbours", "latest", "none"}
         Where each forward track starts: ``latest``, the point's latest
         position (held while occluded); ``neighbours``, the same for visible
         points while hidden points are carried along with the visible
-        tissue (:mod:`amfst_cv.tracking.propagation`); ``none``, zero motion.
+        tissue frame by frame (:mod:`amfst_cv.tracking.propagation`);
+        ``anchored``, hidden points are placed afresh each frame from their
+        query position: the estimated query-to-``t`` map ``C_t q_p`` plus the
+        Gaussian-weighted mean of the visible points' departures from that
+        map around ``q_p`` (no drift accumulates while a point is hidden;
+        where no visible point is near, the ``neighbours`` guess is kept);
+        ``none``, zero motion.
         A guess near the answer lets long back-checks (frame 0 to t) converge.
     guess_neighbours : int
         ``neighbours`` guess: visible neighbours in the local correction.
@@ -122,6 +129,11 @@ class TrackerConfig(Config):
         ``neighbours`` guess: Gaussian scale of the neighbour weights, pixels.
     guess_ransac_px : float
         ``neighbours`` guess: RANSAC threshold of the global affine fit, pixels.
+    guess_min_support : float
+        ``anchored`` guess: a hidden point needs about this many visible
+        points within ``guess_sigma_px`` of its query position (the blurred
+        density of :func:`~amfst_cv.tracking.propagation.residual_field`);
+        below it the ``neighbours`` guess is used.
     coherence_px : float
         MFST/A-MFST motion-coherence check (beyond the paper; 0 = off; the
         chain baseline never applies it): a point visible at
@@ -163,6 +175,11 @@ class TrackerConfig(Config):
         so the narrow guided search solves only a residual; a frame without a
         reliable estimate gets a wide search from backends that offer one.
         ``motion.model = "none"`` turns it off.
+    wide_recent : bool
+        The ``t-1`` candidate's calls search wide (the backend's full
+        pyramid) on every frame, the older candidates narrow: frame-to-frame
+        motion that the global estimate does not predict (an object moving on
+        its own) is found by the short back-check.
     anchor_warp : bool
         MFST/A-MFST: warp a candidate frame's features by the estimated
         ``f -> t`` map before matching when that map zooms, rolls or shears by
@@ -177,10 +194,11 @@ class TrackerConfig(Config):
     anchor: bool = True
     pins: bool = True
     fb_check: bool = False
-    initial_guess: str = "neighbours"
+    initial_guess: str = "anchored"
     guess_neighbours: int = 8
     guess_sigma_px: float = 40.0
     guess_ransac_px: float = 3.0
+    guess_min_support: float = 1.0
     coherence_px: float = 3.0
     coherence_model: str = "local"
     coherence_sigma_px: float = 40.0
@@ -192,6 +210,7 @@ class TrackerConfig(Config):
     penalty_px: float = 1.0e4
     workers: int = 1
     motion: GlobalMotionConfig = dataclasses.field(default_factory=GlobalMotionConfig)
+    wide_recent: bool = False
     anchor_warp: bool = True
     warp_min_distortion: float = 0.05
 
@@ -199,14 +218,15 @@ class TrackerConfig(Config):
         owner = type(self).__name__
         check_positive(owner, "tau_px", self.tau_px)
         check_choice(owner, "score", self.score, ("epe", "chained"))
-        for name in ("anchor", "pins", "fb_check", "anchor_warp"):
+        for name in ("anchor", "pins", "fb_check", "anchor_warp", "wide_recent"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{owner}.{name} must be a bool, got {getattr(self, name)!r}")
-        check_choice(owner, "initial_guess", self.initial_guess, ("neighbours", "latest", "none"))
+        check_choice(owner, "initial_guess", self.initial_guess, ("anchored", "neighbours", "latest", "none"))
         if not isinstance(self.guess_neighbours, int) or self.guess_neighbours < 1:
             raise ValueError(f"{owner}.guess_neighbours must be an int >= 1, got {self.guess_neighbours!r}")
         check_positive(owner, "guess_sigma_px", self.guess_sigma_px)
         check_positive(owner, "guess_ransac_px", self.guess_ransac_px)
+        check_positive(owner, "guess_min_support", self.guess_min_support)
         check_positive(owner, "coherence_px", self.coherence_px, allow_zero=True)
         check_choice(owner, "coherence_model", self.coherence_model, ("local", "affine"))
         check_positive(owner, "coherence_sigma_px", self.coherence_sigma_px)
@@ -355,6 +375,7 @@ class _Tracker:
         self._track_intervals = []
         features = self._prepare(frame)
         self._positions = query.copy()
+        self._query = query.copy()
         self._guess = query.copy()
         if self.config.prior == "kalman":
             self._prior = ConstantVelocityKalman(self.config.kalman_config())
@@ -405,7 +426,9 @@ class _Tracker:
             guess = self._guess if motion is None or not motion.reliable else predict_points(
                 motion, self._guess, shape_hw=self._shape_hw, local_sigma_px=self.config.motion.local_sigma_px)
         warps = {f: self._candidate_warp(f, from_query_t) for f in candidates}
-        results = self._map(lambda f: self._forward_backward(f, features, guess, warps[f], wide), candidates)
+        wide_recent = self.config.wide_recent and getattr(self.flow, "supports_wide_search", False)
+        results = self._map(lambda f: self._forward_backward(f, features, guess, warps[f],
+                                                             wide or (wide_recent and f == t - 1)), candidates)
         preds = np.stack([r[0] for r in results])  # (F, N, 2)
         epe = np.stack([r[1] for r in results])  # (F, N)
         mask_matrix = None if mask_b is None else _sample_mask(mask_b, preds)
@@ -439,7 +462,7 @@ class _Tracker:
         epe_out = np.where(visible, chosen_epe, best_any).astype(np.float32)
         sigma = np.where(visible, score[rows, cols], np.inf).astype(np.float32)
 
-        self._update_guess(positions, visible)
+        self._update_guess(positions, visible, from_query_t)
         self._positions = positions
         self._visible = visible
         self._last_visible_frame[visible] = t
@@ -452,7 +475,7 @@ class _Tracker:
                     tuple(int(f) for f in reliable), self.memory.frames, len(self._track_intervals), 1,
                     self._take_flow_seconds(), time.perf_counter() - start)
 
-    def _update_guess(self, positions: np.ndarray, visible: np.ndarray) -> None:
+    def _update_guess(self, positions: np.ndarray, visible: np.ndarray, from_query_t: np.ndarray | None = None) -> None:
         """Initial guesses for the next frame (see ``TrackerConfig.initial_guess`` and ``prior``)."""
         if self._prior is not None:
             self._prior.predict()
@@ -463,12 +486,25 @@ class _Tracker:
                 guess[hidden] = self._prior.next_positions_xy()[hidden]
             self._guess = guess
             return
-        if self.config.initial_guess != "neighbours" or self.kind == "chain":
+        if self.config.initial_guess not in ("neighbours", "anchored") or self.kind == "chain":
             # the chain baseline starts from the latest (held) positions
             self._guess = positions
             return
         guess = np.where(visible[:, None], positions, self._guess).astype(np.float32)
         hidden = ~visible
+        if hidden.any() and self.config.initial_guess == "anchored" and visible.sum() >= MIN_MOVERS:
+            # C_t q_p plus the local departure of the visible points from that map, around q_p in the
+            # query frame: a fresh guess each frame, so nothing accumulates while the point is hidden
+            c_t = IDENTITY if from_query_t is None else from_query_t
+            base = apply_motion(c_t, self._query)
+            hid = np.flatnonzero(hidden)
+            field, support = residual_field(self._query[visible], positions[visible] - base[visible],
+                                            self._query[hid], shape_hw=self._shape_hw,
+                                            sigma_px=self.config.guess_sigma_px)
+            ok = support >= self.config.guess_min_support
+            guess[hid[ok]] = base[hid[ok]] + field[ok]
+            hidden = hidden.copy()
+            hidden[hid[ok]] = False  # the rest (no visible point near) are carried frame by frame
         if hidden.any():
             movers = self._visible & visible
             guess[hidden] = propagate_hidden(self._positions[movers], positions[movers], np.ones(int(movers.sum()), bool),
