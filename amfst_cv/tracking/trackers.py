@@ -175,11 +175,13 @@ class TrackerConfig(Config):
         so the narrow guided search solves only a residual; a frame without a
         reliable estimate gets a wide search from backends that offer one.
         ``motion.model = "none"`` turns it off.
-    wide_recent : bool
-        The ``t-1`` candidate's calls search wide (the backend's full
-        pyramid) on every frame, the older candidates narrow: frame-to-frame
-        motion that the global estimate does not predict (an object moving on
-        its own) is found by the short back-check.
+    wide_retry : bool
+        Points whose ``t-1`` candidate fails the narrow search (``E > tau_px``
+        or invalid) are tracked again from ``t-1`` with a wide search (the
+        backend's full pyramid), and the retry is kept where its ``E`` is
+        lower: motion that the global estimate does not predict (an object
+        moving on its own) is found by the short back-check, at the cost of
+        the failing points only. MFST/A-MFST, backends with ``supports_wide_search``.
     anchor_warp : bool
         MFST/A-MFST: warp a candidate frame's features by the estimated
         ``f -> t`` map before matching when that map zooms, rolls or shears by
@@ -210,7 +212,7 @@ class TrackerConfig(Config):
     penalty_px: float = 1.0e4
     workers: int = 1
     motion: GlobalMotionConfig = dataclasses.field(default_factory=GlobalMotionConfig)
-    wide_recent: bool = False
+    wide_retry: bool = True
     anchor_warp: bool = True
     warp_min_distortion: float = 0.05
 
@@ -218,7 +220,7 @@ class TrackerConfig(Config):
         owner = type(self).__name__
         check_positive(owner, "tau_px", self.tau_px)
         check_choice(owner, "score", self.score, ("epe", "chained"))
-        for name in ("anchor", "pins", "fb_check", "anchor_warp", "wide_recent"):
+        for name in ("anchor", "pins", "fb_check", "anchor_warp", "wide_retry"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{owner}.{name} must be a bool, got {getattr(self, name)!r}")
         check_choice(owner, "initial_guess", self.initial_guess, ("anchored", "neighbours", "latest", "none"))
@@ -426,9 +428,10 @@ class _Tracker:
             guess = self._guess if motion is None or not motion.reliable else predict_points(
                 motion, self._guess, shape_hw=self._shape_hw, local_sigma_px=self.config.motion.local_sigma_px)
         warps = {f: self._candidate_warp(f, from_query_t) for f in candidates}
-        wide_recent = self.config.wide_recent and getattr(self.flow, "supports_wide_search", False)
-        results = self._map(lambda f: self._forward_backward(f, features, guess, warps[f],
-                                                             wide or (wide_recent and f == t - 1)), candidates)
+        retry = (self.config.wide_retry and not wide and self.kind != "chain"
+                 and getattr(self.flow, "supports_wide_search", False))
+        results = self._map(lambda f: self._forward_backward(f, features, guess, warps[f], wide,
+                                                             retry=retry and f == t - 1), candidates)
         preds = np.stack([r[0] for r in results])  # (F, N, 2)
         epe = np.stack([r[1] for r in results])  # (F, N)
         mask_matrix = None if mask_b is None else _sample_mask(mask_b, preds)
@@ -582,7 +585,7 @@ class _Tracker:
         return self._timed_track(src, dst, pts_xy, init_xy)
 
     def _forward_backward(self, f: int, features_t: Any, guess: np.ndarray | None, warp: np.ndarray | None = None,
-                          wide: bool = False) -> tuple[np.ndarray, np.ndarray]:
+                          wide: bool = False, *, retry: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """Predictions ``y_f`` (N, 2) and errors ``E[f]`` (N,) for candidate frame ``f``.
 
         With ``warp`` (the ``f -> t`` homography) the candidate's features are
@@ -628,9 +631,28 @@ class _Tracker:
                 err[ok] = endpoint_error(x[ok], z, valid_bwd)
         else:
             err = np.where(valid_fwd, 0.0, np.inf).astype(np.float32)
+        if retry:
+            again = np.flatnonzero(~(err <= self.config.tau_px))
+            if again.size:
+                y2, e2 = self._fb_retry_wide(record.features, features_t, x[again], None if g is None else g[again])
+                better = e2 < err[again]
+                y[again[better]] = y2[better]
+                err[again[better]] = e2[better]
         preds[idx] = y
         epe[idx] = err
         return preds, epe
+
+    def _fb_retry_wide(self, src_features, features_t, x: np.ndarray, g: np.ndarray | None
+                       ) -> tuple[np.ndarray, np.ndarray]:
+        """Forward-backward of ``x`` with a wide search (no warping: the ``t-1`` candidate); ``(y, E)``."""
+        y, valid = self._track_call(src_features, features_t, x, g, True)
+        err = np.full(x.shape[0], np.inf, np.float32)
+        ok = np.flatnonzero(valid)
+        if ok.size:
+            back_init = None if g is None else (x[ok] + (y[ok] - g[ok])).astype(np.float32)
+            z, valid_bwd = self._track_call(features_t, src_features, y[ok], back_init, True)
+            err[ok] = endpoint_error(x[ok], z, valid_bwd)
+        return y, err
 
     # -- per-kind hooks ---------------------------------------------------
     def _start(self) -> None:
