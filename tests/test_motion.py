@@ -205,3 +205,31 @@ def test_anchored_guess_keeps_hidden_points_on_the_tissue():
         errors[mode] = np.linalg.norm(tracker._guess[hidden] - truth(40)[hidden], axis=1).mean()
     assert errors["anchored"] < 0.2
     assert errors["anchored"] < errors["neighbours"] / 2
+
+
+def test_wide_retry_finds_an_object_moving_on_its_own():
+    """A patch moving 22 px/frame over a still background: the global map says 'still', a narrow search from
+    there cannot reach the patch, the wide retry of the t-1 back-check can."""
+    img = _base()
+    bg = img[:256, :320].copy()
+    patch = img[300:380, 400:480].copy()
+    frames, offsets = [], []
+    for t in range(4):
+        f = bg.copy()
+        x0 = 60 + 22 * t
+        f[90:170, x0:x0 + 80] = patch
+        frames.append(f)
+        offsets.append(x0)
+    ys, xs = np.mgrid[105:156:10, 75:126:10]
+    on_patch = np.stack([xs.ravel(), ys.ravel()], axis=1).astype(np.float32)
+    ys, xs = np.mgrid[20:80:15, 20:300:20]
+    background = np.stack([xs.ravel(), ys.ravel()], axis=1).astype(np.float32)
+    query = np.vstack([on_patch, background])
+    vis = {}
+    for retry in (True, False):
+        step = _run(frames, query, {"wide_retry": retry})
+        truth = on_patch + np.float32([22.0 * 3, 0.0])
+        ok = step.visible[:len(on_patch)] & (np.linalg.norm(step.positions_xy[:len(on_patch)] - truth, axis=1) < 1.0)
+        vis[retry] = ok.mean()
+    assert vis[True] > 0.6  # windows at the patch's edge straddle two motions and may fail
+    assert vis[False] < 0.2
