@@ -12,7 +12,7 @@ def test_synth_single_clip_stereo(tmp_path, capsys):
     code = main(["synth", str(out), "--preset", "small", "--frames", "8", "--points", "16", "--seed", "4",
                  "--stereo", "-q"])
     assert code == 0
-    assert capsys.readouterr().out == ""  # -q
+    assert "amfst synth: wrote" in capsys.readouterr().out  # -q silences progress bars, not the summary
     assert (out / "video.mp4").stat().st_size > 0 and (out / "right.mp4").stat().st_size > 0
     with np.load(out / "gt.npz") as gt:
         assert gt["tracks_xy"].shape == (8, 16, 2)

@@ -382,4 +382,4 @@ def test_cli_hard_preset_writes_truth(tmp_path, capsys):
     assert main(["synth", str(tmp_path / "stir"), "--preset", "hard", "--stir-layout", *small]) == 0
     seq = tmp_path / "stir" / "synth" / "left" / "seq00"
     assert (seq / "gt.npz").is_file() and (seq / "frames" / "000000ms-001200ms.mp4").is_file()  # 12 frames, 10 fps
-    assert capsys.readouterr().out == ""
+    assert "amfst synth: wrote" in capsys.readouterr().out  # -q silences progress bars only

@@ -33,8 +33,13 @@ def build_parser() -> argparse.ArgumentParser:
     """The top-level parser with every sub-command registered."""
     parser = argparse.ArgumentParser(prog="amfst", description="A-MFST tissue point tracking (CPU-first).")
     parser.add_argument("--version", action="version", version=f"amfst_cv {__version__}")
+    # -q / -v work before the sub-command (amfst -q track ...) and after it; they are merged in main()
+    parser.add_argument("-q", "--quiet", dest="quiet_top", action="store_true", help="no progress bars")
+    parser.add_argument("-v", "--verbose", dest="verbose_top", action="store_true",
+                        help="debug logging and tracebacks")
     common = argparse.ArgumentParser(add_help=False)
-    common.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
+    common.add_argument("-q", "--quiet", action="store_true",
+                        help="no progress bars (results and summaries are still printed)")
     common.add_argument("-v", "--verbose", action="store_true", help="debug logging and tracebacks")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
@@ -61,6 +66,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # argparse already printed its usage message
         return int(exc.code or 0)
+    args.quiet = bool(getattr(args, "quiet", False) or args.quiet_top)
+    args.verbose = bool(getattr(args, "verbose", False) or args.verbose_top)
     level = logging.DEBUG if getattr(args, "verbose", False) else logging.WARNING
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
     try:

@@ -115,10 +115,9 @@ def run(args: argparse.Namespace) -> int:
                            "variants": [dataclasses.asdict(v) for v in variants]},
               "environment": env, "rows": rows}
     atomic_write_text(args.json, json.dumps(record, indent=2, allow_nan=False) + "\n")
-    if not args.quiet:
-        print(f"# amfst bench: {config.n_frames} frames per clip (first {config.skip_frames} tracked frames not "
-              f"timed), {config.repeats} timed pass(es), seed {config.seed}; {env['cpu_count']} CPUs, OpenCV "
-              f"threads {env['opencv_threads']}, load {env['loadavg']}")
-        print(format_table(rows))
-        print(f"# wrote {args.json}")
+    print(f"# amfst bench: {config.n_frames} frames per clip (first {config.skip_frames} tracked frames not "
+          f"timed), {config.repeats} timed pass(es), seed {config.seed}; {env['cpu_count']} CPUs, OpenCV "
+          f"threads {env['opencv_threads']}, load {env['loadavg']}")
+    print(format_table(rows))
+    print(f"# wrote {args.json}")
     return 0

@@ -143,10 +143,15 @@ def resolve_options(args, options: Mapping[str, Option], file_values: Mapping[st
 
 def progress(iterable: Iterable, *, total: int | None = None, desc: str = "", quiet: bool = False,
              unit: str = "frame"):
-    """A tqdm progress bar over ``iterable`` (stderr; disabled when ``quiet``); rates read ``unit``/s."""
+    """A tqdm progress bar over ``iterable`` on stderr; rates read ``unit``/s.
+
+    Disabled with ``quiet`` and whenever stderr is not a terminal (a log file or a pipe would fill
+    with ``\\r`` redraws).
+    """
     from tqdm import tqdm
 
-    return tqdm(iterable, total=total, desc=desc, unit=unit, disable=quiet, dynamic_ncols=True, file=sys.stderr,
+    disable = quiet or not (hasattr(sys.stderr, "isatty") and sys.stderr.isatty())
+    return tqdm(iterable, total=total, desc=desc, unit=unit, disable=disable, dynamic_ncols=True, file=sys.stderr,
                 leave=False)
 
 
@@ -165,6 +170,8 @@ def check_out_dir(path: str | os.PathLike) -> Path:
     InputError
         The path or an ancestor is a file, or the folder cannot be written.
     """
+    if not str(path).strip():
+        raise InputError("the output folder is empty (''): give a folder with --out DIR")
     out = Path(path)
     if out.exists() and not out.is_dir():
         raise InputError(f"output folder {out} is a file")

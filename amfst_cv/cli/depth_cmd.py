@@ -151,7 +151,6 @@ def run(args: argparse.Namespace) -> int:
         write_png(staged.path("left.png"), result.left_r)
         staged.path("depth.json").write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
         staged.commit()
-    if not args.quiet:
-        print(f"depth of frame {args.frame}: valid {report['valid_fraction']:.1%}, median "
-              f"{report.get('median_mm', float('nan')):.1f} mm -> {out}")
+    print(f"depth of frame {args.frame}: valid {report['valid_fraction']:.1%}, median "
+          f"{report.get('median_mm', float('nan')):.1f} mm -> {out}")
     return 0

@@ -64,7 +64,7 @@ def run(args: argparse.Namespace) -> int:
 
     def on_record(record: dict, reused: bool) -> None:
         bar.update(1)
-        if record["status"] != "ok" and not args.quiet:
+        if record["status"] != "ok":
             bar.write(f"failed: {record['clip']} ({record['tracker']}): {record['error']}", file=sys.stderr)
 
     started = time.perf_counter()
@@ -84,11 +84,10 @@ def run(args: argparse.Namespace) -> int:
     atomic_write_text(args.out / "table.md", format_markdown(report))
     if any(r["status"] == "ok" for r in records):
         plot_mee_over_duration(args.out / "mee_over_duration.png", records, trackers)
-    if not args.quiet:
-        print(format_table(report))
-        for note in report.notes:
-            print(f"note: {note}")
-        print(f"{report.n_clips} clips x {len(trackers)} trackers in {wall_s:.1f} s; results in {args.out}")
+    print(format_table(report))
+    for note in report.notes:
+        print(f"note: {note}")
+    print(f"{report.n_clips} clips x {len(trackers)} trackers in {wall_s:.1f} s; results in {args.out}")
     for failure in report.failed:
         print(f"amfst eval: failed clip {failure['clip']} ({failure['tracker']}): {failure['error']}",
               file=sys.stderr)

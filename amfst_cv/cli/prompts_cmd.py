@@ -87,11 +87,10 @@ def run(args: argparse.Namespace) -> int:
         staged.path("prompts.csv").write_text("\n".join(csv_lines) + "\n", encoding="utf-8")
         staged.path("prompts.json").write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
         staged.commit()
-    if not args.quiet:
-        if prompts.empty:
-            print(f"no near object found on frame {args.frame} (no prompt points) -> {out}")
-        else:
-            how = "automatic" if prompts.automatic else "given"
-            print(f"threshold {prompts.threshold_mm:.1f} mm ({how}), near pixels {report['near_fraction']:.1%}, "
-                  f"{len(prompts.positive_xy)} positive / {len(prompts.negative_xy)} negative prompts -> {out}")
+    if prompts.empty:
+        print(f"no near object found on frame {args.frame} (no prompt points) -> {out}")
+    else:
+        how = "automatic" if prompts.automatic else "given"
+        print(f"threshold {prompts.threshold_mm:.1f} mm ({how}), near pixels {report['near_fraction']:.1%}, "
+              f"{len(prompts.positive_xy)} positive / {len(prompts.negative_xy)} negative prompts -> {out}")
     return 0

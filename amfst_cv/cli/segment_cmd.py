@@ -192,7 +192,6 @@ def run(args: argparse.Namespace) -> int:
     finally:
         if staging.exists():
             shutil.rmtree(staging)
-    if not args.quiet:
-        print(f"{len(latencies_ms)} masks ({args.segmenter}), median {np.median(latencies_ms):.1f} ms/frame, "
-              f"mean coverage {np.mean(coverage):.2%} -> {out}")
+    print(f"{len(latencies_ms)} masks ({args.segmenter}), median {np.median(latencies_ms):.1f} ms/frame, "
+          f"mean coverage {np.mean(coverage):.2%} -> {out}")
     return 0

@@ -111,7 +111,6 @@ def run(args: argparse.Namespace) -> int:
                      f"{100 * truth.occluded.any(0).mean():.1f} % of the points are occluded at least once")
     finally:
         bar.close()
-    if not args.quiet:
-        print(f"amfst synth: wrote {where} ({cfg.n_frames} frames of {cfg.width_px}x{cfg.height_px}, "
-              f"{cfg.n_points} points, seed {cfg.seed})", file=sys.stdout)
+    print(f"amfst synth: wrote {where} ({cfg.n_frames} frames of {cfg.width_px}x{cfg.height_px}, "
+          f"{cfg.n_points} points, seed {cfg.seed})", file=sys.stdout)
     return 0

@@ -532,9 +532,15 @@ def run(args: argparse.Namespace) -> int:
         result = _track_loop(source, rectifier, segmentation, first_mask, tracker, query_xy, style,
                              staged.path("annotated.mp4"), quiet=bool(args.quiet))
         tracks = result.pop("tracks")
+        if tracks.n_frames != input_info["frames"]["n_frames"]:
+            # the container's count was an over-estimate (a truncated file): report what was tracked
+            input_info["frames"]["n_frames_container"] = input_info["frames"]["n_frames"]
+            input_info["frames"]["n_frames"] = int(tracks.n_frames)
+            input_info["frames"]["end_frame"] = int(source.start_frame + tracks.n_frames)
         tracks.meta = {"tracker": kind, "k": k, "flow": flow_name, "parameters": parameters,
                        "coordinates": input_info["coordinates"], "versions": None}
-        report = build_run_report(command=_equivalent_command(args.input, opts, args.config),
+        report = build_run_report(command=_equivalent_command(args.input, dict(opts, frames=k, tau_px=tracker.config.tau_px),
+                                                             args.config),
                                   started_utc=started, wall_seconds=time.perf_counter() - wall_start,
                                   parameters=parameters, input_info=input_info, n_points=len(query_xy),
                                   outputs=list(OUTPUT_NAMES), **result)
@@ -545,19 +551,23 @@ def run(args: argparse.Namespace) -> int:
         write_run_report(staged.path("run.json"), report)
         staged.commit()
     lat = report["latency"]["tracker_ms"]
-    if not args.quiet:
-        vis = np.asarray(report["per_frame"]["visible"])
-        print(f"tracked {len(query_xy)} points through {tracks.n_frames} frames with {kind}{k} ({flow_name}); "
-              f"visible at the end: {int(vis[-1])}; tracker latency median {_fmt_ms(lat['median_ms'])}, "
-              f"P95 {_fmt_ms(lat['p95_ms'])}; wrote {', '.join(OUTPUT_NAMES)} to {out_dir}")
+    vis = np.asarray(report["per_frame"]["visible"])
+    print(f"tracked {len(query_xy)} points through {tracks.n_frames} frames with {kind}{k} ({flow_name}); "
+          f"visible at the end: {int(vis[-1])}; tracker latency median {_fmt_ms(lat['median_ms'])}, "
+          f"P95 {_fmt_ms(lat['p95_ms'])}; wrote {', '.join(OUTPUT_NAMES)} to {out_dir}")
     return 0
 
 
 def _equivalent_command(input_path, opts: dict, config_path) -> list[str]:
-    """A command line equivalent to the resolved settings (defaults left out)."""
+    """A command line that reproduces the run: every resolved option, defaults included.
+
+    Options left unset (None, resolved by the library at run time, e.g. the tracker's default ``k``)
+    and switches that are off are the only ones not written; both mean "the default" on any command
+    line, so the command reproduces the run as long as the package version is the same.
+    """
     cmd = ["amfst", "track", str(input_path)]
     for name, value in opts.items():
-        if value is None or value is False or value == TRACK_OPTIONS[name].default:
+        if value is None or value is False:
             continue
         flag = "--" + name.replace("_", "-")
         cmd += [flag] if value is True else [flag, str(value)]

@@ -60,8 +60,8 @@ import numpy as np
 from .._validate import as_points_xy, check_frame
 from ..errors import InputError
 
-__all__ = ["StereoCalibration", "StereoRectifier", "load_calibration", "TRANSLATION_UNITS_TO_MM",
-           "MIN_BASELINE_MM", "MAX_BASELINE_MM"]
+__all__ = ["StereoCalibration", "StereoRectifier", "load_calibration", "check_calibration_fits", "TRANSLATION_UNITS_TO_MM",
+           "MIN_BASELINE_MM", "MAX_BASELINE_MM", "PRINCIPAL_POINT_MAX_OFFSET_FRAC"]
 
 #: Factors converting a translation unit to millimetres.
 TRANSLATION_UNITS_TO_MM = {"mm": 1.0, "cm": 10.0, "m": 1000.0}
@@ -277,6 +277,42 @@ def _first_line(exc: BaseException) -> str:
     return text[0] if text else type(exc).__name__
 
 
+#: A calibration fits a view when both principal points lie within this fraction of the view's
+#: width / height from its centre (real cameras: a few percent; a calibration made at twice the
+#: size puts them near the far corner).
+PRINCIPAL_POINT_MAX_OFFSET_FRAC = 0.25
+
+
+def check_calibration_fits(calib: StereoCalibration, image_size_wh: tuple[int, int]) -> None:
+    """Refuse a calibration made for another image size (its principal points far from the view's centre).
+
+    Calibration files (OpenCV YAML, STIR ``calib.json``) do not store the image
+    size, so the test is the principal point ``(cx, cy)`` of each camera: it
+    must lie within ``PRINCIPAL_POINT_MAX_OFFSET_FRAC`` of the width and height
+    from the centre of the ``W x H`` view.
+
+    Parameters
+    ----------
+    calib : StereoCalibration
+    image_size_wh : (int, int)
+        Size of each unrectified view, pixels.
+
+    Raises
+    ------
+    InputError
+        Naming the sizes and the size the calibration looks made for (``2 cx x 2 cy``).
+    """
+    w, h = image_size_wh
+    for side, k in (("left", calib.camera_matrix_left), ("right", calib.camera_matrix_right)):
+        cx, cy = float(k[0, 2]), float(k[1, 2])
+        if (abs(cx - w / 2.0) > PRINCIPAL_POINT_MAX_OFFSET_FRAC * w
+                or abs(cy - h / 2.0) > PRINCIPAL_POINT_MAX_OFFSET_FRAC * h):
+            raise InputError(
+                f"{calib.source or 'calibration'} does not fit the {w}x{h} views: the {side} camera's principal "
+                f"point ({cx:.0f}, {cy:.0f}) is far from the image centre ({w / 2:.0f}, {h / 2:.0f}); it looks "
+                f"made for about {2 * cx:.0f}x{2 * cy:.0f} images")
+
+
 class StereoRectifier:
     """Undistort and rectify stereo pairs with maps built once (``cv.stereoRectify``).
 
@@ -321,6 +357,7 @@ class StereoRectifier:
             raise ValueError(f"alpha must be in [0, 1] or -1, got {alpha!r}")
         self.calib = calib
         self.image_size_wh = size
+        check_calibration_fits(calib, size)
         flags = cv.CALIB_ZERO_DISPARITY if zero_disparity else 0
         r1, r2, p1, p2, q, roi1, roi2 = cv.stereoRectify(
             calib.camera_matrix_left, calib.dist_left, calib.camera_matrix_right, calib.dist_right,
