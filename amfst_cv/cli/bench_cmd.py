@@ -9,7 +9,7 @@ passes); compare rows from one run, where the trackers are interleaved.
 Examples
 --------
     amfst bench --points 1024 --sizes 640x512 --trackers chain,amfst4 --frames 60
-    amfst bench --set workers=2 --lk window_px=15 --json bench.json
+    amfst bench --set workers=2 --lk window_px=15 --json bench.json   # JSON only when asked
 """
 from __future__ import annotations
 
@@ -47,7 +47,9 @@ def add_parser(subparsers, common) -> None:
                    help="a named setting compared in the same run, interleaved with the others (repeatable); keys: "
                         "TrackerConfig fields, lk.FIELD, cv_threads; e.g. --variant seq:workers=1 "
                         "--variant par:workers=2,cv_threads=1")
-    p.add_argument("--json", type=Path, default=Path("bench.json"), help="JSON output file (default: bench.json)")
+    p.add_argument("--json", type=Path, default=None,
+                   help="also write the table as JSON to this file (default: none; nothing lands in the "
+                        "current folder unasked)")
     p.set_defaults(run=run)
 
 
@@ -80,7 +82,7 @@ def run(args: argparse.Namespace) -> int:
 
     from ..bench import BenchConfig, environment, format_table, parse_sizes, parse_variant, run_bench
     from ..io.atomic import atomic_write_text
-    from .common import progress
+    from .common import check_output_file, progress
 
     trackers = [s.strip() for s in args.trackers.split(",") if s.strip()]
     if not trackers:
@@ -92,8 +94,8 @@ def run(args: argparse.Namespace) -> int:
                              memory_pass=not args.no_memory)
     except ValueError as exc:
         raise InputError(str(exc)) from exc
-    if args.json.parent and not args.json.parent.is_dir():
-        raise InputError(f"--json: folder {args.json.parent} does not exist")
+    if args.json is not None:
+        check_output_file(args.json, "--json")
     if args.cv_threads is not None:
         if args.cv_threads < 0:
             raise InputError(f"--cv-threads must be >= 0, got {args.cv_threads}")
@@ -114,10 +116,12 @@ def run(args: argparse.Namespace) -> int:
                            "bench": config.to_dict(), "tracker_config": tracker_set, "lk_config": lk_set,
                            "variants": [dataclasses.asdict(v) for v in variants]},
               "environment": env, "rows": rows}
-    atomic_write_text(args.json, json.dumps(record, indent=2, allow_nan=False) + "\n")
+    if args.json is not None:
+        atomic_write_text(args.json, json.dumps(record, indent=2, allow_nan=False) + "\n")
     print(f"# amfst bench: {config.n_frames} frames per clip (first {config.skip_frames} tracked frames not "
           f"timed), {config.repeats} timed pass(es), seed {config.seed}; {env['cpu_count']} CPUs, OpenCV "
           f"threads {env['opencv_threads']}, load {env['loadavg']}")
     print(format_table(rows))
-    print(f"# wrote {args.json}")
+    if args.json is not None:
+        print(f"# wrote {args.json}")
     return 0

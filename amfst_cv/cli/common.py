@@ -187,6 +187,28 @@ def check_out_dir(path: str | os.PathLike) -> Path:
     return out
 
 
+def check_output_file(path: str | os.PathLike, flag: str) -> Path:
+    """Validate an output file before any work: its folder exists and is writable, it is not a folder.
+
+    Raises
+    ------
+    InputError
+        Naming ``flag``: an empty path, a missing or unwritable folder, a folder in the file's place,
+        or an existing file that cannot be replaced.
+    """
+    if not str(path).strip():
+        raise InputError(f"{flag} is empty: give a file name")
+    p = Path(path)
+    folder = p.parent if str(p.parent) else Path(".")
+    if p.is_dir():
+        raise InputError(f"{flag} {p} is a folder, not a file")
+    if not folder.is_dir():
+        raise InputError(f"{flag}: folder {folder} does not exist")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise InputError(f"{flag}: folder {folder} is not writable")
+    return p
+
+
 class StagedOutputs:
     """Write a run's files under temporary names; rename them all at :meth:`commit`.
 
