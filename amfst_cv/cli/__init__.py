@@ -12,8 +12,10 @@ traceback only with ``-v``).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import logging
+import signal
 import sys
 from typing import Sequence
 
@@ -53,6 +55,38 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 
+class Terminated(BaseException):
+    """Raised in the main thread when the process gets SIGTERM or SIGHUP.
+
+    A ``BaseException`` (like ``KeyboardInterrupt``) so that no ``except Exception`` swallows it:
+    the stack unwinds through every ``with`` block, which removes staged and temporary files, and
+    :func:`main` returns ``128 + signum``.
+    """
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
+
+def _raise_terminated(signum, frame) -> None:
+    raise Terminated(signum)
+
+
+@contextlib.contextmanager
+def _terminate_on_signals():
+    """SIGTERM and SIGHUP raise :class:`Terminated` while the command runs (main thread only)."""
+    wanted = [getattr(signal, name) for name in ("SIGTERM", "SIGHUP") if hasattr(signal, name)]
+    try:
+        previous = {sig: signal.signal(sig, _raise_terminated) for sig in wanted}
+    except ValueError:  # not the main thread (main() called from a worker): leave signals alone
+        previous = {}
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; returns the exit code (also used by ``console_scripts``).
 
@@ -71,7 +105,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     level = logging.DEBUG if getattr(args, "verbose", False) else logging.WARNING
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
     try:
-        return int(args.run(args))
+        with _terminate_on_signals():
+            return int(args.run(args))
+    except Terminated as exc:
+        print(f"amfst {args.command}: terminated by {exc} (outputs not written; earlier results untouched)",
+              file=sys.stderr)
+        return 128 + exc.signum
     except (InputError, MissingDependencyError, FileNotFoundError, NotADirectoryError, IsADirectoryError) as exc:
         if args.verbose:
             log.exception("bad input")

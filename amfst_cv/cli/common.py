@@ -28,6 +28,8 @@ import contextlib
 import dataclasses
 import json
 import os
+import re
+import shutil
 import sys
 import tempfile
 from pathlib import Path
@@ -209,6 +211,53 @@ def check_output_file(path: str | os.PathLike, flag: str) -> Path:
     return p
 
 
+#: Staged names carry the writing process's id: ``.<name>.staged-<pid>-<random>``.
+_STAGED_RE = re.compile(r"\.staged-(\d+)-")
+
+
+def staged_prefix(name: str) -> str:
+    """Prefix of a staged temporary for ``name`` in this process (see :func:`remove_stale_staging`)."""
+    return f".{name}.staged-{os.getpid()}-"
+
+
+def _process_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # alive, owned by someone else
+        return True
+    return True
+
+
+def remove_stale_staging(out_dir: str | os.PathLike) -> list[Path]:
+    """Remove staged leftovers of killed runs (SIGKILL, power loss) from ``out_dir``.
+
+    A staged file or folder names the process that wrote it; those whose process no longer
+    exists are removed. Staging of live processes (a concurrent run) is left alone.
+
+    Returns
+    -------
+    list of pathlib.Path
+        What was removed.
+    """
+    removed = []
+    folder = Path(out_dir)
+    if not folder.is_dir():
+        return removed
+    for entry in folder.iterdir():
+        match = _STAGED_RE.search(entry.name)
+        if not entry.name.startswith(".") or match is None or _process_alive(int(match.group(1))):
+            continue
+        if entry.is_dir() and not entry.is_symlink():
+            shutil.rmtree(entry, ignore_errors=True)
+        else:
+            with contextlib.suppress(FileNotFoundError):
+                entry.unlink()
+        removed.append(entry)
+    return removed
+
+
 class StagedOutputs:
     """Write a run's files under temporary names; rename them all at :meth:`commit`.
 
@@ -232,6 +281,7 @@ class StagedOutputs:
     def __enter__(self) -> "StagedOutputs":
         self._created = not self.out_dir.exists()
         self.out_dir.mkdir(parents=True, exist_ok=True)
+        remove_stale_staging(self.out_dir)
         return self
 
     def path(self, name: str) -> Path:
@@ -246,7 +296,7 @@ class StagedOutputs:
             raise ValueError(f"output {name!r} is already staged")
         if Path(name).name != name:
             raise ValueError(f"output name must be a plain file name, got {name!r}")
-        fd, tmp = tempfile.mkstemp(prefix=f".{name}.staged-", suffix=Path(name).suffix, dir=self.out_dir)
+        fd, tmp = tempfile.mkstemp(prefix=staged_prefix(name), suffix=Path(name).suffix, dir=self.out_dir)
         os.close(fd)
         self._staged[name] = Path(tmp)
         return Path(tmp)

@@ -44,7 +44,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
-from .common import StagedOutputs, check_out_dir, progress
+from .common import StagedOutputs, check_out_dir, progress, remove_stale_staging, staged_prefix
 from .depth_cmd import add_stereo_arguments, open_stereo_depth, write_png
 
 __all__ = ["add_parser", "run", "overlay_mask"]
@@ -145,7 +145,8 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(str(exc)) from exc
 
     out.mkdir(parents=True, exist_ok=True)
-    staging = Path(tempfile.mkdtemp(prefix=".masks.staged-", dir=out))
+    remove_stale_staging(out)
+    staging = Path(tempfile.mkdtemp(prefix=staged_prefix("masks"), dir=out))
     latencies_ms, coverage = [], []
     report = {"input": source.describe(), "segmenter": args.segmenter, "rectified": rectifier is not None,
               "depth": depth is not None}
