@@ -498,14 +498,20 @@ def test_sam2_segmenter_flags_and_session_flags(clips, tmp_path, capsys):
     enc = save(sam2_encoder_model(), tmp_path / "enc.onnx")
     dec = save(sam2_decoder_model(), tmp_path / "dec.onnx")
     out = tmp_path / "out"
-    rc, cap = _run([clips["mono"], "--grid", GRID_PX, "--segmenter", "sam2-onnx", "--sam2-encoder", enc,
-                    "--sam2-decoder", dec, "--threads", 1, "--out", out], capsys)
+    cfg = tmp_path / "run.toml"
+    cfg.write_text("[disparity_config]\nnum_disparities_px = 16\n")   # the 96 px wide views need few disparities
+    rc, cap = _run([clips["sbs"], "--sbs", "--calib", clips["calib"], "--grid", GRID_PX, "--segmenter", "sam2-onnx",
+                    "--sam2-encoder", enc, "--sam2-decoder", dec, "--threads", 1, "--config", cfg, "--out", out],
+                   capsys)
     assert rc == 0, cap.err
     seg = json.loads((out / "run.json").read_text())["parameters"]["segmenter_config"]
     assert (seg["encoder_path"], seg["decoder_path"]) == (str(enc), str(dec))
     assert seg["session"]["intra_op_threads"] == 1
-    # mono, no prompts: SAM2 gives an empty mask, so the points are tracked as without a segmenter
-    assert Tracks.load_npz(out / "tracks.npz").visible[1:].mean() > 0.8
+    # mono: nothing would prompt SAM2 (an empty mask on every frame), so the run is refused
+    rc, cap = _run([clips["mono"], "--grid", GRID_PX, "--segmenter", "sam2-onnx", "--sam2-encoder", enc,
+                    "--sam2-decoder", dec, "--out", tmp_path / "mono"], capsys)
+    assert rc == 2 and "needs stereo input with --calib" in cap.err
+    assert not (tmp_path / "mono").exists()
     rc, cap = _run([clips["mono"], "--threads", 2, "--out", tmp_path / "b"], capsys)
     assert rc == 2 and "--threads only applies to ONNX plug-ins" in cap.err
     rc, cap = _run([clips["mono"], "--sam2-encoder", enc, "--out", tmp_path / "b"], capsys)

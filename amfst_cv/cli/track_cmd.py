@@ -369,7 +369,19 @@ class _SegmentationStage:
         return np.asarray(mask) != 0
 
 
+def _check_used_options(opts: dict, segmenter, rectifier) -> None:
+    """Refuse options that would be accepted and silently do nothing (issue: do the work or say no)."""
+    disparity_default = TRACK_OPTIONS["disparity"].default
+    if opts["disparity"] != disparity_default and (segmenter is None or rectifier is None):
+        why = "a --segmenter" if segmenter is None else "stereo input with --calib"
+        raise InputError(f"--disparity {opts['disparity']} computes depth for the instrument mask; it needs {why}")
+    if segmenter is not None and rectifier is None and getattr(segmenter, "needs_prompts", False):
+        raise InputError(f"--segmenter {opts['segmenter']} is prompted by the near (instrument) pixels of frame 0's "
+                         f"depth, which needs stereo input with --calib; on mono video use --segmenter classical")
+
+
 def _segmentation_stage(segmenter, opts: dict, tables: dict, rectifier) -> _SegmentationStage | None:
+    _check_used_options(opts, segmenter, rectifier)
     if segmenter is None:
         return None
     depth = None

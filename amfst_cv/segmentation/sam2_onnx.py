@@ -198,6 +198,8 @@ class SAM2ONNXSegmenter:
 
     name = "sam2-onnx"
     config_class = SAM2Config
+    #: The first mask needs prompt points (from stereo depth): callers refuse mono input without them.
+    needs_prompts = True
 
     def __init__(self, encoder_path: str | Path | None = None, decoder_path: str | Path | None = None, *,
                  config: SAM2Config | None = None) -> None:
