@@ -56,16 +56,22 @@ Conventions and decisions
 
 Writing
 -------
-:class:`AtomicVideoWriter` writes an mp4 (``cv.VideoWriter``, FourCC
-``mp4v``, MPEG-4 Part 2, which OpenCV's bundled FFmpeg encodes without extra
-codecs) to a temporary name beside the final one and renames it on a clean
-close (:func:`amfst_cv.io.atomic.atomic_write_path`); on an exception the
-temporary file is removed and an existing file under the final name is left
-untouched::
+:class:`AtomicVideoWriter` writes an mp4 to a temporary name beside the final
+one and renames it on a clean close
+(:func:`amfst_cv.io.atomic.atomic_write_path`); on an exception the temporary
+file is removed and an existing file under the final name is left untouched::
 
     with AtomicVideoWriter("out/annotated.mp4", fps=25.0, size_wh=(640, 512)) as vw:
         for frame in frames:
             vw.write(frame)           # BGR uint8 (512, 640, 3)
+
+The default is H.264 through PyAV (``libx264``, ``yuv420p``,
+``movflags=+faststart``), which browsers and slide tools play; an odd width or
+height is padded by one replicated column/row (``yuv420p`` needs even sizes).
+OpenCV's MPEG-4 Part 2 writer is there on request only (``codec="mp4v"``, or
+``fourcc=`` for any other OpenCV FourCC): without PyAV, H.264 raises
+:class:`~amfst_cv.errors.MissingDependencyError` rather than silently writing
+another codec.
 """
 from __future__ import annotations
 
@@ -75,17 +81,18 @@ import logging
 import math
 import os
 import re
+from fractions import Fraction
 from pathlib import Path
 from typing import Iterator, Sequence
 
 import cv2 as cv
 import numpy as np
 
-from ..errors import InputError
+from ..errors import InputError, MissingDependencyError
 from .atomic import atomic_write_path
 
 __all__ = ["FrameSource", "open_frames", "AtomicVideoWriter", "IMAGE_SUFFIXES", "DEFAULT_FALLBACK_FPS",
-           "list_image_files", "name_pattern"]
+           "list_image_files", "name_pattern", "h264_encoder_name", "DEFAULT_VIDEO_CODEC", "VIDEO_CODECS"]
 
 log = logging.getLogger(__name__)
 
@@ -96,8 +103,25 @@ IMAGE_SUFFIXES: tuple[str, ...] = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".ti
 #: Frame rate, frames/s, given to image folders and to videos whose container has none.
 DEFAULT_FALLBACK_FPS: float = 25.0
 
-#: FourCC of the mp4 writer (MPEG-4 Part 2; encodable by OpenCV's bundled FFmpeg).
+#: FourCC of OpenCV's mp4 writer, ``AtomicVideoWriter(codec="mp4v")`` (MPEG-4 Part 2; browsers do not play it).
 MP4_FOURCC: str = "mp4v"
+
+#: Codec of :class:`AtomicVideoWriter` by default: H.264 through PyAV (browsers play it).
+DEFAULT_VIDEO_CODEC: str = "h264"
+
+#: ``codec`` values of :class:`AtomicVideoWriter`: H.264 (PyAV) or MPEG-4 Part 2 (OpenCV).
+VIDEO_CODECS: tuple[str, ...] = ("h264", MP4_FOURCC)
+
+#: PyAV encoders tried for H.264, in order (``h264`` is FFmpeg's default H.264 encoder of the build).
+H264_ENCODERS: tuple[str, ...] = ("libx264", "h264")
+
+#: libx264 constant rate factor (18 ~ visually lossless, 23 = x264's default) and speed preset.
+H264_CRF: int = 20
+H264_PRESET: str = "veryfast"
+
+# FFmpeg's AVColorSpace / AVColorRange values written into the H.264 stream (what OpenCV's I420 conversion does)
+_AVCOL_SPC_SMPTE170M = 6   # BT.601 matrix
+_AVCOL_RANGE_MPEG = 1      # limited ("tv") range, Y 16..235
 
 
 def name_pattern(name: str) -> str:
@@ -431,6 +455,37 @@ def open_frames(
 # atomic mp4 writer
 # ----------------------------------------------------------------------------------------------------------
 
+def _import_av():
+    """PyAV, or :class:`MissingDependencyError` saying how to install it."""
+    try:
+        import av
+    except ImportError as exc:
+        raise MissingDependencyError(
+            "writing H.264 video needs PyAV: pip install 'av>=12' (a dependency of amfst_cv; its wheels bundle "
+            "FFmpeg with libx264), or choose OpenCV's MPEG-4 Part 2 writer with codec='mp4v'") from exc
+    return av
+
+
+def h264_encoder_name() -> str:
+    """Name of the H.264 encoder PyAV will use: ``libx264`` if its FFmpeg has it, else FFmpeg's ``h264`` default.
+
+    Raises
+    ------
+    MissingDependencyError
+        PyAV is not installed, or its FFmpeg has no H.264 encoder.
+    """
+    av = _import_av()
+    for name in H264_ENCODERS:
+        try:
+            return av.codec.Codec(name, "w").name
+        except Exception:  # noqa: BLE001 - PyAV raises UnknownCodecError (or ValueError in older versions)
+            continue
+    raise MissingDependencyError(
+        f"PyAV {av.__version__} has no H.264 encoder (tried {', '.join(H264_ENCODERS)}); install a PyAV wheel "
+        f"from PyPI (pip install --force-reinstall 'av>=12'), whose FFmpeg includes libx264, or choose "
+        f"codec='mp4v'")
+
+
 class AtomicVideoWriter:
     """Write an mp4 video atomically: temporary name while writing, renamed on a clean close.
 
@@ -441,32 +496,96 @@ class AtomicVideoWriter:
     fps : float
         Frames per second, > 0.
     size_wh : (int, int)
-        Frame width and height, pixels; every written frame must be BGR uint8 ``(H, W, 3)``.
-    fourcc : str
-        Four-character codec code (default :data:`MP4_FOURCC`).
+        Frame width and height, pixels, >= 2; every written frame must be BGR uint8 ``(H, W, 3)``.
+    codec : {"h264", "mp4v"}, optional
+        ``"h264"`` (default): H.264 through PyAV (:func:`h264_encoder_name`: ``libx264``), pixel format
+        ``yuv420p``, ``movflags=+faststart`` (the index, ``moov``, before the data, ``mdat``), so that
+        browsers and slide tools play the file and can start before it is fully loaded.
+        ``"mp4v"``: OpenCV's ``cv.VideoWriter`` with FourCC ``mp4v`` (MPEG-4 Part 2; browsers do not play it).
+    fourcc : str, optional
+        OpenCV's writer with this four-character code (``"mp4v"``, ``"MJPG"``, ...); give either ``codec`` or
+        ``fourcc``, not both.
+    crf, preset : int, str
+        libx264 quality (constant rate factor, 0 = lossless .. 51; default :data:`H264_CRF`) and speed preset
+        (default :data:`H264_PRESET`). Ignored by the OpenCV writer.
+
+    Raises
+    ------
+    MissingDependencyError
+        ``codec="h264"`` and PyAV is not installed (or has no H.264 encoder). There is no fallback to another
+        codec: ask for ``codec="mp4v"`` explicitly.
 
     Notes
     -----
-    Use it as a context manager: a clean exit calls :meth:`close` (release + rename), an
-    exception calls :meth:`abort` (release + delete the temporary file). Outside a ``with``
-    block, call :meth:`open` first and exactly one of :meth:`close` / :meth:`abort`.
+    - Odd sizes (H.264, ``yuv420p``): chroma is stored at half resolution, so the encoded width and height
+      must be even. An odd ``size_wh`` is accepted; each frame is padded by one pixel on the right and/or at
+      the bottom, replicating its last column/row, and the file is ``encoded_size_wh`` (``size_wh`` rounded
+      up to even). Pixel coordinates are unchanged (the padding is after the last column/row); a reader sees
+      the extra column/row.
+    - Colour: BGR -> YUV 4:2:0 with OpenCV's BT.601 limited-range conversion (``cv.COLOR_BGR2YUV_I420``;
+      FFmpeg's default swscale path rounds grey levels down by up to 3), tagged in the stream as BT.601
+      (``smpte170m``) matrix, limited (``tv``) range.
+    - Use it as a context manager: a clean exit calls :meth:`close` (flush + rename), an exception calls
+      :meth:`abort` (close + delete the temporary file). Outside a ``with`` block, call :meth:`open` first
+      and exactly one of :meth:`close` / :meth:`abort`.
+
+    Attributes
+    ----------
+    codec : str
+        ``"h264"``, or the FourCC of the OpenCV writer.
+    backend : {"pyav", "opencv"}
+    encoder : str or None
+        FFmpeg encoder name (``"libx264"``) for H.264; None for the OpenCV writer.
+    encoded_size_wh : (int, int)
+        Size of the frames in the file (``size_wh``, rounded up to even for H.264).
+    n_written : int
+        Frames written so far.
     """
 
-    def __init__(self, path: str | os.PathLike, *, fps: float, size_wh: Sequence[int], fourcc: str = MP4_FOURCC):
+    def __init__(self, path: str | os.PathLike, *, fps: float, size_wh: Sequence[int], codec: str | None = None,
+                 fourcc: str | None = None, crf: int | None = None, preset: str | None = None):
         if not (isinstance(fps, (int, float)) and math.isfinite(fps) and fps > 0):
             raise ValueError(f"fps must be a positive number, got {fps!r}")
         if len(size_wh) != 2 or any(int(v) != v or v < 2 for v in size_wh):
             raise ValueError(f"size_wh must be two ints >= 2 (width, height), got {tuple(size_wh)!r}")
-        if not isinstance(fourcc, str) or len(fourcc) != 4:
+        if codec is not None and fourcc is not None:
+            raise ValueError(f"give codec ({codec!r}) or fourcc ({fourcc!r}), not both")
+        if fourcc is not None and (not isinstance(fourcc, str) or len(fourcc) != 4):
             raise ValueError(f"fourcc must be a 4-character str, got {fourcc!r}")
+        if codec is None:
+            codec = DEFAULT_VIDEO_CODEC if fourcc is None else fourcc
+        elif codec not in VIDEO_CODECS:
+            raise ValueError(f"codec must be one of {', '.join(map(repr, VIDEO_CODECS))}, got {codec!r} "
+                             f"(fourcc= selects any other OpenCV FourCC)")
+        crf = H264_CRF if crf is None else crf
+        preset = H264_PRESET if preset is None else preset
+        if isinstance(crf, bool) or not isinstance(crf, (int, np.integer)) or not 0 <= crf <= 51:
+            raise ValueError(f"crf must be an int in 0..51, got {crf!r}")
+        if not isinstance(preset, str) or not preset:
+            raise ValueError(f"preset must be a libx264 preset name (e.g. 'veryfast'), got {preset!r}")
         self.path = Path(path)
         self.fps = float(fps)
         self.size_wh = (int(size_wh[0]), int(size_wh[1]))
-        self.fourcc = fourcc
+        self.codec = codec
+        self.backend = "pyav" if codec == "h264" and fourcc is None else "opencv"
+        self.fourcc = None if self.backend == "pyav" else codec
+        self.crf, self.preset = int(crf), preset
+        if self.backend == "pyav":
+            self.encoder = h264_encoder_name()  # MissingDependencyError now, before any work
+            self.encoded_size_wh = (self.size_wh[0] + self.size_wh[0] % 2, self.size_wh[1] + self.size_wh[1] % 2)
+        else:
+            self.encoder = None
+            self.encoded_size_wh = self.size_wh
         self.n_written = 0
         self._stack: contextlib.ExitStack | None = None
-        self._writer: cv.VideoWriter | None = None
+        self._writer = None       # cv.VideoWriter (opencv)
+        self._container = None    # av OutputContainer (pyav)
+        self._stream = None       # its video stream
         self._tmp: Path | None = None
+
+    @property
+    def is_open(self) -> bool:
+        return self._stack is not None
 
     def open(self) -> "AtomicVideoWriter":
         """Open the temporary file for writing."""
@@ -474,46 +593,111 @@ class AtomicVideoWriter:
             raise RuntimeError(f"video writer for {self.path} is already open")
         stack = contextlib.ExitStack()
         tmp = stack.enter_context(atomic_write_path(self.path, suffix=".mp4"))
-        writer = cv.VideoWriter(str(tmp), cv.VideoWriter_fourcc(*self.fourcc), self.fps, self.size_wh)
-        if not writer.isOpened():
-            stack.__exit__(RuntimeError, RuntimeError("open failed"), None)
-            raise RuntimeError(f"OpenCV cannot open a {self.fourcc!r} video writer for {self.path}")
-        self._stack, self._writer, self._tmp = stack, writer, tmp
+        try:
+            if self.backend == "pyav":
+                self._open_pyav(tmp)
+            else:
+                self._open_opencv(tmp)
+        except BaseException as exc:
+            self._release(quiet=True)
+            stack.__exit__(type(exc), exc, exc.__traceback__)  # removes the temporary file
+            raise
+        self._stack, self._tmp = stack, tmp
         return self
+
+    def _open_opencv(self, tmp: Path) -> None:
+        writer = cv.VideoWriter(str(tmp), cv.VideoWriter_fourcc(*self.codec), self.fps, self.size_wh)
+        if not writer.isOpened():
+            raise RuntimeError(f"OpenCV cannot open a {self.codec!r} video writer for {self.path}")
+        self._writer = writer
+
+    def _open_pyav(self, tmp: Path) -> None:
+        av = _import_av()
+        container = av.open(str(tmp), mode="w", format="mp4", container_options={"movflags": "+faststart"})
+        self._container = container
+        x264 = self.encoder == "libx264"
+        stream = container.add_stream(self.encoder, rate=Fraction(self.fps).limit_denominator(1_000_000),
+                                      options={"crf": str(self.crf), "preset": self.preset} if x264 else {})
+        stream.width, stream.height = self.encoded_size_wh
+        stream.pix_fmt = "yuv420p"
+        cc = stream.codec_context
+        cc.colorspace, cc.color_range = _AVCOL_SPC_SMPTE170M, _AVCOL_RANGE_MPEG
+        if not x264:
+            # another H.264 encoder (FFmpeg's default for "h264" in this build): no crf; about 0.15 bit/pixel
+            w, h = self.encoded_size_wh
+            cc.bit_rate = max(500_000, int(0.15 * w * h * self.fps))
+            log.warning("video %s: PyAV has no libx264; H.264 encoder %s at %d bit/s", self.path, self.encoder,
+                        cc.bit_rate)
+        cc.open()  # bad settings fail here, not at the first frame
+        self._stream = stream
 
     def write(self, frame: np.ndarray) -> None:
         """Append one frame, BGR uint8 ``(H, W, 3)`` with ``(W, H) == size_wh``."""
-        if self._writer is None:
+        if self._stack is None:
             raise RuntimeError(f"video writer for {self.path} is not open")
         w, h = self.size_wh
         if not isinstance(frame, np.ndarray) or frame.dtype != np.uint8 or frame.shape != (h, w, 3):
             got = (frame.shape, frame.dtype) if isinstance(frame, np.ndarray) else type(frame).__name__
             raise ValueError(f"frame must be uint8 of shape {(h, w, 3)}, got {got}")
-        self._writer.write(frame)
+        if self._writer is not None:
+            self._writer.write(frame)
+        else:
+            self._encode(frame)
         self.n_written += 1
+
+    def _encode(self, frame: np.ndarray) -> None:
+        av = _import_av()
+        (w, h), (we, he) = self.size_wh, self.encoded_size_wh
+        if (we, he) != (w, h):
+            frame = cv.copyMakeBorder(frame, 0, he - h, 0, we - w, cv.BORDER_REPLICATE)
+        yuv = cv.cvtColor(frame, cv.COLOR_BGR2YUV_I420)  # (3H/2, W): Y, then U and V planes at half size
+        picture = av.VideoFrame.from_ndarray(yuv, format="yuv420p")
+        picture.pts = self.n_written
+        for packet in self._stream.encode(picture):
+            self._container.mux(packet)
 
     def close(self) -> None:
         """Finish the file and move it onto the final name."""
         if self._stack is None:
             raise RuntimeError(f"video writer for {self.path} is not open")
-        stack, writer, tmp = self._stack, self._writer, self._tmp
-        self._stack = self._writer = self._tmp = None
-        writer.release()
-        if self.n_written == 0 or tmp.stat().st_size == 0:
-            err = RuntimeError(f"video {self.path}: no frames were written")
-            stack.__exit__(type(err), err, None)
-            raise err
+        stack, tmp = self._stack, self._tmp
+        self._stack = self._tmp = None
+        try:
+            if self.n_written == 0:
+                raise RuntimeError(f"video {self.path}: no frames were written")
+            if self._stream is not None:
+                for packet in self._stream.encode(None):  # flush the encoder's delayed frames
+                    self._container.mux(packet)
+            self._release(quiet=False)  # the mp4 trailer (moved to the front: faststart)
+            if tmp.stat().st_size == 0:
+                raise RuntimeError(f"video {self.path}: no frames were written")
+        except BaseException as exc:
+            self._release(quiet=True)
+            stack.__exit__(type(exc), exc, exc.__traceback__)
+            raise
         stack.close()  # renames the temporary file onto the final name
 
     def abort(self) -> None:
         """Discard the temporary file; the final name is left as it was."""
         if self._stack is None:
             return
-        stack, writer = self._stack, self._writer
-        self._stack = self._writer = self._tmp = None
-        writer.release()
+        stack = self._stack
+        self._stack = self._tmp = None
+        self._release(quiet=True)
         err = RuntimeError("aborted")
         stack.__exit__(type(err), err, None)
+
+    def _release(self, *, quiet: bool) -> None:
+        writer, container = self._writer, self._container
+        self._writer = self._container = self._stream = None
+        if writer is not None:
+            writer.release()
+        if container is not None:
+            if quiet:
+                with contextlib.suppress(Exception):
+                    container.close()
+            else:
+                container.close()
 
     def __enter__(self) -> "AtomicVideoWriter":
         return self.open()
@@ -523,3 +707,8 @@ class AtomicVideoWriter:
             self.close()
         else:
             self.abort()
+
+    def __repr__(self) -> str:
+        what = f"{self.encoder} {self.encoded_size_wh[0]}x{self.encoded_size_wh[1]} yuv420p crf {self.crf}" \
+            if self.backend == "pyav" else f"OpenCV {self.codec!r}"
+        return f"AtomicVideoWriter({self.path}, {what}, fps={self.fps:g})"
