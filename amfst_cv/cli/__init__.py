@@ -15,6 +15,7 @@ import argparse
 import contextlib
 import importlib
 import logging
+import os
 import signal
 import sys
 from typing import Sequence
@@ -53,6 +54,19 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 
+
+
+def _quiet_native_logs() -> None:
+    """Silence OpenCV's and libav's own stderr lines (``moov atom not found``, libpng warnings).
+
+    The command's one-line message says what is wrong with an input; the native lines before it
+    only confuse. ``-v`` keeps them. The command line owns the process, so it may set this
+    process-wide state; the library never does.
+    """
+    os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")  # AV_LOG_QUIET, read when the FFmpeg backend starts
+    import cv2 as cv
+
+    cv.utils.logging.setLogLevel(cv.utils.logging.LOG_LEVEL_SILENT)
 
 
 class Terminated(BaseException):
@@ -102,6 +116,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return int(exc.code or 0)
     args.quiet = bool(getattr(args, "quiet", False) or args.quiet_top)
     args.verbose = bool(getattr(args, "verbose", False) or args.verbose_top)
+    if not args.verbose:
+        _quiet_native_logs()
     level = logging.DEBUG if getattr(args, "verbose", False) else logging.WARNING
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
     try:

@@ -64,6 +64,7 @@ first frame, the depth prompts (near pixels -> K-medoids centres,
 from __future__ import annotations
 
 import argparse
+import re
 import datetime
 import logging
 import time
@@ -243,8 +244,8 @@ def _tracker_choice(opts: dict) -> tuple[str, int | None, dict]:
         try:
             name, k_spec, extra = parse_tracker_spec(spec)
         except ValueError as exc:
-            raise InputError(f"unknown tracker {opts['tracker']!r}; choose one of {', '.join(TRACKER_KINDS)} "
-                             f"(or a short name such as amfst4, mfst7, chain+fb): {exc}") from None
+            raise InputError(f"--tracker: {exc}; or give the kind ({', '.join(TRACKER_KINDS)}) with --frames K"
+                             ) from None
         if frames is not None and frames != k_spec:
             raise InputError(f"--tracker {spec} fixes k = {k_spec}, but --frames is {frames}")
         k = k_spec
@@ -277,6 +278,19 @@ def _onnx_values(values: dict, fields: tuple[str, ...], opts: dict, model_flags:
             session["intra_op_threads"] = opts["threads"]
         values["session"] = session
     return values
+
+
+def flags_for_fields(message: str, fields: dict[str, str]) -> str:
+    """Rewrite a library message so that it names command-line flags, not configuration fields.
+
+    ``fields`` maps flag destinations to config fields (``{"encoder_model": "encoder_path"}``);
+    ``"give encoder_path (or config.encoder_path)"`` becomes ``"give --encoder-model"``.
+    """
+    for dest, field in fields.items():
+        flag = "--" + dest.replace("_", "-")
+        message = re.sub(rf"\s*\(or config\.{field}\)", "", message)
+        message = re.sub(rf"\b(config\.)?{field}\b", flag, message)
+    return message
 
 
 def _flag_list(dests) -> str:
@@ -329,7 +343,11 @@ def _segmenter_choice(opts: dict, tables: dict):
         if values:
             raise InputError(f"segmenter {name!r} takes no configuration")
         return make_segmenter(name)
-    return make_segmenter(name, config=_config_from(config_cls, values, f"segmenter {name!r} configuration"))
+    config = _config_from(config_cls, values, f"segmenter {name!r} configuration")
+    try:
+        return make_segmenter(name, config=config)
+    except ValueError as exc:  # InputError included: name the flags, not the config fields
+        raise InputError(flags_for_fields(" ".join(str(exc).split()), _SAM2_MODEL_FIELDS)) from None
 
 
 def _check_session_flags(opts: dict, flow_config, segmenter) -> None:
@@ -521,7 +539,7 @@ def run(args: argparse.Namespace) -> int:
         tracker = make_tracker(kind, k=k, flow=flow_name, flow_config=flow_config, config=tracker_config,
                                variant=tracker_extra.get("variant"))
     except ValueError as exc:
-        raise InputError(" ".join(str(exc).split())) from None
+        raise InputError(flags_for_fields(" ".join(str(exc).split()), _ONNX_MODEL_FIELDS)) from None
     k = tracker.k  # the tracker's default when --frames was not given
     log.info("%r; %d points (%s); tracker %s k=%d, flow %s", source, len(query_xy), points_info["source"], kind, k,
              flow_name)
