@@ -254,6 +254,8 @@ class _ImageFolderStream:
 
 
 def _open_stream(path: str | os.PathLike, role: str, *, fallback_fps: float, glob: str | None = None):
+    if not str(path).strip():
+        raise InputError(f"the {role} path is empty (''): give a video file or an image folder")
     p = Path(path)
     if not p.exists():
         raise InputError(f"{role} {p} does not exist")

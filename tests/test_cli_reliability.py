@@ -1,0 +1,207 @@
+"""Hostile-input cases of issue 11 through ``main([...])``: each fails (or passes wrongly) without its fix."""
+from __future__ import annotations
+
+import json
+import os
+
+import cv2 as cv
+import numpy as np
+import pytest
+
+from amfst_cv.cli import main
+
+from test_cli_track import H, W, _frames, _write_calib, _write_video
+
+
+@pytest.fixture()
+def video(tmp_path):
+    return _write_video(tmp_path / "clip.mp4", _frames())
+
+
+def test_empty_input_path_is_refused_not_the_current_folder(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    cv.imwrite(str(tmp_path / "a.png"), np.zeros((40, 40, 3), np.uint8))  # the folder '' would have tracked
+    out = tmp_path / "out"
+    assert main(["track", "", "--out", str(out)]) == 2
+    assert "path is empty" in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_empty_out_is_refused(tmp_path, video, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    before = sorted(os.listdir(tmp_path))
+    assert main(["track", video, "--out", ""]) == 2
+    assert "output folder is empty" in capsys.readouterr().err
+    assert sorted(os.listdir(tmp_path)) == before
+
+
+def test_calibration_for_another_image_size_is_refused(tmp_path, capsys):
+    calib = tmp_path / "big.yaml"
+    fs = cv.FileStorage(str(calib), cv.FILE_STORAGE_WRITE)
+    k = np.array([[400.0, 0, 2 * W], [0, 400.0, 2 * H], [0, 0, 1]])  # made for 4x larger images
+    for key, value in {"M1": k, "D1": np.zeros((1, 5)), "M2": k, "D2": np.zeros((1, 5)), "R": np.eye(3),
+                       "T": np.array([[-5.0, 0.0, 0.0]])}.items():
+        fs.write(key, value)
+    fs.release()
+    left = _write_video(tmp_path / "l.mp4", _frames())
+    right = _write_video(tmp_path / "r.mp4", _frames(seed=0))
+    out = tmp_path / "out"
+    assert main(["track", left, "--right", right, "--calib", str(calib), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert f"does not fit the {W}x{H} views" in err and "made for about" in err
+    assert not out.exists()
+    # a calibration of the right size still works
+    good = tmp_path / "good.yaml"
+    _write_calib(good)
+    assert main(["track", left, "--right", right, "--calib", str(good), "--grid", "16", "--out", str(out)]) == 0
+
+
+def test_quiet_before_the_subcommand_and_summary_kept(tmp_path, video, capsys):
+    out = tmp_path / "out"
+    assert main(["-q", "track", video, "--grid", "16", "--out", str(out)]) == 0
+    captured = capsys.readouterr()
+    assert "tracked" in captured.out and "visible at the end" in captured.out  # the summary stays
+    assert "\r" not in captured.err
+
+
+def test_no_progress_bar_when_stderr_is_not_a_terminal(tmp_path, video, capsys):
+    assert main(["track", video, "--grid", "16", "--out", str(tmp_path / "out")]) == 0
+    err = capsys.readouterr().err
+    assert "amfst track" not in err and "\r" not in err  # capsys is no terminal
+
+
+def test_run_json_command_reproduces_the_run_with_defaults(tmp_path, video):
+    out = tmp_path / "out"
+    assert main(["track", video, "--grid", "16", "--out", str(out)]) == 0
+    command = json.loads((out / "run.json").read_text())["command"]
+    for flag, value in (("--tracker", "amfst"), ("--frames", "4"), ("--flow", "lk"), ("--tau-px", "1.0"),
+                        ("--segmenter", "none"), ("--start-frame", "0")):
+        assert command[command.index(flag) + 1] == value, flag
+    again = tmp_path / "again"
+    argv = command[1:]
+    argv[argv.index("--out") + 1] = str(again)
+    assert main(argv) == 0
+    a = np.load(out / "tracks.npz")
+    b = np.load(again / "tracks.npz")
+    np.testing.assert_array_equal(a["positions_xy"], b["positions_xy"])
+
+
+def test_bench_checks_its_json_output_before_any_work(tmp_path, capsys, monkeypatch):
+    """The output is checked first: no benchmark runs when its JSON could not be written."""
+    import amfst_cv.bench as bench
+
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    real_access = os.access
+    # root may write anywhere, so the unwritable folder is simulated where the check asks
+    monkeypatch.setattr(os, "access", lambda p, mode: False if str(p) == str(ro) else real_access(p, mode))
+    ran = []
+    monkeypatch.setattr(bench, "run_bench", lambda *a, **k: ran.append(1))
+    argv = ["bench", "--trackers", "chain", "--points", "16", "--sizes", "64x48", "--frames", "20"]
+    assert main(argv + ["--json", str(ro / "b.json")]) == 2
+    assert "not writable" in capsys.readouterr().err
+    assert main(argv + ["--json", str(tmp_path / "missing" / "b.json")]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    assert ran == []
+
+
+def test_bench_writes_no_json_into_the_current_folder_unasked(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert main(["bench", "--trackers", "chain", "--points", "16", "--sizes", "64x48", "--frames", "20",
+                 "--no-memory"]) == 0
+    assert os.listdir(tmp_path) == []
+
+
+def _long_clip(tmp_path):
+    return _write_video(tmp_path / "long.mp4", _frames(n=400, h=192, w=256))
+
+
+@pytest.mark.parametrize("signame", ["SIGTERM", "SIGHUP", "SIGINT"])
+def test_signal_mid_run_leaves_no_staged_or_partial_file(tmp_path, signame):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    video = _long_clip(tmp_path)
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "tracks.csv").write_text("earlier result\n")
+    proc = subprocess.Popen([sys.executable, "-m", "amfst_cv", "track", video, "--tracker", "mfst", "--frames", "7",
+                             "--grid", "8", "--out", str(out)], stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    # wait until the run is writing (a staged file appears), then signal it
+    while not any(".staged-" in p.name for p in out.iterdir()):
+        assert proc.poll() is None, proc.stderr.read()
+        assert time.monotonic() < deadline
+        time.sleep(0.05)
+    time.sleep(0.3)
+    proc.send_signal(getattr(signal, signame))
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == (130 if signame == "SIGINT" else 128 + getattr(signal, signame)), err
+    assert len(err.strip().splitlines()) == 1, err
+    assert sorted(p.name for p in out.iterdir()) == ["tracks.csv"]
+    assert (out / "tracks.csv").read_text() == "earlier result\n"
+
+
+def test_leftovers_of_a_killed_run_are_removed_by_the_next(tmp_path, video):
+    out = tmp_path / "out"
+    out.mkdir()
+    dead = 2 ** 22 + 12345  # above the default pid_max: no such process
+    (out / f".annotated.mp4.staged-{dead}-abc.mp4").write_bytes(b"x" * 100)
+    (out / f".masks.staged-{dead}-xyz").mkdir()
+    assert main(["track", video, "--grid", "16", "--out", str(out)]) == 0
+    assert not any(".staged-" in p.name for p in out.iterdir())
+
+
+def test_synth_replaces_an_earlier_synth_whole_and_refuses_foreign_folders(tmp_path, capsys):
+    out = tmp_path / "d"
+    small = ["--preset", "small", "--frames", "4", "--points", "8", "-q"]
+    assert main(["synth", str(out), "--stir-layout", "--clips", "3", *small]) == 0
+    assert len(list((out / "synth" / "left").iterdir())) == 3
+    assert main(["synth", str(out), "--stereo", *small]) == 0
+    names = sorted(p.name for p in out.iterdir())
+    assert names == [".amfst-synth.json", "gt.npz", "right.mp4", "video.mp4"]  # no seq01/seq02 of the old run
+    assert main(["synth", str(out), *small]) == 0
+    assert not (out / "right.mp4").exists()  # no stale right view of the stereo run
+    assert not any(".staged-" in p.name for p in tmp_path.iterdir())
+    foreign = tmp_path / "mine"
+    foreign.mkdir()
+    (foreign / "notes.txt").write_text("keep me")
+    assert main(["synth", str(foreign), *small]) == 2
+    assert "not empty" in capsys.readouterr().err
+    assert sorted(p.name for p in foreign.iterdir()) == ["notes.txt"]
+
+
+def test_disparity_option_without_depth_is_refused(tmp_path, video, capsys):
+    out = tmp_path / "out"
+    assert main(["track", video, "--disparity", "onnx", "--out", str(out)]) == 2
+    assert "--disparity onnx computes depth" in capsys.readouterr().err
+    assert main(["track", video, "--segmenter", "classical", "--disparity", "onnx", "--out", str(out)]) == 2
+    assert "needs stereo input with --calib" in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_unreadable_media_gives_one_line_without_native_noise(tmp_path, capfd):
+    bad = tmp_path / "garbage.mp4"
+    bad.write_bytes(np.random.default_rng(0).integers(0, 256, 5000, dtype=np.uint8).tobytes())
+    assert main(["track", str(bad), "--out", str(tmp_path / "o")]) == 2
+    folder = tmp_path / "imgs"
+    folder.mkdir()
+    (folder / "0000.png").write_bytes(b"\x89PNG\r\n\x1a\n" + b"\x00" * 200)
+    assert main(["track", str(folder), "--out", str(tmp_path / "o")]) == 2
+    err = capfd.readouterr().err  # file-descriptor level: libav and OpenCV write there directly
+    lines = err.strip().splitlines()
+    assert len(lines) == 2, err
+    assert lines[0].startswith("amfst track: error: cannot read video") and "moov" not in err
+    assert lines[1].startswith("amfst track: error: cannot read image") and "grfmt" not in err
+
+
+def test_messages_name_flags_not_config_fields(tmp_path, video, capsys):
+    out = tmp_path / "out"
+    assert main(["track", video, "--flow", "onnx-sparse", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "--encoder-model" in err and "encoder_path" not in err
+    assert main(["track", video, "--tracker", "foo", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("unknown tracker") == 1 and "--tracker" in err
