@@ -205,3 +205,21 @@ def test_messages_name_flags_not_config_fields(tmp_path, video, capsys):
     assert main(["track", video, "--tracker", "foo", "--out", str(out)]) == 2
     err = capsys.readouterr().err
     assert err.count("unknown tracker") == 1 and "--tracker" in err
+
+
+def test_truncated_video_reports_the_frames_it_tracked(tmp_path):
+    from amfst_cv.io.video import AtomicVideoWriter
+
+    full = tmp_path / "full.mp4"
+    with AtomicVideoWriter(full, fps=10.0, size_wh=(W, H)) as writer:  # H.264, fast start: header first
+        for frame in _frames(n=40):
+            writer.write(frame)
+    data = full.read_bytes()
+    cut = tmp_path / "cut.mp4"
+    cut.write_bytes(data[: len(data) // 2])
+    out = tmp_path / "out"
+    assert main(["track", str(cut), "--grid", "16", "--out", str(out)]) == 0
+    frames = json.loads((out / "run.json").read_text())["input"]["frames"]
+    n = np.load(out / "tracks.npz")["positions_xy"].shape[0]
+    assert n < 40
+    assert frames["n_frames"] == n and frames["end_frame"] == n and frames["n_frames_container"] == 40
