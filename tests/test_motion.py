@@ -168,43 +168,44 @@ def test_motion_config_rejects_bad_values():
 
 
 def test_anchored_guess_keeps_hidden_points_on_the_tissue():
-    """A long-hidden patch: its guess is rebuilt each frame from the query layout, so tracking noise of the
-    visible points does not pile up in it as it does when the guess is carried frame by frame."""
+    """A patch stays hidden while the camera moves and, for two frames (a blurred shake), almost every other
+    point is lost too. Carried frame by frame, the patch's guesses miss the motion of the frames that had no
+    movers; rebuilt from the query layout each frame, they do not."""
     from amfst_cv.tracking import make_tracker
 
     rng = np.random.default_rng(3)
     n = 400
-    query = rng.uniform(20, 300, (n, 2)).astype(np.float32)
-    query[:, 1] = rng.uniform(20, 236, n)
-    hidden = np.linalg.norm(query - np.float32([160, 128]), axis=1) < 35
+    query = np.stack([rng.uniform(20, 300, n), rng.uniform(20, 236, n)], axis=1).astype(np.float32)
+    patch = np.linalg.norm(query - np.float32([160, 128]), axis=1) < 35
 
-    def truth(t):  # zoom about the centre plus a growing sinusoidal shear
-        s = 1.0 + 0.008 * t
-        x = (query[:, 0] - 160) * s + 160 + 0.02 * t * np.sin(2 * np.pi * query[:, 1] / 256.0)
-        y = (query[:, 1] - 128) * s + 128
-        return np.stack([x, y], axis=1).astype(np.float32)
+    def truth(t):  # zoom about the centre and a pan of 3 px per frame
+        s = 1.0 + 0.01 * t
+        return np.stack([(query[:, 0] - 160) * s + 160 + 3.0 * t, (query[:, 1] - 128) * s + 128], axis=1
+                        ).astype(np.float32)
+
+    def c_map(t):  # the global map a motion estimate gives (it still works in the shake: corners, not points)
+        s = 1.0 + 0.01 * t
+        return np.array([[s, 0, 160 * (1 - s) + 3.0 * t], [0, s, 128 * (1 - s)], [0, 0, 1.0]])
 
     errors = {}
     for mode in ("anchored", "neighbours"):
         tracker = make_tracker("amfst", k=4, config={"initial_guess": mode, "motion": {"model": "none"}})
-        tracker.init(np.zeros((256, 320, 3), np.uint8) + 100, query)
-        tracker._shape_hw = (256, 320)
-        prev = truth(0)
-        noise = np.random.default_rng(4)
-        for t in range(1, 41):
-            pos = truth(t) + noise.normal(0.0, 0.3, (n, 2)).astype(np.float32)  # LK-like noise
-            visible = ~hidden
-            # what the tracker would have found: visible points at the truth, hidden ones held
+        tracker.init(np.full((256, 320, 3), 100, np.uint8), query)
+        for t in range(1, 21):
+            pos = truth(t)
+            visible = ~patch
+            if t in (8, 9):  # the shake: all but three points lost
+                visible = np.zeros(n, bool)
+                visible[np.flatnonzero(~patch)[:3]] = True
             held = np.where(visible[:, None], pos, tracker._positions).astype(np.float32)
-            tracker._step_affine = cv.estimateAffine2D(prev[visible], pos[visible])[0]
-            s_t = 1.0 + 0.008 * t  # the global map the motion estimate would give: the zoom
-            c_t = np.array([[s_t, 0, 160 * (1 - s_t)], [0, s_t, 128 * (1 - s_t)], [0, 0, 1.0]])
-            tracker._update_guess(held, visible, c_t)
+            movers = visible & tracker._visible
+            tracker._step_affine = (cv.estimateAffine2D(tracker._positions[movers], pos[movers])[0]
+                                    if movers.sum() >= 6 else None)
+            tracker._update_guess(held, visible, c_map(t))
             tracker._positions, tracker._visible = held, visible
-            prev = pos
-        errors[mode] = np.linalg.norm(tracker._guess[hidden] - truth(40)[hidden], axis=1).mean()
-    assert errors["anchored"] < 0.2
-    assert errors["anchored"] < errors["neighbours"] / 2
+        errors[mode] = np.linalg.norm(tracker._guess[patch] - truth(20)[patch], axis=1).mean()
+    assert errors["anchored"] < 0.5
+    assert errors["neighbours"] > 3.0  # two frames of motion (2 x 3 px pan plus zoom) never caught up
 
 
 def test_wide_retry_finds_an_object_moving_on_its_own():

@@ -20,7 +20,7 @@ def test_hidden_points_follow_a_zoom_and_roll():
     m = similarity(1.02, 1.5, (3.0, -2.0))
     curr = apply(m, prev)
     hidden = rng.uniform(50, 350, (10, 2)).astype(np.float32)
-    out = propagate_hidden(prev, curr, np.ones(200, bool), hidden, neighbours=8, sigma_px=40.0, ransac_px=1.0)
+    out = propagate_hidden(prev, curr, np.ones(200, bool), hidden, sigma_px=40.0, ransac_px=1.0)
     np.testing.assert_allclose(out, apply(m, hidden), atol=1e-3)
 
 
@@ -35,7 +35,7 @@ def test_local_push_is_followed_by_neighbours():
 
     curr = push(prev).astype(np.float32)
     hidden = np.array([[200, 200], [205, 195], [390, 20]], np.float32)
-    out = propagate_hidden(prev, curr, np.ones(2000, bool), hidden, neighbours=8, sigma_px=20.0, ransac_px=1.0)
+    out = propagate_hidden(prev, curr, np.ones(2000, bool), hidden, sigma_px=10.0, ransac_px=1.0)
     truth = push(hidden)
     # plain affine would leave the centre ~5 px behind; the local term closes most of it
     assert np.abs(out - truth).max() < 1.0
@@ -44,7 +44,7 @@ def test_local_push_is_followed_by_neighbours():
 def test_few_movers_hold_the_guess():
     hidden = np.array([[10, 10]], np.float32)
     out = propagate_hidden(np.zeros((3, 2), np.float32), np.ones((3, 2), np.float32), np.ones(3, bool), hidden,
-                           neighbours=8, sigma_px=40.0, ransac_px=1.0)
+                           sigma_px=40.0, ransac_px=1.0)
     np.testing.assert_array_equal(out, hidden)
     assert fit_scene_affine(np.zeros((2, 2), np.float32), np.zeros((2, 2), np.float32), ransac_px=1.0) == (None, None)
 

@@ -12,8 +12,10 @@ the visible points, in two parts:
 1. a global affine motion ``A_t`` fitted to the points visible at ``t-1`` and
    ``t`` (``cv.estimateAffine2D`` with RANSAC: camera pan, roll and zoom);
 2. a local correction, the Gaussian-weighted mean of the affine residuals
-   ``r_j = x_t(j) - A_t x_{t-1}(j)`` of its ``m`` nearest visible neighbours
-   (breathing and local pushes), with weights ``exp(-d^2 / 2 s^2)``.
+   ``r_j = x_t(j) - A_t x_{t-1}(j)`` of the visible points around it
+   (breathing and local pushes), with weights ``exp(-d^2 / 2 s^2)``, computed
+   by normalised convolution on a coarse grid (:func:`residual_field`): cost
+   linear in the number of points.
 
 ``g_t(p) = A_t g_{t-1}(p) + sum_j w_j r_j / sum_j w_j``. Visible points use
 their tracked position. This is a scene-level motion prior; it changes only
@@ -104,9 +106,14 @@ def departs_from_affine(prev_xy: np.ndarray, curr_xy: np.ndarray, affine: np.nda
 
 
 def propagate_hidden(prev_xy: np.ndarray, curr_xy: np.ndarray, movers: np.ndarray, hidden_xy: np.ndarray, *,
-                     neighbours: int, sigma_px: float, ransac_px: float,
-                     affine: np.ndarray | None = None) -> np.ndarray:
+                     sigma_px: float, ransac_px: float, affine: np.ndarray | None = None,
+                     shape_hw: tuple[int, int] | None = None) -> np.ndarray:
     """Move hidden points' guesses with the motion of the visible points.
+
+    The local correction is the Gaussian-weighted mean of the movers' affine
+    residuals around each hidden guess, computed by :func:`residual_field`
+    (normalised convolution on a coarse grid), so the cost is linear in the
+    number of points: no hidden-by-visible distance matrix is formed.
 
     Parameters
     ----------
@@ -116,8 +123,6 @@ def propagate_hidden(prev_xy: np.ndarray, curr_xy: np.ndarray, movers: np.ndarra
         Which of those rows to use (e.g. all True).
     hidden_xy : numpy.ndarray, shape (K, 2), float32, pixels
         Guesses at ``t-1`` of the hidden points.
-    neighbours : int, keyword-only
-        Number ``m`` of nearest visible points in the local correction.
     sigma_px : float, keyword-only
         Gaussian scale ``s`` of the neighbour weights, pixels.
     ransac_px : float, keyword-only
@@ -125,6 +130,8 @@ def propagate_hidden(prev_xy: np.ndarray, curr_xy: np.ndarray, movers: np.ndarra
     affine : numpy.ndarray, shape (2, 3), optional, keyword-only
         The frame's affine motion if already fitted (the tracker's coherence
         check fits it on the same points); fitted here when None.
+    shape_hw : (int, int), optional, keyword-only
+        Image size, pixels (default: the extent of the points).
 
     Returns
     -------
@@ -143,18 +150,12 @@ def propagate_hidden(prev_xy: np.ndarray, curr_xy: np.ndarray, movers: np.ndarra
         return hidden_xy.astype(np.float32)
     moved = hidden_xy @ affine[:, :2].T + affine[:, 2]
     residual = dst - (src @ affine[:, :2].T + affine[:, 2])
-    m = min(neighbours, src.shape[0])
-    # (K, M) squared distances from the hidden guesses to the visible points at t-1
-    # |h - s|^2 = |h|^2 + |s|^2 - 2 h.s, one matrix product instead of a (K, M, 2) temporary
-    h = hidden_xy.astype(np.float64)
-    v = src.astype(np.float64)
-    d2 = np.maximum((h * h).sum(axis=1)[:, None] + (v * v).sum(axis=1)[None, :] - 2.0 * (h @ v.T), 0.0)
-    nearest = np.argpartition(d2, m - 1, axis=1)[:, :m]
-    w = np.exp(-np.take_along_axis(d2, nearest, axis=1) / (2.0 * sigma_px ** 2))
-    wsum = w.sum(axis=1, keepdims=True)
-    local = (w[:, :, None] * residual[nearest]).sum(axis=1) / np.maximum(wsum, 1e-12)
-    # far from every visible point the local term fades to zero (weights vanish)
-    local = np.where(wsum > 1e-6, local, 0.0)
+    if shape_hw is None:
+        extent = np.maximum(src.max(axis=0), np.asarray(hidden_xy, np.float32).max(axis=0))
+        shape_hw = (int(np.ceil(max(extent[1], 0.0))) + 1, int(np.ceil(max(extent[0], 0.0))) + 1)
+    # far from every visible point the local term fades to zero (residual_field returns 0 there)
+    local, _ = residual_field(src, residual.astype(np.float32), np.asarray(hidden_xy, np.float32),
+                              shape_hw=shape_hw, sigma_px=sigma_px)
     return (moved + local).astype(np.float32)
 
 

@@ -123,8 +123,6 @@ class TrackerConfig(Config):
         where no visible point is near, the ``neighbours`` guess is kept);
         ``none``, zero motion.
         A guess near the answer lets long back-checks (frame 0 to t) converge.
-    guess_neighbours : int
-        ``neighbours`` guess: visible neighbours in the local correction.
     guess_sigma_px : float
         ``neighbours`` guess: Gaussian scale of the neighbour weights, pixels.
     guess_ransac_px : float
@@ -197,7 +195,6 @@ class TrackerConfig(Config):
     pins: bool = True
     fb_check: bool = False
     initial_guess: str = "anchored"
-    guess_neighbours: int = 8
     guess_sigma_px: float = 40.0
     guess_ransac_px: float = 3.0
     guess_min_support: float = 1.0
@@ -224,8 +221,6 @@ class TrackerConfig(Config):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{owner}.{name} must be a bool, got {getattr(self, name)!r}")
         check_choice(owner, "initial_guess", self.initial_guess, ("anchored", "neighbours", "latest", "none"))
-        if not isinstance(self.guess_neighbours, int) or self.guess_neighbours < 1:
-            raise ValueError(f"{owner}.guess_neighbours must be an int >= 1, got {self.guess_neighbours!r}")
         check_positive(owner, "guess_sigma_px", self.guess_sigma_px)
         check_positive(owner, "guess_ransac_px", self.guess_ransac_px)
         check_positive(owner, "guess_min_support", self.guess_min_support)
@@ -511,8 +506,8 @@ class _Tracker:
         if hidden.any():
             movers = self._visible & visible
             guess[hidden] = propagate_hidden(self._positions[movers], positions[movers], np.ones(int(movers.sum()), bool),
-                                             self._guess[hidden], neighbours=self.config.guess_neighbours,
-                                             sigma_px=self.config.guess_sigma_px,
+                                             self._guess[hidden], sigma_px=self.config.guess_sigma_px,
+                                             shape_hw=self._shape_hw,
                                              ransac_px=self.config.guess_ransac_px, affine=self._step_affine)
         self._guess = guess
 
