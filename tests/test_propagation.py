@@ -57,3 +57,15 @@ def test_dragged_points_are_incoherent():
     curr[dragged] += [6.0, 0.0]  # an instrument sliding over them
     bad = incoherent_movers(prev, curr, ransac_px=1.0, coherence_px=2.0)
     np.testing.assert_array_equal(np.flatnonzero(bad), dragged)
+
+
+def test_residual_field_takes_more_queries_than_a_remap_map_row():
+    """40 000 queries (more than OpenCV's 32767-column map limit), cost linear in points."""
+    from amfst_cv.tracking.propagation import residual_field
+
+    rng = np.random.default_rng(5)
+    src = rng.uniform(0, 600, (50_000, 2)).astype(np.float32)
+    res = np.tile(np.float32([[0.5, 0.25]]), (50_000, 1))
+    q = rng.uniform(0, 600, (40_000, 2)).astype(np.float32)
+    field, _ = residual_field(src, res, q, shape_hw=(600, 600), sigma_px=20.0)
+    np.testing.assert_allclose(field, np.tile([[0.5, 0.25]], (40_000, 1)), atol=1e-3)

@@ -208,10 +208,18 @@ def residual_field(src_xy: np.ndarray, residual_xy: np.ndarray, query_xy: np.nda
                      np.bincount(flat, minlength=gh * gw).astype(np.float64)], axis=1)
     grid = sums.reshape(gh, gw, 3).astype(np.float32)
     grid = cv.GaussianBlur(grid, (0, 0), sigma_px / cell, borderType=cv.BORDER_CONSTANT)
-    # bilinear sample of the three channels at the queries (grid coordinates)
-    map_x = (query_xy[:, 0] / cell).astype(np.float32).reshape(1, -1)
-    map_y = (query_xy[:, 1] / cell).astype(np.float32).reshape(1, -1)
-    sampled = cv.remap(grid, map_x, map_y, cv.INTER_LINEAR, borderMode=cv.BORDER_REPLICATE).reshape(k, 3)
+    # bilinear sample of the three channels at the queries (grid coordinates, clamped at the border);
+    # numpy gathers rather than cv.remap, whose maps are limited to 32767 columns
+    gx = np.clip(np.asarray(query_xy[:, 0], np.float64) / cell, 0.0, gw - 1.0)
+    gy = np.clip(np.asarray(query_xy[:, 1], np.float64) / cell, 0.0, gh - 1.0)
+    x0 = np.minimum(gx.astype(np.intp), gw - 2) if gw > 1 else np.zeros(k, np.intp)
+    y0 = np.minimum(gy.astype(np.intp), gh - 2) if gh > 1 else np.zeros(k, np.intp)
+    fx = (gx - x0)[:, None]
+    fy = (gy - y0)[:, None]
+    x1 = np.minimum(x0 + 1, gw - 1)
+    y1 = np.minimum(y0 + 1, gh - 1)
+    sampled = ((grid[y0, x0] * (1 - fx) + grid[y0, x1] * fx) * (1 - fy)
+               + (grid[y1, x0] * (1 - fx) + grid[y1, x1] * fx) * fy).astype(np.float32)
     weight = sampled[:, 2]
     # the blurred weight of a single isolated source is 1 / (2 pi (sigma/cell)^2) per cell at its centre
     floor = 1e-3 / (2.0 * np.pi * (sigma_px / cell) ** 2)
