@@ -223,3 +223,24 @@ def test_truncated_video_reports_the_frames_it_tracked(tmp_path):
     n = np.load(out / "tracks.npz")["positions_xy"].shape[0]
     assert n < 40
     assert frames["n_frames"] == n and frames["end_frame"] == n and frames["n_frames_container"] == 40
+
+
+def test_a_run_that_cannot_fit_stops_before_it_starts(tmp_path, video, capsys, monkeypatch):
+    import amfst_cv.cli.track_cmd as track_cmd
+
+    monkeypatch.setattr(track_cmd, "available_memory_bytes", lambda: 64 * 2**10)  # a machine with 64 KiB free
+    out = tmp_path / "out"
+    assert main(["track", video, "--grid", "4", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "points over 6 frames need about" in err and "GiB available" in err
+    assert not out.exists()
+    monkeypatch.setattr(track_cmd, "available_memory_bytes", lambda: 2**34)
+    assert main(["track", video, "--grid", "4", "--out", str(out)]) == 0
+
+
+def test_memory_estimate_is_linear_in_points_and_frames():
+    from amfst_cv.tracking.memory import estimate_run_bytes
+
+    a = estimate_run_bytes(1000, 100, 4)
+    assert estimate_run_bytes(2000, 100, 4) == 2 * a
+    assert estimate_run_bytes(100_000, 90_000, 4) > 100 * 2**30  # an hour at 25 fps of 100k points: refused

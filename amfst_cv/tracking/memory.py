@@ -15,7 +15,37 @@ from typing import Any, Iterable
 
 import numpy as np
 
-__all__ = ["FrameRecord", "FrameMemory"]
+__all__ = ["FrameRecord", "FrameMemory", "estimate_run_bytes", "BYTES_PER_POINT_FRAME", "BYTES_PER_POINT_CANDIDATE"]
+
+#: Bytes a run keeps per point and frame of output (positions 8, visibility 1, error 4, source 4).
+BYTES_PER_POINT_FRAME = 17
+#: Working bytes per point and candidate frame in one step: the F x N (x 2) matrices of errors,
+#: scores, predictions, masks and their temporaries (measured about 150 B; doubled for headroom).
+BYTES_PER_POINT_CANDIDATE = 300
+
+
+def estimate_run_bytes(n_points: int, n_frames: int, n_candidates: int, *, frame_bytes: int = 0,
+                       frames_held: int = 0) -> int:
+    """Memory a tracking run needs, bytes: outputs kept for every frame plus one step's working set.
+
+    Parameters
+    ----------
+    n_points : int
+    n_frames : int
+        Frames whose outputs are held in memory.
+    n_candidates : int
+        Candidate frames back-checked per step (A-MFST-k: k; MFST7: 7).
+    frame_bytes : int, keyword-only
+        Size of one frame's features, bytes.
+    frames_held : int, keyword-only
+        Frames of features the tracker's memory holds.
+
+    Returns
+    -------
+    int
+    """
+    return int(n_points * (BYTES_PER_POINT_FRAME * n_frames + BYTES_PER_POINT_CANDIDATE * n_candidates)
+               + frame_bytes * frames_held)
 
 
 @dataclasses.dataclass(frozen=True)
