@@ -244,3 +244,32 @@ def test_memory_estimate_is_linear_in_points_and_frames():
     a = estimate_run_bytes(1000, 100, 4)
     assert estimate_run_bytes(2000, 100, 4) == 2 * a
     assert estimate_run_bytes(100_000, 90_000, 4) > 100 * 2**30  # an hour at 25 fps of 100k points: refused
+
+
+def test_points_view_input_or_rectified_and_both_stored(tmp_path, capsys):
+    frames = _frames()
+    sbs = _write_video(tmp_path / "sbs.mp4", [np.concatenate([f, f], axis=1) for f in frames])
+    calib = tmp_path / "c.yaml"
+    # a calibration with distortion and a small rotation, so that the two views differ
+    fs = cv.FileStorage(str(calib), cv.FILE_STORAGE_WRITE)
+    k = np.array([[100.0, 0, W / 2 + 2], [0, 100.0, H / 2 - 1], [0, 0, 1]])
+    rot, _ = cv.Rodrigues(np.array([0.0, 0.02, 0.01]))
+    for key, value in {"M1": k, "D1": np.array([[-0.05, 0.01, 0, 0, 0]]), "M2": k, "D2": np.zeros((1, 5)),
+                       "R": rot, "T": np.array([[-5.0, 0.0, 0.0]])}.items():
+        fs.write(key, value)
+    fs.release()
+    pts = tmp_path / "p.csv"
+    given = np.array([[30.0, 30.0], [60.0, 40.0], [45.0, 55.0]], np.float32)
+    pts.write_text("x,y\n" + "\n".join(f"{x},{y}" for x, y in given) + "\n")
+    base = ["track", sbs, "--sbs", "--calib", str(calib), "--points", str(pts)]
+    assert main(base + ["--out", str(tmp_path / "a")]) == 0
+    a = np.load(tmp_path / "a" / "tracks.npz")
+    np.testing.assert_allclose(a["query_xy_input"], given, atol=0.05)   # the input view, as given
+    assert np.abs(a["query_xy"] - given).max() > 0.5                     # tracked in the rectified view
+    assert main(base + ["--points-view", "rectified", "--out", str(tmp_path / "b")]) == 0
+    b = np.load(tmp_path / "b" / "tracks.npz")
+    np.testing.assert_allclose(b["query_xy"], given, atol=1e-5)
+    assert np.abs(b["query_xy_input"] - given).max() > 0.5
+    assert main(["track", sbs, "--sbs", "--points", str(pts), "--points-view", "rectified",
+                 "--out", str(tmp_path / "c")]) == 2
+    assert "--points-view rectified needs" in capsys.readouterr().err

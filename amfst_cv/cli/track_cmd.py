@@ -132,6 +132,7 @@ TRACK_OPTIONS: dict[str, Option] = {
     "start_frame": Option(0, _as_int),
     "end_frame": Option(None, _as_int),
     "points": Option(None, _as_str),
+    "points_view": Option("input", _as_str),
     "grid": Option(None, _as_int),
     "features": Option(None, _as_int),
     "tracker": Option("amfst", _as_str),
@@ -170,11 +171,15 @@ def add_parser(subparsers, common: argparse.ArgumentParser) -> argparse.Argument
                    help="one past the last frame (exclusive; default: to the end)")
     pts = p.add_mutually_exclusive_group()
     pts.add_argument("--points", metavar="FILE", default=None,
-                     help="query points: CSV with header x,y, or .npy (N, 2), in the input's left view")
+                     help="query points: CSV with header x,y, or .npy (N, 2), in the view --points-view names")
     pts.add_argument("--grid", type=int, metavar="PX", default=None,
                      help=f"grid of points PX apart inside the field of view (default {DEFAULT_GRID_PX})")
     pts.add_argument("--features", type=int, metavar="N", default=None,
                      help="the N strongest corners (cv.goodFeaturesToTrack) inside the field of view")
+    p.add_argument("--points-view", choices=("input", "rectified"), default=None,
+                   help="with --calib: --points are given in the input's left view (default; they are mapped into "
+                        "the rectified view that is tracked) or already in the rectified left view; tracks.npz "
+                        "stores both (query_xy rectified, query_xy_input)")
     p.add_argument("--tracker", default=None, metavar="NAME",
                    help="chain, mfst or amfst (default amfst); short names like amfst4, chain+fb also work")
     p.add_argument("--frames", type=int, default=None, metavar="K",
@@ -455,6 +460,13 @@ def _candidate_points(opts: dict, first_input_left: np.ndarray, first_tracked: n
     from .._validate import points_inside
 
     h_in, w_in = first_input_left.shape[:2]
+    if opts["points_view"] not in ("input", "rectified"):
+        raise InputError(f"--points-view must be input or rectified, got {opts['points_view']!r}")
+    if opts["points_view"] == "rectified" and (rectifier is None or opts["points"] is None):
+        raise InputError("--points-view rectified needs --points and a stereo calibration (--calib)")
+    if opts["points"] is not None and opts["points_view"] == "rectified":
+        pts = load_points(opts["points"], shape_hw=first_tracked.shape[:2])
+        return pts, {"source": "file", "file": str(opts["points"]), "view": "rectified"}
     if opts["points"] is not None:
         pts_in = load_points(opts["points"], shape_hw=(h_in, w_in))
         pts = pts_in if rectifier is None else rectifier.rectify_points_left(pts_in)
@@ -463,7 +475,7 @@ def _candidate_points(opts: dict, first_input_left: np.ndarray, first_tracked: n
             bad = int(np.flatnonzero(~inside)[0])
             raise InputError(f"points file {opts['points']}: {int((~inside).sum())} point(s) fall outside the "
                              f"rectified left view, first at row {bad}: ({pts_in[bad, 0]:.1f}, {pts_in[bad, 1]:.1f})")
-        return pts, {"source": "file", "file": str(opts["points"])}
+        return pts, {"source": "file", "file": str(opts["points"]), "view": "input"}
     if opts["features"] is not None:
         if opts["features"] < 1:
             raise InputError(f"--features must be >= 1, got {opts['features']}")
@@ -568,6 +580,8 @@ def run(args: argparse.Namespace) -> int:
             input_info["frames"]["n_frames_container"] = input_info["frames"]["n_frames"]
             input_info["frames"]["n_frames"] = int(tracks.n_frames)
             input_info["frames"]["end_frame"] = int(source.start_frame + tracks.n_frames)
+        if rectifier is not None:
+            tracks.query_xy_input = rectifier.unrectify_points_left(query_xy)
         tracks.meta = {"tracker": kind, "k": k, "flow": flow_name, "parameters": parameters,
                        "coordinates": input_info["coordinates"], "versions": None}
         report = build_run_report(command=_equivalent_command(args.input, dict(opts, frames=k, tau_px=tracker.config.tau_px),

@@ -47,9 +47,12 @@ class Tracks:
     frame_indices : numpy.ndarray, shape (T,), int64
         Video frame index of each row (``query_frame + t`` for a clip).
     query_xy : numpy.ndarray, shape (N, 2), float32, pixels
+        Query points in the tracked view (the rectified left view with a calibration).
     query_frame : int
     meta : dict
         JSON-serialisable description of the run.
+    query_xy_input : numpy.ndarray, shape (N, 2), float32, pixels, or None
+        With a calibration: the same query points in the input's (unrectified) left view.
     """
 
     positions_xy: np.ndarray
@@ -60,6 +63,7 @@ class Tracks:
     query_xy: np.ndarray
     query_frame: int = 0
     meta: dict[str, Any] = dataclasses.field(default_factory=dict)
+    query_xy_input: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         self.positions_xy = np.asarray(self.positions_xy, np.float32)
@@ -79,6 +83,10 @@ class Tracks:
             raise ValueError(f"frame_indices must have shape {(t,)}, got {self.frame_indices.shape}")
         if self.query_xy.shape != (n, 2):
             raise ValueError(f"query_xy must have shape {(n, 2)}, got {self.query_xy.shape}")
+        if self.query_xy_input is not None:
+            self.query_xy_input = np.asarray(self.query_xy_input, np.float32)
+            if self.query_xy_input.shape != (n, 2):
+                raise ValueError(f"query_xy_input must have shape {(n, 2)}, got {self.query_xy_input.shape}")
 
     @property
     def n_frames(self) -> int:
@@ -109,10 +117,11 @@ class Tracks:
         """Write ``tracks.npz`` atomically."""
         with atomic_write_path(path) as tmp:
             with open(tmp, "wb") as fh:
+                extra = {} if self.query_xy_input is None else {"query_xy_input": self.query_xy_input}
                 np.savez_compressed(fh, positions_xy=self.positions_xy, visible=self.visible, epe_px=self.epe_px,
                                     source_frame=self.source_frame, frame_indices=self.frame_indices,
                                     query_xy=self.query_xy, query_frame=np.int64(self.query_frame),
-                                    meta=np.array(json.dumps(self.meta, default=_json_default)))
+                                    meta=np.array(json.dumps(self.meta, default=_json_default)), **extra)
 
     @classmethod
     def load_npz(cls, path: str | Path) -> "Tracks":
@@ -133,7 +142,8 @@ class Tracks:
             return cls(positions_xy=data["positions_xy"], visible=data["visible"], epe_px=data["epe_px"],
                        source_frame=data["source_frame"], frame_indices=data["frame_indices"],
                        query_xy=data["query_xy"], query_frame=int(data["query_frame"]),
-                       meta=json.loads(str(data["meta"])))
+                       meta=json.loads(str(data["meta"])),
+                       query_xy_input=data["query_xy_input"] if "query_xy_input" in data.files else None)
 
     # -- CSV ----------------------------------------------------------------
     def to_csv_text(self) -> str:

@@ -424,6 +424,30 @@ class StereoRectifier:
         out = cv.undistortPoints(pts, self.calib.camera_matrix_left, self.calib.dist_left, R=self.R1, P=self.P1)
         return out.reshape(-1, 2).astype(np.float32)
 
+    def unrectify_points_left(self, pts_xy) -> np.ndarray:
+        """Map points of the rectified left view back into the original (distorted) left view.
+
+        The inverse of :meth:`rectify_points_left`: a rectified pixel is a ray
+        ``P1^-1 (u, v, 1)`` of the rectified camera, rotated back by ``R1^T`` and
+        projected with the left camera's intrinsics and distortion.
+
+        Parameters
+        ----------
+        pts_xy : array_like, shape (N, 2), pixels
+
+        Returns
+        -------
+        numpy.ndarray, shape (N, 2), float32, pixels
+        """
+        pts = as_points_xy(pts_xy, "pts_xy").astype(np.float64)
+        f, cx, cy = self.P1[0, 0], self.P1[0, 2], self.P1[1, 2]
+        rays = np.stack([(pts[:, 0] - cx) / f, (pts[:, 1] - cy) * self.P1[0, 0] / (self.P1[1, 1] * f),
+                         np.ones(len(pts))], axis=1)
+        rays = rays @ self.R1  # R1^T applied to column vectors
+        out, _ = cv.projectPoints(rays.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), self.calib.camera_matrix_left,
+                                  self.calib.dist_left)
+        return out.reshape(-1, 2).astype(np.float32)
+
     def unrectify_left(self, image: np.ndarray, *, interpolation: int = cv.INTER_NEAREST) -> np.ndarray:
         """Resample an image of the rectified left view back into the original left view.
 
