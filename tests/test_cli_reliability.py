@@ -273,3 +273,18 @@ def test_points_view_input_or_rectified_and_both_stored(tmp_path, capsys):
     assert main(["track", sbs, "--sbs", "--points", str(pts), "--points-view", "rectified",
                  "--out", str(tmp_path / "c")]) == 2
     assert "--points-view rectified needs" in capsys.readouterr().err
+
+
+def test_depth_png_has_a_colour_scale():
+    from amfst_cv.stereo import colorize_depth, with_depth_colour_bar
+    from amfst_cv.stereo.depth import COLOUR_BAR_WIDTH_PX
+
+    depth = np.tile(np.linspace(40.0, 150.0, 120, dtype=np.float32)[:, None], (1, 160))
+    image, (lo, hi) = colorize_depth(depth)
+    out = with_depth_colour_bar(image, (lo, hi))
+    assert out.shape == (120, 160 + COLOUR_BAR_WIDTH_PX, 3)
+    bar = out[:, 160:]
+    # the strip runs from the near colour at the top to the far colour at the bottom, as in the image
+    np.testing.assert_allclose(bar[8, 12].astype(int), image[0, 0].astype(int), atol=40)
+    np.testing.assert_allclose(bar[-9, 12].astype(int), image[-1, 0].astype(int), atol=40)
+    assert (bar[:, 30:] < 128).any()  # labels are drawn

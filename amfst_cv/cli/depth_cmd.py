@@ -134,7 +134,7 @@ def add_parser(subparsers, common: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``amfst depth``; returns the exit code."""
-    from ..stereo import colorize_depth
+    from ..stereo import colorize_depth, with_depth_colour_bar
 
     out = check_out_dir(args.out)
     source, left, right = first_pair(args)
@@ -147,7 +147,7 @@ def run(args: argparse.Namespace) -> int:
     with StagedOutputs(out) as staged:
         np.save(staged.path("depth_mm.npy"), result.depth_mm)
         np.save(staged.path("disparity_px.npy"), result.disparity_px)
-        write_png(staged.path("depth.png"), image)
+        write_png(staged.path("depth.png"), with_depth_colour_bar(image, (lo, hi)))
         write_png(staged.path("left.png"), result.left_r)
         staged.path("depth.json").write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
         staged.commit()

@@ -6,10 +6,10 @@ disparity backend by name (:func:`make_disparity`: ``sgbm``, ``onnx``) ->
 chains them.
 """
 from .calibration import StereoCalibration, StereoRectifier, load_calibration
-from .depth import DepthResult, StereoDepth, colorize_depth
+from .depth import DepthResult, StereoDepth, colorize_depth, with_depth_colour_bar
 from .disparity import (DISPARITY_BACKENDS, DisparityBackend, SGBMConfig, SGBMDisparity, available_disparities,
                         depth_from_disparity, make_disparity)
 
-__all__ = ["StereoCalibration", "StereoRectifier", "load_calibration", "DepthResult", "StereoDepth", "colorize_depth",
+__all__ = ["StereoCalibration", "StereoRectifier", "load_calibration", "DepthResult", "StereoDepth", "colorize_depth", "with_depth_colour_bar",
            "DISPARITY_BACKENDS", "DisparityBackend", "SGBMConfig", "SGBMDisparity", "available_disparities",
            "depth_from_disparity", "make_disparity"]

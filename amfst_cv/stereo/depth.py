@@ -17,7 +17,7 @@ from ..config import check_positive
 from .calibration import StereoRectifier
 from .disparity import DisparityBackend, check_stereo_pair, depth_from_disparity
 
-__all__ = ["StereoDepth", "DepthResult", "colorize_depth"]
+__all__ = ["StereoDepth", "DepthResult", "colorize_depth", "with_depth_colour_bar", "COLOUR_BAR_WIDTH_PX"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -147,3 +147,51 @@ def colorize_depth(depth_mm: np.ndarray, *, range_mm: tuple[float, float] | None
     image = cv.applyColorMap((scaled * 255.0 + 0.5).astype(np.uint8), cv.COLORMAP_TURBO)
     image[~valid] = 0
     return image, (lo, hi)
+
+
+#: Width of the colour bar :func:`with_depth_colour_bar` adds, pixels (strip and labels).
+COLOUR_BAR_WIDTH_PX = 90
+
+
+def with_depth_colour_bar(image: np.ndarray, range_mm: tuple[float, float], *, ticks: int = 5) -> np.ndarray:
+    """The colourised depth with a labelled colour bar on its right (the scale a reader needs).
+
+    Parameters
+    ----------
+    image : numpy.ndarray, shape (H, W, 3), uint8 BGR
+        From :func:`colorize_depth`.
+    range_mm : (float, float)
+        ``(near, far)`` it returned, millimetres.
+    ticks : int, keyword-only
+        Labelled depths, from near (top) to far (bottom).
+
+    Returns
+    -------
+    numpy.ndarray, shape (H, W + COLOUR_BAR_WIDTH_PX, 3), uint8 BGR
+    """
+    import cv2 as cv
+
+    if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
+        raise ValueError("image must be a uint8 (H, W, 3) BGR image")
+    if ticks < 2:
+        raise ValueError(f"ticks must be >= 2, got {ticks}")
+    h = image.shape[0]
+    lo, hi = float(range_mm[0]), float(range_mm[1])
+    bar = np.full((h, COLOUR_BAR_WIDTH_PX, 3), 255, np.uint8)
+    margin = max(6, h // 40)
+    top, bottom = margin, h - margin
+    strip = 18
+    # near (lo) at the top: colorize_depth maps (far - Z) / (far - near), so 1 = near = the map's top colour
+    values = np.linspace(255, 0, max(bottom - top, 2)).astype(np.uint8).reshape(-1, 1)
+    colours = cv.applyColorMap(values, cv.COLORMAP_TURBO)
+    bar[top:top + colours.shape[0], 6:6 + strip] = colours
+    scale = max(0.3, min(0.45, h / 900.0))
+    for i in range(ticks):
+        frac = i / (ticks - 1)
+        y = int(round(top + frac * (colours.shape[0] - 1)))
+        depth = lo + frac * (hi - lo)
+        cv.line(bar, (6 + strip, y), (10 + strip, y), (0, 0, 0), 1)
+        cv.putText(bar, f"{depth:.0f}", (13 + strip, y + 4), cv.FONT_HERSHEY_SIMPLEX, scale, (0, 0, 0), 1, cv.LINE_AA)
+    cv.putText(bar, "mm", (13 + strip, min(h - 2, bottom + margin - 1)), cv.FONT_HERSHEY_SIMPLEX, scale, (0, 0, 0),
+               1, cv.LINE_AA)
+    return np.hstack([image, bar])
