@@ -250,8 +250,13 @@ def load_tapvid_pickle(path: str | os.PathLike) -> list[TapVidClip]:
         The file is not a TAP-Vid pickle (missing keys, wrong shapes).
     """
     path = Path(path)
-    with path.open("rb") as fh:
-        data = pickle.load(fh)
+    if not path.is_file():
+        raise InputError(f"TAP-Vid pickle {path} does not exist")
+    try:
+        with path.open("rb") as fh:
+            data = pickle.load(fh)
+    except Exception as exc:  # unpickling arbitrary bytes can fail in any way; all of them mean "not a pickle"
+        raise InputError(f"{path}: not a readable pickle ({type(exc).__name__}: {exc})") from None
     if isinstance(data, dict):
         items: Iterable = data.items()
     elif isinstance(data, (list, tuple)):

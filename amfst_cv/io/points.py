@@ -287,7 +287,7 @@ def load_points(path: str | os.PathLike, *, shape_hw: tuple[int, int] | None = N
 def _read_npy(path: Path) -> np.ndarray:
     try:
         arr = np.load(path, allow_pickle=False)
-    except (ValueError, OSError) as exc:
+    except (ValueError, OSError, EOFError) as exc:  # EOFError: an empty or cut file
         raise InputError(f"cannot read points file {path} as .npy: {exc}") from None
     if not isinstance(arr, np.ndarray) or arr.dtype.kind not in "fiu":
         raise InputError(f"points file {path} must hold a numeric (N, 2) array")

@@ -198,7 +198,11 @@ def _load_opencv(path: Path, unit: str) -> StereoCalibration:
             if node.empty() or node.isNone():
                 missing.append(key)
                 continue
-            mat = node.mat()
+            try:
+                mat = node.mat()
+            except cv.error as exc:  # an !!opencv-matrix whose data are not plain numbers
+                raise InputError(f"calibration file {path}: key {key} is not a numeric !!opencv-matrix "
+                                 f"({_first_line(exc)})") from None
             if mat is None:
                 raise InputError(f"calibration file {path}: key {key} is not an !!opencv-matrix")
             values[key] = np.asarray(mat, dtype=np.float64)
