@@ -1,0 +1,87 @@
+"""The README's bad-input table (input -> message -> exit code) is generated here, so it cannot drift.
+
+Each case runs through ``main([...])``; paths are shown relative to the case's folder. When the README
+differs, the test fails with the table it expects; ``AMFST_UPDATE_README=1 python -m pytest
+tests/test_bad_input_table.py`` rewrites the README section between the markers.
+"""
+from __future__ import annotations
+
+import os
+import re
+from pathlib import Path
+
+import cv2 as cv
+import numpy as np
+
+from amfst_cv.cli import main
+
+from test_cli_track import H, W, _frames, _write_calib, _write_video
+
+README = Path(__file__).resolve().parents[1] / "README.md"
+START, END = "<!-- bad-input-table:start -->", "<!-- bad-input-table:end -->"
+
+
+def _cases(d: Path):
+    video = _write_video(d / "clip.mp4", _frames())
+    (d / "garbage.mp4").write_bytes(b"\x00" * 3000)
+    (d / "pts_out.csv").write_text("x,y\n5,5\n500,5\n")
+    (d / "pts_header.csv").write_text("u,v\n5,5\n")
+    (d / "cfg.toml").write_text("[tracker_config]\ntau_pxx = 2\n")
+    calib_missing = _write_calib(d / "calib_missing.yaml", drop="T")
+    big = d / "calib_big.yaml"
+    fs = cv.FileStorage(str(big), cv.FILE_STORAGE_WRITE)
+    k = np.array([[400.0, 0, 2 * W], [0, 400.0, 2 * H], [0, 0, 1]])
+    for key, value in {"M1": k, "D1": np.zeros((1, 5)), "M2": k, "D2": np.zeros((1, 5)), "R": np.eye(3),
+                       "T": np.array([[-5.0, 0.0, 0.0]])}.items():
+        fs.write(key, value)
+    fs.release()
+    small = _write_video(d / "small.mp4", [f[:, :64] for f in _frames()])
+    out = str(d / "out")
+    return [
+        ("missing video", ["track", "missing.mp4", "--out", out]),
+        ("empty INPUT", ["track", "", "--out", out]),
+        ("empty --out", ["track", video, "--out", ""]),
+        ("unreadable video", ["track", str(d / "garbage.mp4"), "--out", out]),
+        ("stereo views of different sizes", ["track", video, "--right", small, "--out", out]),
+        ("calibration without T", ["track", video, "--right", video, "--calib", calib_missing, "--out", out]),
+        ("calibration for another image size", ["track", video, "--right", video, "--calib", str(big),
+                                                "--out", out]),
+        ("points outside the image", ["track", video, "--points", str(d / "pts_out.csv"), "--out", out]),
+        ("points file without an x,y header", ["track", video, "--points", str(d / "pts_header.csv"),
+                                               "--out", out]),
+        ("unknown tracker", ["track", video, "--tracker", "foo", "--out", out]),
+        ("unknown config key", ["track", video, "--config", str(d / "cfg.toml"), "--out", out]),
+        ("ONNX flow without a model", ["track", video, "--flow", "onnx-sparse", "--out", out]),
+        ("--disparity on mono input", ["track", video, "--disparity", "onnx", "--out", out]),
+        ("--points-view rectified without --calib", ["track", video, "--points", str(d / "pts_out.csv"),
+                                                     "--points-view", "rectified", "--out", out]),
+        ("bench --json into a missing folder", ["bench", "--json", str(d / "nowhere" / "b.json")]),
+        ("synth into a foreign non-empty folder", ["synth", str(d)]),
+        ("roundtrip with one frame", ["roundtrip", video, "--max-frames", "1", "--out", out]),
+    ]
+
+
+def _table(tmp_path, capsys) -> str:
+    rows = ["| input | message | exit code |", "|---|---|---|"]
+    for what, argv in _cases(tmp_path):
+        code = main(argv)
+        err = capsys.readouterr().err.strip().splitlines()
+        message = err[-1] if err else ""
+        message = message.replace(str(tmp_path) + os.sep, "").replace(str(tmp_path), ".")
+        message = re.sub(r"\s+", " ", message).replace("|", "\\|")
+        rows.append(f"| {what} | `{message}` | {code} |")
+        assert code == 2, (what, message)
+        assert not (tmp_path / "out").exists(), what
+    return "\n".join(rows)
+
+
+def test_readme_bad_input_table_is_current(tmp_path, capsys):
+    table = _table(tmp_path, capsys)
+    text = README.read_text(encoding="utf-8")
+    assert START in text and END in text, "README lacks the bad-input table markers"
+    head, rest = text.split(START, 1)
+    _, tail = rest.split(END, 1)
+    new = f"{head}{START}\n{table}\n{END}{tail}"
+    if os.environ.get("AMFST_UPDATE_README") == "1":
+        README.write_text(new, encoding="utf-8")
+    assert new == text, "the README's bad-input table is out of date:\n" + table
