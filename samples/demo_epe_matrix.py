@@ -26,7 +26,7 @@ The picture (one PNG) shows, on a synthetic clip with exact ground truth (``amfs
 
 Run::
 
-    python samples/demo_epe_matrix.py                     # writes demo_epe_matrix.png
+    python samples/demo_epe_matrix.py                     # writes out/demo_epe_matrix.png
     python samples/demo_epe_matrix.py --frames 60 --k 4 --out /tmp/epe.png
     python samples/demo_epe_matrix.py --mask none        # forward-backward consistency alone
 
@@ -65,7 +65,7 @@ def parse_args(argv=None):
     p.add_argument("--mask", choices=("truth", "none"), default="truth",
                    help="instrument mask given to the tracker: the clip's true mask, as a perfect segmenter "
                         "would give (default), or none (forward-backward consistency alone)")
-    p.add_argument("--out", default="demo_epe_matrix.png", help="output PNG (default demo_epe_matrix.png)")
+    p.add_argument("--out", default="out/demo_epe_matrix.png", help="output PNG (default out/demo_epe_matrix.png)")
     return p.parse_args(argv)
 
 
@@ -161,6 +161,7 @@ def main(argv=None) -> int:
     ax2.legend(loc="upper right", fontsize=8)
 
     out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
     with atomic_write_path(out) as tmp:
         fig.savefig(tmp, dpi=110, format="png")
     print(f"wrote {out} (frame {t_star}: {int(truth_occ[t_star].sum())}/{n} points hidden by the instrument)")

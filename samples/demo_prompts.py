@@ -12,7 +12,7 @@ Two rows:
 
 Usage::
 
-    python samples/demo_prompts.py [--out prompts_demo.png] [--surgt-depth-max-mm 60]
+    python samples/demo_prompts.py [--out out/prompts_demo.png] [--surgt-depth-max-mm 60]
 """
 from __future__ import annotations
 
@@ -88,10 +88,11 @@ def synthetic_row() -> np.ndarray:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--out", default="prompts_demo.png", help="output PNG (default prompts_demo.png)")
+    p.add_argument("--out", default="out/prompts_demo.png", help="output PNG (default out/prompts_demo.png)")
     p.add_argument("--surgt-depth-max-mm", type=float, default=60.0, help="explicit threshold for the SurgT row")
     args = p.parse_args(argv)
     picture = np.vstack([surgt_row(args.surgt_depth_max_mm), synthetic_row()])
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     if not cv.imwrite(args.out, picture):
         raise SystemExit(f"cannot write {args.out}")
     print(f"wrote {args.out} ({picture.shape[1]}x{picture.shape[0]})")

@@ -182,19 +182,23 @@ def test_disparity_option_without_depth_is_refused(tmp_path, video, capsys):
     assert not out.exists()
 
 
-def test_unreadable_media_gives_one_line_without_native_noise(tmp_path, capfd):
+def test_unreadable_media_gives_one_line_without_native_noise(tmp_path):
+    """In a fresh process (libav reads its log level once, when the FFmpeg backend starts)."""
+    import subprocess
+    import sys
+
     bad = tmp_path / "garbage.mp4"
     bad.write_bytes(np.random.default_rng(0).integers(0, 256, 5000, dtype=np.uint8).tobytes())
-    assert main(["track", str(bad), "--out", str(tmp_path / "o")]) == 2
     folder = tmp_path / "imgs"
     folder.mkdir()
     (folder / "0000.png").write_bytes(b"\x89PNG\r\n\x1a\n" + b"\x00" * 200)
-    assert main(["track", str(folder), "--out", str(tmp_path / "o")]) == 2
-    err = capfd.readouterr().err  # file-descriptor level: libav and OpenCV write there directly
-    lines = err.strip().splitlines()
-    assert len(lines) == 2, err
-    assert lines[0].startswith("amfst track: error: cannot read video") and "moov" not in err
-    assert lines[1].startswith("amfst track: error: cannot read image") and "grfmt" not in err
+    for target, start in ((bad, "amfst track: error: cannot read video"),
+                          (folder, "amfst track: error: cannot read image")):
+        proc = subprocess.run([sys.executable, "-m", "amfst_cv", "track", str(target), "--out", str(tmp_path / "o")],
+                              stderr=subprocess.PIPE, text=True, timeout=120)
+        assert proc.returncode == 2
+        lines = proc.stderr.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith(start), proc.stderr  # no "moov atom" / grfmt_png lines
 
 
 def test_messages_name_flags_not_config_fields(tmp_path, video, capsys):

@@ -153,6 +153,16 @@ TRACK_OPTIONS: dict[str, Option] = {
 }
 
 
+def _tracker_defaults():
+    from ..tracking import TrackerConfig
+
+    return TrackerConfig()
+
+
+#: Help strings read the defaults from the configuration, so they cannot drift from it.
+_TRACKER_DEFAULTS = _tracker_defaults()
+
+
 def add_parser(subparsers, common: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """Register ``amfst track``."""
     p = subparsers.add_parser(
@@ -185,7 +195,7 @@ def add_parser(subparsers, common: argparse.ArgumentParser) -> argparse.Argument
     p.add_argument("--frames", type=int, default=None, metavar="K",
                    help="k, frames back-checked per frame (chain 1, mfst 2..7, amfst 2..8; default 4)")
     p.add_argument("--tau-px", type=float, default=None, metavar="T",
-                   help="forward-backward error threshold, pixels (default 2)")
+                   help=f"forward-backward error threshold, pixels (default {_TRACKER_DEFAULTS.tau_px:g})")
     p.add_argument("--flow", default=None, metavar="NAME", help="flow backend: lk (default), dis, onnx-dense, ...")
     p.add_argument("--segmenter", default=None, metavar="NAME",
                    help="instrument segmenter: none (default), classical, sam2-onnx")
