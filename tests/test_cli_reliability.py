@@ -292,3 +292,26 @@ def test_depth_png_has_a_colour_scale():
     np.testing.assert_allclose(bar[8, 12].astype(int), image[0, 0].astype(int), atol=40)
     np.testing.assert_allclose(bar[-9, 12].astype(int), image[-1, 0].astype(int), atol=40)
     assert (bar[:, 30:] < 128).any()  # labels are drawn
+
+
+def test_segment_terminated_leaves_no_staged_masks(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    video = _long_clip(tmp_path)
+    out = tmp_path / "seg"
+    out.mkdir()
+    proc = subprocess.Popen([sys.executable, "-m", "amfst_cv", "segment", video, "--segmenter", "classical",
+                             "--out", str(out)], stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while not any(".staged-" in p.name for p in out.iterdir()):
+        assert proc.poll() is None, proc.stderr.read()
+        assert time.monotonic() < deadline
+        time.sleep(0.05)
+    time.sleep(0.3)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 128 + signal.SIGTERM, err
+    assert list(out.iterdir()) == []

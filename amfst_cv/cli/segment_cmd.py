@@ -185,7 +185,7 @@ def run(args: argparse.Namespace) -> int:
         final = out / "masks"
         old = None
         if final.exists():
-            old = Path(tempfile.mkdtemp(prefix=".masks.old-", dir=out))
+            old = Path(tempfile.mkdtemp(prefix=staged_prefix("masks.old"), dir=out))
             final.rename(old / "masks")
         staging.rename(final)
         if old is not None:
