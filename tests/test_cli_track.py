@@ -118,7 +118,8 @@ def test_mono_outputs_exist_agree_and_follow_the_motion(clips, tmp_path, capsys)
     rc, cap = _run([clips["mono"], "--grid", GRID_PX, "--tracker", "amfst", "--frames", 3, "--tau-px", 1.5,
                     "--out", out], capsys)
     assert rc == 0, cap.err
-    assert sorted(os.listdir(out)) == sorted(OUTPUTS)          # no temporaries left
+    # no temporaries left; report.html and its PNGs (tests/test_report_html.py) beside the outputs
+    assert sorted(n for n in os.listdir(out) if n != "report.html" and not n.endswith(".png")) == sorted(OUTPUTS)
     npz = Tracks.load_npz(out / "tracks.npz")
     csv_ = Tracks.load_csv(out / "tracks.csv")
     assert npz.positions_xy.shape == (N_FRAMES, npz.n_points, 2) and npz.n_points > 4

@@ -39,6 +39,7 @@ def add_parser(subparsers, common) -> None:
     p.add_argument("--workers", type=int, default=1, help="parallel processes over clips (default: 1)")
     p.add_argument("--dask", metavar="ADDRESS", default=None,
                    help="run on a Dask distributed scheduler, e.g. tcp://host:8786 (overrides --workers)")
+    p.add_argument("--no-report", action="store_true", help="do not write report.html into --out")
     p.add_argument("--out", type=Path, required=True, help="output folder (resumes when it holds results)")
     p.set_defaults(run=run)
 
@@ -82,8 +83,11 @@ def run(args: argparse.Namespace) -> int:
     from ..io.atomic import atomic_write_text
 
     atomic_write_text(args.out / "table.md", format_markdown(report))
-    if any(r["status"] == "ok" for r in records):
+    plotted = any(r["status"] == "ok" for r in records)
+    if plotted:
         plot_mee_over_duration(args.out / "mee_over_duration.png", records, trackers)
+    if not getattr(args, "no_report", False):
+        _write_report(args.out, report, records, meta, plotted)
     print(format_table(report))
     for note in report.notes:
         print(f"note: {note}")
@@ -92,3 +96,20 @@ def run(args: argparse.Namespace) -> int:
         print(f"amfst eval: failed clip {failure['clip']} ({failure['tracker']}): {failure['error']}",
               file=sys.stderr)
     return 2 if report.failed else 0
+
+
+def _write_report(out: Path, report, records, meta: dict, plotted: bool) -> None:
+    """``OUT/report.html``, atomically, linking each job's record file that exists."""
+    from ..evaluation.runner import CLIPS_DIR, _FILE_UNSAFE, _KEY_SEPARATOR
+    from ..io.atomic import atomic_write_bytes
+    from ..io.report_html import build_eval_report
+
+    links = {}
+    for r in records:
+        rel = f"{CLIPS_DIR}/{_FILE_UNSAFE.sub('_', str(r.get('clip_key', r['clip'])) + _KEY_SEPARATOR + r['tracker'])}.json"
+        if (out / rel).is_file():
+            links[(r["clip"], r["tracker"])] = rel
+    files = build_eval_report(report, records, meta=meta, plot_name="mee_over_duration.png" if plotted else None,
+                              record_links=links)
+    for name, data in files.items():
+        atomic_write_bytes(out / name, data)

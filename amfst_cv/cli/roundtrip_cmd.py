@@ -38,6 +38,7 @@ def add_parser(subparsers, common) -> None:
     group.add_argument("--points", default=None, help="query points file (CSV x,y or .npy (N,2)) instead of a grid")
     p.add_argument("--max-frames", type=int, default=None, help="use only the first N frames")
     p.add_argument("--sbs", action="store_true", help="INPUT is side-by-side stereo: use the left view")
+    p.add_argument("--no-report", action="store_true", help="do not write report.html into --out")
     p.add_argument("--glob", default=None, help="image folders: file-name pattern of the frames (e.g. '*_endo.png')")
     p.set_defaults(run=run)
 
@@ -91,12 +92,19 @@ def run(args: argparse.Namespace) -> int:
         plot_round_trip(frames[0], query, r["return_error_px"], staged.path("roundtrip.png"),
                         title=f"{first}: {r['returned_pct']['4']:.1f} % of {r['points']} grid points return "
                               f"within 4 px ({REFERENCE_NAME}: {results[REFERENCE_NAME]['returned_pct']['4']:.1f} %)")
+        if not getattr(args, "no_report", False):
+            from ..io.report_html import build_roundtrip_report
+
+            for name, data in build_roundtrip_report(doc, results, plot_name="roundtrip.png",
+                                                     reference_name=REFERENCE_NAME).items():
+                staged.path(name).write_bytes(data)
         staged.commit()
     print(f"{'tracker':<12} {'far vis %':>9} {'≤2 px %':>8} {'≤4 px %':>8} {'≤8 px %':>8} {'median px':>10}")
     for name, r in results.items():
         med = "-" if r["median_return_px"] is None else f"{r['median_return_px']:.2f}"
         print(f"{name:<12} {r['far_visible_pct']:>9.1f} {r['returned_pct']['2']:>8.1f} {r['returned_pct']['4']:>8.1f} "
               f"{r['returned_pct']['8']:>8.1f} {med:>10}")
-    print(f"amfst roundtrip: wrote {out / 'roundtrip.json'} and {out / 'roundtrip.png'} "
+    report_note = "" if getattr(args, "no_report", False) else f" and {out / 'report.html'}"
+    print(f"amfst roundtrip: wrote {out / 'roundtrip.json'}, {out / 'roundtrip.png'}{report_note} "
           f"({len(frames)} frames, {len(query)} points)", file=sys.stderr)
     return 0

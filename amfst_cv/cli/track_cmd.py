@@ -64,6 +64,7 @@ first frame, the depth prompts (near pixels -> K-medoids centres,
 from __future__ import annotations
 
 import argparse
+import json
 import re
 import datetime
 import logging
@@ -78,6 +79,7 @@ from ..config import Config
 from ..errors import InputError
 from ..io.annotate import AnnotationStyle, TrackAnnotator
 from ..io.points import FeaturesConfig, FieldOfViewConfig, feature_points, grid_points, load_points
+from ..io.report_html import REPORT_NAME, DecisionRecorder, build_track_report
 from ..io.run_report import build_run_report, write_run_report
 from ..io.tracks import Tracks
 from ..io.video import AtomicVideoWriter, open_frames
@@ -205,6 +207,8 @@ def add_parser(subparsers, common: argparse.ArgumentParser) -> argparse.Argument
                    help="near threshold of the depth prompts, mm (default: automatic from the depth histogram)")
     p.add_argument("--config", default=None, metavar="FILE", help="TOML or JSON settings; flags override them")
     p.add_argument("--out", default=None, metavar="DIR", help="output folder (required here or in --config)")
+    p.add_argument("--no-report", action="store_true", default=False,
+                   help="do not write report.html (and its PNG plots) into --out")
     onnx = p.add_argument_group("ONNX plug-ins (model files you supply)")
     onnx.add_argument("--flow-model", default=None, metavar="FILE", help="dense flow model (--flow onnx-dense)")
     onnx.add_argument("--encoder-model", default=None, metavar="FILE", help="sparse flow encoder (--flow onnx-sparse)")
@@ -582,8 +586,10 @@ def run(args: argparse.Namespace) -> int:
                                        "baseline_mm": rectifier.baseline_mm}
 
     with tracker, StagedOutputs(out_dir) as staged:
+        want_report = not getattr(args, "no_report", False)
+        recorder = DecisionRecorder(source.n_frames, start_frame=source.start_frame) if want_report else None
         result = _track_loop(source, rectifier, segmentation, first_mask, tracker, query_xy, style,
-                             staged.path("annotated.mp4"), quiet=bool(args.quiet))
+                             staged.path("annotated.mp4"), quiet=bool(args.quiet), recorder=recorder)
         tracks = result.pop("tracks")
         if tracks.n_frames != input_info["frames"]["n_frames"]:
             # the container's count was an over-estimate (a truncated file): report what was tracked
@@ -598,18 +604,23 @@ def run(args: argparse.Namespace) -> int:
                                                              args.config),
                                   started_utc=started, wall_seconds=time.perf_counter() - wall_start,
                                   parameters=parameters, input_info=input_info, n_points=len(query_xy),
-                                  outputs=list(OUTPUT_NAMES), **result)
+                                  outputs=list(OUTPUT_NAMES) + ([REPORT_NAME] if want_report else []), **result)
         tracks.meta["versions"] = report["versions"]
         tracks.save_npz(staged.path("tracks.npz"))
         tracks.save_csv(staged.path("tracks.csv"))
         report["wall_seconds"] = time.perf_counter() - wall_start
-        write_run_report(staged.path("run.json"), report)
+        run_json = staged.path("run.json")
+        write_run_report(run_json, report)
+        if want_report:  # from the written run.json: the page shows what the file says
+            for name, data in build_track_report(json.loads(run_json.read_text(encoding="utf-8")), recorder,
+                                                 video_name="annotated.mp4").items():
+                staged.path(name).write_bytes(data)
         staged.commit()
     lat = report["latency"]["tracker_ms"]
     vis = np.asarray(report["per_frame"]["visible"])
     print(f"tracked {len(query_xy)} points through {tracks.n_frames} frames with {kind}{k} ({flow_name}); "
           f"visible at the end: {int(vis[-1])}; tracker latency median {_fmt_ms(lat['median_ms'])}, "
-          f"P95 {_fmt_ms(lat['p95_ms'])}; wrote {', '.join(OUTPUT_NAMES)} to {out_dir}")
+          f"P95 {_fmt_ms(lat['p95_ms'])}; wrote {', '.join(report['outputs'])} to {out_dir}")
     return 0
 
 
@@ -671,7 +682,7 @@ def _config_dict(obj) -> dict | None:
 
 
 def _track_loop(source, rectifier, segmentation, first_mask, tracker, query_xy, style, video_path, *,
-                quiet: bool) -> dict:
+                quiet: bool, recorder=None) -> dict:
     """Stream the video through the tracker, writing annotated frames; returns tracks and per-frame figures."""
     annotator = TrackAnnotator(style=style)
     start = source.start_frame
@@ -709,6 +720,8 @@ def _track_loop(source, rectifier, segmentation, first_mask, tracker, query_xy, 
             indices.append(index)
             flow_s.append(step.flow_seconds)
             vis_counts.append(int(step.visible.sum()))
+            if recorder is not None:
+                recorder.add(step, left)
             now = time.perf_counter()
             frame_s.append(now - tick)
             tick = now
