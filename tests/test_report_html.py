@@ -173,7 +173,10 @@ const __amfstConsoleError = console.error;
 console.error = (...args) => { window.__amfstErrors.push("console.error: " + args.join(" ")); __amfstConsoleError(...args); };
 window.addEventListener("load", () => {
   const v = document.querySelector("video");
+  let done = false;
   const finish = () => {
+    if (done) { return; }
+    done = true;
     const out = document.createElement("pre");
     out.id = "amfst-check";
     out.textContent = JSON.stringify({
@@ -182,9 +185,10 @@ window.addEventListener("load", () => {
       errors: window.__amfstErrors});
     document.body.appendChild(out);
   };
-  if (!v || v.readyState >= 2) { finish(); } else {
+  if (!v || v.readyState >= 2 || v.error || v.networkState === 3) { finish(); } else {
     v.addEventListener("loadeddata", finish, {once: true});
     v.addEventListener("error", finish, {once: true});
+    setTimeout(finish, 4000);  // virtual time: report what loaded rather than hang
   }
 });
 </script>"""

@@ -2,7 +2,8 @@
 
 Writes ``DIR/clips/<clip>__<tracker>.json`` (one record per job, as each
 finishes; a rerun with the same ``--out`` resumes), ``DIR/results.json``,
-``DIR/table.md`` and ``DIR/mee_over_duration.png``, and prints the table.
+``DIR/table.md``, ``DIR/mee_over_duration.png`` and ``DIR/report.html`` (the tables, the plot, the
+clips linking their records, the failures; ``--no-report`` skips it), and prints the table.
 Exit code 2 (bad input) when any clip failed; the table of the other clips is still written.
 """
 from __future__ import annotations
@@ -106,7 +107,8 @@ def _write_report(out: Path, report, records, meta: dict, plotted: bool) -> None
 
     links = {}
     for r in records:
-        rel = f"{CLIPS_DIR}/{_FILE_UNSAFE.sub('_', str(r.get('clip_key', r['clip'])) + _KEY_SEPARATOR + r['tracker'])}.json"
+        key = _FILE_UNSAFE.sub("_", f"{r.get('clip_key', r['clip'])}{_KEY_SEPARATOR}{r['tracker']}")
+        rel = f"{CLIPS_DIR}/{key}.json"
         if (out / rel).is_file():
             links[(r["clip"], r["tracker"])] = rel
     files = build_eval_report(report, records, meta=meta, plot_name="mee_over_duration.png" if plotted else None,

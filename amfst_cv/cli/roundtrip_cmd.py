@@ -6,7 +6,8 @@ for OpenCV's lk_track recipe (the ``reference`` entry). Writes
 ``DIR/roundtrip.json`` (per tracker: ``points``, ``far_visible_pct``,
 ``returned_pct`` with keys ``"2"``, ``"4"``, ``"8"``, ``median_return_px``)
 and ``DIR/roundtrip.png`` (the first frame, grid points coloured by the first
-tracker's return error), and prints a table. The clip is held in memory
+tracker's return error), ``DIR/report.html`` (the map and the table against the reference;
+``--no-report`` skips it), and prints a table. The clip is held in memory
 (it is played twice, once reversed): cap it with ``--max-frames``.
 """
 from __future__ import annotations

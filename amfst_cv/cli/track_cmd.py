@@ -16,7 +16,9 @@ tracker sees the rectified left view) -> instrument mask (``--segmenter``) ->
 (:class:`amfst_cv.io.annotate.TrackAnnotator`) -> encode. Each stage is timed.
 
 Outputs in ``DIR``: ``tracks.npz``, ``tracks.csv`` (:class:`amfst_cv.io.tracks.Tracks`),
-``annotated.mp4``, ``run.json`` (:mod:`amfst_cv.io.run_report`).
+``annotated.mp4``, ``run.json`` (:mod:`amfst_cv.io.run_report`), and unless ``--no-report``
+``report.html`` with its PNG plots (:mod:`amfst_cv.io.report_html`; the reliable sets and a few
+frames' EPE matrices are collected during the loop by a ``DecisionRecorder``).
 
 Decisions
 ---------

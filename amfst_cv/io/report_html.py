@@ -56,6 +56,7 @@ table { border-collapse: collapse; margin: .6em 0; font-size: .92em; }
 th, td { border: 1px solid #d5dae0; padding: .25em .6em; text-align: right; vertical-align: top; }
 th { background: #f0f2f4; }
 td:first-child, th:first-child { text-align: left; }
+th.text { text-align: left; }
 td.text { text-align: left; font-family: ui-monospace, monospace; font-size: .9em; word-break: break-all; }
 pre { background: #f5f6f7; padding: .6em; overflow-x: auto; white-space: pre-wrap; word-break: break-all; }
 .fail { color: #a61b1b; }
@@ -199,7 +200,8 @@ def _e(value: Any) -> str:
 
 
 def _table(header: Sequence[str], rows: Sequence[Sequence[Any]], *, text_cols: Sequence[int] = ()) -> str:
-    head = "".join(f"<th>{_e(h)}</th>" for h in header)
+    text_th = ' class="text"'
+    head = "".join(f"<th{text_th if i in text_cols else ''}>{_e(h)}</th>" for i, h in enumerate(header))
     body = []
     for row in rows:
         cells = []
@@ -562,7 +564,7 @@ def build_roundtrip_report(doc: Mapping[str, Any], results: Mapping[str, Mapping
              "<code>lk_track.py</code> recipe, run on the same frames.</div>",
              "<h2>Against the OpenCV reference</h2>",
              _table(["tracker", "points", "far visible %", "≤ 2 px %", "≤ 4 px %", "≤ 8 px %", "median return px",
-                     "≤ 4 px vs reference (points)"], rows),
+                     "≤ 4 px minus reference (% points)"], rows),
              "<h2>Return-error map</h2>",
              _figure(plot_name, "return error per grid point",
                      "The first frame; each grid point coloured by the first tracker's return error."),
@@ -633,7 +635,8 @@ def build_eval_report(report, records: Sequence[Mapping[str, Any]], *, meta: Map
                               _fmt(100.0 * r["end_visible_share"] if r.get("end_visible_share") is not None
                                    else None)])
         else:
-            clip_rows.append([name, r["tracker"], _Raw('<span class="fail">failed</span>'), "–", "–", "–", "–", "–"])
+            failed = _Raw('<span class="fail">failed</span>')
+            clip_rows.append([name, r["tracker"], failed, "–", "–", "–", "–", "–"])
     parts.append(_table(["clip (record)", "tracker", "status", "frames", "duration s", "MEE px", "MCD px",
                          "visible at end %"], clip_rows))
     parts.append("<h2>Failures</h2>")
