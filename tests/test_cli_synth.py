@@ -42,8 +42,8 @@ def test_synth_stir_layout(tmp_path, capsys):
     root = tmp_path / "stir" / "synth"
     assert (root / "calib.json").is_file()
     for i in (0, 1):
-        assert (root / "left" / f"seq{i:02d}" / "frames" / "000000ms-000240ms.mp4").is_file()
-        assert (root / "right" / f"seq{i:02d}" / "frames" / "000000ms-000240ms.mp4").is_file()
+        assert (root / "left" / f"seq{i:02d}" / "frames" / "000000ms-000240ms-synth.mp4").is_file()
+        assert (root / "right" / f"seq{i:02d}" / "frames" / "000000ms-000240ms-synth.mp4").is_file()
         assert (root / "left" / f"seq{i:02d}" / "segmentation" / "icgstartseg.png").is_file()
         assert (root / "left" / f"seq{i:02d}" / "gt.npz").is_file()
 

@@ -59,7 +59,7 @@ def write_tiny_stir_clip(root: Path, dir_name: str = "01", seq: str = "seq00", *
     end = start + total
     tex = _texture(size_wh, seed)
     end_ms = start_ms + int(round(1000 * n_frames / 25.0))
-    name = f"clip_{start_ms}ms-{end_ms}ms.mp4"
+    name = f"{start_ms}ms-{end_ms}ms-clip.mp4"  # the form STIRLoader parses
     left_dir = root / dir_name / "left" / seq
     right_dir = root / dir_name / "right" / seq
     for d in (left_dir / "frames", right_dir / "frames", left_dir / "segmentation"):
@@ -143,9 +143,47 @@ def test_segmentation_centres_follow_stir_rule():
     assert len(segmentation_centres_xy(colour)) == 3
 
 
-def test_parse_times():
-    assert parse_clip_times_ms("left_10006ms-15006ms.mp4") == (10006, 15006)
+def test_parse_times_as_stirloader_does():
+    """STIRLoader: ``name.split("ms-")``, ints of the first two pieces; the start opens the name."""
+    assert parse_clip_times_ms("10006ms-15006ms-left.mp4") == (10006, 15006)
+    assert parse_clip_times_ms("000000ms-001600ms-synth.mp4") == (0, 1600)
+    assert parse_clip_times_ms("000000ms-001600ms.mp4") is None      # STIRLoader: int('001600ms.mp4') fails
+    assert parse_clip_times_ms("left_10006ms-15006ms-a.mp4") is None  # the start is not at the beginning
     assert parse_clip_times_ms("video.mp4") is None
+
+
+def test_right_clip_found_as_stirloader_finds_it(tmp_path):
+    """Only the first ``left`` of the video folder's own name is replaced; a root named ``cleft`` stays."""
+    from amfst_cv.evaluation.stir import right_seq_dir
+
+    assert right_seq_dir(tmp_path / "cleft" / "d" / "left" / "seq00") == tmp_path / "cleft" / "d" / "right" / "seq00"
+    assert right_seq_dir(Path("/r/d/left_leftcam/seq01")) == Path("/r/d/right_leftcam/seq01")
+    root = tmp_path / "cleft"
+    write_tiny_stir_clip(root, n_frames=5, dense=False, occluder=False)
+    clip = discover_stir_clips(root)[0]
+    loaded = load_stir_clip(clip)
+    assert "cleft" in str(loaded.right_video) and "/right/seq00/" in loaded.right_video.as_posix()
+
+
+def test_segmentation_read_as_stirloader_reads_it(tmp_path):
+    """A blob of only blue = 2 and a 16-bit blob of 200 truncate to grey 0: no point, as in STIRLoader."""
+    from amfst_cv.evaluation.stir import read_segmentation_as_stir
+
+    img = np.zeros((40, 40, 3), np.uint8)
+    img[5:10, 5:10, 0] = 2        # blue only, 2: grey 0.299 * 2 / 255 * 255 -> 0.6 -> 0
+    img[20:25, 20:25] = 255       # a real blob
+    img[30:35, 5:10, 2] = 10      # red only, 10: weighted 0.114 (STIRLoader's BGR2GRAY on RGB) -> 1.14 -> 1
+    cv.imwrite(str(tmp_path / "seg.png"), img)
+    grey = read_segmentation_as_stir(tmp_path / "seg.png")
+    assert grey[7, 7] == 0 and grey[22, 22] == 255 and grey[32, 7] == 1
+    assert len(segmentation_centres_xy(grey)) == 2
+    deep = np.zeros((40, 40), np.uint16)
+    deep[5:10, 5:10] = 200        # 16 bit: imread scales to 8 bit, 200 / 256 -> 0
+    deep[20:25, 20:25] = 60000
+    cv.imwrite(str(tmp_path / "seg16.png"), deep)
+    grey16 = read_segmentation_as_stir(tmp_path / "seg16.png")
+    assert grey16[7, 7] == 0 and grey16[22, 22] > 0
+    assert len(segmentation_centres_xy(grey16)) == 1
 
 
 def test_malformed_clips_name_the_clip(tmp_path):

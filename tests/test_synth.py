@@ -265,7 +265,7 @@ def test_stir_layout_blob_centres_round_trip(tmp_path):
     assert calib["leftcameramat"][0][0] == pytest.approx(cfg.focal_px)
     assert calib["translation"][0] == pytest.approx(-cfg.baseline_mm / 1000)
     for seq in seqs:
-        name = "000000ms-000480ms.mp4"  # 12 frames at 25 fps
+        name = "000000ms-000480ms-synth.mp4"  # 12 frames at 25 fps
         assert (seq / "frames" / name).is_file()
         right = tmp_path / "synth" / "right" / seq.name / "frames" / name
         assert right.is_file()

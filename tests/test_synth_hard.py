@@ -381,5 +381,5 @@ def test_cli_hard_preset_writes_truth(tmp_path, capsys):
     assert (out / "video.mp4").stat().st_size > 0
     assert main(["synth", str(tmp_path / "stir"), "--preset", "hard", "--stir-layout", *small]) == 0
     seq = tmp_path / "stir" / "synth" / "left" / "seq00"
-    assert (seq / "gt.npz").is_file() and (seq / "frames" / "000000ms-001200ms.mp4").is_file()  # 12 frames, 10 fps
+    assert (seq / "gt.npz").is_file() and (seq / "frames" / "000000ms-001200ms-synth.mp4").is_file()  # 12 frames, 10 fps
     assert "amfst synth: wrote" in capsys.readouterr().out  # -q silences progress bars only

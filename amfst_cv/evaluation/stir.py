@@ -76,6 +76,8 @@ __all__ = [
     "load_stir_clip",
     "segmentation_centres_xy",
     "parse_clip_times_ms",
+    "right_seq_dir",
+    "read_segmentation_as_stir",
     "scale_points_xy",
     "START_SEGMENTATION",
     "END_SEGMENTATION",
@@ -256,11 +258,51 @@ def scale_points_xy(points_xy, from_size_wh, to_size_wh) -> np.ndarray:
 
 
 def parse_clip_times_ms(filename: str) -> tuple[int, int] | None:
-    """Start and end times (ms) from a STIR video name (``...<start>ms-<end>ms...``), or None."""
-    match = _TIMES_RE.search(Path(filename).name)
-    if match is None:
+    """Start and end times (ms) of a STIR video name, read as STIRLoader reads them, or None.
+
+    STIRLoader's ``filterlength`` splits the file name on ``"ms-"`` and takes
+    ``int`` of the first two pieces, so the name must *begin* with the start
+    time and carry a suffix after the end: ``<start>ms-<end>ms-<suffix>.mp4``.
+    ``000000ms-001600ms.mp4`` (no suffix) makes STIRLoader crash (its second
+    piece is ``001600ms.mp4``); here it gives None.
+    """
+    pieces = Path(filename).name.split("ms-")
+    if len(pieces) < 3 or not pieces[0].isdigit() or not pieces[1].isdigit():
         return None
-    return int(match.group(1)), int(match.group(2))
+    return int(pieces[0]), int(pieces[1])
+
+
+def right_seq_dir(left_seq_dir: str | os.PathLike) -> Path:
+    """The right view's ``seq*`` folder of a left one, as STIRLoader finds it.
+
+    The *first* ``left`` in the video folder's own name (the parent of ``seq*``)
+    becomes ``right``; the rest of the path is kept as it is, so a root folder
+    named ``cleft`` is not touched.
+    """
+    seq = Path(left_seq_dir)
+    return seq.parent.parent / seq.parent.name.replace("left", "right", 1) / seq.name
+
+
+def read_segmentation_as_stir(path: str | os.PathLike) -> np.ndarray:
+    """A STIR segmentation image as STIRLoader reads it: grey uint8, nonzero = tattoo.
+
+    STIRLoader reads the PNG with ``cv.imread`` (8-bit BGR: a 16-bit file is
+    scaled to 8 bits), converts it to RGB and to ``[0, 1]``, then applies
+    ``COLOR_BGR2GRAY`` to that RGB image (so red gets blue's weight 0.114 and
+    blue red's 0.299), multiplies by 255 and truncates to uint8. A blob whose
+    grey value truncates to 0 (blue = 2 alone, a 16-bit 200) is no point.
+
+    Returns
+    -------
+    numpy.ndarray, shape (H, W), uint8
+        None when OpenCV cannot read the file.
+    """
+    image = cv.imread(str(path))
+    if image is None:
+        return None
+    rgb = cv.cvtColor(image, cv.COLOR_BGR2RGB).astype(np.float32) / 255.0
+    grey = cv.cvtColor(rgb, cv.COLOR_BGR2GRAY)  # sic: STIRLoader's conversion of the RGB image
+    return (grey * 255.0).astype(np.uint8)
 
 
 def segmentation_centres_xy(segmentation) -> np.ndarray:
@@ -325,11 +367,9 @@ def _read_segmentation(clip: STIRClip, which: str) -> np.ndarray:
     path = clip.segmentation_path(which)
     if not path.is_file():
         raise InputError(f"clip {clip.name}: missing {which} segmentation {path}")
-    image = cv.imread(str(path), cv.IMREAD_UNCHANGED)
+    image = read_segmentation_as_stir(path)
     if image is None:
         raise InputError(f"clip {clip.name}: cannot read {which} segmentation {path}")
-    if image.ndim == 3:
-        image = image[..., :3]
     centres = segmentation_centres_xy(image)
     if centres.shape[0] == 0:
         raise InputError(f"clip {clip.name}: {which} segmentation {path} holds no tattoo blob")
@@ -387,10 +427,13 @@ def load_stir_clip(clip: STIRClip) -> LoadedSTIRClip:
     if len(videos) > 1:
         raise InputError(f"clip {clip.name}: {len(videos)} videos in {clip.seq_dir / 'frames'}, expected one")
     left = videos[0]
-    rel = left.relative_to(clip.root).as_posix()
-    right = clip.root / rel.replace("left", "right")
-    if not right.is_file():
-        raise InputError(f"clip {clip.name}: missing right video {right}")
+    right_frames = right_seq_dir(clip.seq_dir) / "frames"
+    right_videos = sorted(right_frames.glob("*.mp4"))
+    if len(right_videos) != 1:
+        if not right_videos:
+            raise InputError(f"clip {clip.name}: missing right video: no right video(s) in {right_frames}")
+        raise InputError(f"clip {clip.name}: {len(right_videos)} right videos in {right_frames}, expected one")
+    right = right_videos[0]
     times = parse_clip_times_ms(left.name)
     try:
         source = open_frames(left, right=right)

@@ -10,8 +10,8 @@ STIR layout (:func:`write_stir_layout`), readable by
 :func:`amfst_cv.evaluation.stir.load_stir_clip`::
 
     ROOT/<dir>/calib.json                                  f, baseline of the synthetic rig
-    ROOT/<dir>/left/seq<i>/frames/<start>ms-<end>ms.mp4    e.g. 000000ms-006000ms.mp4 (150 frames, 25 fps)
-    ROOT/<dir>/right/seq<i>/frames/<start>ms-<end>ms.mp4
+    ROOT/<dir>/left/seq<i>/frames/<start>ms-<end>ms-synth.mp4    e.g. 000000ms-006000ms-synth.mp4 (150 frames, 25 fps)
+    ROOT/<dir>/right/seq<i>/frames/<start>ms-<end>ms-synth.mp4
     ROOT/<dir>/left/seq<i>/segmentation/icgstartseg.png    one blob per visible truth point, frame 0
     ROOT/<dir>/left/seq<i>/segmentation/icgendseg.png      the same points visible at the last frame
     ROOT/<dir>/left/seq<i>/gt.npz
@@ -341,10 +341,14 @@ def write_clip(out_dir: str | os.PathLike, config: SynthConfig, *, write_config:
 
 
 # ---------------------------------------------------------------------------------------------------- STIR
-def stir_video_name(n_frames: int, fps: float, start_ms: int = 0) -> str:
-    """``<start>ms-<end>ms.mp4`` with six-digit times, ``end = start + round(1000 T / fps)``."""
+def stir_video_name(n_frames: int, fps: float, start_ms: int = 0, *, suffix: str = "synth") -> str:
+    """``<start>ms-<end>ms-<suffix>.mp4`` with six-digit times, ``end = start + round(1000 T / fps)``.
+
+    The form STIRLoader parses: it splits the name on ``"ms-"`` and reads the
+    first two pieces as integers, so the end time must be followed by ``ms-``.
+    """
     end_ms = start_ms + int(round(1000.0 * n_frames / fps))
-    return f"{start_ms:06d}ms-{end_ms:06d}ms.mp4"
+    return f"{start_ms:06d}ms-{end_ms:06d}ms-{suffix}.mp4"
 
 
 def stir_calibration(config: SynthConfig) -> dict:
