@@ -98,3 +98,61 @@ def test_export_a_synthetic_stir_clip(tmp_path):
     assert back.video_bgr.shape == (6, 128, 160, 3)
     np.testing.assert_allclose(back.positions_xy, loaded.dense_truth.tracks_xy, atol=1e-4)
     np.testing.assert_array_equal(back.visible, ~loaded.dense_truth.occluded)
+
+
+def test_tapvid_metrics_by_hand_both_modes():
+    """Two points, four frames, 256 x 256 (no scaling): every count done by hand."""
+    from amfst_cv.evaluation.track_metrics import tapvid_metrics
+
+    gt = np.zeros((4, 2, 2))
+    pred = gt.copy()
+    pred[:, 0, 0] = [0.0, 0.5, 3.0, 20.0]      # point 0: errors 0, 0.5, 3, 20 px
+    pred[:, 1, 0] = [9.0, 0.0, 0.0, 0.0]       # point 1: its query frame (t = 0) is off by 9 px
+    gt_occ = np.zeros((4, 2), bool)
+    gt_occ[3, 1] = True                         # point 1 hidden at t = 3
+    pv = np.ones((4, 2), bool)
+    pv[3, 1] = False                            # ... and predicted hidden there
+    pv[2, 0] = False                            # point 0 wrongly predicted hidden at t = 2
+    first = tapvid_metrics(pred, pv, gt, gt_occ, (256, 256), query_frames=0, query_mode="first")
+    # evaluated: t = 1..3 for both points (6 pairs); visible in truth: 5 of them
+    assert first["occlusion_accuracy"] == pytest.approx(5 / 6)
+    # within x (x = 1, 2, 4, 8, 16) among the 5 visible pairs: point 0 errors 0.5, 3, 20; point 1: 0, 0
+    within = [3 / 5, 3 / 5, 4 / 5, 4 / 5, 4 / 5]
+    assert first["average_pts_within_thresh"] == pytest.approx(np.mean(within))
+    # jaccard: TP excludes t = 2 of point 0 (predicted hidden); FP: point 0 at t = 3 when 20 px >= x
+    tp = [3, 3, 3, 3, 3]
+    fp = [1, 1, 1, 1, 1]
+    assert first["average_jaccard"] == pytest.approx(np.mean([t / (5 + f) for t, f in zip(tp, fp)]))
+    strided = tapvid_metrics(pred, pv, gt, gt_occ, (256, 256), query_frames=[1, 1], query_mode="strided")
+    # evaluated: t = 0, 2, 3; point 1's 9 px error at t = 0 now counts
+    assert strided["average_pts_within_thresh"] == pytest.approx(np.mean([2 / 5, 2 / 5, 3 / 5, 3 / 5, 4 / 5]))
+    with pytest.raises(ValueError, match="query_mode"):
+        tapvid_metrics(pred, pv, gt, gt_occ, (256, 256), query_frames=0, query_mode="last")
+
+
+def test_tapvid_metrics_agree_with_the_first_mode_jaccard():
+    from amfst_cv.evaluation.track_metrics import average_jaccard, tapvid_metrics
+
+    rng = np.random.default_rng(0)
+    gt = rng.uniform(0, 100, (10, 30, 2))
+    pred = gt + rng.normal(0, 3, gt.shape)
+    occ = rng.random((10, 30)) < 0.2
+    pv = rng.random((10, 30)) < 0.8
+    m = tapvid_metrics(pred, pv, gt, occ, (120, 160), query_frames=0)
+    assert m["average_jaccard"] * 100 == pytest.approx(average_jaccard(pred, pv, gt, occ, (120, 160)))
+
+
+def test_kinetics_pickle_with_a_bytes_dtype_video(tmp_path):
+    """tapnet's Kinetics generator writes 'video' as an array of encoded JPEGs (dtype S)."""
+    import pickle
+
+    import cv2 as cv
+
+    frames = [np.full((32, 48, 3), 40 * i, np.uint8) for i in range(3)]
+    encoded = np.array([cv.imencode(".jpg", f)[1].tobytes() for f in frames])
+    assert encoded.dtype.kind == "S"
+    rec = {"video": encoded, "points": np.full((2, 3, 2), 0.5, np.float32), "occluded": np.zeros((2, 3), bool)}
+    path = tmp_path / "kinetics.pkl"
+    path.write_bytes(pickle.dumps([rec]))
+    clips = load_tapvid_pickle(path)
+    assert clips[0].video_bgr.shape == (3, 32, 48, 3)

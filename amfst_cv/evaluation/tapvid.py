@@ -214,6 +214,9 @@ class TapVidClip:
 
 def _decode_video(video, where: str) -> np.ndarray:
     """RGB (T,H,W,3) array, or a list of JPEG/PNG bytes (TAP-Vid-Kinetics), to BGR uint8."""
+    if isinstance(video, np.ndarray) and video.dtype.kind == "S":
+        # tapnet's Kinetics generator stores the encoded JPEGs as a bytes-dtype array
+        video = [bytes(item) for item in video]
     if isinstance(video, np.ndarray) and video.dtype != object:
         arr = video
         if arr.ndim != 4 or arr.shape[3] != 3 or arr.dtype != np.uint8:

@@ -29,7 +29,7 @@ import numpy as np
 
 __all__ = ["STIR_THRESHOLDS_PX", "TAPVID_THRESHOLDS_PX", "endpoint_errors", "accuracy_at", "delta_avg",
            "once_occluded", "occlusion_accuracy", "average_jaccard", "TrackMetrics", "track_metrics",
-           "false_hidden_pct"]
+           "false_hidden_pct", "tapvid_metrics"]
 
 STIR_THRESHOLDS_PX: tuple[int, ...] = (4, 8, 16, 32, 64)
 TAPVID_THRESHOLDS_PX: tuple[int, ...] = (1, 2, 4, 8, 16)
@@ -167,6 +167,73 @@ class TrackMetrics:
         out = dataclasses.asdict(self)
         out["end_accuracy"] = {str(k): v for k, v in self.end_accuracy.items()}
         return out
+
+
+def tapvid_metrics(pred_xy: np.ndarray, pred_visible: np.ndarray, gt_xy: np.ndarray, gt_occluded: np.ndarray,
+                   image_size_hw: tuple[int, int], *, query_frames, query_mode: str = "first",
+                   thresholds_px: Sequence[float] = TAPVID_THRESHOLDS_PX) -> dict[str, float]:
+    """TAP-Vid's three headline metrics of one video, as fractions (as tapnet reports them).
+
+    Coordinates are scaled to 256 x 256. The evaluated (frame, point) pairs are
+    the frames after each point's query frame (``first``) or every frame but it
+    (``strided``). With ``d_t(p)`` the scaled distance and ``v`` the truth's
+    visibility:
+
+    * ``occlusion_accuracy``: share of evaluated pairs whose predicted
+      visibility equals the truth's;
+    * ``average_pts_within_thresh`` (``<delta^x_avg>``): for each threshold
+      ``x`` in 1, 2, 4, 8, 16, the share of evaluated, truly visible pairs with
+      ``d < x`` (predicted visibility ignored), averaged over the thresholds;
+    * ``average_jaccard``: for each ``x``, ``TP / (TP + FP + FN)`` with TP =
+      predicted visible, truly visible and ``d < x``, averaged.
+
+    Parameters
+    ----------
+    pred_xy, gt_xy : numpy.ndarray, shape (T, N, 2), pixels of the image
+    pred_visible : numpy.ndarray, shape (T, N), bool
+    gt_occluded : numpy.ndarray, shape (T, N), bool
+    image_size_hw : (int, int)
+    query_frames : int or array_like, shape (N,), int, keyword-only
+        Each point's query frame.
+    query_mode : {"first", "strided"}, keyword-only
+    thresholds_px : sequence of float, keyword-only
+        At 256 x 256.
+
+    Returns
+    -------
+    dict
+        ``average_jaccard``, ``occlusion_accuracy``, ``average_pts_within_thresh`` (fractions in
+        [0, 1]; NaN when nothing is evaluated).
+    """
+    if query_mode not in ("first", "strided"):
+        raise ValueError(f"query_mode must be 'first' or 'strided', got {query_mode!r}")
+    pred = np.asarray(pred_xy, np.float64)
+    gt = np.asarray(gt_xy, np.float64)
+    if pred.shape != gt.shape or pred.ndim != 3:
+        raise ValueError(f"pred_xy {pred.shape} and gt_xy {gt.shape} must both be (T, N, 2)")
+    t_len, n = gt.shape[:2]
+    q = np.broadcast_to(np.asarray(query_frames, np.int64), (n,))
+    frames = np.arange(t_len)[:, None]
+    evaluated = frames > q[None, :] if query_mode == "first" else frames != q[None, :]
+    h, w = image_size_hw
+    scale = np.array([TAPVID_SIZE_PX / w, TAPVID_SIZE_PX / h])
+    d2 = np.sum(np.square((pred - gt) * scale), axis=-1)
+    pv = np.asarray(pred_visible, bool)
+    gv = ~np.asarray(gt_occluded, bool)
+    n_eval = evaluated.sum()
+    occ_acc = float(np.sum((pv == gv) & evaluated) / n_eval) if n_eval else float("nan")
+    within_all, jaccards = [], []
+    n_gt = np.sum(gv & evaluated)
+    for x in thresholds_px:
+        within = d2 < x * x
+        correct = within & gv & evaluated
+        within_all.append(correct.sum() / n_gt if n_gt else np.nan)
+        tp = np.sum(correct & pv)
+        fp = np.sum(pv & (~gv | ~within) & evaluated)
+        denom = n_gt + fp
+        jaccards.append(tp / denom if denom else np.nan)
+    return {"average_jaccard": float(np.mean(jaccards)), "occlusion_accuracy": occ_acc,
+            "average_pts_within_thresh": float(np.mean(within_all))}
 
 
 def false_hidden_pct(pred_visible: np.ndarray, gt_occluded: np.ndarray, *, query_frame: int = 0) -> float:
