@@ -726,9 +726,10 @@ def _one_line(exc: BaseException) -> str:
 DENSE_FLOW = register_contract(ModelContract(
     kind="dense-flow",
     inputs=(
-        TensorSpec("image1", (1, 3, "H", "W"), "float32", aliases=("img1", "image_1", "input1", "frame1"),
+        # "0" / "1": PINTO's RAFT exports, as OpenCV Zoo's raft.py feeds them
+        TensorSpec("image1", (1, 3, "H", "W"), "float32", aliases=("img1", "image_1", "input1", "frame1", "0"),
                    fill=(0.0, 255.0), doc="source frame, RGB 0-255, H and W multiples of 8"),
-        TensorSpec("image2", (1, 3, "H", "W"), "float32", aliases=("img2", "image_2", "input2", "frame2"),
+        TensorSpec("image2", (1, 3, "H", "W"), "float32", aliases=("img2", "image_2", "input2", "frame2", "1"),
                    fill=(0.0, 255.0), doc="destination frame, RGB 0-255"),
     ),
     outputs=(TensorSpec("flow", (1, 2, "H", "W"), "float32", doc="flow (u, v) in model-input pixels"),),

@@ -182,3 +182,12 @@ def test_tracker_on_an_image_dependent_flow_graph(tmp_path, spec):
         # uint8 rounding of the warped frames moves the centroid a little (measured 0.0011 px at most)
         np.testing.assert_allclose(step.positions_xy, q + t * shift, atol=0.01)
     assert flow.model_runs == calls > 2 * (len(frames) - 1)
+
+
+def test_pinto_raft_input_names_0_and_1(tmp_path):
+    """PINTO's RAFT exports, as OpenCV Zoo's raft.py feeds them, name the two images 0 and 1."""
+    flow = _backend(tmp_path, dense_flow_model(u=(1.5, 0, 0), v=(0.5, 0, 0), input_names=("0", "1")))
+    a, b = flow.prepare(_frame(48, 64)), flow.prepare(_frame(48, 64, 1))
+    pts = _points(48, 64, margin=3.0)
+    out, valid = flow.track(a, b, pts)
+    np.testing.assert_allclose(out, pts + np.float32([1.5, 0.5]), atol=TOL_PX)

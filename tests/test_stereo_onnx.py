@@ -74,3 +74,22 @@ def test_contract_registered_and_config_checked(tmp_path):
         OnnxDisparityConfig(output_kind="depth")
     with pytest.raises(InputError, match="does not exist"):
         ONNXDisparity(tmp_path / "missing.onnx")
+
+
+def test_raft_stereo_sign_option(tmp_path):
+    """RAFT-Stereo's one-channel output is minus the disparity: read as is, every d < 0 would be NaN."""
+    raft_stereo = stereo_flow_model(disparity=(-6.0, 0.0, 0.0), output="disparity", input_names=("left", "right"))
+    path = save(raft_stereo, tmp_path / "raft_stereo.onnx")
+    with pytest.raises(InputError, match=r'sign = "negate".*RAFT-Stereo'):
+        ONNXDisparity(path).compute(*_pair(32, 48))
+    disp = ONNXDisparity(path, config=OnnxDisparityConfig(sign="negate")).compute(*_pair(32, 48))
+    np.testing.assert_allclose(disp, 6.0, atol=TOL_PX)
+    with pytest.raises(ValueError, match="sign"):
+        OnnxDisparityConfig(sign="minus")
+
+
+def test_pinto_input_names_0_and_1(tmp_path):
+    """PINTO's RAFT exports (OpenCV Zoo's raft.py) name their inputs 0 and 1."""
+    model = stereo_flow_model(disparity=(4.0, 0.0, 0.0), output="flow", input_names=("0", "1"))
+    disp = ONNXDisparity(save(model, tmp_path / "pinto.onnx")).compute(*_pair(32, 48))
+    np.testing.assert_allclose(disp, 4.0, atol=TOL_PX)

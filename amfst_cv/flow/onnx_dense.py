@@ -4,7 +4,8 @@ The model contract (``dense-flow``, SPEC 4.8; princeton-vl RAFT and the
 PINTO model-zoo exports follow it):
 
 - inputs ``image1``, ``image2``: float32 ``[1, 3, H, W]``, RGB, values 0-255
-  (aliases ``img1``/``img2``, ``image_1``/``image_2``, ``input1``/``input2``);
+  (aliases ``img1``/``img2``, ``image_1``/``image_2``, ``input1``/``input2``, and ``0``/``1`` as
+  PINTO's RAFT exports, used by OpenCV Zoo's ``raft.py``, name them);
 - output: the flow ``[1, 2, H, W]`` (``u``, ``v`` in model-input pixels), or a
   list of outputs (RAFT's per-iteration refinements) whose *last* element is it.
 

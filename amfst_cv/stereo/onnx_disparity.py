@@ -8,7 +8,9 @@ Contract (``stereo``, SPEC 4.8; checked by ``amfst model check FILE --kind stere
 - output (the *last* one, so RAFT's list of refinements works):
   ``[1, 2, H, W]``, a flow left -> right whose ``u`` gives ``d = -u``
   (a left pixel ``x`` matches right pixel ``x + u = x - d``), or
-  ``[1, 1, H, W]``, the disparity itself (RAFT-Stereo, CREStereo exports).
+  ``[1, 1, H, W]``, a disparity map: CREStereo exports give ``+d``,
+  RAFT-Stereo's give ``-d`` (its ``demo.py`` plots ``-flow_up``), so set
+  ``sign = "negate"`` for them.
 
 Dynamic models get the pair padded at the bottom and right by edge
 replication to multiples of ``pad_multiple_px`` (cropped back after the
@@ -52,10 +54,10 @@ STEREO = _onnx.register_contract(_onnx.ModelContract(
     kind="stereo",
     inputs=(
         _onnx.TensorSpec("left", (1, 3, "H", "W"), "float32",
-                         aliases=("image1", "left_image", "img1", "image_1", "input1", "frame1", "left_img"),
+                         aliases=("image1", "left_image", "img1", "image_1", "input1", "frame1", "left_img", "0"),
                          fill=(0.0, 255.0), doc="rectified left view, RGB 0-255"),
         _onnx.TensorSpec("right", (1, 3, "H", "W"), "float32",
-                         aliases=("image2", "right_image", "img2", "image_2", "input2", "frame2", "right_img"),
+                         aliases=("image2", "right_image", "img2", "image_2", "input2", "frame2", "right_img", "1"),
                          fill=(0.0, 255.0), doc="rectified right view, RGB 0-255"),
     ),
     outputs=(_onnx.TensorSpec("disparity", (1, "C", "H", "W"), "float32",
@@ -87,6 +89,12 @@ class OnnxDisparityConfig(Config):
         the model's fixed size if any, else the padded size.
     min_disparity_px : float
         Disparities below this are invalid (NaN), pixels.
+    sign : {"as-is", "negate"}
+        One-channel outputs: ``as-is`` reads the map as ``+d`` (CREStereo),
+        ``negate`` as ``-d`` (RAFT-Stereo). Two-channel (flow) outputs always give
+        ``d = -u``. A map whose valid values are mostly negative after this
+        (the wrong sign: every disparity would be NaN) raises an InputError that
+        names the option.
     """
 
     model_path: str | None = None
@@ -95,6 +103,7 @@ class OnnxDisparityConfig(Config):
     pad_multiple_px: int = 8
     input_size_hw: tuple[int, int] | None = None
     min_disparity_px: float = 0.0
+    sign: str = "as-is"
 
     def __post_init__(self) -> None:
         owner = type(self).__name__
@@ -116,8 +125,15 @@ class OnnxDisparityConfig(Config):
                     isinstance(x, int) and not isinstance(x, bool) and x >= 8 for x in v):
                 raise ValueError(f"{owner}.input_size_hw must be None or (height, width) ints >= 8, got {v!r}")
             object.__setattr__(self, "input_size_hw", (int(v[0]), int(v[1])))
+        check_choice(owner, "sign", self.sign, ("as-is", "negate"))
         if not np.isfinite(self.min_disparity_px):
             raise ValueError(f"{owner}.min_disparity_px must be finite, got {self.min_disparity_px!r}")
+
+
+#: A map is taken to have the wrong sign when more than this share of its finite values is negative ...
+WRONG_SIGN_SHARE = 0.9
+#: ... and its median is below minus this, pixels.
+WRONG_SIGN_MEDIAN_PX = 0.5
 
 
 @DISPARITY_BACKENDS.register("onnx")
@@ -194,7 +210,15 @@ class ONNXDisparity:
             kind = "flow" if out.shape[1] == 2 else "disparity"
         elif kind == "flow" and out.shape[1] != 2:
             raise InputError(f"{self._model_name}: output_kind='flow' needs a 2-channel output, got {out.shape[1]}")
-        disp = (-out[0, 0] if kind == "flow" else out[0, 0]).astype(np.float32)
+        negate = kind == "flow" or self.config.sign == "negate"
+        disp = (-out[0, 0] if negate else out[0, 0]).astype(np.float32)
+        finite = disp[np.isfinite(disp)]
+        if finite.size and np.mean(finite < 0) > WRONG_SIGN_SHARE and np.median(finite) < -WRONG_SIGN_MEDIAN_PX:
+            other = "as-is" if self.config.sign == "negate" else "negate"
+            raise InputError(f"{self._model_name}: {100 * np.mean(finite < 0):.0f} % of the disparities are negative "
+                             f"(median {np.median(finite):.1f} px), so every one would be invalid; this export "
+                             f"gives the other sign: set sign = \"{other}\" in [disparity_config]"
+                             + (" (RAFT-Stereo exports need negate)" if other == "negate" else ""))
         if self.input_size_hw is None:
             disp = np.ascontiguousarray(disp[:h, :w])
         else:
