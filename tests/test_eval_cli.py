@@ -158,3 +158,39 @@ def test_half_resolution_scores_at_full_resolution(two_clips, tmp_path):
         # same clips, errors still small in full-resolution pixels (tracking a 64x48 image costs accuracy)
         assert h["stir"]["mee_px"] < 2.0 and f["stir"]["mee_px"] < 1.0
         np.testing.assert_allclose(f["zero_motion"]["distances_px"], h["zero_motion"]["distances_px"])
+
+
+def test_scale_rules_differ_by_half_a_pixel_at_half_resolution():
+    from amfst_cv.evaluation.stir import scale_points_xy
+
+    p = np.array([[10.0, 20.0]], np.float32)
+    np.testing.assert_allclose(scale_points_xy(p, (64, 48), (128, 96), rule="stir"), [[20.0, 40.0]])  # STIR: x2
+    np.testing.assert_allclose(scale_points_xy(p, (64, 48), (128, 96), rule="centre"), [[20.5, 40.5]])
+    with pytest.raises(ValueError, match="rule"):
+        scale_points_xy(p, (64, 48), (128, 96), rule="nearest")
+
+
+def test_stir_json_for_the_official_scorer(two_clips, tmp_path, capsys):
+    """Keys str(DATA/<dir>/left/seqNN), shared by the predictions and both truth files; the scorer's own check."""
+    out, sj = tmp_path / "out", tmp_path / "stirjson"
+    assert main(["eval", str(two_clips), "--trackers", "chain,amfst4", "--no-dense-truth", "--no-report",
+                 "--stir-json", str(sj), "--out", str(out)]) == 0
+    names = sorted(p.name for p in sj.iterdir())
+    assert names == ["gt_positions_end.json", "gt_positions_start.json", "latency_amfst4.json", "latency_chain.json",
+                     "positions_amfst4.json", "positions_chain.json"]
+    start = json.loads((sj / "gt_positions_start.json").read_text())
+    end = json.loads((sj / "gt_positions_end.json").read_text())
+    pred = json.loads((sj / "positions_amfst4.json").read_text())
+    lat = json.loads((sj / "latency_amfst4.json").read_text())
+    keys = {str(two_clips / "01" / "left" / "seq00"), str(two_clips / "02" / "left" / "seq01")}
+    assert set(pred) == set(start) == set(end) == set(lat) == keys
+    records = {r["clip"]: r for r in load_records(out) if r["tracker"] == "amfst4"}
+    for key in keys:
+        clip = key[len(str(two_clips)) + 1:]
+        assert len(pred[key]) == len(start[key])  # start-centre order, one prediction per start point
+        assert all(isinstance(v, int) for xy in start[key] for v in xy)
+        # what calculate_error_from_json2d computes (nearest end centre per prediction) is the clip's MEE
+        p, e = np.array(pred[key]), np.array(end[key])
+        d = np.sqrt(((p[:, None] - e[None]) ** 2).sum(-1)).min(axis=1)
+        assert d.mean() == pytest.approx(records[clip]["stir"]["mee_px"], abs=1e-4)
+        assert len(lat[key]) == records[clip]["n_frames"]

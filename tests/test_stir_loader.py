@@ -122,8 +122,11 @@ def test_half_resolution_frames_and_point_mapping(tmp_path):
     frames = list(clip.frames(scale=scale))
     assert len(frames) == 5 and frames[0].shape == (48, 64, 3)
     # pixel-centre-aligned mapping: full-res pixel centres 0 and 1 average into half-res pixel 0
-    np.testing.assert_allclose(clip.to_work_xy(np.array([[0.5, 0.5], [127.5, 95.5]]), scale),
+    np.testing.assert_allclose(clip.to_work_xy(np.array([[0.5, 0.5], [127.5, 95.5]]), scale, rule="centre"),
                                [[0.0, 0.0], [63.5, 47.5]])
+    # STIR's rule (the default): a plain ratio, x 1/2 down and x 2 back
+    np.testing.assert_allclose(clip.to_work_xy(np.array([[0.5, 0.5], [127.5, 95.5]]), scale),
+                               [[0.25, 0.25], [63.75, 47.75]])
     pts = np.array([[30.0, 30.0], [101.25, 7.5]], np.float32)
     np.testing.assert_allclose(clip.from_work_xy(clip.to_work_xy(pts, scale), scale), pts, atol=1e-5)
     np.testing.assert_allclose(scale_points_xy([[1.0, 3.0]], (640, 512), (1280, 1024)), [[2.5, 6.5]])

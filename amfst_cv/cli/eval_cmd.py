@@ -35,6 +35,13 @@ def add_parser(subparsers, common) -> None:
     p.add_argument("--tau-px", type=float, default=None, help="forward-backward threshold override, pixels")
     p.add_argument("--half-resolution", action="store_true",
                    help="track at half resolution (STIR baselines: 640x512) and score at full resolution")
+    p.add_argument("--scale-rule", choices=("stir", "centre"), default="stir",
+                   help="with --half-resolution: map points by STIR's plain x2 (stir, default: numbers compare with "
+                        "published ones) or by the pixel-centre rule (centre)")
+    p.add_argument("--stir-json", type=Path, default=None, metavar="DIR",
+                   help="also write what STIR's official scorer reads into DIR: positions_<tracker>.json, "
+                        "gt_positions_start.json, gt_positions_end.json, latency_<tracker>.json (keys "
+                        "str(DATA/<dir>/left/seqNN))")
     p.add_argument("--no-dense-truth", action="store_true",
                    help="ignore gt.npz dense truth (skips the occluded-point columns and their second run)")
     p.add_argument("--workers", type=int, default=1, help="parallel processes over clips (default: 1)")
@@ -56,10 +63,13 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"--workers must be >= 1, got {args.workers}")
     try:
         config = EvalConfig(scale=HALF_RESOLUTION_SCALE if args.half_resolution else 1.0, flow=args.flow,
-                            segmenter=args.segmenter, tau_px=args.tau_px, dense_truth=not args.no_dense_truth)
+                            segmenter=args.segmenter, tau_px=args.tau_px, dense_truth=not args.no_dense_truth,
+                            scale_rule=args.scale_rule)
     except ValueError as exc:
         raise InputError(str(exc)) from exc
     check_out_dir(args.out)
+    if args.stir_json is not None:
+        check_out_dir(args.stir_json)
     clips = discover_stir_clips(args.data)
     args.out.mkdir(parents=True, exist_ok=True)
     bar = progress(None, total=len(clips) * len(trackers), desc="eval", quiet=args.quiet, unit="job")
@@ -89,6 +99,12 @@ def run(args: argparse.Namespace) -> int:
         plot_mee_over_duration(args.out / "mee_over_duration.png", records, trackers)
     if not getattr(args, "no_report", False):
         _write_report(args.out, report, records, meta, plotted)
+    if args.stir_json is not None:
+        from ..evaluation.stir_json import write_stir_json
+
+        args.stir_json.mkdir(parents=True, exist_ok=True)
+        written = write_stir_json(args.stir_json, args.data, records)
+        print(f"STIR scorer files in {args.stir_json}: {', '.join(p.name for p in written)}")
     print(format_table(report))
     for note in report.notes:
         print(f"note: {note}")

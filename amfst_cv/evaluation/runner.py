@@ -78,11 +78,11 @@ import cv2 as cv
 import numpy as np
 
 from .._validate import points_inside
-from ..config import Config, check_positive
+from ..config import Config, check_choice, check_positive
 from ..errors import InputError, MissingDependencyError
 from ..io.atomic import atomic_write_text
 from .latency import LatencyConfig, latency_stats
-from .stir import STIRClip, discover_stir_clips, load_stir_clip
+from .stir import SCALE_RULES, STIRClip, discover_stir_clips, load_stir_clip
 from .stir_metrics import score_stir_clip, zero_motion_control
 from .track_metrics import endpoint_errors, once_occluded, track_metrics
 
@@ -92,7 +92,7 @@ __all__ = ["EvalConfig", "EvalJob", "run_job", "run_evaluation", "result_path", 
 log = logging.getLogger(__name__)
 
 #: Version of the record layout (bumped when fields change meaning).
-RECORD_VERSION = 1
+RECORD_VERSION = 2  # 2: records carry start_xy, end_gt_xy, end_xy (for --stir-json)
 CLIPS_DIR = "clips"
 _KEY_SEPARATOR = "__"
 _FILE_UNSAFE = re.compile(r"[^A-Za-z0-9+._-]")
@@ -118,6 +118,10 @@ class EvalConfig(Config):
     opencv_threads : int
         ``cv.setNumThreads`` in every job (1: parallelism is over clips).
     latency : LatencyConfig
+    scale_rule : {"stir", "centre"}
+        How points move between the full and the tracked resolution
+        (:data:`~amfst_cv.evaluation.stir.SCALE_RULES`); ``stir`` (STIR's plain
+        ratio) so that numbers compare with published ones.
     """
 
     scale: float = 1.0
@@ -127,6 +131,7 @@ class EvalConfig(Config):
     dense_truth: bool = True
     opencv_threads: int = 1
     latency: LatencyConfig = dataclasses.field(default_factory=LatencyConfig)
+    scale_rule: str = "stir"
 
     def __post_init__(self) -> None:
         owner = type(self).__name__
@@ -143,6 +148,7 @@ class EvalConfig(Config):
         if isinstance(self.opencv_threads, bool) or not isinstance(self.opencv_threads, int) \
                 or self.opencv_threads < 0:
             raise ValueError(f"{owner}.opencv_threads must be an int >= 0, got {self.opencv_threads!r}")
+        check_choice(owner, "scale_rule", self.scale_rule, SCALE_RULES)
         if isinstance(self.latency, Mapping):
             object.__setattr__(self, "latency", LatencyConfig.from_dict(self.latency))
         if not isinstance(self.latency, LatencyConfig):
@@ -224,7 +230,9 @@ def _track_points(clip, job: EvalJob, query_full_xy: np.ndarray) -> tuple[np.nda
     # at a reduced scale a point on the outermost pixel centre maps up to half a work pixel outside
     # ((0 + 0.5) s - 0.5 < 0): clamp it onto the border pixel centre
     work_w, work_h = clip.work_size_wh(scale)
-    query_xy = np.clip(clip.to_work_xy(query_full_xy, scale), 0.0, [work_w - 1, work_h - 1]).astype(np.float32)
+    rule = job.config.scale_rule
+    query_xy = np.clip(clip.to_work_xy(query_full_xy, scale, rule=rule), 0.0,
+                       [work_w - 1, work_h - 1]).astype(np.float32)
     positions, visible, seconds = [], [], []
     try:
         for index, frame in enumerate(clip.frames(scale=scale)):
@@ -238,7 +246,7 @@ def _track_points(clip, job: EvalJob, query_full_xy: np.ndarray) -> tuple[np.nda
         tracker.close()
     if len(positions) != clip.n_frames:
         raise InputError(f"clip {clip.name}: decoded {len(positions)} frames, the container says {clip.n_frames}")
-    pos = clip.from_work_xy(np.stack(positions), scale)
+    pos = clip.from_work_xy(np.stack(positions), scale, rule=rule)
     return pos, np.stack(visible), np.asarray(seconds, np.float64)
 
 
@@ -286,6 +294,8 @@ def run_job(job: EvalJob) -> dict[str, Any]:
         n_end_points=int(clip.end_xy.shape[0]),
         end_visible_share=float(visible[-1].mean()),
         stir=stir.to_dict(), zero_motion=zero.to_dict(),
+        # for STIR's official scorer (--stir-json): predictions in start-centre order and the truth, full resolution
+        start_xy=clip.start_xy.tolist(), end_gt_xy=clip.end_xy.tolist(), end_xy=positions[-1].tolist(),
         latency=stats.to_dict(), frame_seconds=[float(s) for s in frame_seconds],
         dense=dense, wall_seconds=time.perf_counter() - started,
     )

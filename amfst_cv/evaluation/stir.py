@@ -226,20 +226,28 @@ class LoadedSTIRClip:
             else:
                 yield cv.resize(frame, size, interpolation=cv.INTER_AREA)
 
-    def to_work_xy(self, points_xy: np.ndarray, scale: float) -> np.ndarray:
-        """Full-resolution points to the scaled frames' pixels, ``(N, 2)`` float32."""
-        return scale_points_xy(points_xy, self.size_wh, self.work_size_wh(scale))
+    def to_work_xy(self, points_xy: np.ndarray, scale: float, *, rule: str = "stir") -> np.ndarray:
+        """Full-resolution points to the scaled frames' pixels, ``(N, 2)`` float32 (``rule``: see :data:`SCALE_RULES`)."""
+        return scale_points_xy(points_xy, self.size_wh, self.work_size_wh(scale), rule=rule)
 
-    def from_work_xy(self, points_xy: np.ndarray, scale: float) -> np.ndarray:
+    def from_work_xy(self, points_xy: np.ndarray, scale: float, *, rule: str = "stir") -> np.ndarray:
         """Scaled frames' pixels back to full resolution, ``(N, 2)`` float32."""
-        return scale_points_xy(points_xy, self.work_size_wh(scale), self.size_wh)
+        return scale_points_xy(points_xy, self.work_size_wh(scale), self.size_wh, rule=rule)
 
 
-def scale_points_xy(points_xy, from_size_wh, to_size_wh) -> np.ndarray:
+#: How points move between resolutions: ``stir`` is the plain ratio STIR's baselines use (``x' = x W'/W``,
+#: a plain x2 back from half resolution), ``centre`` the pixel-centre rule of ``cv.resize``
+#: (``x' = (x + 0.5) W'/W - 0.5``). They differ by half a pixel at half resolution.
+SCALE_RULES = ("stir", "centre")
+
+
+def scale_points_xy(points_xy, from_size_wh, to_size_wh, *, rule: str = "centre") -> np.ndarray:
     """Map pixel coordinates between two resolutions of the same image.
 
-    Pixel centres are at integers; the mapping is the one ``cv.resize`` applies
-    to pixel centres, ``x' = (x + 0.5) W'/W - 0.5`` (and likewise for y).
+    Pixel centres are at integers. ``rule="centre"`` is the mapping ``cv.resize``
+    applies to pixel centres, ``x' = (x + 0.5) W'/W - 0.5`` (and likewise for
+    y); ``rule="stir"`` is the plain ratio ``x' = x W'/W`` that STIR's baselines
+    use, so numbers compare with published ones.
 
     Parameters
     ----------
@@ -253,7 +261,11 @@ def scale_points_xy(points_xy, from_size_wh, to_size_wh) -> np.ndarray:
     pts = np.asarray(points_xy, dtype=np.float64)
     if pts.shape[-1:] != (2,):
         raise ValueError(f"points_xy must have a last axis of 2, got shape {pts.shape}")
+    if rule not in SCALE_RULES:
+        raise ValueError(f"rule must be one of {', '.join(SCALE_RULES)}, got {rule!r}")
     s = np.asarray(to_size_wh, dtype=np.float64) / np.asarray(from_size_wh, dtype=np.float64)
+    if rule == "stir":
+        return (pts * s).astype(np.float32)
     return ((pts + 0.5) * s - 0.5).astype(np.float32)
 
 

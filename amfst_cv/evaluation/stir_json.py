@@ -1,0 +1,88 @@
+"""Files STIR's official scorer reads (STIRMetrics): predictions, the start/end truth and latencies.
+
+STIRMetrics scores 2D tracking with::
+
+    python calculate_error_from_json2d.py --startgt gt_positions_start.json \\
+        --endgt gt_positions_end.json --model_predictions positions_amfst4.json
+
+Every file maps a clip key to a value. The key is ``str(<datadir>/<dir>/left*/seqNN)``, the path of
+the clip's ``seq`` folder as STIRLoader builds it from its ``datadir`` (so write the files with the
+same DATA path the scorer's ``config.json`` names). The scorer asserts that every prediction key is
+in both truth files.
+
+* ``positions_<tracker>.json``: ``{key: [[x, y], ...]}``, the predicted end positions of the start
+  points, in start-centre order, full-resolution pixels (STIR's own trackers' output).
+* ``gt_positions_start.json`` / ``gt_positions_end.json``: ``{key: [[x, y], ...]}``, the tattoo
+  centres of the start and end segmentations, as ``write2dgtjson.py`` writes them (integers; start and
+  end sets have no correspondence).
+* ``latency_<tracker>.json``: ``{key: [ms, ...]}``, one latency per frame, as STIRMetrics'
+  ``LatencyLogger.export_latencies_to_json`` writes them.
+"""
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Iterable, Mapping
+
+from ..errors import InputError
+from ..io.atomic import atomic_write_text
+
+__all__ = ["stir_clip_key", "write_stir_json"]
+
+
+def stir_clip_key(data_root: str | os.PathLike, clip_name: str) -> str:
+    """``str(Path(data_root) / clip_name)``: the key STIRLoader gives a clip (``clip_name`` = ``<dir>/left/seqNN``)."""
+    return str(Path(data_root) / clip_name)
+
+
+def write_stir_json(out_dir: str | os.PathLike, data_root: str | os.PathLike, records: Iterable[Mapping]
+                    ) -> list[Path]:
+    """Write the scorer's files from evaluation records (:func:`~amfst_cv.evaluation.run_job`).
+
+    Parameters
+    ----------
+    out_dir : path-like
+        Folder to write into (must exist).
+    data_root : path-like
+        The STIR root as the scorer's ``config.json`` ``datadir`` names it.
+    records : iterable of mapping
+        ``status == "ok"`` records with ``clip``, ``tracker``, ``start_xy``, ``end_gt_xy``,
+        ``end_xy`` and ``frame_seconds``; failed records are left out.
+
+    Returns
+    -------
+    list of pathlib.Path
+        The files written (truth files, then one positions and one latency file per tracker).
+
+    Raises
+    ------
+    InputError
+        A record from an earlier version lacks the predictions (re-run without resuming).
+    """
+    out = Path(out_dir)
+    start, end = {}, {}
+    positions: dict[str, dict[str, list]] = {}
+    latency: dict[str, dict[str, list]] = {}
+    for rec in records:
+        if rec.get("status") != "ok":
+            continue
+        missing = [k for k in ("start_xy", "end_gt_xy", "end_xy", "frame_seconds") if k not in rec]
+        if missing:
+            raise InputError(f"evaluation record {rec.get('clip')} ({rec.get('tracker')}) lacks "
+                             f"{', '.join(missing)}: it was written by an earlier version; run again with a new --out")
+        key = stir_clip_key(data_root, rec["clip"])
+        start[key] = [[int(round(x)), int(round(y))] for x, y in rec["start_xy"]]
+        end[key] = [[int(round(x)), int(round(y))] for x, y in rec["end_gt_xy"]]
+        positions.setdefault(rec["tracker"], {})[key] = [[float(x), float(y)] for x, y in rec["end_xy"]]
+        latency.setdefault(rec["tracker"], {})[key] = [1000.0 * float(s) for s in rec["frame_seconds"]]
+    written = []
+    for name, doc in (("gt_positions_start.json", start), ("gt_positions_end.json", end)):
+        atomic_write_text(out / name, json.dumps(doc))
+        written.append(out / name)
+    for tracker in sorted(positions):
+        for prefix, doc in (("positions", positions[tracker]), ("latency", latency[tracker])):
+            path = out / f"{prefix}_{tracker}.json"
+            atomic_write_text(path, json.dumps(doc, indent=1 if prefix == "latency" else None))
+            written.append(path)
+    return written
