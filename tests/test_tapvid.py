@@ -156,3 +156,36 @@ def test_kinetics_pickle_with_a_bytes_dtype_video(tmp_path):
     path.write_bytes(pickle.dumps([rec]))
     clips = load_tapvid_pickle(path)
     assert clips[0].video_bgr.shape == (3, 32, 48, 3)
+
+
+def test_eval_on_a_tapvid_pickle_both_modes(tmp_path, capsys):
+    """A synthetic clip exported as a TAP-Vid pickle: strided queries are tracked backward too."""
+    import json
+
+    from amfst_cv.cli import main
+    from amfst_cv.synth import SynthConfig, SyntheticClip
+
+    synth = SyntheticClip(SynthConfig.small(n_frames=16, n_points=24, seed=2))
+    frames = np.stack(list(synth.frames()))
+    visible = ~synth.occluded
+    clip = TapVidClip("synth", frames, synth.tracks_xy.astype(np.float32), visible)
+    pkl = tmp_path / "synth.pkl"
+    save_tapvid_pickle(pkl, [clip])
+    out = tmp_path / "out"
+    assert main(["eval", str(pkl), "--trackers", "amfst4,chain", "--out", str(out)]) == 0
+    res = json.loads((out / "results.json").read_text())["tapvid"]
+    for mode in ("first", "strided"):
+        for tracker in ("amfst4", "chain"):
+            m = res[mode][tracker]
+            assert set(m) == {"average_jaccard", "occlusion_accuracy", "average_pts_within_thresh"}
+            assert 0.0 <= m["average_jaccard"] <= 1.0
+        assert res[mode]["amfst4"]["average_pts_within_thresh"] > 0.8
+        pred = np.load(out / "predictions" / mode / "amfst4" / "synth.npz")
+        assert pred["pred_tracks"].shape[1:] == (16, 2) and pred["pred_occluded"].shape[1] == 16
+    strided = np.load(out / "predictions" / "strided" / "amfst4" / "synth.npz")
+    q = strided["query_frame"]
+    assert (q > 0).any()
+    # a query at frame q > 0 was tracked backward: its prediction before q is not the query position
+    late = np.flatnonzero(q == q.max())
+    assert np.abs(strided["pred_tracks"][late, 0] - strided["pred_tracks"][late, q.max()]).max() > 1e-3
+    assert "strided" in capsys.readouterr().out

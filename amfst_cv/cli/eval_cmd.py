@@ -27,7 +27,10 @@ def add_parser(subparsers, common) -> None:
         "eval", parents=[common], help="evaluate trackers on STIR-layout clips (ablation table, plot)",
         description="Run each tracker on each clip of a STIR-layout folder and write the paper's ablation table "
                     "(console, Markdown, JSON) and the MEE-over-clip-duration plot. Parallel over clips.")
-    p.add_argument("data", type=Path, help="STIR-layout root: DATA/<dir>/left*/seq*/frames/<clip>.mp4")
+    p.add_argument("data", type=Path, help="STIR-layout root (DATA/<dir>/left*/seq*/frames/<clip>.mp4) or a TAP-Vid "
+                                           "pickle (.pkl: DAVIS dict, RGB-Stacking list, Kinetics)")
+    p.add_argument("--query-mode", choices=("first", "strided", "both"), default="both",
+                   help="TAP-Vid pickles: query mode(s) (default: both)")
     p.add_argument("--trackers", default=DEFAULT_TRACKERS,
                    help=f"comma-separated tracker names (default: {DEFAULT_TRACKERS})")
     p.add_argument("--segmenter", default="none", help="instrument segmenter name (default: none)")
@@ -52,7 +55,54 @@ def add_parser(subparsers, common) -> None:
     p.set_defaults(run=run)
 
 
+def _run_tapvid(args: argparse.Namespace) -> int:
+    """``amfst eval DATA.pkl``: TAP-Vid's average Jaccard, occlusion accuracy and <delta^x_avg>."""
+    import json
+
+    from ..evaluation.tapvid import load_tapvid_pickle
+    from ..evaluation.tapvid_eval import QUERY_MODES, evaluate_tapvid, tracker_tracks_fn
+    from ..io.atomic import atomic_write_text
+
+    trackers = [t.strip() for t in args.trackers.split(",") if t.strip()]
+    check_out_dir(args.out)
+    for flag, given in (("--stir-json", args.stir_json is not None), ("--half-resolution", args.half_resolution),
+                        ("--segmenter", args.segmenter != "none"), ("--dask", args.dask is not None)):
+        if given:
+            raise InputError(f"{flag} applies to STIR-layout folders, not to a TAP-Vid pickle")
+    config = {} if args.tau_px is None else {"tau_px": args.tau_px}
+    runners = {}
+    for spec in trackers:
+        try:
+            runners[spec] = tracker_tracks_fn(spec, flow=args.flow, config=config or None)
+        except ValueError as exc:
+            raise InputError(f"--trackers {spec}: {exc}") from exc
+    clips = load_tapvid_pickle(args.data)
+    modes = QUERY_MODES if args.query_mode == "both" else (args.query_mode,)
+    args.out.mkdir(parents=True, exist_ok=True)
+    bar = progress(None, total=len(clips) * len(modes) * len(trackers), desc="eval", quiet=args.quiet, unit="job")
+    started = time.perf_counter()
+    try:
+        summary = evaluate_tapvid(clips, runners, args.out, modes=modes, on_video=lambda *a: bar.update(1))
+    finally:
+        bar.close()
+    per_video = summary.pop("per_video")
+    doc = {"tapvid": summary, "per_video": per_video,
+           "meta": {"amfst_cv": __version__, "data": str(args.data), "trackers": trackers, "modes": list(modes),
+                    "videos": len(clips), "resolution": "metrics at 256x256 (TAP-Vid)",
+                    "wall_seconds": time.perf_counter() - started}}
+    atomic_write_text(args.out / "results.json", json.dumps(doc, indent=1))
+    print(f"{'mode':<8} {'tracker':<10} {'AJ':>6} {'OA':>6} {'<d_avg':>7}")
+    for mode in modes:
+        for name, m in summary[mode].items():
+            print(f"{mode:<8} {name:<10} {100 * m['average_jaccard']:6.1f} {100 * m['occlusion_accuracy']:6.1f} "
+                  f"{100 * m['average_pts_within_thresh']:7.1f}")
+    print(f"{len(clips)} videos x {len(trackers)} trackers x {len(modes)} modes; results in {args.out}")
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
+    if args.data.suffix.lower() in (".pkl", ".pickle"):
+        return _run_tapvid(args)
     from ..evaluation.report import (build_report, format_markdown, format_table, plot_mee_over_duration,
                                      write_results_json)
     from ..evaluation.runner import EvalConfig, run_evaluation
