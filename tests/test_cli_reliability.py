@@ -315,3 +315,32 @@ def test_segment_terminated_leaves_no_staged_masks(tmp_path):
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 128 + signal.SIGTERM, err
     assert list(out.iterdir()) == []
+
+
+def test_stereo_tracks_carry_3d_positions(tmp_path):
+    """tracks.npz positions_xyz_mm and tracks.csv X_mm,Y_mm,Z_mm from sparse stereo matching, against the truth."""
+    from amfst_cv.io.tracks import Tracks
+    from amfst_cv.synth import SynthConfig, SyntheticClip
+    from amfst_cv.synth.writer import write_stir_layout
+
+    cfg = SynthConfig.small(n_frames=12, n_points=32, n_passes=0, seed=3)
+    write_stir_layout(tmp_path / "d", [cfg])
+    seq = tmp_path / "d" / "synth" / "left" / "seq00"
+    left = next((seq / "frames").glob("*.mp4"))
+    right = next((tmp_path / "d" / "synth" / "right" / "seq00" / "frames").glob("*.mp4"))
+    clip = SyntheticClip(cfg)
+    pts = tmp_path / "q.csv"
+    pts.write_text("x,y\n" + "\n".join(f"{x},{y}" for x, y in clip.query_xy) + "\n")
+    out = tmp_path / "out"
+    assert main(["track", str(left), "--right", str(right), "--calib", str(tmp_path / "d" / "synth" / "calib.json"),
+                 "--points", str(pts), "--out", str(out)]) == 0
+    tracks = Tracks.load_npz(out / "tracks.npz")
+    xyz = tracks.positions_xyz_mm
+    assert xyz.shape == (12, 32, 3)
+    truth_z = cfg.focal_px * cfg.baseline_mm / clip.tissue_disparity_at_points()
+    ok = np.isfinite(xyz[..., 2]) & tracks.visible
+    assert ok.sum() > 0.75 * tracks.visible.sum()  # 160x128: points near the left edge have no match
+    assert not np.isfinite(xyz[..., 2][~tracks.visible]).any()
+    assert np.median(np.abs(xyz[..., 2][ok] - truth_z[ok])) < 1.0  # mm, at about 60 mm
+    csv_tracks = Tracks.load_csv(out / "tracks.csv")
+    np.testing.assert_allclose(csv_tracks.positions_xyz_mm[ok], xyz[ok], atol=2e-3)

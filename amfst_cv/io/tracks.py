@@ -53,6 +53,9 @@ class Tracks:
         JSON-serialisable description of the run.
     query_xy_input : numpy.ndarray, shape (N, 2), float32, pixels, or None
         With a calibration: the same query points in the input's (unrectified) left view.
+    positions_xyz_mm : numpy.ndarray, shape (T, N, 3), float32, mm, or None
+        Stereo with a calibration: each position in the rectified left camera frame
+        (NaN where unknown: hidden, or no stereo match).
     """
 
     positions_xy: np.ndarray
@@ -64,6 +67,7 @@ class Tracks:
     query_frame: int = 0
     meta: dict[str, Any] = dataclasses.field(default_factory=dict)
     query_xy_input: np.ndarray | None = None
+    positions_xyz_mm: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         self.positions_xy = np.asarray(self.positions_xy, np.float32)
@@ -87,6 +91,10 @@ class Tracks:
             self.query_xy_input = np.asarray(self.query_xy_input, np.float32)
             if self.query_xy_input.shape != (n, 2):
                 raise ValueError(f"query_xy_input must have shape {(n, 2)}, got {self.query_xy_input.shape}")
+        if self.positions_xyz_mm is not None:
+            self.positions_xyz_mm = np.asarray(self.positions_xyz_mm, np.float32)
+            if self.positions_xyz_mm.shape != (t, n, 3):
+                raise ValueError(f"positions_xyz_mm must have shape {(t, n, 3)}, got {self.positions_xyz_mm.shape}")
 
     @property
     def n_frames(self) -> int:
@@ -118,6 +126,8 @@ class Tracks:
         with atomic_write_path(path) as tmp:
             with open(tmp, "wb") as fh:
                 extra = {} if self.query_xy_input is None else {"query_xy_input": self.query_xy_input}
+                if self.positions_xyz_mm is not None:
+                    extra["positions_xyz_mm"] = self.positions_xyz_mm
                 np.savez_compressed(fh, positions_xy=self.positions_xy, visible=self.visible, epe_px=self.epe_px,
                                     source_frame=self.source_frame, frame_indices=self.frame_indices,
                                     query_xy=self.query_xy, query_frame=np.int64(self.query_frame),
@@ -143,13 +153,16 @@ class Tracks:
                        source_frame=data["source_frame"], frame_indices=data["frame_indices"],
                        query_xy=data["query_xy"], query_frame=int(data["query_frame"]),
                        meta=json.loads(str(data["meta"])),
-                       query_xy_input=data["query_xy_input"] if "query_xy_input" in data.files else None)
+                       query_xy_input=data["query_xy_input"] if "query_xy_input" in data.files else None,
+                       positions_xyz_mm=data["positions_xyz_mm"] if "positions_xyz_mm" in data.files else None)
 
     # -- CSV ----------------------------------------------------------------
     def to_csv_text(self) -> str:
-        """The CSV text (``frame,point_id,x,y,visible,epe_px,source_frame``)."""
+        """The CSV text (``frame,point_id,x,y,visible,epe_px,source_frame``, then ``X_mm,Y_mm,Z_mm`` with 3D)."""
         t, n = self.visible.shape
         buf = io.StringIO()
+        if self.positions_xyz_mm is not None:
+            return self._csv_text_3d(buf)
         buf.write(",".join(_CSV_HEADER) + "\n")
         frames = np.repeat(self.frame_indices, n)
         ids = np.tile(np.arange(n), t)
@@ -159,6 +172,21 @@ class Tracks:
         src = self.source_frame.reshape(-1)
         for row in zip(frames, ids, xy[:, 0], xy[:, 1], vis, epe, src):
             buf.write(f"{row[0]},{row[1]},{row[2]:.4f},{row[3]:.4f},{row[4]},{row[5]:.4f},{row[6]}\n")
+        return buf.getvalue()
+
+    def _csv_text_3d(self, buf) -> str:
+        t, n = self.visible.shape
+        buf.write(",".join(_CSV_HEADER + ("X_mm", "Y_mm", "Z_mm")) + "\n")
+        frames = np.repeat(self.frame_indices, n)
+        ids = np.tile(np.arange(n), t)
+        xy = self.positions_xy.reshape(-1, 2)
+        xyz = self.positions_xyz_mm.reshape(-1, 3)
+        vis = self.visible.reshape(-1).astype(np.int8)
+        epe = self.epe_px.reshape(-1)
+        src = self.source_frame.reshape(-1)
+        for row in zip(frames, ids, xy[:, 0], xy[:, 1], vis, epe, src, xyz[:, 0], xyz[:, 1], xyz[:, 2]):
+            buf.write(f"{row[0]},{row[1]},{row[2]:.4f},{row[3]:.4f},{row[4]},{row[5]:.4f},{row[6]},"
+                      f"{row[7]:.3f},{row[8]:.3f},{row[9]:.3f}\n")
         return buf.getvalue()
 
     def save_csv(self, path: str | Path) -> None:
@@ -180,8 +208,10 @@ class Tracks:
         with open(path, newline="") as fh:
             reader = csv.reader(fh)
             header = tuple(next(reader, ()))
-            if header != _CSV_HEADER:
-                raise InputError(f"{path}: header must be {','.join(_CSV_HEADER)}, got {','.join(header)}")
+            with_3d = header == _CSV_HEADER + ("X_mm", "Y_mm", "Z_mm")
+            if header != _CSV_HEADER and not with_3d:
+                raise InputError(f"{path}: header must be {','.join(_CSV_HEADER)} (optionally followed by "
+                                 f"X_mm,Y_mm,Z_mm), got {','.join(header)}")
             rows = [r for r in reader if r]
         if not rows:
             raise InputError(f"{path}: no rows")
@@ -203,8 +233,13 @@ class Tracks:
         vis[ti, ids] = arr[:, 4].astype(np.int64) != 0
         epe[ti, ids] = arr[:, 5].astype(np.float32)
         src[ti, ids] = arr[:, 6].astype(np.int32)
+        xyz = None
+        if with_3d:
+            xyz = np.zeros((t, n, 3), np.float32)
+            for k in range(3):
+                xyz[ti, ids, k] = arr[:, 7 + k].astype(np.float32)
         q = int(frame_values[0]) if query_frame is None else query_frame
-        return cls(pos, vis, epe, src, frame_values, pos[0].copy(), q, {})
+        return cls(pos, vis, epe, src, frame_values, pos[0].copy(), q, {}, positions_xyz_mm=xyz)
 
 
 def _json_default(value):
