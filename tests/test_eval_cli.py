@@ -194,3 +194,23 @@ def test_stir_json_for_the_official_scorer(two_clips, tmp_path, capsys):
         d = np.sqrt(((p[:, None] - e[None]) ** 2).sum(-1)).min(axis=1)
         assert d.mean() == pytest.approx(records[clip]["stir"]["mee_px"], abs=1e-4)
         assert len(lat[key]) == records[clip]["n_frames"]
+
+
+def test_3d_accuracies_and_stir_json_on_stereo_synthetic_clips(tmp_path, capsys):
+    from amfst_cv.synth import SynthConfig
+    from amfst_cv.synth.writer import write_stir_layout
+
+    data = tmp_path / "data"
+    write_stir_layout(data, [SynthConfig.small(n_frames=16, seed=0)])
+    sj = tmp_path / "sj"
+    assert main(["eval", str(data), "--trackers", "amfst4", "--no-report", "--stir-json", str(sj),
+                 "--out", str(tmp_path / "out")]) == 0
+    out = capsys.readouterr().out
+    assert "3D (stereo clips with depth truth" in out
+    rec = [r for r in load_records(tmp_path / "out")][0]
+    s3 = rec["stir3d"]
+    assert s3["n_lifted"] > 0.5 * s3["n_points"] and s3["depth_error_mm"]["median"] < 0.5
+    assert set(s3["accuracy_mm"]) == {"2", "4", "8", "16", "32"}
+    pos3 = json.loads((sj / "positions3d_amfst4.json").read_text())
+    end3 = json.loads((sj / "gt_3d_positions_end.json").read_text())
+    assert set(pos3) == set(end3) and len(next(iter(pos3.values()))[0]) == 3

@@ -92,7 +92,7 @@ __all__ = ["EvalConfig", "EvalJob", "run_job", "run_evaluation", "result_path", 
 log = logging.getLogger(__name__)
 
 #: Version of the record layout (bumped when fields change meaning).
-RECORD_VERSION = 2  # 2: records carry start_xy, end_gt_xy, end_xy (for --stir-json)
+RECORD_VERSION = 3  # 2: start_xy, end_gt_xy, end_xy (for --stir-json); 3: stir3d
 CLIPS_DIR = "clips"
 _KEY_SEPARATOR = "__"
 _FILE_UNSAFE = re.compile(r"[^A-Za-z0-9+._-]")
@@ -281,6 +281,7 @@ def run_job(job: EvalJob) -> dict[str, Any]:
         dense = None
         if job.config.dense_truth and clip.dense_truth is not None:
             dense = _score_dense(clip, job)
+        stir3d = _score_3d(clip, positions[-1]) if job.config.dense_truth and clip.dense_truth is not None else None
     except InputError as exc:
         record.update(status="failed", error=" ".join(str(exc).split()),
                       wall_seconds=time.perf_counter() - started)
@@ -297,9 +298,25 @@ def run_job(job: EvalJob) -> dict[str, Any]:
         # for STIR's official scorer (--stir-json): predictions in start-centre order and the truth, full resolution
         start_xy=clip.start_xy.tolist(), end_gt_xy=clip.end_xy.tolist(), end_xy=positions[-1].tolist(),
         latency=stats.to_dict(), frame_seconds=[float(s) for s in frame_seconds],
-        dense=dense, wall_seconds=time.perf_counter() - started,
+        dense=dense, stir3d=stir3d, wall_seconds=time.perf_counter() - started,
     )
     return record
+
+
+def _score_3d(clip, end_xy: np.ndarray) -> dict[str, Any] | None:
+    """STIR's 3D protocol where the clip has depth truth (synthetic stereo clips), else None."""
+    from .stir3d import depth_truth, score_stir3d
+
+    truth = depth_truth(clip.clip.dense_truth_path)
+    if truth is None:
+        return None
+    last_left = last_right = None
+    for last_left in clip.frames():
+        pass
+    for last_right in clip.frames(right=True):
+        pass
+    return score_stir3d(clip.calibration, clip.size_wh, last_left, last_right, end_xy, clip.start_xy, clip.end_xy,
+                        truth, clip.n_frames)
 
 
 def _score_dense(clip, job: EvalJob) -> dict[str, Any]:

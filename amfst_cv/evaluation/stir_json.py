@@ -17,6 +17,9 @@ in both truth files.
   end sets have no correspondence).
 * ``latency_<tracker>.json``: ``{key: [ms, ...]}``, one latency per frame, as STIRMetrics'
   ``LatencyLogger.export_latencies_to_json`` writes them.
+* With depth truth (stereo synthetic clips, :mod:`amfst_cv.evaluation.stir3d`):
+  ``positions3d_<tracker>.json``, ``gt_3d_positions_start.json`` and ``gt_3d_positions_end.json``
+  (``{key: [[X, Y, Z], ...]}``, mm, rectified left camera) for ``calculate_error_from_json3d.py``.
 """
 from __future__ import annotations
 
@@ -64,9 +67,8 @@ def write_stir_json(out_dir: str | os.PathLike, data_root: str | os.PathLike, re
     start, end = {}, {}
     positions: dict[str, dict[str, list]] = {}
     latency: dict[str, dict[str, list]] = {}
-    for rec in records:
-        if rec.get("status") != "ok":
-            continue
+    records_ok = [rec for rec in records if rec.get("status") == "ok"]
+    for rec in records_ok:
         missing = [k for k in ("start_xy", "end_gt_xy", "end_xy", "frame_seconds") if k not in rec]
         if missing:
             raise InputError(f"evaluation record {rec.get('clip')} ({rec.get('tracker')}) lacks "
@@ -76,7 +78,23 @@ def write_stir_json(out_dir: str | os.PathLike, data_root: str | os.PathLike, re
         end[key] = [[int(round(x)), int(round(y))] for x, y in rec["end_gt_xy"]]
         positions.setdefault(rec["tracker"], {})[key] = [[float(x), float(y)] for x, y in rec["end_xy"]]
         latency.setdefault(rec["tracker"], {})[key] = [1000.0 * float(s) for s in rec["frame_seconds"]]
+    start3d, end3d, positions3d = {}, {}, {}
+    for rec in records_ok:
+        if rec.get("stir3d"):
+            key = stir_clip_key(data_root, rec["clip"])
+            start3d[key] = rec["stir3d"]["start_gt_xyz_mm"]
+            end3d[key] = rec["stir3d"]["end_gt_xyz_mm"]
+            positions3d.setdefault(rec["tracker"], {})[key] = rec["stir3d"]["end_xyz_mm"]
     written = []
+    if start3d:
+        # unmatched points are NaN (Python's json reads them; the scorer then counts them beyond every threshold)
+        for name, doc in (("gt_3d_positions_start.json", start3d), ("gt_3d_positions_end.json", end3d)):
+            atomic_write_text(out / name, json.dumps(doc))
+            written.append(out / name)
+        for tracker in sorted(positions3d):
+            path = out / f"positions3d_{tracker}.json"
+            atomic_write_text(path, json.dumps(positions3d[tracker]))
+            written.append(path)
     for name, doc in (("gt_positions_start.json", start), ("gt_positions_end.json", end)):
         atomic_write_text(out / name, json.dumps(doc))
         written.append(out / name)
