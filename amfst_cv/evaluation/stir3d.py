@@ -71,9 +71,10 @@ def score_stir3d(calibration, size_wh, last_left, last_right, end_pred_xy, start
     -------
     dict
         ``mee_mm``, ``accuracy_mm`` (``{"2": share, ...}``), ``delta_avg`` (mean of the shares, %),
-        ``n_points``, ``n_lifted`` (predictions with a stereo match), ``depth_error_mm`` (|Z_pred - Z_true|
-        at the predicted positions: median and P90), and the 3D point lists ``end_xyz_mm`` (NaN where
-        unmatched), ``start_gt_xyz_mm``, ``end_gt_xyz_mm``.
+        ``n_points``, ``n_lifted`` (predictions with their own stereo match; the others are lifted with
+        the median matched disparity), ``depth_error_mm`` (|Z_pred - Z_true| of the matched points at
+        their predicted positions: median and P90), and the 3D point lists ``end_xyz_mm``,
+        ``start_gt_xyz_mm``, ``end_gt_xyz_mm``.
     """
     rect = StereoRectifier(calibration, size_wh)
     left_r, right_r = rect.rectify(last_left, last_right)
@@ -81,25 +82,28 @@ def score_stir3d(calibration, size_wh, last_left, last_right, end_pred_xy, start
     cam = dict(focal_px=rect.focal_px, baseline_mm=rect.baseline_mm, cx_px=float(rect.P1[0, 2]),
                cy_px=float(rect.P1[1, 2]), doffs_px=rect.doffs_px)
     d_true_pred = _sample_disparity(truth["grid"][n_frames - 1], truth["grid_px"], pred_r)
-    d_pred, _ = sparse_disparity(left_r, right_r, pred_r)  # from zero disparity: the pyramid reaches it
+    d_pred, matched = sparse_disparity(left_r, right_r, pred_r)  # from zero disparity: the pyramid reaches it
+    # a point without a stereo match gets the median disparity of the matched ones: a 3D prediction
+    # is needed for every point (STIR's scorer takes one per start point; a NaN would break its KD-tree)
+    if matched.any():
+        d_pred = np.where(matched, d_pred, np.nanmedian(d_pred[matched])).astype(np.float32)
     end_xyz = points_xyz_mm(pred_r, d_pred, **cam)
     gt_end_r = rect.rectify_points_left(end_gt_xy)
     gt_start_r = rect.rectify_points_left(start_xy)
     gt_end_xyz = points_xyz_mm(gt_end_r, _sample_disparity(truth["grid"][n_frames - 1], truth["grid_px"], gt_end_r),
                                **cam)
     gt_start_xyz = points_xyz_mm(gt_start_r, _sample_disparity(truth["grid"][0], truth["grid_px"], gt_start_r), **cam)
-    lifted = np.isfinite(end_xyz).all(axis=1)
-    # an unmatched prediction cannot be scored in 3D: it counts as beyond every threshold
-    dist = np.full(end_xyz.shape[0], np.inf)
+    lifted = np.isfinite(end_xyz).all(axis=1)  # all points when any matched
+    dist = np.full(end_xyz.shape[0], np.inf)  # no match at all in the clip: beyond every threshold
     if lifted.any():
         diff = end_xyz[lifted][:, None, :].astype(np.float64) - gt_end_xyz[None, :, :]
         dist[lifted] = np.sqrt((diff ** 2).sum(axis=2)).min(axis=1)
     acc = {f"{t:g}": float(np.mean(dist <= t)) for t in STIR3D_THRESHOLDS_MM}
     z_true = points_xyz_mm(pred_r, d_true_pred, **cam)[:, 2]
-    dz = np.abs(end_xyz[:, 2] - z_true)[lifted]
+    dz = np.abs(end_xyz[:, 2] - z_true)[matched]  # the stereo method's own error: matched points only
     return {"mee_mm": float(np.mean(dist[lifted])) if lifted.any() else None, "accuracy_mm": acc,
             "delta_avg": 100.0 * float(np.mean(list(acc.values()))), "n_points": int(end_xyz.shape[0]),
-            "n_lifted": int(lifted.sum()),
+            "n_lifted": int(matched.sum()),
             "depth_error_mm": {"median": float(np.median(dz)) if dz.size else None,
                                "p90": float(np.percentile(dz, 90)) if dz.size else None},
             "end_xyz_mm": end_xyz.tolist(), "start_gt_xyz_mm": gt_start_xyz.tolist(),

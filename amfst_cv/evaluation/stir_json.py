@@ -87,7 +87,6 @@ def write_stir_json(out_dir: str | os.PathLike, data_root: str | os.PathLike, re
             positions3d.setdefault(rec["tracker"], {})[key] = rec["stir3d"]["end_xyz_mm"]
     written = []
     if start3d:
-        # unmatched points are NaN (Python's json reads them; the scorer then counts them beyond every threshold)
         for name, doc in (("gt_3d_positions_start.json", start3d), ("gt_3d_positions_end.json", end3d)):
             atomic_write_text(out / name, json.dumps(doc))
             written.append(out / name)
