@@ -1,4 +1,5 @@
 """LK and DIS flow backends against known motion and the FlyingChairs truth."""
+import cv2 as cv
 import numpy as np
 import pytest
 
@@ -65,13 +66,22 @@ def test_lk_initial_guess_reaches_large_motion(scene):
     assert np.median(np.linalg.norm(guessed - truth[keep], axis=1)[v1]) < 0.1
 
 
-def test_lk_invalid_outside_image(scene):
-    tex, base, img0, pts = scene
-    flow = PyrLKFlow()
-    f0 = flow.prepare(img0)
-    p = np.array([[100, 100]], np.float32)
-    out, valid = flow.track(f0, f0, p, init_xy=np.array([[-50, 100]], np.float32))
-    assert out.shape == (1, 2) and valid.dtype == bool
+def test_lk_invalid_outside_image():
+    """LK may report success (status 1) for a window that slid past the border; the backend still says invalid."""
+    from scenes import texture
+
+    img0 = cv.resize(texture(0.5), (320, 256))
+    h, w = img0.shape[:2]
+    shifted = np.ascontiguousarray(np.roll(img0, 6, axis=1))  # content moves 6 px to the right
+    flow = PyrLKFlow(LKConfig(max_residual=None))  # isolate the image-bounds rule from the residual check
+    f0, f1 = flow.prepare(img0), flow.prepare(shifted)
+    p = np.array([[w - 4.0, h / 2], [w / 2, h / 2]], np.float32)   # the first lands 2 px beyond the last column
+    raw, status, _ = cv.calcOpticalFlowPyrLK(f0, f1, p.reshape(-1, 1, 2), None, winSize=(15, 15), maxLevel=3)
+    assert status[0, 0] == 1 and raw[0, 0, 0] > w - 1  # OpenCV alone calls it a success
+    out, valid = flow.track(f0, f1, p)
+    assert out.shape == (2, 2) and valid.dtype == bool
+    assert not valid[0]
+    assert valid[1] and abs(out[1, 0] - (w / 2 + 6)) < 0.5
 
 
 def read_flo(path):

@@ -144,28 +144,61 @@ def test_features_prepared_once_per_frame():
     flow.prepare = lambda f: prepared.append(1) or original(f)
     steps = run(make_tracker("amfst", k=4, flow=flow), 20)
     assert len(prepared) == 20
-    assert all(s.prepare_calls == 1 for s in steps)
+    assert all(s.prepare_calls == 1 for s in steps)  # counted by the tracker as prepare runs
     assert steps[-1].flow_calls == 2 * len(steps[-1].candidate_frames)
 
 
+class AgingFlow(ScriptedFlow):
+    """ScriptedFlow whose forward-backward error grows with the frame gap, plus per-pair noise.
+
+    Each direction adds ``0.02 px`` per frame of gap and up to ``0.15 px`` of noise drawn per
+    (frame pair, point): every back-check still passes ``tau_px = 1`` for gaps below 15 frames, a
+    recent frame usually scores better than an old one (as appearance change makes it on real
+    clips), and which recent frame is best differs between points.
+    """
+
+    def track(self, src, dst, pts_xy, init_xy=None):
+        out, valid = super().track(src, dst, pts_xy, init_xy)
+        noise = np.random.default_rng(1000 * int(src) + int(dst)).uniform(0.0, 0.15, len(out))
+        out = out.copy()
+        out[:, 1] += 0.02 * abs(dst - src) + noise
+        return out, valid
+
+
 def test_anchor_keeps_frame_zero_paper_may_drop_it():
-    flow = ScriptedFlow()
-    anchored = run(make_tracker("amfst", k=3, flow=flow))
+    anchored = run(make_tracker("amfst", k=3, flow=AgingFlow(band_frames=())), 15)
     assert all(0 in s.reliable_frames for s in anchored)
-    paper = run(make_tracker("amfst", k=3, flow=ScriptedFlow(), variant="paper"))
-    assert paper[-1].reliable_frames != () and isinstance(paper[-1].reliable_frames[0], int)
+    paper = run(make_tracker("amfst", k=3, flow=AgingFlow(band_frames=()), variant="paper"), 15)
+    # the literal rule follows the objective: frame 0, the worst candidate, leaves R
+    assert any(0 not in s.reliable_frames for s in paper[3:])
+    assert all(0 not in s.reliable_frames for s in paper[-5:])
+
+
+def _last_visible_frames(steps, t):
+    """Frame of each point's last visible position before t (-1 when never visible)."""
+    last = np.full(len(QUERY), -1)
+    for s in steps[:t]:
+        last[s.visible] = s.frame_index
+    return last
 
 
 def test_pins_keep_last_visible_frame():
-    steps = run(make_tracker("amfst", k=4, flow=ScriptedFlow(), config={"pins": True, "anchor": False}))
-    for t in range(11, 20):
-        s = steps[t]
-        occluded_ids = np.flatnonzero(~s.visible)
-        if occluded_ids.size and t < 19:
-            # the frame before the first occlusion stays reliable
-            assert any(f < t for f in s.reliable_frames)
+    """While a point is hidden, the frame of its last visible position stays in R (pins on, not off)."""
+    def pinned_everywhere(pins):
+        flow = AgingFlow(band_frames=range(10, 20))
+        steps = run(make_tracker("amfst", k=4, flow=flow, config={"pins": pins, "anchor": False}), 25)
+        held = []
+        for t in range(11, 20):
+            s = steps[t]
+            hidden = np.flatnonzero(~s.visible)
+            if hidden.size:
+                last = _last_visible_frames(steps, t)[hidden]
+                held.append(set(int(f) for f in last) <= set(s.reliable_frames))
+        return held
 
-
+    with_pins, without = pinned_everywhere(True), pinned_everywhere(False)
+    assert with_pins and all(with_pins)
+    assert not all(without)  # the recent frames crowd it out
 def test_concurrent_equals_sequential():
     a = run(make_tracker("amfst", k=5, flow=ScriptedFlow()))
     b = run(make_tracker("amfst", k=5, flow=ScriptedFlow(), config={"workers": 2}))
@@ -175,9 +208,22 @@ def test_concurrent_equals_sequential():
         np.testing.assert_array_equal(sa.epe_matrix, sb.epe_matrix)
 
 
-def test_chained_score_runs_and_is_exact_without_noise():
-    steps = run(make_tracker("amfst", k=4, flow=ScriptedFlow(), config={"score": "chained"}))
-    np.testing.assert_allclose(steps[-1].positions_xy, truth(39), atol=1e-3)
+def test_chained_score_is_mft_uncertainty_chaining():
+    """score = sqrt(sigma_f^2 + E^2) with sigma_f the score each point chose at frame f (0 at the query)."""
+    steps = run(make_tracker("amfst", k=4, flow=AgingFlow(), config={"score": "chained"}), 25)
+    sigma = {0: np.zeros(len(QUERY))}
+    checked = 0
+    for s in steps[1:]:
+        rows = [sigma[int(f)] for f in s.candidate_frames]
+        expected = np.sqrt(np.square(np.stack(rows)) + np.square(s.epe_matrix.astype(np.float64)))
+        finite = np.isfinite(expected)
+        np.testing.assert_allclose(s.score_matrix[finite], expected[finite], rtol=1e-5)
+        checked += int((np.stack(rows)[finite] > 0).sum())
+        chosen = np.array([list(s.candidate_frames).index(f) if f >= 0 else 0 for f in s.source_frame])
+        sigma[s.frame_index] = np.where(s.visible, s.score_matrix[chosen, np.arange(len(QUERY))], np.inf)
+    assert checked > 0  # the chained part was exercised (sigma_f > 0)
+    epe = run(make_tracker("amfst", k=4, flow=AgingFlow(), config={"score": "epe"}), 10)
+    np.testing.assert_array_equal(epe[-1].score_matrix, epe[-1].epe_matrix)
 
 
 @pytest.mark.parametrize("bad,match", [

@@ -285,8 +285,9 @@ class Step:
     flow_calls : int
         Backend ``track`` calls made at this frame.
     prepare_calls : int
-        Backend ``prepare`` calls made at this frame (always 1: features
-        are computed once per frame and reused by every back-check).
+        Backend ``prepare`` calls made at this frame, counted as they happen
+        (1 by design: features are computed once per frame and reused by every
+        back-check).
     flow_seconds : float
         Wall time during which a backend ``prepare`` or ``track`` call was
         running (with concurrent calls, the union of their intervals; so
@@ -337,6 +338,7 @@ class _Tracker:
         self._t = -1
         self._executor: concurrent.futures.ThreadPoolExecutor | None = None
         self._flow_seconds = 0.0
+        self._prepare_count = 0
         # (start, end) of each backend track call of the current step; list.append is
         # atomic under the GIL, so worker threads can record without a lock.
         self._track_intervals: list[tuple[float, float]] = []
@@ -388,7 +390,7 @@ class _Tracker:
         empty = np.zeros((0, n), np.float32)
         return Step(0, query.copy(), np.ones(n, bool), np.zeros(n, np.float32), np.zeros(n, np.int32),
                     np.zeros(0, np.int64), empty, empty, None, np.zeros((0, n, 2), np.float32), (0,),
-                    self.memory.frames, 0, 1, self._take_flow_seconds(), 0.0)
+                    self.memory.frames, 0, self._take_prepare_calls(), self._take_flow_seconds(), 0.0)
 
     def track(self, frame: np.ndarray, mask: np.ndarray | None = None) -> Step:
         """Track the points into the next frame.
@@ -470,8 +472,8 @@ class _Tracker:
         self._from_query = {f: self._from_query[f] for f in self.memory.frames}
         self._t = t
         return Step(t, positions.copy(), visible.copy(), epe_out, source, cand, epe, score, mask_matrix, preds,
-                    tuple(int(f) for f in reliable), self.memory.frames, len(self._track_intervals), 1,
-                    self._take_flow_seconds(), time.perf_counter() - start)
+                    tuple(int(f) for f in reliable), self.memory.frames, len(self._track_intervals),
+                    self._take_prepare_calls(), self._take_flow_seconds(), time.perf_counter() - start)
 
     def _update_guess(self, positions: np.ndarray, visible: np.ndarray, from_query_t: np.ndarray | None = None) -> None:
         """Initial guesses for the next frame (see ``TrackerConfig.initial_guess`` and ``prior``)."""
@@ -528,7 +530,13 @@ class _Tracker:
         t0 = time.perf_counter()
         features = self.flow.prepare(frame)
         self._flow_seconds += time.perf_counter() - t0
+        self._prepare_count += 1
         return features
+
+    def _take_prepare_calls(self) -> int:
+        """Backend ``prepare`` calls since the last step (reset)."""
+        count, self._prepare_count = self._prepare_count, 0
+        return count
 
     def _take_flow_seconds(self) -> float:
         """Prepare time plus the wall time covered by the step's track calls (their union)."""
