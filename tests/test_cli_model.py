@@ -114,8 +114,12 @@ _OTHER_KINDS = {
 
 @pytest.mark.parametrize("kind", sorted(_OTHER_KINDS))
 def test_stereo_and_sam2_kinds(tmp_path, capsys, kind):
-    if kind not in _onnx.contract_kinds():
-        pytest.skip(f"the {kind} contract is not registered in this checkout")
+    import importlib
+
+    for module in _onnx.CONTRACT_MODULES:  # they register the stereo and SAM2 contracts on import
+        importlib.import_module(module)
+    # a broken registration must fail here, not show up as a skip
+    assert kind in _onnx.contract_kinds(), f"the {kind} contract is not registered"
     path = save(_OTHER_KINDS[kind](), tmp_path / f"{kind}.onnx")
     code, out, err = _check(capsys, path, "--kind", kind)
     assert code == 0, err

@@ -238,3 +238,19 @@ def test_refine_config_validation():
         ClassicalConfig(refine_memory_weight=1.5)
     with pytest.raises(ValueError, match="depth_dilate_px"):
         ClassicalConfig(depth_dilate_px=-1)
+
+
+def test_propagation_moves_the_previous_mask_along_the_flow():
+    """The carried-over mask follows prev_flow (frame t-1 -> t): +20 px in x moves it 20 px right, not left."""
+    frame, _ = _synthetic_scene(3)
+    seg = ClassicalSegmenter(ClassicalConfig(work_width_px=320, keep_previous_frames=2, propagate_with_flow=True))
+    first = seg.init(frame)
+    assert first.any()
+    blank, _ = _synthetic_scene(3, shaft_xy=((0, 0), (0, 0)), width_px=1)
+    flow = np.zeros((*frame.shape[:2], 2), np.float32)
+    flow[..., 0] = 20.0
+    second = seg.segment(blank, prev_flow=flow)
+    moved = np.zeros_like(first)
+    moved[:, 20:] = first[:, :-20]
+    assert _iou(second, moved) > 0.9
+    assert _iou(second, first) < _iou(second, moved) - 0.1
