@@ -16,8 +16,7 @@ gives every plug-in the same three pieces:
    Dims are fixed integers or symbolic names (``"H"``, ``"N"``); a symbolic
    name must take the same value wherever a model fixes it, so a model with a
    fixed ``image1 [1,3,440,1024]`` also fixes ``H = 440`` for ``image2``.
-3. :func:`bind_model` (and its halves :func:`bind_inputs`,
-   :func:`bind_outputs`) reads the names, shapes and dtypes from the session,
+3. :func:`bind_model` reads the names, shapes and dtypes from the session,
    matches them to the contract and returns the map canonical name -> actual
    name, or raises an ``InputError`` naming what was expected and what the
    model has, e.g.::
@@ -60,7 +59,7 @@ __all__ = [
     "SessionConfig", "make_session", "provider_name",
     "TensorSpec", "TensorInfo", "ModelContract", "ModelBinding",
     "describe_inputs", "describe_outputs", "format_tensors",
-    "bind_inputs", "bind_outputs", "bind_model",
+    "bind_model",
     "register_contract", "get_contract", "contract_kinds", "load_contracts", "CONTRACT_MODULES",
     "dry_inputs", "run_timed", "check_run_outputs", "RUN_ERRORS", "rgb_tensor", "pad_amount", "to_model_xy", "from_model_xy",
     "DENSE_FLOW", "SPARSE_ENCODER", "SPARSE_POINTS",
@@ -434,46 +433,6 @@ def _bind_outputs(contract, outputs, dims, where, problems) -> dict[str, str]:
         _match(spec, last, "output", dims, where, problems)
         return {spec.name: last.name}
     return _bind(contract.outputs, outputs, "output", dims, where, problems)
-
-
-def bind_inputs(session: ort.InferenceSession, contract: ModelContract, *, model_name: str | None = None
-                ) -> dict[str, str]:
-    """Map the contract's input names to the session's input names.
-
-    Parameters
-    ----------
-    session : onnxruntime.InferenceSession
-    contract : ModelContract
-    model_name : str, optional
-        Used in the error message (e.g. the file name).
-
-    Returns
-    -------
-    dict str -> str
-        Canonical name -> session input name.
-
-    Raises
-    ------
-    InputError
-        A required input is missing, or has the wrong rank, dtype or fixed size.
-    """
-    inputs, outputs = describe_inputs(session), describe_outputs(session)
-    problems: list[str] = []
-    binding = _bind_inputs(contract, inputs, {}, {}, problems)
-    if problems:
-        _raise(contract, problems, inputs, outputs, model_name)
-    return binding
-
-
-def bind_outputs(session: ort.InferenceSession, contract: ModelContract, *, model_name: str | None = None
-                 ) -> dict[str, str]:
-    """Map the contract's output names to the session's output names (see :func:`bind_inputs`)."""
-    inputs, outputs = describe_inputs(session), describe_outputs(session)
-    problems: list[str] = []
-    binding = _bind_outputs(contract, outputs, {}, {}, problems)
-    if problems:
-        _raise(contract, problems, inputs, outputs, model_name)
-    return binding
 
 
 def bind_model(session: ort.InferenceSession, contract: ModelContract, *, model_name: str | None = None

@@ -39,6 +39,18 @@ class Registry(Generic[T]):
 
         return decorator
 
+    def unregister(self, name: str) -> None:
+        """Remove ``name`` (for plug-ins registered for a while, e.g. by tests).
+
+        Raises
+        ------
+        KeyError
+            ``name`` is not registered.
+        """
+        if name not in self._classes:
+            raise KeyError(f"{self.kind} {name!r} is not registered")
+        del self._classes[name]
+
     def names(self) -> tuple[str, ...]:
         """Registered names, sorted."""
         return tuple(sorted(self._classes))

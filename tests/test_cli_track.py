@@ -315,12 +315,15 @@ class _FailingFlow(PyrLKFlow):
 
 
 def test_runtime_error_midway_exit_1_and_nothing_written(clips, tmp_path, capsys):
-    if "test-failing-lk" not in FLOW_BACKENDS:
-        FLOW_BACKENDS.register("test-failing-lk")(_FailingFlow)
-    out = tmp_path / "out"
-    rc, cap = _run([clips["mono"], "--grid", GRID_PX, "--flow", "test-failing-lk", "--out", out], capsys)
-    assert rc == 1 and "simulated backend crash" in cap.err
-    assert not out.exists()
+    FLOW_BACKENDS.register("test-failing-lk")(_FailingFlow)
+    try:
+        out = tmp_path / "out"
+        rc, cap = _run([clips["mono"], "--grid", GRID_PX, "--flow", "test-failing-lk", "--out", out], capsys)
+        assert rc == 1 and "simulated backend crash" in cap.err
+        assert not out.exists()
+    finally:
+        FLOW_BACKENDS.unregister("test-failing-lk")  # the global registry is left as found
+    assert "test-failing-lk" not in FLOW_BACKENDS
 
 
 def test_onnx_dense_flow_flags(clips, tmp_path, capsys):
@@ -388,19 +391,21 @@ class _BoxSegmenter:
         return self._box(frame_bgr)
 
 
-def _register_box_segmenter():
+@pytest.fixture
+def box_segmenter():
+    """``test-box`` in the global segmenter registry for one test, removed afterwards."""
     from amfst_cv.segmentation.base import SEGMENTERS
 
-    if "test-box" not in SEGMENTERS:
-        SEGMENTERS.register("test-box")(_BoxSegmenter)
+    SEGMENTERS.register("test-box")(_BoxSegmenter)
+    yield "test-box"
+    SEGMENTERS.unregister("test-box")
 
 
 def _in_box(q):
     return (q[:, 0] >= 30) & (q[:, 0] < 70) & (q[:, 1] >= 20) & (q[:, 1] < 50)
 
 
-def test_segmenter_masks_exclude_points_and_tint_the_video(clips, tmp_path, capsys):
-    _register_box_segmenter()
+def test_segmenter_masks_exclude_points_and_tint_the_video(clips, tmp_path, capsys, box_segmenter):
     # a points file is kept as given, also on the instrument: those points are excluded while in the mask
     pts = tmp_path / "grid.npy"
     q = np.stack(np.meshgrid(np.arange(8.0, W - 8, GRID_PX), np.arange(8.0, H - 8, GRID_PX)), -1).reshape(-1, 2)
@@ -436,8 +441,7 @@ def test_segmenter_masks_exclude_points_and_tint_the_video(clips, tmp_path, caps
     assert report["input"]["points"]["dropped_on_instrument"] == _in_box(every).sum() == len(every) - len(kept)
 
 
-def test_segmenter_on_calibrated_stereo_gets_depth_and_prompts(clips, tmp_path, capsys):
-    _register_box_segmenter()
+def test_segmenter_on_calibrated_stereo_gets_depth_and_prompts(clips, tmp_path, capsys, box_segmenter):
     cfg = tmp_path / "sgbm.toml"
     cfg.write_text("[disparity_config]\nnum_disparities_px = 16\n")   # the 96 px wide views need few disparities
     rc, cap = _run([clips["sbs"], "--sbs", "--calib", clips["calib"], "--grid", GRID_PX, "--segmenter", "test-box",

@@ -77,7 +77,6 @@ def test_bind_dense_flow_by_alias(tmp_path):
     assert binding.inputs == {"image1": "img1", "image2": "img2"}
     assert binding.outputs == {"flow": "flow"}
     assert binding.dims == {}
-    assert _onnx.bind_inputs(session, _onnx.DENSE_FLOW) == {"image1": "img1", "image2": "img2"}
 
 
 def test_bind_reads_fixed_dims_and_last_output(tmp_path):
@@ -177,3 +176,19 @@ def test_model_xy_mapping_is_cv_resize_convention_and_inverts():
     np.testing.assert_allclose(m[0], [-0.25, -0.25], atol=1e-6)       # (0 + 0.5) / 2 - 0.5
     np.testing.assert_allclose(m[1], [49.25, 24.25], atol=1e-6)
     np.testing.assert_allclose(_onnx.from_model_xy(m, (50, 100), (25, 50)), pts, atol=1e-5)
+
+
+def test_registry_unregister_leaves_it_as_found():
+    from amfst_cv._registry import Registry
+
+    reg = Registry("widget")
+
+    @reg.register("w")
+    class Widget:
+        pass
+
+    assert "w" in reg
+    reg.unregister("w")
+    assert "w" not in reg and reg.names() == ()
+    with pytest.raises(KeyError, match="widget 'w' is not registered"):
+        reg.unregister("w")

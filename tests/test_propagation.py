@@ -1,7 +1,7 @@
 """Scene-motion propagation of hidden points and the motion-coherence check."""
 import numpy as np
 
-from amfst_cv.tracking.propagation import fit_scene_affine, incoherent_movers, propagate_hidden
+from amfst_cv.tracking.propagation import departs_from_affine, fit_scene_affine, propagate_hidden
 
 
 def similarity(scale, angle_deg, shift_xy):
@@ -55,7 +55,8 @@ def test_dragged_points_are_incoherent():
     curr = apply(similarity(1.01, 0.5, (1.0, 1.0)), prev)
     dragged = np.arange(0, 300, 10)
     curr[dragged] += [6.0, 0.0]  # an instrument sliding over them
-    bad = incoherent_movers(prev, curr, ransac_px=1.0, coherence_px=2.0)
+    affine, _ = fit_scene_affine(prev, curr, ransac_px=1.0)
+    bad = departs_from_affine(prev, curr, affine, coherence_px=2.0)
     np.testing.assert_array_equal(np.flatnonzero(bad), dragged)
 
 

@@ -26,7 +26,7 @@ from __future__ import annotations
 import cv2 as cv
 import numpy as np
 
-__all__ = ["fit_scene_affine", "propagate_hidden", "incoherent_movers", "departs_from_affine", "residual_field",
+__all__ = ["fit_scene_affine", "propagate_hidden", "departs_from_affine", "residual_field",
            "departs_from_local_motion"]
 
 #: Fewer visible movers than this and the affine fit is not trusted (the guess is held).
@@ -58,30 +58,6 @@ def fit_scene_affine(prev_xy: np.ndarray, curr_xy: np.ndarray, *, ransac_px: flo
     if affine is None:
         return None, None
     return affine, inliers.reshape(-1).astype(bool)
-
-
-def incoherent_movers(prev_xy: np.ndarray, curr_xy: np.ndarray, *, ransac_px: float,
-                      coherence_px: float) -> np.ndarray:
-    """Points whose frame-to-frame motion departs from the scene's affine motion by more than ``coherence_px``.
-
-    Tissue moves smoothly with the camera; a point dragged along by an
-    instrument sliding over it moves with the instrument instead. The test is
-    ``||x_t - A_t x_{t-1}|| > coherence_px`` with ``A_t`` from
-    :func:`fit_scene_affine`.
-
-    Parameters
-    ----------
-    prev_xy, curr_xy : numpy.ndarray, shape (M, 2), float32, pixels
-    ransac_px, coherence_px : float, keyword-only
-        RANSAC threshold of the fit and the tolerated departure, pixels.
-
-    Returns
-    -------
-    numpy.ndarray, shape (M,), bool
-        True = incoherent (all False when the fit is not possible).
-    """
-    affine, _ = fit_scene_affine(prev_xy, curr_xy, ransac_px=ransac_px)
-    return departs_from_affine(prev_xy, curr_xy, affine, coherence_px=coherence_px)
 
 
 def departs_from_affine(prev_xy: np.ndarray, curr_xy: np.ndarray, affine: np.ndarray | None, *,

@@ -137,7 +137,7 @@ class TrackerConfig(Config):
         chain baseline never applies it): a point visible at
         ``t-1`` and ``t`` whose motion departs from the scene's affine motion
         by more than this is marked occluded and held
-        (:func:`~amfst_cv.tracking.propagation.incoherent_movers`); catches
+        (:func:`~amfst_cv.tracking.propagation.departs_from_local_motion`); catches
         points dragged by an instrument that the forward-backward test passes.
     coherence_model : {"local", "affine"}
         What a point's motion is compared with: ``affine``, the scene's
@@ -275,8 +275,6 @@ class Step:
         ``O_mask[f, p]``: the prediction from ``f`` fell in the instrument mask.
     predictions_xy : numpy.ndarray, shape (F, N, 2), float32, pixels
         Forward predictions ``y_f(p)`` (NaN where not computed).
-    chosen_frame : numpy.ndarray, shape (N,), int64
-        Same as ``source_frame`` (kept for lessons that talk of ``f*(p)``).
     reliable_frames : tuple of int
         A-MFST: the reliable set ``R`` after this frame; MFST: the candidates;
         chain: the previous frame.
@@ -318,9 +316,6 @@ class Step:
         """``~visible``, shape (N,), bool."""
         return ~self.visible
 
-    @property
-    def chosen_frame(self) -> np.ndarray:
-        return self.source_frame
 
 
 class _Tracker:
