@@ -192,3 +192,54 @@ def test_registry_unregister_leaves_it_as_found():
     assert "w" not in reg and reg.names() == ()
     with pytest.raises(KeyError, match="widget 'w' is not registered"):
         reg.unregister("w")
+
+
+def test_segmenter_names_do_not_depend_on_import_order():
+    import subprocess
+    import sys
+
+    code = "from amfst_cv.segmentation.base import SEGMENTERS; print(','.join(SEGMENTERS.names()))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
+    assert out == "classical,none,sam2-onnx"  # before anything imported the backends
+
+
+def test_a_backend_from_another_distribution_appears_by_entry_point(tmp_path, monkeypatch):
+    """A tiny distribution (dist-info metadata with an amfst_cv.flow entry point) on a temporary path."""
+    import sys
+
+    from amfst_cv.errors import InputError
+    from amfst_cv.flow import FLOW_BACKENDS
+    from amfst_cv.tracking import make_tracker
+
+    pkg = tmp_path / "extflow"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text(
+        "import dataclasses\n"
+        "from amfst_cv.config import Config\n"
+        "from amfst_cv.flow.lk import PyrLKFlow\n"
+        "@dataclasses.dataclass(frozen=True, kw_only=True)\n"
+        "class ShiftConfig(Config):\n"
+        "    shift_px: float = 0.0\n"
+        "class ShiftFlow(PyrLKFlow):\n"
+        "    config_class = ShiftConfig\n"
+        "    def __init__(self, config=None):\n"
+        "        super().__init__()\n"
+        "        self.shift = (config or ShiftConfig()).shift_px\n")
+    dist = tmp_path / "extflow-1.0.dist-info"
+    dist.mkdir()
+    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: extflow\nVersion: 1.0\n")
+    (dist / "entry_points.txt").write_text("[amfst_cv.flow]\nshift-lk = extflow:ShiftFlow\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    assert "shift-lk" in FLOW_BACKENDS.names() and "shift-lk" in FLOW_BACKENDS
+    try:
+        backend = FLOW_BACKENDS.build("shift-lk", {"shift_px": 2.5}, flag="--flow")
+        assert type(backend).__name__ == "ShiftFlow" and backend.shift == 2.5
+        assert make_tracker("amfst", flow="shift-lk").flow.name == "shift-lk"
+        with pytest.raises(InputError, match=r"--flow shift-lk: ShiftConfig: unknown key\(s\) 'shift'"):
+            FLOW_BACKENDS.build("shift-lk", {"shift": 1}, flag="--flow")
+        with pytest.raises(InputError, match=r"--flow: unknown flow backend 'nope'"):
+            FLOW_BACKENDS.build("nope", flag="--flow")
+    finally:
+        if "shift-lk" in FLOW_BACKENDS._classes:  # resolved during the test: leave the registry as found
+            FLOW_BACKENDS.unregister("shift-lk")
+        sys.modules.pop("extflow", None)

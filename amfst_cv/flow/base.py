@@ -78,7 +78,7 @@ class FlowBackend(Protocol):
         ...
 
 
-FLOW_BACKENDS: Registry[FlowBackend] = Registry("flow backend")
+FLOW_BACKENDS: Registry[FlowBackend] = Registry("flow backend", entry_point_group="amfst_cv.flow")
 
 
 def make_flow(name: str, /, **params: Any) -> FlowBackend:

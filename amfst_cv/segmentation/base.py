@@ -47,7 +47,10 @@ class Segmenter(Protocol):
         ...
 
 
-SEGMENTERS: Registry[Segmenter] = Registry("segmenter")
+SEGMENTERS: Registry[Segmenter] = Registry("segmenter", entry_point_group="amfst_cv.segmenters")
+# the package's own segmenters, listed without importing them (sam2-onnx loads onnxruntime)
+SEGMENTERS.add_lazy("classical", "amfst_cv.segmentation.classical:ClassicalSegmenter")
+SEGMENTERS.add_lazy("sam2-onnx", "amfst_cv.segmentation.sam2_onnx:SAM2ONNXSegmenter")
 
 
 def make_segmenter(name: str, /, **params: Any) -> Segmenter:

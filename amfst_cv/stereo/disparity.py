@@ -63,7 +63,7 @@ class DisparityBackend(Protocol):
         ...
 
 
-DISPARITY_BACKENDS: Registry[DisparityBackend] = Registry("disparity backend")
+DISPARITY_BACKENDS: Registry[DisparityBackend] = Registry("disparity backend", entry_point_group="amfst_cv.disparity")
 
 
 def make_disparity(name: str, /, **params: Any) -> DisparityBackend:
