@@ -337,6 +337,7 @@ class _Tracker:
         # (start, end) of each backend track call of the current step; list.append is
         # atomic under the GIL, so worker threads can record without a lock.
         self._track_intervals: list[tuple[float, float]] = []
+        self._warp_intervals: list[tuple[float, float]] = []  # candidate warps (not track calls)
         self._prior: ConstantVelocityKalman | None = None
 
     # -- public interface -------------------------------------------------
@@ -367,6 +368,7 @@ class _Tracker:
         self.memory.clear()
         self._flow_seconds = 0.0
         self._track_intervals = []
+        self._warp_intervals = []
         features = self._prepare(frame)
         self._positions = query.copy()
         self._query = query.copy()
@@ -408,6 +410,7 @@ class _Tracker:
         mask_b = None if mask is None else check_mask(mask, self._shape_hw)
         t = self._t + 1
         self._track_intervals = []
+        self._warp_intervals = []
         features = self._prepare(frame)
         motion = self._estimate_motion(frame)
         wide = motion is not None and not motion.reliable and getattr(self.flow, "supports_wide_search", False)
@@ -535,7 +538,7 @@ class _Tracker:
 
     def _take_flow_seconds(self) -> float:
         """Prepare time plus the wall time covered by the step's track calls (their union)."""
-        value = self._flow_seconds + _union_seconds(self._track_intervals)
+        value = self._flow_seconds + _union_seconds(self._track_intervals + self._warp_intervals)
         self._flow_seconds = 0.0
         return value
 
@@ -604,35 +607,18 @@ class _Tracker:
         if warp is not None:
             t0 = time.perf_counter()
             src_features = self.flow.warp_features(record.features, warp)
-            self._flow_seconds += time.perf_counter() - t0
+            self._warp_intervals.append((t0, time.perf_counter()))  # may run in a worker thread
             x_src = apply_motion(warp, x)
             src_ok = points_inside(x_src, self._shape_hw)
             x_src = np.where(src_ok[:, None], x_src, x).astype(np.float32)
-        y, valid_fwd = self._track_call(src_features, features_t, x_src, g, wide)
-        if src_ok is not None:
-            valid_fwd = valid_fwd & src_ok
-        if self._uses_fb():
-            # Only points whose forward track is valid go back: the others have
-            # E = inf whatever the backward track says, and LK tracks each point
-            # independently, so the result is the same as tracking all of them.
-            ok = np.flatnonzero(valid_fwd)
-            err = np.full(idx.size, np.inf, np.float32)
-            if ok.size:
-                x_ok, y_ok = x_src[ok], y[ok]
-                # The backward track starts where the forward one would land if the
-                # guess had been exact, shifted by the forward's departure from the
-                # guess: neither direction is handed the answer.
-                back_init = None if g is None else (x_ok + (y_ok - g[ok])).astype(np.float32)
-                z, valid_bwd = self._track_call(features_t, src_features, y_ok, back_init, wide)
-                if warp is not None:
-                    z = apply_motion(np.linalg.inv(warp), z)
-                err[ok] = endpoint_error(x[ok], z, valid_bwd)
-        else:
-            err = np.where(valid_fwd, 0.0, np.inf).astype(np.float32)
+        inverse = None if warp is None else np.linalg.inv(warp)
+        y, err = self._fb_pass(src_features, features_t, x_src, g, wide, x_ref=x, inverse=inverse, src_ok=src_ok)
         if retry:
             again = np.flatnonzero(~(err <= self.config.tau_px))
             if again.size:
-                y2, e2 = self._fb_retry_wide(record.features, features_t, x[again], None if g is None else g[again])
+                # the t-1 candidate once more with a wide search, unwarped; kept where its E is lower
+                y2, e2 = self._fb_pass(record.features, features_t, x[again], None if g is None else g[again], True,
+                                       x_ref=x[again])
                 better = e2 < err[again]
                 y[again[better]] = y2[better]
                 err[again[better]] = e2[better]
@@ -640,16 +626,34 @@ class _Tracker:
         epe[idx] = err
         return preds, epe
 
-    def _fb_retry_wide(self, src_features, features_t, x: np.ndarray, g: np.ndarray | None
-                       ) -> tuple[np.ndarray, np.ndarray]:
-        """Forward-backward of ``x`` with a wide search (no warping: the ``t-1`` candidate); ``(y, E)``."""
-        y, valid = self._track_call(src_features, features_t, x, g, True)
-        err = np.full(x.shape[0], np.inf, np.float32)
-        ok = np.flatnonzero(valid)
+    def _fb_pass(self, src_features, features_t, x_src: np.ndarray, g: np.ndarray | None, wide: bool, *,
+                 x_ref: np.ndarray, inverse: np.ndarray | None = None, src_ok: np.ndarray | None = None
+                 ) -> tuple[np.ndarray, np.ndarray]:
+        """One forward (``src -> t``) and backward pass; ``(y, E)`` with ``E = ||inverse(z) - x_ref||``.
+
+        ``x_src`` are the points in the source features (``x_ref`` mapped by the
+        warp, if any); ``src_ok`` marks those that landed inside the warped image.
+        """
+        y, valid_fwd = self._track_call(src_features, features_t, x_src, g, wide)
+        if src_ok is not None:
+            valid_fwd = valid_fwd & src_ok
+        if not self._uses_fb():
+            return y, np.where(valid_fwd, 0.0, np.inf).astype(np.float32)
+        # Only points whose forward track is valid go back: the others have
+        # E = inf whatever the backward track says, and LK tracks each point
+        # independently, so the result is the same as tracking all of them.
+        ok = np.flatnonzero(valid_fwd)
+        err = np.full(x_src.shape[0], np.inf, np.float32)
         if ok.size:
-            back_init = None if g is None else (x[ok] + (y[ok] - g[ok])).astype(np.float32)
-            z, valid_bwd = self._track_call(features_t, src_features, y[ok], back_init, True)
-            err[ok] = endpoint_error(x[ok], z, valid_bwd)
+            x_ok, y_ok = x_src[ok], y[ok]
+            # The backward track starts where the forward one would land if the
+            # guess had been exact, shifted by the forward's departure from the
+            # guess: neither direction is handed the answer.
+            back_init = None if g is None else (x_ok + (y_ok - g[ok])).astype(np.float32)
+            z, valid_bwd = self._track_call(features_t, src_features, y_ok, back_init, wide)
+            if inverse is not None:
+                z = apply_motion(inverse, z)
+            err[ok] = endpoint_error(x_ref[ok], z, valid_bwd)
         return y, err
 
     # -- per-kind hooks ---------------------------------------------------
