@@ -683,29 +683,11 @@ def _config_dict(obj) -> dict | None:
     return cfg.to_dict() if isinstance(cfg, Config) else None
 
 
-def _points_3d(left, right, step, rectifier, previous_disparity):
-    """3D of the visible points by sparse stereo matching (NaN for hidden or unmatched points)."""
-    from ..stereo.sparse_depth import points_xyz_mm, sparse_disparity
-
-    vis = np.flatnonzero(step.visible)
-    n = step.positions_xy.shape[0]
-    disparity = np.full(n, np.nan, np.float32) if previous_disparity is None else previous_disparity.copy()
-    if vis.size:
-        init = None if previous_disparity is None else previous_disparity[vis]
-        d, _ = sparse_disparity(left, right, step.positions_xy[vis], init_disparity_px=init)
-        disparity[vis] = np.where(np.isfinite(d), d, disparity[vis])  # keep the last match as the next start
-        current = np.full(n, np.nan, np.float32)
-        current[vis] = d
-    else:
-        current = np.full(n, np.nan, np.float32)
-    xyz = points_xyz_mm(step.positions_xy, current, focal_px=rectifier.focal_px, baseline_mm=rectifier.baseline_mm,
-                        cx_px=float(rectifier.P1[0, 2]), cy_px=float(rectifier.P1[1, 2]), doffs_px=rectifier.doffs_px)
-    return xyz, disparity
-
-
 def _track_loop(source, rectifier, segmentation, first_mask, tracker, query_xy, style, video_path, *,
                 quiet: bool, recorder=None) -> dict:
     """Stream the video through the tracker, writing annotated frames; returns tracks and per-frame figures."""
+    from ..stereo.sparse_depth import visible_points_xyz_mm
+
     annotator = TrackAnnotator(style=style)
     start = source.start_frame
     positions, visible, epe, src_frames, indices = [], [], [], [], []
@@ -744,7 +726,8 @@ def _track_loop(source, rectifier, segmentation, first_mask, tracker, query_xy, 
             flow_s.append(step.flow_seconds)
             vis_counts.append(int(step.visible.sum()))
             if rectifier is not None and right is not None:
-                xyz, disparity = _points_3d(left, right, step, rectifier, disparity)
+                xyz, disparity = visible_points_xyz_mm(left, right, step.positions_xy, step.visible, rectifier,
+                                                       previous_disparity_px=disparity)
                 xyz_frames.append(xyz)
             if recorder is not None:
                 recorder.add(step, left)

@@ -14,7 +14,8 @@ from __future__ import annotations
 import numpy as np
 
 from ..stereo.calibration import StereoRectifier
-from ..stereo.sparse_depth import points_xyz_mm, sparse_disparity
+from ..flow.sampling import sample_bilinear
+from ..stereo.sparse_depth import sparse_disparity
 
 __all__ = ["STIR3D_THRESHOLDS_MM", "depth_truth", "score_stir3d"]
 
@@ -39,16 +40,8 @@ def depth_truth(dense_truth_path) -> dict | None:
 
 
 def _sample_disparity(grid: np.ndarray, grid_px: float, pts_xy: np.ndarray) -> np.ndarray:
-    """Bilinear sample of a disparity grid (nodes every ``grid_px`` pixels) at pixel positions."""
-    gh, gw = grid.shape
-    gx = np.clip(pts_xy[:, 0] / grid_px, 0, gw - 1.0)
-    gy = np.clip(pts_xy[:, 1] / grid_px, 0, gh - 1.0)
-    x0 = np.minimum(gx.astype(int), gw - 2)
-    y0 = np.minimum(gy.astype(int), gh - 2)
-    fx, fy = gx - x0, gy - y0
-    top = grid[y0, x0] * (1 - fx) + grid[y0, x0 + 1] * fx
-    bottom = grid[y0 + 1, x0] * (1 - fx) + grid[y0 + 1, x0 + 1] * fx
-    return (top * (1 - fy) + bottom * fy).astype(np.float32)
+    """A disparity grid (nodes every ``grid_px`` pixels) sampled bilinearly at pixel positions."""
+    return sample_bilinear(grid, np.asarray(pts_xy, np.float32) / np.float32(grid_px))
 
 
 def score_stir3d(calibration, size_wh, last_left, last_right, end_pred_xy, start_xy, end_gt_xy, truth: dict,
@@ -79,27 +72,24 @@ def score_stir3d(calibration, size_wh, last_left, last_right, end_pred_xy, start
     rect = StereoRectifier(calibration, size_wh)
     left_r, right_r = rect.rectify(last_left, last_right)
     pred_r = rect.rectify_points_left(end_pred_xy)
-    cam = dict(focal_px=rect.focal_px, baseline_mm=rect.baseline_mm, cx_px=float(rect.P1[0, 2]),
-               cy_px=float(rect.P1[1, 2]), doffs_px=rect.doffs_px)
     d_true_pred = _sample_disparity(truth["grid"][n_frames - 1], truth["grid_px"], pred_r)
     d_pred, matched = sparse_disparity(left_r, right_r, pred_r)  # from zero disparity: the pyramid reaches it
     # a point without a stereo match gets the median disparity of the matched ones: a 3D prediction
     # is needed for every point (STIR's scorer takes one per start point; a NaN would break its KD-tree)
     if matched.any():
         d_pred = np.where(matched, d_pred, np.nanmedian(d_pred[matched])).astype(np.float32)
-    end_xyz = points_xyz_mm(pred_r, d_pred, **cam)
+    end_xyz = rect.points_xyz_mm(pred_r, d_pred)
     gt_end_r = rect.rectify_points_left(end_gt_xy)
     gt_start_r = rect.rectify_points_left(start_xy)
-    gt_end_xyz = points_xyz_mm(gt_end_r, _sample_disparity(truth["grid"][n_frames - 1], truth["grid_px"], gt_end_r),
-                               **cam)
-    gt_start_xyz = points_xyz_mm(gt_start_r, _sample_disparity(truth["grid"][0], truth["grid_px"], gt_start_r), **cam)
+    gt_end_xyz = rect.points_xyz_mm(gt_end_r, _sample_disparity(truth["grid"][n_frames - 1], truth["grid_px"], gt_end_r))
+    gt_start_xyz = rect.points_xyz_mm(gt_start_r, _sample_disparity(truth["grid"][0], truth["grid_px"], gt_start_r))
     lifted = np.isfinite(end_xyz).all(axis=1)  # all points when any matched
     dist = np.full(end_xyz.shape[0], np.inf)  # no match at all in the clip: beyond every threshold
     if lifted.any():
         diff = end_xyz[lifted][:, None, :].astype(np.float64) - gt_end_xyz[None, :, :]
         dist[lifted] = np.sqrt((diff ** 2).sum(axis=2)).min(axis=1)
     acc = {f"{t:g}": float(np.mean(dist <= t)) for t in STIR3D_THRESHOLDS_MM}
-    z_true = points_xyz_mm(pred_r, d_true_pred, **cam)[:, 2]
+    z_true = rect.points_xyz_mm(pred_r, d_true_pred)[:, 2]
     dz = np.abs(end_xyz[:, 2] - z_true)[matched]  # the stereo method's own error: matched points only
     return {"mee_mm": float(np.mean(dist[lifted])) if lifted.any() else None, "accuracy_mm": acc,
             "delta_avg": 100.0 * float(np.mean(list(acc.values()))), "n_points": int(end_xyz.shape[0]),

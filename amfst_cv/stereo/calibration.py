@@ -428,6 +428,17 @@ class StereoRectifier:
         out = cv.undistortPoints(pts, self.calib.camera_matrix_left, self.calib.dist_left, R=self.R1, P=self.P1)
         return out.reshape(-1, 2).astype(np.float32)
 
+    def points_xyz_mm(self, pts_xy, disparity_px) -> np.ndarray:
+        """3D positions in the rectified left camera frame, mm, of rectified-left pixels with their disparities.
+
+        :func:`~amfst_cv.stereo.sparse_depth.points_xyz_mm` with this camera's ``f``, ``B``, ``(cx, cy)``
+        and ``doffs``; shape ``(N, 3)`` float32, NaN where the disparity is NaN.
+        """
+        from .sparse_depth import points_xyz_mm
+
+        return points_xyz_mm(pts_xy, disparity_px, focal_px=self.focal_px, baseline_mm=self.baseline_mm,
+                             cx_px=float(self.P1[0, 2]), cy_px=float(self.P1[1, 2]), doffs_px=self.doffs_px)
+
     def unrectify_points_left(self, pts_xy) -> np.ndarray:
         """Map points of the rectified left view back into the original (distorted) left view.
 

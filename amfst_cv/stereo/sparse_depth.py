@@ -31,7 +31,7 @@ import numpy as np
 
 from ..config import Config, check_positive
 
-__all__ = ["SparseStereoConfig", "sparse_disparity", "points_xyz_mm"]
+__all__ = ["SparseStereoConfig", "sparse_disparity", "points_xyz_mm", "visible_points_xyz_mm"]
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -146,3 +146,38 @@ def points_xyz_mm(pts_xy: np.ndarray, disparity_px: np.ndarray, *, focal_px: flo
     x = (pts[:, 0] - cx_px) * z / focal_px
     y = (pts[:, 1] - cy_px) * z / focal_px
     return np.stack([x, y, z], axis=1).astype(np.float32)
+
+
+def visible_points_xyz_mm(left: np.ndarray, right: np.ndarray, pts_xy: np.ndarray, visible: np.ndarray, rectifier, *,
+                          previous_disparity_px: np.ndarray | None = None,
+                          config: SparseStereoConfig | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """3D of the visible points of one rectified frame pair, for a video (NaN for hidden or unmatched points).
+
+    Parameters
+    ----------
+    left, right : numpy.ndarray, shape (H, W, 3), uint8
+        The rectified pair.
+    pts_xy : numpy.ndarray, shape (N, 2), pixels of the rectified left view
+    visible : numpy.ndarray, shape (N,), bool
+    rectifier : StereoRectifier
+        Its rectified camera (:meth:`~amfst_cv.stereo.StereoRectifier.points_xyz_mm`).
+    previous_disparity_px : numpy.ndarray, shape (N,), optional, keyword-only
+        What this function returned for the previous frame: the matches start there.
+    config : SparseStereoConfig, optional, keyword-only
+
+    Returns
+    -------
+    xyz_mm : numpy.ndarray, shape (N, 3), float32, mm
+    disparity_px : numpy.ndarray, shape (N,), float32
+        Each point's latest matched disparity (kept through frames without a match), to pass back.
+    """
+    n = pts_xy.shape[0]
+    vis = np.flatnonzero(visible)
+    latest = np.full(n, np.nan, np.float32) if previous_disparity_px is None else previous_disparity_px.copy()
+    current = np.full(n, np.nan, np.float32)
+    if vis.size:
+        init = None if previous_disparity_px is None else previous_disparity_px[vis]
+        d, _ = sparse_disparity(left, right, pts_xy[vis], init_disparity_px=init, config=config)
+        current[vis] = d
+        latest[vis] = np.where(np.isfinite(d), d, latest[vis])
+    return rectifier.points_xyz_mm(pts_xy, current), latest
