@@ -159,3 +159,16 @@ def test_registry_and_config_errors():
         PyrLKFlow(config=DISConfig())
     with pytest.raises(ValueError, match="preset"):
         DISFlow(DISConfig(preset="slow"))
+
+
+def test_sample_bilinear_takes_more_points_than_a_remap_map_holds():
+    """More than 32767 points (OpenCV's map row limit) are sampled in chunks, with the same values."""
+    from amfst_cv.flow.sampling import sample_bilinear
+
+    rng = np.random.default_rng(0)
+    field = rng.random((50, 60, 2)).astype(np.float32)
+    pts = (rng.random((40_000, 2)) * [59, 49]).astype(np.float32)
+    out = sample_bilinear(field, pts)
+    assert out.shape == (40_000, 2)
+    np.testing.assert_array_equal(out[:1000], sample_bilinear(field, pts[:1000]))
+    np.testing.assert_array_equal(out[-1000:], sample_bilinear(field, pts[-1000:]))
