@@ -29,9 +29,12 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from amfst_cv.evaluation.roundtrip import REFERENCE_NAME, run_round_trip, tracker_end_fn  # noqa: E402
+from amfst_cv.evaluation.roundtrip import REFERENCE_NAME, left_frames, run_round_trip, tracker_end_fn  # noqa: E402
 from amfst_cv.io.points import grid_points  # noqa: E402
 from amfst_cv.io.video import open_frames  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_core import parse_settings  # noqa: E402  (the KEY=VALUE parser shared by the tools)
 
 DATA = REPO.parent / "shared" / "data"
 
@@ -42,27 +45,6 @@ REAL_CLIPS = {
     "sintel": (DATA / "sintel_raft_demo_frames", {}),
     "surgt": (DATA / "surgt_stereo_sample" / "video.mp4", {"sbs": True}),
 }
-
-
-def load_clip(path: Path, kwargs: dict, max_frames: int | None) -> list[np.ndarray]:
-    source = open_frames(path, **kwargs)
-    frames = []
-    for item in source:
-        frames.append(item[0] if source.is_stereo else item)
-        if max_frames is not None and len(frames) >= max_frames:
-            break
-    return frames
-
-
-def parse_values(items: list[str]) -> dict:
-    out = {}
-    for item in items:
-        key, _, value = item.partition("=")
-        try:
-            out[key] = json.loads(value)
-        except json.JSONDecodeError:
-            out[key] = value
-    return out
 
 
 def main(argv=None) -> int:
@@ -80,7 +62,7 @@ def main(argv=None) -> int:
     for item in args.extra:
         name, _, path = item.partition("=")
         clips[name] = (Path(path), {})
-    config, lk = parse_values(args.config), parse_values(args.lk)
+    config, lk = parse_settings(args.config), parse_settings(args.lk)
     runners = {spec: tracker_end_fn(spec, config=config or None, flow="lk", flow_config=lk or None)
                for spec in args.trackers}
     rows, results = [], {}
@@ -88,7 +70,7 @@ def main(argv=None) -> int:
         if not path.exists():
             print(f"skipping {name}: {path} not found", file=sys.stderr)
             continue
-        frames = load_clip(path, kwargs, args.max_frames)
+        frames = left_frames(open_frames(path, **kwargs), max_frames=args.max_frames)
         query = grid_points(frames[0], args.grid)
         t0 = time.perf_counter()
         res = run_round_trip(frames, query, runners)

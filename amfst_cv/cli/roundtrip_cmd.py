@@ -45,7 +45,7 @@ def add_parser(subparsers, common) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..evaluation.roundtrip import REFERENCE_NAME, plot_round_trip, run_round_trip, tracker_end_fn
+    from ..evaluation.roundtrip import REFERENCE_NAME, left_frames, plot_round_trip, run_round_trip, tracker_end_fn
     from ..io.points import grid_points, load_points
     from ..io.video import open_frames
 
@@ -63,12 +63,7 @@ def run(args: argparse.Namespace) -> int:
             runners[spec] = tracker_end_fn(spec)
         except ValueError as exc:
             raise InputError(f"--tracker {spec}: {exc}") from exc
-    source = open_frames(args.input, sbs=args.sbs, glob=args.glob)
-    frames = []
-    for item in source:
-        frames.append(item[0] if source.is_stereo else item)
-        if args.max_frames is not None and len(frames) >= args.max_frames:
-            break
+    frames = left_frames(open_frames(args.input, sbs=args.sbs, glob=args.glob), max_frames=args.max_frames)
     if len(frames) < 2:
         raise InputError(f"{args.input} has {len(frames)} frame(s); the round trip needs at least 2")
     if args.points is not None:

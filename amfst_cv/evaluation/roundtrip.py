@@ -41,6 +41,7 @@ from .._validate import as_points_xy
 from ..config import Config, check_positive
 
 __all__ = ["LKRecipeConfig", "RoundTripConfig", "lk_recipe_track", "round_trip_scores", "run_round_trip", "plot_round_trip",
+           "left_frames",
            "tracker_end_fn", "REFERENCE_NAME"]
 
 #: Name of the OpenCV recipe's entry in round-trip results.
@@ -101,6 +102,23 @@ class RoundTripConfig(Config):
             raise ValueError(f"{owner}.thresholds_px must be a non-empty tuple of positive numbers")
         for value in self.thresholds_px:
             check_positive(owner, "thresholds_px", value)
+
+
+def left_frames(source, *, max_frames: int | None = None) -> list[np.ndarray]:
+    """The frames of a :class:`~amfst_cv.io.video.FrameSource` in memory (the left view of stereo input).
+
+    The round trip plays a clip twice, once reversed, so it holds the clip; ``max_frames`` caps it.
+
+    Returns
+    -------
+    list of numpy.ndarray, each (H, W, 3) uint8 BGR
+    """
+    frames = []
+    for item in source:
+        frames.append(item[0] if source.is_stereo else item)
+        if max_frames is not None and len(frames) >= max_frames:
+            break
+    return frames
 
 
 def _grey(frame: np.ndarray) -> np.ndarray:
