@@ -129,14 +129,14 @@ def evaluate_tapvid_clip(clip: TapVidClip, run, mode: str, *, query_stride: int 
 def tracker_tracks_fn(spec: str, **tracker_kwargs) -> Callable:
     """``(frames, query_xy) -> (positions (T, Q, 2), visible (T, Q))`` running an ``amfst_cv`` tracker."""
     from ..tracking import tracker_from_spec
-    from ..tracking.video import iter_steps
+    from ..tracking.video import track_video
 
     tracker_from_spec(spec, **tracker_kwargs).close()  # validate now
 
     def run(frames, query_xy):
         with tracker_from_spec(spec, **tracker_kwargs) as tracker:
-            steps = [(s.positions_xy, s.visible) for s in iter_steps(frames, query_xy, tracker)]
-        return np.stack([p for p, _ in steps]), np.stack([v for _, v in steps])
+            tracks = track_video(frames, query_xy, tracker)
+        return tracks.positions_xy, tracks.visible
 
     return run
 
