@@ -13,7 +13,6 @@ import html
 import json
 import os
 import re
-import shutil
 import subprocess
 from html.parser import HTMLParser
 from pathlib import Path
@@ -22,25 +21,15 @@ import pytest
 
 from amfst_cv.cli import main
 
+from browser import chromium, needs_chromium
 from test_cli_track import _frames, _write_video
 
 N_FRAMES, FPS = 12, 10.0
 GRID_PX = 16
 
 
-def _chromium() -> str | None:
-    env = os.environ.get("AMFST_CHROMIUM")
-    if env:
-        return env
-    for name in ("chromium", "chromium-browser", "google-chrome", "google-chrome-stable", "chrome"):
-        found = shutil.which(name)
-        if found:
-            return found
-    return None
 
 
-needs_chromium = pytest.mark.skipif(_chromium() is None, reason="no Chromium binary found (apt-get install -y "
-                                                                "chromium, or set AMFST_CHROMIUM to a binary)")
 
 
 class _Refs(HTMLParser):
@@ -195,7 +184,7 @@ window.addEventListener("load", () => {
 
 
 def _chromium_cmd(tmp_path: Path, *extra: str) -> list[str]:
-    return [_chromium(), "--headless=new", "--no-sandbox", "--disable-gpu", "--autoplay-policy=no-user-gesture-required",
+    return [chromium(), "--headless=new", "--no-sandbox", "--disable-gpu", "--autoplay-policy=no-user-gesture-required",
             f"--user-data-dir={tmp_path / 'profile'}", *extra]
 
 

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import os
 import re
-import shutil
 import struct
 import subprocess
 import sys
@@ -18,6 +17,8 @@ import pytest
 
 from amfst_cv.errors import MissingDependencyError
 from amfst_cv.io.video import AtomicVideoWriter, open_frames
+
+from browser import chromium, needs_chromium
 
 av = pytest.importorskip("av", reason="PyAV (pip install 'av>=12') is a dependency of amfst_cv")
 
@@ -184,17 +185,6 @@ def test_pyav_without_an_h264_encoder_raises_missing_dependency(tmp_path, monkey
 # a real browser plays it
 # ----------------------------------------------------------------------------------------------------------
 
-def _chromium() -> str | None:
-    env = os.environ.get("AMFST_CHROMIUM")
-    if env:
-        return env
-    for name in ("chromium", "chromium-browser", "google-chrome", "google-chrome-stable", "chrome"):
-        found = shutil.which(name)
-        if found:
-            return found
-    return None
-
-
 _PAGE = """<!doctype html>
 <html><body>
 <video id="v" src="clip.mp4" muted preload="auto"></video>
@@ -212,14 +202,13 @@ v.addEventListener("error", () => {
 """
 
 
-@pytest.mark.skipif(_chromium() is None, reason="no Chromium binary found (apt-get install -y chromium, or set "
-                                                "AMFST_CHROMIUM to a Chromium/Chrome binary)")
+@needs_chromium
 def test_headless_chromium_plays_the_video(tmp_path):
     fps, n = 25.0, 50  # 2.0 s
     _write(tmp_path / "clip.mp4", _smooth_frames(n), fps=fps)
     page = tmp_path / "page.html"
     page.write_text(_PAGE, encoding="utf-8")
-    cmd = [_chromium(), "--headless=new", "--no-sandbox", "--disable-gpu",
+    cmd = [chromium(), "--headless=new", "--no-sandbox", "--disable-gpu",
            "--autoplay-policy=no-user-gesture-required", "--virtual-time-budget=5000",
            f"--user-data-dir={tmp_path / 'profile'}", "--dump-dom", page.as_uri()]
     run = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
