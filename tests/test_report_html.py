@@ -30,8 +30,6 @@ GRID_PX = 16
 
 
 
-
-
 class _Refs(HTMLParser):
     """Every ``src`` and ``href`` of a page, and the tags seen."""
 

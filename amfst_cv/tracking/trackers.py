@@ -91,9 +91,11 @@ PAPER_VARIANT: dict[str, Any] = {"anchor": False, "score": "epe", "pins": False}
 class TrackerConfig(Config):
     """Parameters shared by the trackers.
 
-    The defaults are the variant that won on the synthetic benchmark's tuning
-    seeds (0-2; see ``docs/method.md``): ``tau_px=1``, ``chained`` score,
-    anchor and pins on, ``neighbours`` initial guess, ``coherence_px=2``.
+    The defaults were chosen on the union of the real clips (scored by the
+    round trip) and the easy and hard synthetic tuning seeds (``docs/method.md``,
+    "Real footage"): ``tau_px=1``, ``chained`` score, anchor and pins on, the
+    ``anchored`` initial guess, global motion, candidate warping, the wide
+    retry, and the ``local`` coherence check at ``coherence_px=3``.
 
     Attributes
     ----------
