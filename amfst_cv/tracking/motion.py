@@ -53,6 +53,7 @@ import cv2 as cv
 import numpy as np
 
 from ..config import Config, check_choice, check_positive, check_range
+from .propagation import residual_field
 
 __all__ = ["GlobalMotionConfig", "GlobalMotion", "estimate_global_motion", "motion_image", "apply_motion",
            "predict_points",
@@ -258,8 +259,6 @@ def predict_points(motion: GlobalMotion, pts_xy: np.ndarray, *, shape_hw: tuple[
     moved = apply_motion(motion.matrix, pts_xy)
     if local_sigma_px <= 0 or not motion.reliable or motion.corners_xy is None:
         return moved
-    from .propagation import residual_field
-
     field, _ = residual_field(motion.corners_xy, motion.residual_xy, np.asarray(pts_xy, np.float32),
                               shape_hw=shape_hw, sigma_px=local_sigma_px)
     return (moved + field).astype(np.float32)
