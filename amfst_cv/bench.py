@@ -150,18 +150,19 @@ def _features_nbytes(tracker) -> int:
 
 
 def _timed_pass(make: Callable[[], Any], frames: Sequence[np.ndarray], query_xy: np.ndarray) -> dict:
+    from .pipeline import run
+
     tracker = make()
     try:
-        tracker.init(frames[0], query_xy)
         wall, cpu, flow = [], [], []
         step = None
-        for frame in frames[1:]:
-            c0 = time.process_time()
-            t0 = time.perf_counter()
-            step = tracker.track(frame)
-            wall.append(time.perf_counter() - t0)
-            cpu.append(time.process_time() - c0)
-            flow.append(step.flow_seconds)
+        for result in run(frames, query_xy, tracker):
+            step = result.step
+            if result.index == 0:
+                continue  # the init frame has no tracking to time
+            wall.append(result.tracker_s)
+            cpu.append(result.tracker_cpu_s)
+            flow.append(result.flow_s)
         return {"wall": wall, "cpu": cpu, "flow": flow, "held": len(step.memory_frames),
                 "peak_held": tracker.memory.peak_frames, "features_bytes": _features_nbytes(tracker),
                 "flow_calls": step.flow_calls}
@@ -176,11 +177,12 @@ def _memory_pass(make: Callable[[], Any], frames: Sequence[np.ndarray], query_xy
     try:
         tracemalloc.reset_peak()
         base = tracemalloc.get_traced_memory()[0]
+        from .pipeline import run
+
         tracker = make()
         try:
-            tracker.init(frames[0], query_xy)
-            for frame in frames[1:]:
-                tracker.track(frame)
+            for _ in run(frames, query_xy, tracker):
+                pass
         finally:
             tracker.close()
         peak = tracemalloc.get_traced_memory()[1]

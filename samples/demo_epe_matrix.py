@@ -49,6 +49,7 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout without installing
 
+from amfst_cv import pipeline  # noqa: E402
 from amfst_cv.io.annotate import AnnotationStyle, draw_tracks  # noqa: E402
 from amfst_cv.io.atomic import atomic_write_path  # noqa: E402
 from amfst_cv.synth import SynthConfig, SyntheticClip  # noqa: E402
@@ -77,13 +78,10 @@ def main(argv=None) -> int:
     tracker = make_tracker("amfst", k=args.k, config={"tau_px": args.tau_px})
 
     steps = []
-    for t in range(clip.n_frames):
-        frame = clip.frame(t)
-        if t == 0:
-            steps.append(tracker.init(frame, clip.query_xy))
-        else:
-            steps.append(tracker.track(frame, mask=clip.mask(t) if args.mask == "truth" else None))
-        print(f"\rtracked frame {t + 1}/{clip.n_frames}", end="", file=sys.stderr)
+    masks = (clip.mask(t) for t in range(clip.n_frames)) if args.mask == "truth" else None
+    for r in pipeline.run(clip.frames(), clip.query_xy, tracker, masks=masks):   # the package's per-frame loop
+        steps.append(r.step)
+        print(f"\rtracked frame {r.index + 1}/{clip.n_frames}", end="", file=sys.stderr)
     print(file=sys.stderr)
 
     t_star = int(np.argmax(truth_occ.sum(axis=1)))   # the frame with most points under the instrument

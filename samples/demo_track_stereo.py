@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -23,6 +22,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))  # run from a checkout without installing
 
+from amfst_cv import pipeline  # noqa: E402
 from amfst_cv.io.annotate import TrackAnnotator  # noqa: E402
 from amfst_cv.io.points import grid_points  # noqa: E402
 from amfst_cv.io.video import AtomicVideoWriter, open_frames  # noqa: E402
@@ -49,13 +49,12 @@ def main(argv=None) -> int:
 
     seconds = []
     with AtomicVideoWriter(args.out, fps=source.fps, size_wh=source.size_wh) as video:
-        for i, (left, right) in enumerate(source):
-            left_r, _ = rectifier.rectify(left, right)              # the tracker sees the rectified left view
-            start = time.perf_counter()
-            step = tracker.init(left_r, query_xy) if i == 0 else tracker.track(left_r)
-            seconds.append(time.perf_counter() - start)
-            video.write(annotator.draw(left_r, step.positions_xy, step.visible, frame_index=i))
-            print(f"frame {i}: {int(step.visible.sum())}/{len(query_xy)} visible, "
+        # the package's one per-frame loop; the tracker sees the rectified left view
+        for r in pipeline.run(source, query_xy, tracker, rectify=rectifier.rectify):
+            step = r.step
+            seconds.append(r.tracker_s)
+            video.write(annotator.draw(r.frame, step.positions_xy, step.visible, frame_index=r.index))
+            print(f"frame {r.index}: {int(step.visible.sum())}/{len(query_xy)} visible, "
                   f"reliable frames {step.reliable_frames}, {step.flow_calls} flow calls, "
                   f"{1000 * seconds[-1]:.0f} ms")
     moved = np.linalg.norm(step.positions_xy - query_xy, axis=1)

@@ -25,7 +25,6 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -33,6 +32,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from amfst_cv.evaluation.track_metrics import track_metrics  # noqa: E402
+from amfst_cv.pipeline import run as run_pipeline  # noqa: E402
 from amfst_cv.synth import SynthConfig, SyntheticClip  # noqa: E402
 from amfst_cv.tracking import TrackerConfig, tracker_from_spec  # noqa: E402
 
@@ -71,17 +71,14 @@ def run_tracker(spec: str, clip: dict, config: TrackerConfig, flow_config):
     masks = clip["masks"]
     positions, visible, seconds, cpu_seconds, flow_seconds = [], [], [], [], []
     try:
-        step = tracker.init(clip["frames"][0], clip["query_xy"])
-        positions.append(step.positions_xy)
-        visible.append(step.visible)
-        for t in range(1, len(clip["frames"])):
-            c0, t0 = time.process_time(), time.perf_counter()
-            step = tracker.track(clip["frames"][t], mask=None if masks is None else masks[t])
-            seconds.append(time.perf_counter() - t0)
-            cpu_seconds.append(time.process_time() - c0)
-            flow_seconds.append(step.flow_seconds)
+        for result in run_pipeline(clip["frames"], clip["query_xy"], tracker, masks=masks):
+            step = result.step
             positions.append(step.positions_xy)
             visible.append(step.visible)
+            if result.index > 0:  # the init frame has no tracking to time
+                seconds.append(result.tracker_s)
+                cpu_seconds.append(result.tracker_cpu_s)
+                flow_seconds.append(result.flow_s)
     finally:
         tracker.close()
     metrics = track_metrics(np.stack(positions), np.stack(visible), clip["tracks_xy"], clip["occluded"],

@@ -9,11 +9,15 @@
                 [--flow-model FILE] [--encoder-model FILE] [--points-model FILE]
                 [--sam2-encoder FILE] [--sam2-decoder FILE] [--providers P] [--threads N]
 
-Pipeline per frame: decode (:func:`amfst_cv.io.video.open_frames`, streaming) ->
-rectify the stereo pair when ``--calib`` is given (``StereoRectifier``; the
-tracker sees the rectified left view) -> instrument mask (``--segmenter``) ->
-``tracker.init`` on the first frame, ``tracker.track`` on the others -> draw
-(:class:`amfst_cv.io.annotate.TrackAnnotator`) -> encode. Each stage is timed.
+The per-frame loop is :func:`amfst_cv.pipeline.run`: decode
+(:func:`amfst_cv.io.video.open_frames`, streaming) and rectify the stereo pair
+when ``--calib`` is given (``StereoRectifier``; the tracker sees the rectified
+left view) in a prefetch thread -> instrument mask (``--segmenter``) ->
+``tracker.init`` on the first frame, ``tracker.track`` on the others -> sinks:
+the annotated H.264 video and the tracks files, each streamed from its own
+thread (:mod:`amfst_cv.pipeline.sinks`), and the report's decision recorder.
+Memory stays flat in the video's length: only per-frame counts and latencies
+are kept.
 
 Outputs in ``DIR``: ``tracks.npz``, ``tracks.csv`` (:class:`amfst_cv.io.tracks.Tracks`),
 ``annotated.mp4``, ``run.json`` (:mod:`amfst_cv.io.run_report`), and unless ``--no-report``
@@ -79,12 +83,11 @@ import numpy as np
 
 from ..config import Config
 from ..errors import InputError
-from ..io.annotate import AnnotationStyle, TrackAnnotator
+from ..io.annotate import AnnotationStyle
 from ..io.points import FeaturesConfig, FieldOfViewConfig, feature_points, grid_points, load_points
 from ..io.report_html import REPORT_NAME, DecisionRecorder, build_track_report
 from ..io.run_report import build_run_report, write_run_report
-from ..io.tracks import Tracks
-from ..io.video import AtomicVideoWriter, open_frames
+from ..io.video import open_frames
 from .common import Option, StagedOutputs, check_out_dir, load_config_file, progress, resolve_options
 
 __all__ = ["add_parser", "run", "TRACK_OPTIONS", "DEFAULT_GRID_PX", "OUTPUT_NAMES"]
@@ -590,26 +593,24 @@ def run(args: argparse.Namespace) -> int:
     with tracker, StagedOutputs(out_dir) as staged:
         want_report = not getattr(args, "no_report", False)
         recorder = DecisionRecorder(source.n_frames, start_frame=source.start_frame) if want_report else None
-        result = _track_loop(source, rectifier, segmentation, first_mask, tracker, query_xy, style,
-                             staged.path("annotated.mp4"), quiet=bool(args.quiet), recorder=recorder)
-        tracks = result.pop("tracks")
-        if tracks.n_frames != input_info["frames"]["n_frames"]:
+        meta = {"tracker": kind, "k": k, "flow": flow_name, "parameters": parameters,
+                "coordinates": input_info["coordinates"], "versions": None}
+        result, tracks_sink = _track_loop(source, rectifier, segmentation, first_mask, tracker, query_xy, style,
+                                          staged, quiet=bool(args.quiet), recorder=recorder)
+        n_tracked = len(result["frame_indices"])
+        if n_tracked != input_info["frames"]["n_frames"]:
             # the container's count was an over-estimate (a truncated file): report what was tracked
             input_info["frames"]["n_frames_container"] = input_info["frames"]["n_frames"]
-            input_info["frames"]["n_frames"] = int(tracks.n_frames)
-            input_info["frames"]["end_frame"] = int(source.start_frame + tracks.n_frames)
-        if rectifier is not None:
-            tracks.query_xy_input = rectifier.unrectify_points_left(query_xy)
-        tracks.meta = {"tracker": kind, "k": k, "flow": flow_name, "parameters": parameters,
-                       "coordinates": input_info["coordinates"], "versions": None}
+            input_info["frames"]["n_frames"] = int(n_tracked)
+            input_info["frames"]["end_frame"] = int(source.start_frame + n_tracked)
         report = build_run_report(command=_equivalent_command(args.input, dict(opts, frames=k, tau_px=tracker.config.tau_px),
                                                              args.config),
                                   started_utc=started, wall_seconds=time.perf_counter() - wall_start,
                                   parameters=parameters, input_info=input_info, n_points=len(query_xy),
                                   outputs=list(OUTPUT_NAMES) + ([REPORT_NAME] if want_report else []), **result)
-        tracks.meta["versions"] = report["versions"]
-        tracks.save_npz(staged.path("tracks.npz"))
-        tracks.save_csv(staged.path("tracks.csv"))
+        meta["versions"] = report["versions"]
+        tracks_sink.close(meta=meta, query_xy_input=None if rectifier is None else
+                          rectifier.unrectify_points_left(query_xy))
         report["wall_seconds"] = time.perf_counter() - wall_start
         run_json = staged.path("run.json")
         write_run_report(run_json, report)
@@ -620,7 +621,7 @@ def run(args: argparse.Namespace) -> int:
         staged.commit()
     lat = report["latency"]["tracker_ms"]
     vis = np.asarray(report["per_frame"]["visible"])
-    print(f"tracked {len(query_xy)} points through {tracks.n_frames} frames with {kind}{k} ({flow_name}); "
+    print(f"tracked {len(query_xy)} points through {n_tracked} frames with {kind}{k} ({flow_name}); "
           f"visible at the end: {int(vis[-1])}; tracker latency median {_fmt_ms(lat['median_ms'])}, "
           f"P95 {_fmt_ms(lat['p95_ms'])}; wrote {', '.join(report['outputs'])} to {out_dir}")
     return 0
@@ -683,67 +684,66 @@ def _config_dict(obj) -> dict | None:
     return cfg.to_dict() if isinstance(cfg, Config) else None
 
 
-def _track_loop(source, rectifier, segmentation, first_mask, tracker, query_xy, style, video_path, *,
-                quiet: bool, recorder=None) -> dict:
-    """Stream the video through the tracker, writing annotated frames; returns tracks and per-frame figures."""
+#: Frames decoded (and rectified) ahead of the tracker, and annotated frames queued for the encoder.
+PREFETCH_FRAMES = 3
+SINK_QUEUE_FRAMES = 4
+
+
+def _track_loop(source, rectifier, segmentation, first_mask, tracker, query_xy, style, staged, *,
+                quiet: bool, recorder=None):
+    """Run the pipeline with streaming sinks (video, tracks, report); returns per-frame figures and the tracks sink.
+
+    The tracks sink is returned open: the caller finalises it with the run's
+    description once the report is built. Only per-frame scalars are kept here.
+    """
+    from ..pipeline import run as run_pipeline
+    from ..pipeline.sinks import CallbackSink, ThreadedSink, TracksSink, VideoSink
     from ..stereo.sparse_depth import visible_points_xyz_mm
 
-    annotator = TrackAnnotator(style=style)
     start = source.start_frame
-    positions, visible, epe, src_frames, indices = [], [], [], [], []
-    tracker_s, flow_s, frame_s, vis_counts = [], [], [], []
-    xyz_frames, disparity = [], None  # 3D of calibrated stereo: sparse stereo matching of the tracked points
-    writer = None
-    bar = progress(source, total=source.n_frames, desc="amfst track", quiet=quiet)
+    state = {"disparity": None}  # sparse stereo matching of the tracked points, seeded by the last frame
+
+    def points_xyz_mm(result):
+        points, state["disparity"] = visible_points_xyz_mm(result.frame, result.right, result.step.positions_xy,
+                                                           result.step.visible, rectifier,
+                                                           previous_disparity_px=state["disparity"])
+        return points
+
+    def segment(left, right, i):
+        return first_mask if i == 0 else segmentation.mask(left, right, first=False)
+
+    xyz = points_xyz_mm if rectifier is not None else None
+
+    video = ThreadedSink(VideoSink(staged.path("annotated.mp4"), source.fps, style=style), depth=SINK_QUEUE_FRAMES)
+    # the writer finalises onto the staged names; the staging commit renames them with the other outputs
+    tracks = ThreadedSink(TracksSink(staged.out_dir, query_xy, query_frame=start, xyz=xyz,
+                                     npz_name=staged.path("tracks.npz").name, csv_name=staged.path("tracks.csv").name),
+                          depth=SINK_QUEUE_FRAMES)
+    sinks = [video, tracks] + ([CallbackSink(lambda r: recorder.add(r.step, r.frame))] if recorder else [])
+    figures: dict[str, list] = {"frame_indices": [], "visible_counts": [], "tracker_seconds": [],
+                                "flow_seconds": [], "frame_seconds": []}
+    bar = progress(None, total=source.n_frames, desc="amfst track", quiet=quiet)
     try:
-        tick = time.perf_counter()
-        for item in bar:
-            if source.is_stereo:
-                left, right = rectifier.rectify(*item) if rectifier is not None else item
-            else:
-                left, right = item, None
-            if segmentation is None:
-                mask = None
-            else:
-                mask = first_mask if not positions else segmentation.mask(left, right, first=False)
-            t0 = time.perf_counter()
-            if not positions:
-                step = tracker.init(left, query_xy)
-            else:
-                step = tracker.track(left, mask=mask)
-            tracker_s.append(time.perf_counter() - t0)
-            index = start + step.frame_index
-            if writer is None:
-                h, w = left.shape[:2]
-                writer = AtomicVideoWriter(video_path, fps=source.fps, size_wh=(w, h)).open()
-            writer.write(annotator.draw(left, step.positions_xy, step.visible, mask=mask, frame_index=index))
-            positions.append(step.positions_xy)
-            visible.append(step.visible)
-            epe.append(step.epe_px)
-            # tracker frame numbers (0 = query frame) -> video frame indices; -1 (held) stays
-            src_frames.append(np.where(step.source_frame >= 0, step.source_frame + start, -1).astype(np.int32))
-            indices.append(index)
-            flow_s.append(step.flow_seconds)
-            vis_counts.append(int(step.visible.sum()))
-            if rectifier is not None and right is not None:
-                xyz, disparity = visible_points_xyz_mm(left, right, step.positions_xy, step.visible, rectifier,
-                                                       previous_disparity_px=disparity)
-                xyz_frames.append(xyz)
-            if recorder is not None:
-                recorder.add(step, left)
-            now = time.perf_counter()
-            frame_s.append(now - tick)
-            tick = now
-        if writer is None:
-            raise InputError("the input has no frame to track")
-        writer.close()
-        writer = None
+        try:
+            for r in run_pipeline(source, query_xy, tracker, start_frame=start,
+                                  segment=segment if segmentation is not None else None,
+                                  rectify=None if rectifier is None else rectifier.rectify, sinks=sinks,
+                                  prefetch=PREFETCH_FRAMES):
+                figures["frame_indices"].append(r.index)
+                figures["visible_counts"].append(int(r.step.visible.sum()))
+                figures["tracker_seconds"].append(r.tracker_s)
+                figures["flow_seconds"].append(r.flow_s)
+                figures["frame_seconds"].append(r.frame_s)
+                bar.update(1)
+        except ValueError as exc:
+            if "frames is empty" in str(exc):
+                raise InputError("the input has no frame to track") from None
+            raise
+        video.close()
+    except BaseException:
+        video.abort()
+        tracks.abort()
+        raise
     finally:
         bar.close()
-        if writer is not None:
-            writer.abort()
-    tracks = Tracks(np.stack(positions), np.stack(visible), np.stack(epe), np.stack(src_frames),
-                    np.asarray(indices, np.int64), query_xy, start, {},
-                    positions_xyz_mm=np.stack(xyz_frames) if xyz_frames else None)
-    return {"tracks": tracks, "frame_indices": indices, "visible_counts": vis_counts, "tracker_seconds": tracker_s,
-            "flow_seconds": flow_s, "frame_seconds": frame_s}
+    return figures, tracks

@@ -72,7 +72,7 @@ import os
 import re
 import time
 from pathlib import Path
-from typing import Any, Callable, Iterable, Mapping, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 import cv2 as cv
 import numpy as np
@@ -233,15 +233,15 @@ def _track_points(clip, job: EvalJob, query_full_xy: np.ndarray) -> tuple[np.nda
     rule = job.config.scale_rule
     query_xy = np.clip(clip.to_work_xy(query_full_xy, scale, rule=rule), 0.0,
                        [work_w - 1, work_h - 1]).astype(np.float32)
+    from ..pipeline import run
+
     positions, visible, seconds = [], [], []
+    segment = None if segmenter is None else (lambda frame, _right, index: _segment(segmenter, frame, index))
     try:
-        for index, frame in enumerate(clip.frames(scale=scale)):
-            start = time.perf_counter()
-            mask = _segment(segmenter, frame, index)
-            step = tracker.init(frame, query_xy) if index == 0 else tracker.track(frame, mask=mask)
-            seconds.append(time.perf_counter() - start)
-            positions.append(step.positions_xy)
-            visible.append(step.visible)
+        for result in run(clip.frames(scale=scale), query_xy, tracker, segment=segment):
+            seconds.append(result.segment_s + result.tracker_s)
+            positions.append(result.step.positions_xy)
+            visible.append(result.step.visible)
     finally:
         tracker.close()
     if len(positions) != clip.n_frames:

@@ -46,6 +46,7 @@ _FIELDS = (("positions_xy", np.float32, lambda n: (n, 2)), ("visible", np.bool_,
            ("epe_px", np.float32, lambda n: (n,)), ("source_frame", np.int32, lambda n: (n,)),
            ("frame_indices", np.int64, lambda n: ()))
 _CSV_ROW = "{},{},{:.4f},{:.4f},{},{:.4f},{}\n"
+_CSV_ROW_3D = "{},{},{:.4f},{:.4f},{},{:.4f},{},{:.3f},{:.3f},{:.3f}\n"
 
 
 class TracksStreamWriter:
@@ -66,6 +67,10 @@ class TracksStreamWriter:
         File name of the NPZ (``None``: no NPZ).
     csv_name : str or None, keyword-only
         File name of the CSV (``None``: no CSV).
+    with_xyz : bool, keyword-only
+        Every frame also brings ``positions_xyz_mm`` ``(N, 3)`` float32 mm
+        (calibrated stereo): spooled, stored in the NPZ, and written as the
+        CSV's ``X_mm,Y_mm,Z_mm`` columns, as :class:`Tracks` writes them.
 
     Examples
     --------
@@ -76,8 +81,9 @@ class TracksStreamWriter:
 
     def __init__(self, folder: str | os.PathLike, query_xy, *, query_frame: int = 0,
                  meta: dict[str, Any] | None = None, npz_name: str | None = "tracks.npz",
-                 csv_name: str | None = "tracks.csv") -> None:
+                 csv_name: str | None = "tracks.csv", with_xyz: bool = False) -> None:
         self.folder = Path(folder)
+        self.with_xyz = bool(with_xyz)
         if not self.folder.is_dir():
             raise NotADirectoryError(f"output folder {self.folder} does not exist")
         query = np.asarray(query_xy, np.float32)
@@ -91,16 +97,18 @@ class TracksStreamWriter:
         json.dumps(self.meta, default=_json_default)  # fail now, not after a long run
         self.npz_name, self.csv_name = npz_name, csv_name
         self.n_frames = 0
+        self._query_xy_input: np.ndarray | None = None
         self._spools: dict[str, tuple[Path, Any]] = {}
         self._csv: tuple[Path, Any] | None = None
         self._closed = False
         try:
             if npz_name is not None:
-                for name, _dtype, _shape in _FIELDS:
+                for name, _dtype, _shape in self._fields:
                     self._spools[name] = self._open_spool(f".{name}.part", "wb")
             if csv_name is not None:
                 self._csv = self._open_spool(".csv.part", "w")
-                self._csv[1].write(",".join(_CSV_HEADER) + "\n")
+                header = _CSV_HEADER + (("X_mm", "Y_mm", "Z_mm") if self.with_xyz else ())
+                self._csv[1].write(",".join(header) + "\n")
         except BaseException:
             self.abort()
             raise
@@ -109,12 +117,20 @@ class TracksStreamWriter:
     def n_points(self) -> int:
         return self.query_xy.shape[0]
 
+    @property
+    def _fields(self):
+        if not self.with_xyz:
+            return _FIELDS
+        return _FIELDS + (("positions_xyz_mm", np.float32, lambda n: (n, 3)),)
+
     def _open_spool(self, suffix: str, mode: str) -> tuple[Path, Any]:
-        fd, name = tempfile.mkstemp(prefix=".tracks-stream.", suffix=suffix, dir=self.folder)
+        # ".staged-<pid>-" marks the spool as this process's: the CLI's remove_stale_staging
+        # clears spools of killed runs the next time the folder is used
+        fd, name = tempfile.mkstemp(prefix=f".tracks-stream.staged-{os.getpid()}-", suffix=suffix, dir=self.folder)
         return Path(name), os.fdopen(fd, mode, newline="" if "b" not in mode else None)
 
     def append(self, frame_index: int, positions_xy: np.ndarray, visible: np.ndarray, epe_px: np.ndarray,
-               source_frame: np.ndarray) -> None:
+               source_frame: np.ndarray, positions_xyz_mm: np.ndarray | None = None) -> None:
         """Append one frame.
 
         Parameters
@@ -125,6 +141,8 @@ class TracksStreamWriter:
         visible : numpy.ndarray, shape (N,), bool
         epe_px : numpy.ndarray, shape (N,), float32, pixels
         source_frame : numpy.ndarray, shape (N,), int32
+        positions_xyz_mm : numpy.ndarray, shape (N, 3), float32, mm
+            Required with ``with_xyz``, refused without.
         """
         if self._closed:
             raise RuntimeError("the writer is finalised or aborted; no more frames can be appended")
@@ -134,7 +152,11 @@ class TracksStreamWriter:
                 "epe_px": np.ascontiguousarray(epe_px, np.float32),
                 "source_frame": np.ascontiguousarray(source_frame, np.int32),
                 "frame_indices": np.asarray(int(frame_index), np.int64)}
-        for name, _dtype, shape in _FIELDS:
+        if (positions_xyz_mm is not None) != self.with_xyz:
+            raise ValueError("positions_xyz_mm must be given exactly when the writer was made with_xyz=True")
+        if self.with_xyz:
+            rows["positions_xyz_mm"] = np.ascontiguousarray(positions_xyz_mm, np.float32)
+        for name, _dtype, shape in self._fields:
             if rows[name].shape != shape(n):
                 raise ValueError(f"{name} must have shape {shape(n)}, got {rows[name].shape}")
         for name, (_path, fh) in self._spools.items():
@@ -143,8 +165,13 @@ class TracksStreamWriter:
             xy, vis = rows["positions_xy"], rows["visible"].astype(np.int8)
             epe, src = rows["epe_px"], rows["source_frame"]
             f = int(frame_index)
-            self._csv[1].write("".join(_CSV_ROW.format(f, i, xy[i, 0], xy[i, 1], vis[i], epe[i], src[i])
-                                       for i in range(n)))
+            if self.with_xyz:
+                xyz = rows["positions_xyz_mm"]
+                text = "".join(_CSV_ROW_3D.format(f, i, xy[i, 0], xy[i, 1], vis[i], epe[i], src[i],
+                                                  xyz[i, 0], xyz[i, 1], xyz[i, 2]) for i in range(n))
+            else:
+                text = "".join(_CSV_ROW.format(f, i, xy[i, 0], xy[i, 1], vis[i], epe[i], src[i]) for i in range(n))
+            self._csv[1].write(text)
         self.n_frames += 1
 
     def append_step(self, step, *, query_frame: int | None = None) -> None:
@@ -152,8 +179,17 @@ class TracksStreamWriter:
         offset = self.query_frame if query_frame is None else int(query_frame)
         self.append(offset + step.frame_index, step.positions_xy, step.visible, step.epe_px, step.source_frame)
 
-    def finalize(self) -> dict[str, Path]:
+    def finalize(self, *, meta: dict[str, Any] | None = None, query_xy_input: np.ndarray | None = None
+                 ) -> dict[str, Path]:
         """Write the final files atomically and remove the spools.
+
+        Parameters
+        ----------
+        meta : dict, keyword-only
+            Replaces the run description given at construction (what is only
+            known at the end: versions, the frame count).
+        query_xy_input : numpy.ndarray, shape (N, 2), float32, keyword-only
+            The query points in the input view (rectified runs), stored in the NPZ.
 
         Returns
         -------
@@ -170,6 +206,10 @@ class TracksStreamWriter:
         if self.n_frames == 0:
             self.abort()
             raise ValueError("no frame was appended: there are no tracks to write")
+        if meta is not None:
+            json.dumps(meta, default=_json_default)
+            self.meta = dict(meta)
+        self._query_xy_input = None if query_xy_input is None else np.asarray(query_xy_input, np.float32)
         out: dict[str, Path] = {}
         try:
             for _path, fh in self._spools.values():
@@ -190,7 +230,7 @@ class TracksStreamWriter:
     def _write_npz(self, final: Path) -> Path:
         t, n = self.n_frames, self.n_points
         arrays = {}
-        for name, dtype, shape in _FIELDS:
+        for name, dtype, shape in self._fields:
             path = self._spools[name][0]
             # memory maps: savez copies them into the archive in bounded chunks
             full = (t,) + shape(n)
@@ -198,8 +238,9 @@ class TracksStreamWriter:
             arrays[name] = np.memmap(path, dtype=dtype, mode="r", shape=full) if np.prod(full) else np.zeros(full, dtype)
         with atomic_write_path(final) as tmp:
             with open(tmp, "wb") as fh:
+                extra = {} if self._query_xy_input is None else {"query_xy_input": self._query_xy_input}
                 np.savez_compressed(fh, **arrays, query_xy=self.query_xy, query_frame=np.int64(self.query_frame),
-                                    meta=np.array(json.dumps(self.meta, default=_json_default)))
+                                    meta=np.array(json.dumps(self.meta, default=_json_default)), **extra)
         del arrays
         return final
 

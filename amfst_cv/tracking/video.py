@@ -1,4 +1,4 @@
-"""Streaming a whole video through a tracker."""
+"""Streaming a whole video through a tracker: views of the one loop, :func:`amfst_cv.pipeline.run`."""
 from __future__ import annotations
 
 from typing import Any, Iterable, Iterator
@@ -23,17 +23,10 @@ def iter_steps(frames: Iterable[np.ndarray], query_xy, tracker, masks: Iterable[
     masks : iterable of (H, W) bool/uint8 or None, optional
         Instrument mask per frame (the first frame's mask is not used).
     """
-    mask_iter = iter(masks) if masks is not None else None
-    first = True
-    for frame in frames:
-        mask = next(mask_iter, None) if mask_iter is not None else None
-        if first:
-            yield tracker.init(frame, query_xy)
-            first = False
-        else:
-            yield tracker.track(frame, mask=mask)
-    if first:
-        raise ValueError("frames is empty: the video has no frame")
+    from ..pipeline import run  # the pipeline imports the trackers' package
+
+    for result in run(frames, query_xy, tracker, masks=masks):
+        yield result.step
 
 
 def track_video(frames: Iterable[np.ndarray], query_xy, tracker, masks=None, *, query_frame: int = 0,

@@ -1,0 +1,177 @@
+"""The one per-frame loop under every command: source -> rectify -> segment -> track -> sinks.
+
+::
+
+    frames ──(prefetch thread: decode, rectify)──> left, right
+        └─> segment(left, right, i)  ──> mask                 (optional)
+        └─> tracker.init / tracker.track(left, mask) ──> Step
+        └─> FrameResult ──> sink.write(result) for each sink  (each sink may run in its own thread)
+        └─> yield FrameResult                                 (to the command: stats, report, scores)
+
+:func:`run` is a generator: a command iterates it and does what it must with
+each :class:`FrameResult` (``amfst track`` hands them to streaming sinks,
+``amfst eval`` and the benchmarks keep positions or timings, the round trip
+keeps visibility). Nothing else in the package steps a tracker through a
+video; :func:`amfst_cv.tracking.iter_steps` and
+:func:`~amfst_cv.tracking.track_video` are thin views of this loop.
+
+Latency is defined here, once:
+
+``tracker_s``
+    Wall seconds inside ``tracker.init`` / ``tracker.track`` (flow, checks,
+    memory update).
+``tracker_cpu_s``
+    Process CPU seconds over the same call (all threads: above ``tracker_s``
+    when the flow runs in parallel).
+``flow_s``
+    The tracker's own measure of its flow calls (``Step.flow_seconds``).
+``segment_s``
+    Wall seconds of the segmentation call (0 without one).
+``frame_s``
+    Wall seconds between this frame's result and the previous one's: the
+    whole frame as the loop sees it (waiting for the decoder, segmentation,
+    tracking, handing the result to the sinks, and whatever the caller did
+    with the previous result). The first frame counts from the loop's start.
+
+Overlap: with ``prefetch > 0`` a background thread decodes (and rectifies)
+up to that many frames ahead; with :class:`~amfst_cv.pipeline.sinks.ThreadedSink`
+a sink draws and encodes in its own thread. OpenCV, onnxruntime and the H.264
+encoder release the GIL, so on two cores decoding and encoding overlap the
+tracker instead of adding to it.
+"""
+from __future__ import annotations
+
+import dataclasses
+import time
+from typing import Any, Callable, Iterable, Iterator, Sequence
+
+import numpy as np
+
+from .prefetch import Prefetch
+
+__all__ = ["FrameResult", "run", "Prefetch"]
+
+
+@dataclasses.dataclass(frozen=True)
+class FrameResult:
+    """What the loop produced for one frame.
+
+    Attributes
+    ----------
+    index : int
+        Video frame index (``start_frame`` + position in the loop).
+    frame : numpy.ndarray, shape (H, W, 3), uint8 BGR
+        The tracked view (the rectified left view of calibrated stereo).
+    right : numpy.ndarray or None, shape (H, W, 3), uint8 BGR
+        The other view of a stereo pair (rectified with it), else None.
+    mask : numpy.ndarray or None, shape (H, W), bool
+        The instrument mask the tracker was given (None without one).
+    step : Step
+        The tracker's output (positions, visibility, EPE, source frames, decisions).
+    tracker_s, tracker_cpu_s, flow_s, segment_s, frame_s : float
+        Seconds, as defined in the module docstring.
+    """
+
+    index: int
+    frame: np.ndarray
+    right: np.ndarray | None
+    mask: np.ndarray | None
+    step: Any
+    tracker_s: float
+    tracker_cpu_s: float
+    flow_s: float
+    segment_s: float
+    frame_s: float
+
+    @property
+    def source_frame_video(self) -> np.ndarray:
+        """``(N,)`` int32: the video index each position came from (-1: held), from the tracker's numbering."""
+        start = self.index - self.step.frame_index
+        src = self.step.source_frame
+        return np.where(src >= 0, src + start, -1).astype(np.int32)
+
+
+def _split(item, rectify: Callable | None) -> tuple[np.ndarray, np.ndarray | None]:
+    if isinstance(item, tuple):
+        left, right = item
+        if rectify is not None:
+            left, right = rectify(left, right)
+        return left, right
+    if rectify is not None:
+        raise ValueError("rectify needs stereo frames: (left, right) pairs")
+    return item, None
+
+
+def run(frames: Iterable, query_xy, tracker, *, start_frame: int = 0,
+        masks: Iterable[np.ndarray | None] | None = None,
+        segment: Callable[[np.ndarray, np.ndarray | None, int], np.ndarray | None] | None = None,
+        rectify: Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]] | None = None,
+        sinks: Sequence[Any] = (), prefetch: int = 0) -> Iterator[FrameResult]:
+    """Track ``query_xy`` through ``frames``, yielding a :class:`FrameResult` per frame.
+
+    Parameters
+    ----------
+    frames : iterable
+        Frames from the query frame on: ``(H, W, 3)`` uint8 BGR arrays, or
+        ``(left, right)`` pairs for stereo.
+    query_xy : array_like, shape (N, 2), float32, pixels
+        Points in the first frame (of the tracked view).
+    tracker : ChainTracker or MFSTTracker or AMFSTTracker
+    start_frame : int, keyword-only
+        Video index of the first frame.
+    masks : iterable of (H, W) bool or None, keyword-only
+        Instrument masks given in advance (ground truth, a mask folder); one per frame.
+    segment : callable, keyword-only
+        ``segment(left, right, i) -> mask`` computed in the loop (``i`` counts
+        from 0); exclusive with ``masks``.
+    rectify : callable, keyword-only
+        ``rectify(left, right) -> (left_r, right_r)`` for stereo frames (runs
+        in the prefetch thread when there is one).
+    sinks : sequence, keyword-only
+        Objects with ``write(result)``; the caller opens and closes them.
+    prefetch : int, keyword-only
+        Frames decoded ahead in a background thread (0: none).
+
+    Yields
+    ------
+    FrameResult
+
+    Raises
+    ------
+    ValueError
+        ``frames`` is empty, or both ``masks`` and ``segment`` are given.
+    """
+    if masks is not None and segment is not None:
+        raise ValueError("give masks or segment, not both")
+    if isinstance(prefetch, bool) or not isinstance(prefetch, int) or prefetch < 0:
+        raise ValueError(f"prefetch must be an int >= 0, got {prefetch!r}")
+    pairs: Iterable = (_split(item, rectify) for item in frames)
+    source = Prefetch(pairs, depth=prefetch) if prefetch else None
+    mask_iter = iter(masks) if masks is not None else None
+    tick = time.perf_counter()
+    i = -1
+    try:
+        for i, (left, right) in enumerate(source if source is not None else pairs):
+            s0 = time.perf_counter()
+            if mask_iter is not None:
+                mask = next(mask_iter, None)
+            elif segment is not None:
+                mask = segment(left, right, i)
+            else:
+                mask = None
+            c0, t0 = time.process_time(), time.perf_counter()
+            step = tracker.init(left, query_xy) if i == 0 else tracker.track(left, mask=mask)
+            t1, c1 = time.perf_counter(), time.process_time()
+            result = FrameResult(start_frame + i, left, right, mask, step, t1 - t0, c1 - c0,
+                                 float(step.flow_seconds), t0 - s0, 0.0)
+            for sink in sinks:
+                sink.write(result)
+            now = time.perf_counter()
+            result = dataclasses.replace(result, frame_s=now - tick)
+            tick = now
+            yield result
+    finally:
+        if source is not None:
+            source.close()
+    if i < 0:
+        raise ValueError("frames is empty: the video has no frame")
