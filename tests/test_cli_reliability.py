@@ -203,9 +203,12 @@ def test_unreadable_media_gives_one_line_without_native_noise(tmp_path):
 
 def test_messages_name_flags_not_config_fields(tmp_path, video, capsys):
     out = tmp_path / "out"
-    assert main(["track", video, "--flow", "onnx-sparse", "--out", str(out)]) == 2
+    encoder = tmp_path / "encoder.onnx"
+    encoder.write_bytes(b"not read: the missing partner is reported first")
+    # one model of the pair given: the other must come too (the bundled pair is used only as a pair)
+    assert main(["track", video, "--flow", "onnx-sparse", "--encoder-model", str(encoder), "--out", str(out)]) == 2
     err = capsys.readouterr().err
-    assert "--encoder-model" in err and "encoder_path" not in err
+    assert "--points-model" in err and "points_path" not in err
     assert main(["track", video, "--tracker", "foo", "--out", str(out)]) == 2
     err = capsys.readouterr().err
     assert err.count("unknown tracker") == 1 and "--tracker" in err

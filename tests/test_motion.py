@@ -197,13 +197,13 @@ def test_anchored_guess_keeps_hidden_points_on_the_tissue():
             if t in (8, 9):  # the shake: all but three points lost
                 visible = np.zeros(n, bool)
                 visible[np.flatnonzero(~patch)[:3]] = True
-            held = np.where(visible[:, None], pos, tracker._positions).astype(np.float32)
-            movers = visible & tracker._visible
-            tracker._step_affine = (cv.estimateAffine2D(tracker._positions[movers], pos[movers])[0]
+            held = np.where(visible[:, None], pos, tracker.state.positions).astype(np.float32)
+            movers = visible & tracker.state.visible
+            tracker.state.step_affine = (cv.estimateAffine2D(tracker.state.positions[movers], pos[movers])[0]
                                     if movers.sum() >= 6 else None)
             tracker._update_guess(held, visible, c_map(t))
-            tracker._positions, tracker._visible = held, visible
-        errors[mode] = np.linalg.norm(tracker._guess[patch] - truth(20)[patch], axis=1).mean()
+            tracker.state.positions, tracker.state.visible = held, visible
+        errors[mode] = np.linalg.norm(tracker.state.guess[patch] - truth(20)[patch], axis=1).mean()
     assert errors["anchored"] < 0.5
     assert errors["neighbours"] > 3.0  # two frames of motion (2 x 3 px pan plus zoom) never caught up
 

@@ -67,7 +67,9 @@ def render_clip(seed: int, *, frames: int, points: int, width: int, height: int,
 
 def run_tracker(spec: str, clip: dict, config: TrackerConfig, flow_config):
     """Track one clip; returns (metrics, wall s, CPU s, flow s per frame after SKIP_FRAMES, frames held)."""
-    tracker = tracker_from_spec(spec, config=config, flow_config=flow_config)
+    name, _, flow = spec.partition("@")  # "amfst4@onnx-sparse": the flow backend after the tracker
+    flow = flow or "lk"
+    tracker = tracker_from_spec(name, config=config, flow=flow, flow_config=flow_config if flow == "lk" else None)
     masks = clip["masks"]
     positions, visible, seconds, cpu_seconds, flow_seconds = [], [], [], [], []
     try:
@@ -97,7 +99,8 @@ def main(argv=None) -> int:
     parser.add_argument("--points", type=int, default=1024)
     parser.add_argument("--width", type=int, default=640)
     parser.add_argument("--height", type=int, default=512)
-    parser.add_argument("--trackers", default=DEFAULT_TRACKERS)
+    parser.add_argument("--trackers", default=DEFAULT_TRACKERS,
+                        help="comma-separated specs; NAME@FLOW picks the flow backend (amfst4@onnx-sparse)")
     parser.add_argument("--masks", action="store_true", help="give the trackers the true instrument masks")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="TrackerConfig field override (JSON value), e.g. tau_px=3 or anchor=false")

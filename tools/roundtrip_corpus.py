@@ -49,7 +49,8 @@ REAL_CLIPS = {
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--trackers", nargs="+", default=["chain", "amfst4"])
+    p.add_argument("--trackers", nargs="+", default=["chain", "amfst4"],
+                   help="tracker specs; NAME@FLOW picks the flow backend (amfst4@onnx-sparse)")
     p.add_argument("--clips", nargs="+", default=list(REAL_CLIPS))
     p.add_argument("--extra", nargs="*", default=[], help="more videos / image folders (name=path)")
     p.add_argument("--grid", type=int, default=32)
@@ -63,8 +64,12 @@ def main(argv=None) -> int:
         name, _, path = item.partition("=")
         clips[name] = (Path(path), {})
     config, lk = parse_settings(args.config), parse_settings(args.lk)
-    runners = {spec: tracker_end_fn(spec, config=config or None, flow="lk", flow_config=lk or None)
-               for spec in args.trackers}
+    runners = {}
+    for spec in args.trackers:  # "amfst4@onnx-sparse": the flow backend after the tracker
+        name, _, flow = spec.partition("@")
+        flow = flow or "lk"
+        runners[spec] = tracker_end_fn(name, config=config or None, flow=flow,
+                                       flow_config=(lk or None) if flow == "lk" else None)
     rows, results = [], {}
     for name, (path, kwargs) in clips.items():
         if not path.exists():

@@ -109,6 +109,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     argv : sequence of str, optional
         Arguments without the program name (default: ``sys.argv[1:]``).
     """
+    # signals raise Terminated from the very start: building the parser imports every command
+    with _terminate_on_signals():
+        try:
+            return _main(argv)
+        except Terminated as exc:  # before the command was known (while parsing)
+            print(f"amfst: terminated by {exc} (nothing written)", file=sys.stderr)
+            return 128 + exc.signum
+
+
+def _main(argv: Sequence[str] | None) -> int:
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
@@ -121,8 +131,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     level = logging.DEBUG if getattr(args, "verbose", False) else logging.WARNING
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
     try:
-        with _terminate_on_signals():
-            return int(args.run(args))
+        return int(args.run(args))
     except Terminated as exc:
         print(f"amfst {args.command}: terminated by {exc} (outputs not written; earlier results untouched)",
               file=sys.stderr)

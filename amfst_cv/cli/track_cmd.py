@@ -595,8 +595,9 @@ def run(args: argparse.Namespace) -> int:
         recorder = DecisionRecorder(source.n_frames, start_frame=source.start_frame) if want_report else None
         meta = {"tracker": kind, "k": k, "flow": flow_name, "parameters": parameters,
                 "coordinates": input_info["coordinates"], "versions": None}
+        size_wh = (first_tracked.shape[1], first_tracked.shape[0])
         result, tracks_sink = _track_loop(source, rectifier, segmentation, first_mask, tracker, query_xy, style,
-                                          staged, quiet=bool(args.quiet), recorder=recorder)
+                                          staged, size_wh=size_wh, quiet=bool(args.quiet), recorder=recorder)
         n_tracked = len(result["frame_indices"])
         if n_tracked != input_info["frames"]["n_frames"]:
             # the container's count was an over-estimate (a truncated file): report what was tracked
@@ -690,7 +691,7 @@ SINK_QUEUE_FRAMES = 4
 
 
 def _track_loop(source, rectifier, segmentation, first_mask, tracker, query_xy, style, staged, *,
-                quiet: bool, recorder=None):
+                size_wh: tuple[int, int], quiet: bool, recorder=None):
     """Run the pipeline with streaming sinks (video, tracks, report); returns per-frame figures and the tracks sink.
 
     The tracks sink is returned open: the caller finalises it with the run's
@@ -714,11 +715,17 @@ def _track_loop(source, rectifier, segmentation, first_mask, tracker, query_xy, 
 
     xyz = points_xyz_mm if rectifier is not None else None
 
-    video = ThreadedSink(VideoSink(staged.path("annotated.mp4"), source.fps, style=style), depth=SINK_QUEUE_FRAMES)
-    # the writer finalises onto the staged names; the staging commit renames them with the other outputs
+    # every output file exists before the first frame (a folder removed mid-run loses them all);
+    # the tracks writer finalises onto the staged names, which the staging commit renames
     tracks = ThreadedSink(TracksSink(staged.out_dir, query_xy, query_frame=start, xyz=xyz,
                                      npz_name=staged.path("tracks.npz").name, csv_name=staged.path("tracks.csv").name),
                           depth=SINK_QUEUE_FRAMES)
+    try:
+        video = ThreadedSink(VideoSink(staged.path("annotated.mp4"), source.fps, size_wh=size_wh, style=style),
+                             depth=SINK_QUEUE_FRAMES)
+    except BaseException:
+        tracks.abort()
+        raise
     sinks = [video, tracks] + ([CallbackSink(lambda r: recorder.add(r.step, r.frame))] if recorder else [])
     figures: dict[str, list] = {"frame_indices": [], "visible_counts": [], "tracker_seconds": [],
                                 "flow_seconds": [], "frame_seconds": []}

@@ -81,10 +81,13 @@ class VideoSink:
     ----------
     path : path-like
     fps : float
+    size_wh : (int, int), keyword-only
+        Frame size; given, the file is opened now (every output exists before
+        the loop starts), else at the first frame.
     style : AnnotationStyle, keyword-only
     """
 
-    def __init__(self, path, fps: float, *, style=None) -> None:
+    def __init__(self, path, fps: float, *, size_wh: tuple[int, int] | None = None, style=None) -> None:
         from ..io.annotate import TrackAnnotator
 
         self.path = Path(path)
@@ -92,13 +95,18 @@ class VideoSink:
         self.annotator = TrackAnnotator(style=style)
         self._writer = None
         self.frames_written = 0
+        if size_wh is not None:
+            self._open(size_wh)
 
-    def write(self, result) -> None:
+    def _open(self, size_wh: tuple[int, int]) -> None:
         from ..io.video import AtomicVideoWriter
 
+        self._writer = AtomicVideoWriter(self.path, fps=self.fps, size_wh=size_wh).open()
+
+    def write(self, result) -> None:
         if self._writer is None:
             h, w = result.frame.shape[:2]
-            self._writer = AtomicVideoWriter(self.path, fps=self.fps, size_wh=(w, h)).open()
+            self._open((w, h))
         step = result.step
         self._writer.write(self.annotator.draw(result.frame, step.positions_xy, step.visible, mask=result.mask,
                                                frame_index=result.index))

@@ -320,8 +320,59 @@ class Step:
 
 
 
+@dataclasses.dataclass
+class SequenceState:
+    """What a tracker knows about the sequence it is tracking: made by ``init``, updated by ``track``.
+
+    Attributes
+    ----------
+    like : (tuple, numpy.dtype)
+        Shape and dtype of the first frame (every frame must match).
+    shape_hw : (int, int)
+        Frame size, pixels.
+    query : numpy.ndarray, shape (N, 2), float32, pixels
+        The query points (frame 0).
+    positions : numpy.ndarray, shape (N, 2), float32, pixels
+        Latest positions (held where hidden).
+    visible : numpy.ndarray, shape (N,), bool
+        Latest visibility.
+    guess : numpy.ndarray, shape (N, 2), float32, pixels
+        Initial guesses for the next frame (before its global motion).
+    last_visible_frame : numpy.ndarray, shape (N,), int64
+        Last frame each point was visible in (the pins of A-MFST).
+    from_query : dict int -> numpy.ndarray (3, 3)
+        ``C_f``, the global map from the query frame to each remembered frame.
+    motion_image : numpy.ndarray or None
+        The last frame's image for the global-motion estimate (None: motion off).
+    prior : ConstantVelocityKalman or None
+        The motion prior (``prior = "kalman"``).
+    step_affine : numpy.ndarray or None, shape (2, 3)
+        The scene affine of the last step (shared by the coherence filter and the guess).
+    """
+
+    like: tuple
+    shape_hw: tuple[int, int]
+    query: np.ndarray
+    positions: np.ndarray
+    visible: np.ndarray
+    guess: np.ndarray
+    last_visible_frame: np.ndarray
+    from_query: dict
+    motion_image: np.ndarray | None
+    prior: ConstantVelocityKalman | None
+    step_affine: np.ndarray | None = None
+
+
 class _Tracker:
-    """Shared machinery; subclasses define candidates, choice and what memory keeps."""
+    """Shared machinery; subclasses define candidates, choice and what memory keeps.
+
+    The per-sequence state is one :class:`SequenceState` (``self.state``); the
+    frame memory holds the per-frame records. The steps the paper's variants
+    share are hooks that :class:`ChainTracker` overrides (the baseline has no
+    chained score, coherence filter, anchored guesses, warped candidates or
+    wide retries): :meth:`_score`, :meth:`_coherence_filter`,
+    :meth:`_guess_policy`, :meth:`_candidate_warp`, :meth:`_wide_retry`.
+    """
 
     kind = ""
     #: Whether candidates need the point to have been visible in frame f (SPEC 4.2).
@@ -340,7 +391,7 @@ class _Tracker:
         # atomic under the GIL, so worker threads can record without a lock.
         self._track_intervals: list[tuple[float, float]] = []
         self._warp_intervals: list[tuple[float, float]] = []  # candidate warps (not track calls)
-        self._prior: ConstantVelocityKalman | None = None
+        self.state: SequenceState | None = None
 
     # -- public interface -------------------------------------------------
     @property
@@ -363,25 +414,23 @@ class _Tracker:
             The trivial step of frame 0 (every point visible at its query).
         """
         frame = check_frame(frame, "frame")
-        self._like = (frame.shape, frame.dtype)
-        self._shape_hw = frame.shape[:2]
-        query = as_points_xy(query_xy, "query_xy", shape_hw=self._shape_hw)
+        query = as_points_xy(query_xy, "query_xy", shape_hw=frame.shape[:2])
         n = query.shape[0]
         self.memory.clear()
         self._flow_seconds = 0.0
         self._track_intervals = []
         self._warp_intervals = []
         features = self._prepare(frame)
-        self._positions = query.copy()
-        self._query = query.copy()
-        self._guess = query.copy()
+        prior = None
         if self.config.prior == "kalman":
-            self._prior = ConstantVelocityKalman(self.config.kalman_config())
-            self._prior.start(query)
-        self._visible = np.ones(n, bool)
-        self._last_visible_frame = np.zeros(n, np.int64)
-        self._motion_image = None if self.config.motion.model == "none" else motion_image(frame, self.config.motion)
-        self._from_query = {0: IDENTITY.copy()}  # frame f -> C_f, the map from the query frame to f
+            prior = ConstantVelocityKalman(self.config.kalman_config())
+            prior.start(query)
+        self.state = SequenceState(
+            like=(frame.shape, frame.dtype), shape_hw=frame.shape[:2], query=query.copy(), positions=query.copy(),
+            visible=np.ones(n, bool), guess=query.copy(), last_visible_frame=np.zeros(n, np.int64),
+            from_query={0: IDENTITY.copy()},  # frame f -> C_f, the map from the query frame to f
+            motion_image=None if self.config.motion.model == "none" else motion_image(frame, self.config.motion),
+            prior=prior)
         self.last_motion: GlobalMotion | None = None
         self.memory.add(FrameRecord(0, features, query.copy(), np.ones(n, bool), np.zeros(n, np.float32)))
         self._t = 0
@@ -408,8 +457,8 @@ class _Tracker:
         if self._t < 0:
             raise RuntimeError("call init(frame, query_xy) before track()")
         start = time.perf_counter()
-        frame = check_frame(frame, "frame", like=self._like)
-        mask_b = None if mask is None else check_mask(mask, self._shape_hw)
+        frame = check_frame(frame, "frame", like=self.state.like)
+        mask_b = None if mask is None else check_mask(mask, self.state.shape_hw)
         t = self._t + 1
         self._track_intervals = []
         self._warp_intervals = []
@@ -417,45 +466,30 @@ class _Tracker:
         motion = self._estimate_motion(frame)
         wide = motion is not None and not motion.reliable and getattr(self.flow, "supports_wide_search", False)
         g_t = IDENTITY if motion is None else motion.matrix
-        from_query_t = g_t @ self._from_query[t - 1]
+        from_query_t = g_t @ self.state.from_query[t - 1]
         candidates = self._candidate_frames(t)
         if self.config.initial_guess == "none":
             guess = None
         else:
-            guess = self._guess if motion is None or not motion.reliable else predict_points(
-                motion, self._guess, shape_hw=self._shape_hw, local_sigma_px=self.config.motion.local_sigma_px)
+            guess = self.state.guess if motion is None or not motion.reliable else predict_points(
+                motion, self.state.guess, shape_hw=self.state.shape_hw, local_sigma_px=self.config.motion.local_sigma_px)
         warps = {f: self._candidate_warp(f, from_query_t) for f in candidates}
-        retry = (self.config.wide_retry and not wide and self.kind != "chain"
-                 and getattr(self.flow, "supports_wide_search", False))
+        retry = self._wide_retry(wide)
         results = self._map(lambda f: self._forward_backward(f, features, guess, warps[f], wide,
                                                              retry=retry and f == t - 1), candidates)
         preds = np.stack([r[0] for r in results])  # (F, N, 2)
         epe = np.stack([r[1] for r in results])  # (F, N)
         mask_matrix = None if mask_b is None else _sample_mask(mask_b, preds)
         excluded = excluded_candidates(epe, mask_matrix)
-        if self.config.score == "chained" and self.kind != "chain":
-            score = chained_score(self.memory.stack(candidates, "sigma_px"), epe)
-        else:
-            score = epe
+        score = self._score(candidates, epe)
         occluded = occlusion_rule(epe, excluded, self.config.tau_px)
         rows, reliable = self._choose(t, candidates, score, excluded, occluded)
         cols = np.arange(epe.shape[1])
         chosen_epe = epe[rows, cols]
         visible = ~occluded & ~excluded[rows, cols] & (chosen_epe <= self.config.tau_px)
-        self._step_affine = None  # the frame's scene motion, fitted once and shared with the guess
-        if self.config.coherence_px > 0 and self.kind != "chain":
-            movers = np.flatnonzero(visible & self._visible)
-            prev_xy, curr_xy = self._positions[movers], preds[rows[movers], movers]
-            self._step_affine, _ = fit_scene_affine(prev_xy, curr_xy, ransac_px=self.config.guess_ransac_px)
-            if self.config.coherence_model == "local":
-                bad = departs_from_local_motion(prev_xy, curr_xy, self._step_affine, shape_hw=self._shape_hw,
-                                                coherence_px=self.config.coherence_px,
-                                                sigma_px=self.config.coherence_sigma_px,
-                                                relative=self.config.coherence_relative)
-            else:
-                bad = departs_from_affine(prev_xy, curr_xy, self._step_affine, coherence_px=self.config.coherence_px)
-            visible[movers[bad]] = False
-        positions = np.where(visible[:, None], preds[rows, cols], self._positions).astype(np.float32)
+        self.state.step_affine = None  # the frame's scene motion, fitted once and shared with the guess
+        self._coherence_filter(visible, preds[rows, cols])
+        positions = np.where(visible[:, None], preds[rows, cols], self.state.positions).astype(np.float32)
         cand = np.asarray(candidates, np.int64)
         source = np.where(visible, cand[rows], -1).astype(np.int32)
         best_any = np.where(excluded, np.inf, epe).min(axis=0)
@@ -463,55 +497,87 @@ class _Tracker:
         sigma = np.where(visible, score[rows, cols], np.inf).astype(np.float32)
 
         self._update_guess(positions, visible, from_query_t)
-        self._positions = positions
-        self._visible = visible
-        self._last_visible_frame[visible] = t
+        self.state.positions = positions
+        self.state.visible = visible
+        self.state.last_visible_frame[visible] = t
         self.memory.add(FrameRecord(t, features, positions, visible, sigma))
         self.memory.keep(self._keep_frames(t, reliable))
-        self._from_query[t] = from_query_t
-        self._from_query = {f: self._from_query[f] for f in self.memory.frames}
+        self.state.from_query[t] = from_query_t
+        self.state.from_query = {f: self.state.from_query[f] for f in self.memory.frames}
         self._t = t
         return Step(t, positions.copy(), visible.copy(), epe_out, source, cand, epe, score, mask_matrix, preds,
                     tuple(int(f) for f in reliable), self.memory.frames, len(self._track_intervals),
                     self._take_prepare_calls(), self._take_flow_seconds(), time.perf_counter() - start)
 
+
+    # -- hooks (ChainTracker overrides them) --------------------------------
+    def _wide_retry(self, wide: bool) -> bool:
+        """Whether points failing the narrow ``t-1`` search get one wide retry this frame."""
+        return self.config.wide_retry and not wide and getattr(self.flow, "supports_wide_search", False)
+
+    def _score(self, candidates: Sequence[int], epe: np.ndarray) -> np.ndarray:
+        """The selection score ``(F, N)``: the chained ``sigma_f + E[f]`` or the plain EPE."""
+        if self.config.score == "chained":
+            return chained_score(self.memory.stack(candidates, "sigma_px"), epe)
+        return epe
+
+    def _coherence_filter(self, visible: np.ndarray, chosen_xy: np.ndarray) -> None:
+        """Hide (in place) visible points that move against their neighbourhood (dragged by an instrument)."""
+        if self.config.coherence_px <= 0:
+            return
+        st = self.state
+        movers = np.flatnonzero(visible & st.visible)
+        prev_xy, curr_xy = st.positions[movers], chosen_xy[movers]
+        st.step_affine, _ = fit_scene_affine(prev_xy, curr_xy, ransac_px=self.config.guess_ransac_px)
+        if self.config.coherence_model == "local":
+            bad = departs_from_local_motion(prev_xy, curr_xy, st.step_affine, shape_hw=st.shape_hw,
+                                            coherence_px=self.config.coherence_px,
+                                            sigma_px=self.config.coherence_sigma_px,
+                                            relative=self.config.coherence_relative)
+        else:
+            bad = departs_from_affine(prev_xy, curr_xy, st.step_affine, coherence_px=self.config.coherence_px)
+        visible[movers[bad]] = False
+
     def _update_guess(self, positions: np.ndarray, visible: np.ndarray, from_query_t: np.ndarray | None = None) -> None:
         """Initial guesses for the next frame (see ``TrackerConfig.initial_guess`` and ``prior``)."""
-        if self._prior is not None:
-            self._prior.predict()
-            self._prior.update(positions, visible)
+        if self.state.prior is not None:
+            self.state.prior.predict()
+            self.state.prior.update(positions, visible)
             hidden = ~visible
             guess = positions.copy()
             if hidden.any():
-                guess[hidden] = self._prior.next_positions_xy()[hidden]
-            self._guess = guess
+                guess[hidden] = self.state.prior.next_positions_xy()[hidden]
+            self.state.guess = guess
             return
-        if self.config.initial_guess not in ("neighbours", "anchored") or self.kind == "chain":
-            # the chain baseline starts from the latest (held) positions
-            self._guess = positions
-            return
-        guess = np.where(visible[:, None], positions, self._guess).astype(np.float32)
+        self.state.guess = self._guess_policy(positions, visible, from_query_t)
+
+    def _guess_policy(self, positions: np.ndarray, visible: np.ndarray, from_query_t: np.ndarray | None
+                      ) -> np.ndarray:
+        """Initial guesses ``(N, 2)`` for the next frame (``TrackerConfig.initial_guess``), without a prior."""
+        if self.config.initial_guess not in ("neighbours", "anchored"):
+            return positions
+        guess = np.where(visible[:, None], positions, self.state.guess).astype(np.float32)
         hidden = ~visible
         if hidden.any() and self.config.initial_guess == "anchored" and visible.sum() >= MIN_MOVERS:
             # C_t q_p plus the local departure of the visible points from that map, around q_p in the
             # query frame: a fresh guess each frame, so nothing accumulates while the point is hidden
             c_t = IDENTITY if from_query_t is None else from_query_t
-            base = apply_motion(c_t, self._query)
+            base = apply_motion(c_t, self.state.query)
             hid = np.flatnonzero(hidden)
-            field, support = residual_field(self._query[visible], positions[visible] - base[visible],
-                                            self._query[hid], shape_hw=self._shape_hw,
+            field, support = residual_field(self.state.query[visible], positions[visible] - base[visible],
+                                            self.state.query[hid], shape_hw=self.state.shape_hw,
                                             sigma_px=self.config.guess_sigma_px)
             ok = support >= self.config.guess_min_support
             guess[hid[ok]] = base[hid[ok]] + field[ok]
             hidden = hidden.copy()
             hidden[hid[ok]] = False  # the rest (no visible point near) are carried frame by frame
         if hidden.any():
-            movers = self._visible & visible
-            guess[hidden] = propagate_hidden(self._positions[movers], positions[movers], np.ones(int(movers.sum()), bool),
-                                             self._guess[hidden], sigma_px=self.config.guess_sigma_px,
-                                             shape_hw=self._shape_hw,
-                                             ransac_px=self.config.guess_ransac_px, affine=self._step_affine)
-        self._guess = guess
+            movers = self.state.visible & visible
+            guess[hidden] = propagate_hidden(self.state.positions[movers], positions[movers], np.ones(int(movers.sum()), bool),
+                                             self.state.guess[hidden], sigma_px=self.config.guess_sigma_px,
+                                             shape_hw=self.state.shape_hw,
+                                             ransac_px=self.config.guess_ransac_px, affine=self.state.step_affine)
+        return guess
 
     def close(self) -> None:
         """Release the worker threads (if ``workers > 1``)."""
@@ -563,22 +629,22 @@ class _Tracker:
 
     def _estimate_motion(self, frame: np.ndarray) -> GlobalMotion | None:
         """The global motion ``t-1 -> t`` (None when ``motion.model`` is ``none``); keeps frame t's image."""
-        if self._motion_image is None:
+        if self.state.motion_image is None:
             return None
         t0 = time.perf_counter()
         image = motion_image(frame, self.config.motion)
-        motion = estimate_global_motion(self._motion_image, image, self.config.motion)
-        self._motion_image = image
+        motion = estimate_global_motion(self.state.motion_image, image, self.config.motion)
+        self.state.motion_image = image
         self._flow_seconds += time.perf_counter() - t0
         self.last_motion = motion
         return motion
 
     def _candidate_warp(self, f: int, from_query_t: np.ndarray) -> np.ndarray | None:
         """The ``f -> t`` homography when candidate ``f`` is to be warped before matching, else None."""
-        if not self.config.anchor_warp or self.kind == "chain" or not getattr(self.flow, "supports_warp", False):
+        if not self.config.anchor_warp or not getattr(self.flow, "supports_warp", False):
             return None
-        f_to_t = from_query_t @ np.linalg.inv(self._from_query[f])
-        if warp_distortion(f_to_t, self._shape_hw) < self.config.warp_min_distortion:
+        f_to_t = from_query_t @ np.linalg.inv(self.state.from_query[f])
+        if warp_distortion(f_to_t, self.state.shape_hw) < self.config.warp_min_distortion:
             return None
         return f_to_t
 
@@ -611,7 +677,7 @@ class _Tracker:
             src_features = self.flow.warp_features(record.features, warp)
             self._warp_intervals.append((t0, time.perf_counter()))  # may run in a worker thread
             x_src = apply_motion(warp, x)
-            src_ok = points_inside(x_src, self._shape_hw)
+            src_ok = points_inside(x_src, self.state.shape_hw)
             x_src = np.where(src_ok[:, None], x_src, x).astype(np.float32)
         inverse = None if warp is None else np.linalg.inv(warp)
         y, err = self._fb_pass(src_features, features_t, x_src, g, wide, x_ref=x, inverse=inverse, src_ok=src_ok)
@@ -703,6 +769,22 @@ class ChainTracker(_Tracker):
     def _uses_fb(self) -> bool:
         return self.config.fb_check
 
+    # the baseline: plain EPE, no coherence filter, guesses at the latest (held) positions, no warps or retries
+    def _wide_retry(self, wide: bool) -> bool:
+        return False
+
+    def _score(self, candidates, epe):
+        return epe
+
+    def _coherence_filter(self, visible, chosen_xy) -> None:
+        return None
+
+    def _guess_policy(self, positions, visible, from_query_t):
+        return positions
+
+    def _candidate_warp(self, f, from_query_t):
+        return None
+
     def _candidate_frames(self, t: int) -> list[int]:
         return [t - 1]
 
@@ -755,7 +837,7 @@ class AMFSTTracker(_Tracker):
         if self.config.anchor and 0 in candidates:
             required.append(candidates.index(0))
         if self.config.pins and occluded.any():
-            pinned = np.unique(self._last_visible_frame[occluded])
+            pinned = np.unique(self.state.last_visible_frame[occluded])
             rows = [candidates.index(int(f)) for f in pinned[::-1] if int(f) in candidates]  # newest first
             for row in rows:
                 if len(required) >= n_frames:
