@@ -88,14 +88,35 @@ def _raise_terminated(signum, frame) -> None:
 
 @contextlib.contextmanager
 def _terminate_on_signals():
-    """SIGTERM and SIGHUP raise :class:`Terminated` while the command runs (main thread only)."""
+    """SIGTERM and SIGHUP raise :class:`Terminated` while the command runs (main thread only).
+
+    Yields a function that starts raising: until it is called (while the parser imports the
+    commands, and with them numpy and OpenCV, whose initialisation must not be interrupted) a
+    signal is only recorded, and raised as soon as raising starts.
+    """
     wanted = [getattr(signal, name) for name in ("SIGTERM", "SIGHUP") if hasattr(signal, name)]
-    try:
-        previous = {sig: signal.signal(sig, _raise_terminated) for sig in wanted}
+    pending: list[int] = []
+
+    def defer(signum, frame) -> None:
+        pending.append(signum)
+
+    try:  # SIGINT is deferred too, then gets its usual handler (KeyboardInterrupt) back
+        previous = {sig: signal.signal(sig, defer) for sig in wanted + [signal.SIGINT]}
     except ValueError:  # not the main thread (main() called from a worker): leave signals alone
         previous = {}
+
+    def start_raising() -> None:
+        if previous:
+            for sig in wanted:
+                signal.signal(sig, _raise_terminated)
+            signal.signal(signal.SIGINT, previous[signal.SIGINT])
+        if pending and pending[0] == signal.SIGINT:
+            raise KeyboardInterrupt
+        if pending:
+            raise Terminated(pending[0])
+
     try:
-        yield
+        yield start_raising
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
@@ -109,16 +130,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     argv : sequence of str, optional
         Arguments without the program name (default: ``sys.argv[1:]``).
     """
-    # signals raise Terminated from the very start: building the parser imports every command
-    with _terminate_on_signals():
-        try:
-            return _main(argv)
-        except Terminated as exc:  # before the command was known (while parsing)
-            print(f"amfst: terminated by {exc} (nothing written)", file=sys.stderr)
-            return 128 + exc.signum
+    # signals are handled from the very start: building the parser imports every command
+    with _terminate_on_signals() as start_raising:
+        return _main(argv, start_raising)
 
 
-def _main(argv: Sequence[str] | None) -> int:
+def _main(argv: Sequence[str] | None, start_raising) -> int:
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
@@ -131,6 +148,7 @@ def _main(argv: Sequence[str] | None) -> int:
     level = logging.DEBUG if getattr(args, "verbose", False) else logging.WARNING
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
     try:
+        start_raising()  # a signal received while parsing is raised here
         return int(args.run(args))
     except Terminated as exc:
         print(f"amfst {args.command}: terminated by {exc} (outputs not written; earlier results untouched)",

@@ -598,28 +598,32 @@ def run(args: argparse.Namespace) -> int:
         size_wh = (first_tracked.shape[1], first_tracked.shape[0])
         result, tracks_sink = _track_loop(source, rectifier, segmentation, first_mask, tracker, query_xy, style,
                                           staged, size_wh=size_wh, quiet=bool(args.quiet), recorder=recorder)
-        n_tracked = len(result["frame_indices"])
-        if n_tracked != input_info["frames"]["n_frames"]:
-            # the container's count was an over-estimate (a truncated file): report what was tracked
-            input_info["frames"]["n_frames_container"] = input_info["frames"]["n_frames"]
-            input_info["frames"]["n_frames"] = int(n_tracked)
-            input_info["frames"]["end_frame"] = int(source.start_frame + n_tracked)
-        report = build_run_report(command=_equivalent_command(args.input, dict(opts, frames=k, tau_px=tracker.config.tau_px),
-                                                             args.config),
-                                  started_utc=started, wall_seconds=time.perf_counter() - wall_start,
-                                  parameters=parameters, input_info=input_info, n_points=len(query_xy),
-                                  outputs=list(OUTPUT_NAMES) + ([REPORT_NAME] if want_report else []), **result)
-        meta["versions"] = report["versions"]
-        tracks_sink.close(meta=meta, query_xy_input=None if rectifier is None else
-                          rectifier.unrectify_points_left(query_xy))
-        report["wall_seconds"] = time.perf_counter() - wall_start
-        run_json = staged.path("run.json")
-        write_run_report(run_json, report)
-        if want_report:  # from the written run.json: the page shows what the file says
-            for name, data in build_track_report(json.loads(run_json.read_text(encoding="utf-8")), recorder,
-                                                 video_name="annotated.mp4").items():
-                staged.path(name).write_bytes(data)
-        staged.commit()
+        try:  # the tracks sink's spools are not staged files: a failure from here on removes them too
+            n_tracked = len(result["frame_indices"])
+            if n_tracked != input_info["frames"]["n_frames"]:
+                # the container's count was an over-estimate (a truncated file): report what was tracked
+                input_info["frames"]["n_frames_container"] = input_info["frames"]["n_frames"]
+                input_info["frames"]["n_frames"] = int(n_tracked)
+                input_info["frames"]["end_frame"] = int(source.start_frame + n_tracked)
+            report = build_run_report(command=_equivalent_command(args.input, dict(opts, frames=k, tau_px=tracker.config.tau_px),
+                                                                 args.config),
+                                      started_utc=started, wall_seconds=time.perf_counter() - wall_start,
+                                      parameters=parameters, input_info=input_info, n_points=len(query_xy),
+                                      outputs=list(OUTPUT_NAMES) + ([REPORT_NAME] if want_report else []), **result)
+            meta["versions"] = report["versions"]
+            tracks_sink.close(meta=meta, query_xy_input=None if rectifier is None else
+                              rectifier.unrectify_points_left(query_xy))
+            report["wall_seconds"] = time.perf_counter() - wall_start
+            run_json = staged.path("run.json")
+            write_run_report(run_json, report)
+            if want_report:  # from the written run.json: the page shows what the file says
+                for name, data in build_track_report(json.loads(run_json.read_text(encoding="utf-8")), recorder,
+                                                     video_name="annotated.mp4").items():
+                    staged.path(name).write_bytes(data)
+            staged.commit()
+        except BaseException:
+            tracks_sink.abort()
+            raise
     lat = report["latency"]["tracker_ms"]
     vis = np.asarray(report["per_frame"]["visible"])
     print(f"tracked {len(query_xy)} points through {n_tracked} frames with {kind}{k} ({flow_name}); "
@@ -717,20 +721,19 @@ def _track_loop(source, rectifier, segmentation, first_mask, tracker, query_xy, 
 
     # every output file exists before the first frame (a folder removed mid-run loses them all);
     # the tracks writer finalises onto the staged names, which the staging commit renames
-    tracks = ThreadedSink(TracksSink(staged.out_dir, query_xy, query_frame=start, xyz=xyz,
-                                     npz_name=staged.path("tracks.npz").name, csv_name=staged.path("tracks.csv").name),
-                          depth=SINK_QUEUE_FRAMES)
-    try:
-        video = ThreadedSink(VideoSink(staged.path("annotated.mp4"), source.fps, size_wh=size_wh, style=style),
-                             depth=SINK_QUEUE_FRAMES)
-    except BaseException:
-        tracks.abort()
-        raise
-    sinks = [video, tracks] + ([CallbackSink(lambda r: recorder.add(r.step, r.frame))] if recorder else [])
+    tracks = video = bar = None
     figures: dict[str, list] = {"frame_indices": [], "visible_counts": [], "tracker_seconds": [],
                                 "flow_seconds": [], "frame_seconds": []}
-    bar = progress(None, total=source.n_frames, desc="amfst track", quiet=quiet)
-    try:
+    try:  # from the first file on, any failure (a signal included) removes what was written
+        # every output file exists before the first frame (a folder removed mid-run loses them all);
+        # the tracks writer finalises onto the staged names, which the staging commit renames
+        tracks = ThreadedSink(TracksSink(staged.out_dir, query_xy, query_frame=start, xyz=xyz,
+                                         npz_name=staged.path("tracks.npz").name,
+                                         csv_name=staged.path("tracks.csv").name), depth=SINK_QUEUE_FRAMES)
+        video = ThreadedSink(VideoSink(staged.path("annotated.mp4"), source.fps, size_wh=size_wh, style=style),
+                             depth=SINK_QUEUE_FRAMES)
+        sinks = [video, tracks] + ([CallbackSink(lambda r: recorder.add(r.step, r.frame))] if recorder else [])
+        bar = progress(None, total=source.n_frames, desc="amfst track", quiet=quiet)
         try:
             for r in run_pipeline(source, query_xy, tracker, start_frame=start,
                                   segment=segment if segmentation is not None else None,
@@ -748,9 +751,11 @@ def _track_loop(source, rectifier, segmentation, first_mask, tracker, query_xy, 
             raise
         video.close()
     except BaseException:
-        video.abort()
-        tracks.abort()
+        for sink in (video, tracks):
+            if sink is not None:
+                sink.abort()
         raise
     finally:
-        bar.close()
+        if bar is not None:
+            bar.close()
     return figures, tracks

@@ -101,7 +101,13 @@ class VideoSink:
     def _open(self, size_wh: tuple[int, int]) -> None:
         from ..io.video import AtomicVideoWriter
 
-        self._writer = AtomicVideoWriter(self.path, fps=self.fps, size_wh=size_wh).open()
+        writer = AtomicVideoWriter(self.path, fps=self.fps, size_wh=size_wh)
+        try:
+            writer.open()
+        except BaseException:  # a signal or a codec error while opening: leave no temporary file
+            writer.abort()
+            raise
+        self._writer = writer
 
     def write(self, result) -> None:
         if self._writer is None:
