@@ -7,7 +7,7 @@ import pytest
 from onnx_graphs import (dense_flow_model, sam2_decoder_model, sam2_encoder_model, save, signature_model,
                          sparse_encoder_model, sparse_points_model, stereo_flow_model)
 
-from amfst_cv import _onnx
+from amfst_cv import onnx as _onnx
 from amfst_cv.cli import main
 
 LATENCY = re.compile(r"dry run latency: \d+\.\d ms")

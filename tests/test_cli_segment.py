@@ -102,8 +102,8 @@ def test_prompts_on_synthetic_stereo_find_the_instrument(stereo_folders, tmp_pat
     (["segment", "LEFT", "--sam2-encoder", "e.onnx", "--out", "OUT"], "apply to --segmenter sam2-onnx"),
     (["segment", "LEFT", "--segmenter", "sam2-onnx", "--out", "OUT"], "needs the user's SAM2 encoder"),
     (["depth", "LEFT", "--right", "RIGHT", "--out", "OUT"], "needs --calib FILE, or --focal-px"),
-    (["depth", "LEFT", "--right", "RIGHT", "--focal-px", "100", "--baseline-mm", "4", "--disparity", "onnx",
-      "--out", "OUT"], "needs --disparity-model"),
+    (["depth", "LEFT", "--right", "RIGHT", "--focal-px", "100", "--baseline-mm", "4", "--disparity-model",
+      "m.onnx", "--out", "OUT"], "applies to --disparity onnx, not sgbm"),
     (["prompts", "LEFT", "--right", "RIGHT", "--focal-px", "100", "--baseline-mm", "4", "--positive", "0",
       "--out", "OUT"], "n_positive"),
 ])

@@ -6,7 +6,7 @@ import onnxruntime as ort
 import pytest
 from onnx_graphs import dense_flow_model, save, signature_model
 
-from amfst_cv import _onnx
+from amfst_cv import onnx as _onnx
 from amfst_cv.errors import InputError, MissingDependencyError
 
 

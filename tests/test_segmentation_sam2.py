@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from onnx_graphs import sam2_decoder_model, sam2_encoder_model, save
 
-from amfst_cv import _onnx
+from amfst_cv import onnx as _onnx
 from amfst_cv.errors import InputError
 from amfst_cv.segmentation import PromptConfig, make_segmenter
 from amfst_cv.segmentation.prompts import Prompts

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from onnx_graphs import save, signature_model, stereo_flow_model
 
-from amfst_cv import _onnx
+from amfst_cv import onnx as _onnx
 from amfst_cv.errors import InputError
 from amfst_cv.stereo import StereoDepth, make_disparity
 from amfst_cv.stereo.onnx_disparity import ONNXDisparity, OnnxDisparityConfig
@@ -68,8 +68,8 @@ def test_wrong_signature_names_the_expected_inputs(tmp_path):
 
 def test_contract_registered_and_config_checked(tmp_path):
     assert "stereo" in _onnx.contract_kinds()
-    with pytest.raises(ValueError, match="no model file"):
-        ONNXDisparity()
+    with pytest.raises(ValueError, match="differs from config.model_path"):
+        ONNXDisparity(tmp_path / "a.onnx", config=OnnxDisparityConfig(model_path=str(tmp_path / "b.onnx")))
     with pytest.raises(ValueError, match="output_kind"):
         OnnxDisparityConfig(output_kind="depth")
     with pytest.raises(InputError, match="does not exist"):

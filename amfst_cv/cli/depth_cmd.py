@@ -47,7 +47,7 @@ def add_stereo_arguments(p: argparse.ArgumentParser, *, required: bool) -> None:
                    help="already-rectified views: principal-point offset cx_right - cx_left, pixels (default 0)")
     p.add_argument("--disparity", default="sgbm", metavar="NAME", help="disparity backend: sgbm (default), onnx")
     p.add_argument("--disparity-model", metavar="FILE", default=None,
-                   help="ONNX stereo/flow model for --disparity onnx")
+                   help="ONNX stereo/flow model for --disparity onnx (default: the bundled tiny_stereo.onnx)")
 
 
 def _stereo_geometry_given(args) -> bool:
@@ -74,8 +74,7 @@ def open_stereo_depth(args, size_wh: tuple[int, int]):
         raise InputError(f"unknown disparity backend {args.disparity!r}; choose one of "
                          f"{', '.join(DISPARITY_BACKENDS.names())}")
     if args.disparity == "onnx":
-        if args.disparity_model is None:
-            raise InputError("--disparity onnx needs --disparity-model FILE (a user-supplied ONNX stereo or flow model)")
+        # no file: the bundled tiny stereo net (amfst_cv/models/tiny_stereo.onnx)
         backend = make_disparity("onnx", model_path=args.disparity_model)
     else:
         if args.disparity_model is not None:

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import onnxruntime as ort
 
-from .. import _onnx
+from .. import onnx as _onnx
 from ..errors import InputError
 
 __all__ = ["add_parser", "run"]

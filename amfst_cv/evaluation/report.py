@@ -36,7 +36,6 @@ import dataclasses
 import json
 import math
 import os
-from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np

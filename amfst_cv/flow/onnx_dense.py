@@ -43,7 +43,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import _onnx
+from .. import onnx as _onnx
 from .._validate import check_frame, points_inside
 from ..config import Config
 from ..errors import InputError
@@ -60,14 +60,6 @@ def _check_size_hw(owner: str, name: str, value) -> tuple[int, int] | None:
             isinstance(v, int) and not isinstance(v, bool) and v >= 8 for v in value):
         raise ValueError(f"{owner}.{name} must be None or (height, width) ints >= 8, got {value!r}")
     return (int(value[0]), int(value[1]))
-
-
-def _check_model_path(owner: str, value) -> str | None:
-    if value is None:
-        return None
-    if not isinstance(value, (str, Path)) or not str(value):
-        raise ValueError(f"{owner}.model_path must be a path, got {value!r}")
-    return str(value)
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -95,7 +87,7 @@ class OnnxDenseConfig(Config):
 
     def __post_init__(self) -> None:
         owner = type(self).__name__
-        object.__setattr__(self, "model_path", _check_model_path(owner, self.model_path))
+        object.__setattr__(self, "model_path", _onnx.check_model_path(owner, "model_path", self.model_path))
         if isinstance(self.session, dict):
             object.__setattr__(self, "session", _onnx.SessionConfig.from_dict(self.session))
         if not isinstance(self.session, _onnx.SessionConfig):
@@ -130,18 +122,8 @@ def _points(pts_xy: np.ndarray) -> np.ndarray:
     return pts
 
 
-def _resolve_model_path(model_path, config, owner: str) -> str:
-    given = _check_model_path(owner, model_path)
-    if given is not None and config.model_path is not None and Path(given) != Path(config.model_path):
-        raise ValueError(f"{owner}: model_path {given!r} differs from config.model_path {config.model_path!r}")
-    path = given or config.model_path
-    if path is None:
-        raise ValueError(f"{owner}: no model file; give model_path (or config.model_path)")
-    return path
-
-
 @FLOW_BACKENDS.register("onnx-dense")
-class OnnxDenseFlow:
+class OnnxDenseFlow(_onnx.OnnxPlugin):
     """Dense flow from a RAFT-style ONNX model, sampled bilinearly at the points.
 
     Parameters
@@ -152,7 +134,7 @@ class OnnxDenseFlow:
 
     Attributes
     ----------
-    binding : amfst_cv._onnx.ModelBinding
+    binding : amfst_cv.onnx.ModelBinding
         How the model's inputs and outputs were bound.
     input_size_hw : (int, int) or None
         The model input size used for every frame (None: padded frame size).
@@ -172,19 +154,13 @@ class OnnxDenseFlow:
     config_class = OnnxDenseConfig
 
     def __init__(self, model_path: str | Path | None = None, *, config: OnnxDenseConfig | None = None) -> None:
-        if config is None:
-            config = OnnxDenseConfig()
-        if not isinstance(config, OnnxDenseConfig):
-            raise TypeError(f"config must be an OnnxDenseConfig, got {type(config).__name__}")
-        path = _resolve_model_path(model_path, config, type(self).__name__)
+        config = self._config_of(config)
+        path = self._model_path(model_path, config, "model_path")
+        if path is None:
+            raise ValueError(f"{type(self).__name__}: no model file; give model_path (or config.model_path)")
         self.config = config.replace(model_path=path)
-        self.session = _onnx.make_session(path, config.session)
-        self.binding = _onnx.bind_model(self.session, _onnx.DENSE_FLOW, model_name=Path(path).name)
-        fixed = (self.binding.dims.get("H"), self.binding.dims.get("W"))
-        if (fixed[0] is None) != (fixed[1] is None):
-            raise InputError(f"{Path(path).name}: the model fixes only one of H and W ({fixed}); "
-                             "onnx-dense supports fully dynamic or fully fixed input sizes")
-        model_hw = None if fixed[0] is None else (int(fixed[0]), int(fixed[1]))
+        self.session, self.binding = self._open(path, config.session, _onnx.DENSE_FLOW)
+        model_hw = self._fixed_size_hw(self.binding, Path(path).name)
         if model_hw is not None and config.input_size_hw is not None and model_hw != config.input_size_hw:
             raise InputError(f"{Path(path).name} has a fixed input size {model_hw[0]}x{model_hw[1]} (HxW), "
                              f"but input_size_hw is {config.input_size_hw}")

@@ -1,4 +1,4 @@
-"""SENDD-like learned sparse tracking from two user-supplied ONNX models (``onnx-sparse``).
+"""SENDD-like learned sparse tracking from two ONNX models (``onnx-sparse``): the bundled pair or a user's.
 
 SENDD (Schmidt, Mohareri, DiMaio, Salcudean, 2023) computes multi-scale
 features of each frame once with a CNN encoder, then estimates the motion of
@@ -21,8 +21,10 @@ The contract
 
 - inputs ``src_<f>`` and ``dst_<f>`` for every encoder output ``f`` (the
   source and destination frames' features, exactly as the encoder returned
-  them), and ``src_points`` float32 ``[N, 2]``, ``(x, y)`` in model-input
-  pixels (pixel centres at integers);
+  them), ``src_points`` float32 ``[N, 2]``, ``(x, y)`` in model-input
+  pixels (pixel centres at integers), and optionally ``init_points``
+  float32 ``[N, 2]``, the initial guesses in the destination frame (the
+  tracker's ``init_xy``; the source points when it gives none);
 - outputs ``dst_points`` float32 ``[N, 2]`` (same units) and, optionally,
   ``confidence`` float32 ``[N]`` in ``[0, 1]``.
 
@@ -35,7 +37,13 @@ The features are the encoder outputs (:class:`SparseFeatures`); the tracker's
 frame memory holds them for its reliable frames, so every back-check reuses
 them. :attr:`OnnxSparseFlow.encoder_runs` counts encoder inferences: after a
 video of ``T`` frames it is ``T`` whatever the number of candidates.
-``init_xy`` is ignored (the contract has no guess input).
+A point graph without ``init_points`` ignores ``init_xy``.
+
+Without model files the backend runs the package's own trained pair,
+``amfst_cv/models/tiny_sparse_encoder.onnx`` and ``tiny_sparse_points.onnx``
+(model card ``amfst_cv/models/tiny_sparse.md``): strip-map features at
+strides 2, 4 and 8, and a coarse-to-fine correlation head that starts at the
+initial guess.
 
 References
 ----------
@@ -50,12 +58,13 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import _onnx
+from .. import onnx as _onnx
 from .._validate import check_frame, points_inside
 from ..config import Config, check_range
 from ..errors import InputError
+from ..models import bundled_model
 from .base import FLOW_BACKENDS
-from .onnx_dense import _check_model_path, _points
+from .onnx_dense import _points
 
 __all__ = ["OnnxSparseConfig", "OnnxSparseFlow", "SparseFeatures"]
 
@@ -67,7 +76,8 @@ class OnnxSparseConfig(Config):
     Attributes
     ----------
     encoder_path, points_path : str or None
-        The two ``.onnx`` files (may instead be given to the constructor).
+        The two ``.onnx`` files (may instead be given to the constructor);
+        both None: the bundled pair (:mod:`amfst_cv.models`).
     session : SessionConfig
         Execution providers, threads, graph optimisation (both models).
     pad_multiple_px : int
@@ -86,7 +96,7 @@ class OnnxSparseConfig(Config):
     def __post_init__(self) -> None:
         owner = type(self).__name__
         for name in ("encoder_path", "points_path"):
-            value = _check_model_path(owner, getattr(self, name))
+            value = _onnx.check_model_path(owner, name, getattr(self, name))
             object.__setattr__(self, name, value)
         if isinstance(self.session, dict):
             object.__setattr__(self, "session", _onnx.SessionConfig.from_dict(self.session))
@@ -115,13 +125,14 @@ class SparseFeatures:
 
 
 @FLOW_BACKENDS.register("onnx-sparse")
-class OnnxSparseFlow:
+class OnnxSparseFlow(_onnx.OnnxPlugin):
     """SENDD-like sparse tracking: cached encoder features + a point graph per pair.
 
     Parameters
     ----------
     encoder_path, points_path : str or pathlib.Path, optional
-        The model files (or ``config.encoder_path`` / ``config.points_path``).
+        The model files (or ``config.encoder_path`` / ``config.points_path``);
+        neither given: the bundled ``tiny_sparse_*`` pair.
     config : OnnxSparseConfig, optional
 
     Attributes
@@ -144,34 +155,30 @@ class OnnxSparseFlow:
 
     def __init__(self, encoder_path: str | Path | None = None, points_path: str | Path | None = None, *,
                  config: OnnxSparseConfig | None = None) -> None:
-        if config is None:
-            config = OnnxSparseConfig()
-        if not isinstance(config, OnnxSparseConfig):
-            raise TypeError(f"config must be an OnnxSparseConfig, got {type(config).__name__}")
-        owner = type(self).__name__
+        config = self._config_of(config)
+        if encoder_path is None and points_path is None and config.encoder_path is None \
+                and config.points_path is None:
+            encoder_path = bundled_model("tiny-sparse-encoder")
+            points_path = bundled_model("tiny-sparse-points")
         paths = {}
         for key, given in (("encoder_path", encoder_path), ("points_path", points_path)):
-            given = _check_model_path(owner, given)
-            stored = getattr(config, key)
-            if given is not None and stored is not None and Path(given) != Path(stored):
-                raise ValueError(f"{owner}: {key} {given!r} differs from config.{key} {stored!r}")
-            if (given or stored) is None:
-                raise ValueError(f"{owner}: no {key.split('_')[0]} model; give {key} (or config.{key})")
-            paths[key] = given or stored
+            paths[key] = self._model_path(given, config, key)
+            if paths[key] is None:
+                raise ValueError(f"{type(self).__name__}: no {key.split('_')[0]} model; give {key} "
+                                 f"(or config.{key})")
         self.config = config.replace(**paths)
         enc_name = Path(paths["encoder_path"]).name
         pts_name = Path(paths["points_path"]).name
-        self.encoder = _onnx.make_session(paths["encoder_path"], config.session)
-        self.points = _onnx.make_session(paths["points_path"], config.session)
-        enc = _onnx.bind_model(self.encoder, _onnx.SPARSE_ENCODER, model_name=enc_name)
-        pts = _onnx.bind_model(self.points, _onnx.SPARSE_POINTS, model_name=pts_name)
+        self.encoder, enc = self._open(paths["encoder_path"], config.session, _onnx.SPARSE_ENCODER)
+        self.points, pts = self._open(paths["points_path"], config.session, _onnx.SPARSE_POINTS)
         self._image_input = enc.inputs["image"]
         self.feature_names = tuple(o.name for o in self.encoder.get_outputs())
         point_inputs = {i.name for i in self.points.get_inputs()}
         wanted = {f"{side}_{f}" for f in self.feature_names for side in ("src", "dst")}
-        if wanted != point_inputs - {pts.inputs["src_points"]}:
+        named = {pts.inputs["src_points"], pts.inputs.get("init_points")}
+        if wanted != point_inputs - named:
             missing = sorted(wanted - point_inputs)
-            extra = sorted(point_inputs - wanted - {pts.inputs["src_points"]})
+            extra = sorted(point_inputs - wanted - named)
             raise InputError(
                 f"{pts_name} does not fit encoder {enc_name}: the encoder outputs "
                 f"{', '.join(self.feature_names)}, so the point graph needs inputs "
@@ -180,13 +187,10 @@ class OnnxSparseFlow:
                 + (f"; unexpected {', '.join(extra)}" if extra else "")
             )
         self._points_input = pts.inputs["src_points"]
+        self._init_input = pts.inputs.get("init_points")
         self._dst_output = pts.outputs["dst_points"]
         self._conf_output = pts.outputs.get("confidence")
-        fixed = (enc.dims.get("H"), enc.dims.get("W"))
-        if (fixed[0] is None) != (fixed[1] is None):
-            raise InputError(f"{enc_name}: the encoder fixes only one of H and W ({fixed}); "
-                             "onnx-sparse supports fully dynamic or fully fixed input sizes")
-        self.input_size_hw = None if fixed[0] is None else (int(fixed[0]), int(fixed[1]))
+        self.input_size_hw = self._fixed_size_hw(enc, enc_name)
         self._lock = threading.Lock()
         self.encoder_runs = 0
         self.points_runs = 0
@@ -204,8 +208,10 @@ class OnnxSparseFlow:
               init_xy: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Track ``pts_xy`` ``(N, 2)`` float32 from ``src`` to ``dst`` with the point graph.
 
-        ``init_xy`` is ignored. Returns positions ``(N, 2)`` float32 frame
-        pixels and validity ``(N,)`` bool.
+        ``init_xy`` ``(N, 2)`` float32 (frame pixels, default ``pts_xy``) is
+        fed as ``init_points`` when the graph has that input, else ignored.
+        Returns positions ``(N, 2)`` float32 frame pixels and validity
+        ``(N,)`` bool.
         """
         if pts_xy.shape[0] == 0:
             return np.zeros((0, 2), np.float32), np.zeros(0, bool)
@@ -214,6 +220,12 @@ class OnnxSparseFlow:
             raise ValueError(f"src and dst come from frames of different sizes: {src.shape_hw} vs {dst.shape_hw}")
         model_pts = pts if self.input_size_hw is None else _onnx.to_model_xy(pts, src.shape_hw, self.input_size_hw)
         feed = {self._points_input: model_pts}
+        if self._init_input is not None:
+            guess = pts if init_xy is None else _points(init_xy)
+            if guess.shape != pts.shape:
+                raise ValueError(f"init_xy has shape {guess.shape}; pts_xy has {pts.shape}")
+            feed[self._init_input] = guess if self.input_size_hw is None else \
+                _onnx.to_model_xy(guess, src.shape_hw, self.input_size_hw)
         for f in self.feature_names:
             feed[f"src_{f}"] = src.maps[f]
             feed[f"dst_{f}"] = dst.maps[f]

@@ -48,7 +48,7 @@ from pathlib import Path
 import cv2 as cv
 import numpy as np
 
-from .. import _onnx
+from .. import onnx as _onnx
 from .._validate import as_points_xy, check_frame
 from ..config import Config
 from ..errors import InputError
@@ -180,7 +180,7 @@ class SAM2Config(Config):
 
 
 @SEGMENTERS.register("sam2-onnx")
-class SAM2ONNXSegmenter:
+class SAM2ONNXSegmenter(_onnx.OnnxPlugin):
     """SAM2 encoder + decoder ONNX files, prompted from depth on frame 0, then from the previous mask.
 
     Parameters
@@ -203,20 +203,15 @@ class SAM2ONNXSegmenter:
 
     def __init__(self, encoder_path: str | Path | None = None, decoder_path: str | Path | None = None, *,
                  config: SAM2Config | None = None) -> None:
-        if config is None:
-            config = SAM2Config()
-        if not isinstance(config, SAM2Config):
-            raise TypeError(f"config must be a SAM2Config, got {type(config).__name__}")
-        enc = encoder_path or config.encoder_path
-        dec = decoder_path or config.decoder_path
+        config = self._config_of(config)
+        enc = self._model_path(encoder_path, config, "encoder_path")
+        dec = self._model_path(decoder_path, config, "decoder_path")
         if enc is None or dec is None:
             raise InputError("the sam2-onnx segmenter needs the user's SAM2 encoder and decoder .onnx files "
                              "(samexporter layout): set encoder_path and decoder_path")
         self.config = config.replace(encoder_path=str(enc), decoder_path=str(dec))
-        self.encoder = _onnx.make_session(enc, config.session)
-        self.decoder = _onnx.make_session(dec, config.session)
-        self.encoder_binding = _onnx.bind_model(self.encoder, SAM2_ENCODER, model_name=Path(enc).name)
-        self.decoder_binding = _onnx.bind_model(self.decoder, SAM2_DECODER, model_name=Path(dec).name)
+        self.encoder, self.encoder_binding = self._open(str(enc), config.session, SAM2_ENCODER)
+        self.decoder, self.decoder_binding = self._open(str(dec), config.session, SAM2_DECODER)
         types = {i.name: i.dtype for i in _onnx.describe_inputs(self.decoder)}
         self._label_dtype = np.dtype(types[self.decoder_binding.inputs["point_labels"]])
         size_name = self.decoder_binding.inputs.get("orig_im_size")

@@ -1,4 +1,4 @@
-"""Disparity from a user-supplied ONNX model (``onnx``): a RAFT-style flow graph or a stereo graph.
+"""Disparity from an ONNX model (``onnx``): the bundled tiny stereo net, or a RAFT-style flow graph or stereo graph.
 
 Contract (``stereo``, SPEC 4.8; checked by ``amfst model check FILE --kind stereo``):
 
@@ -32,9 +32,10 @@ from pathlib import Path
 import cv2 as cv
 import numpy as np
 
-from .. import _onnx
+from .. import onnx as _onnx
 from ..config import Config, check_choice
 from ..errors import InputError
+from ..models import bundled_model
 from .disparity import DISPARITY_BACKENDS, check_stereo_pair
 
 __all__ = ["OnnxDisparityConfig", "ONNXDisparity", "STEREO"]
@@ -77,7 +78,8 @@ class OnnxDisparityConfig(Config):
     Attributes
     ----------
     model_path : str or None
-        The ``.onnx`` file (or give it to the constructor).
+        The ``.onnx`` file (or give it to the constructor); None: the bundled
+        ``tiny_stereo.onnx`` (:mod:`amfst_cv.models`).
     session : SessionConfig
         Execution providers, threads, graph optimisation.
     output_kind : {"auto", "flow", "disparity"}
@@ -137,13 +139,14 @@ WRONG_SIGN_MEDIAN_PX = 0.5
 
 
 @DISPARITY_BACKENDS.register("onnx")
-class ONNXDisparity:
+class ONNXDisparity(_onnx.OnnxPlugin):
     """Disparity from an ONNX flow or stereo model (see the module docstring).
 
     Parameters
     ----------
     model_path : str or pathlib.Path, optional
-        The model file (or ``config.model_path``).
+        The model file (or ``config.model_path``); neither: the package's own
+        ``tiny_stereo.onnx`` (model card ``amfst_cv/models/tiny_stereo.md``).
     config : OnnxDisparityConfig, optional
 
     Raises
@@ -158,24 +161,12 @@ class ONNXDisparity:
     config_class = OnnxDisparityConfig
 
     def __init__(self, model_path: str | Path | None = None, *, config: OnnxDisparityConfig | None = None) -> None:
-        if config is None:
-            config = OnnxDisparityConfig()
-        if not isinstance(config, OnnxDisparityConfig):
-            raise TypeError(f"config must be an OnnxDisparityConfig, got {type(config).__name__}")
-        if model_path is not None and config.model_path is not None and Path(model_path) != Path(config.model_path):
-            raise ValueError(f"model_path {str(model_path)!r} differs from config.model_path {config.model_path!r}")
-        path = model_path or config.model_path
-        if path is None:
-            raise ValueError("ONNXDisparity: no model file; give model_path (or config.model_path)")
+        config = self._config_of(config)
+        path = self._model_path(model_path, config, "model_path") or str(bundled_model("tiny-stereo"))
         self.config = config.replace(model_path=str(path))
         self._model_name = Path(path).name
-        self.session = _onnx.make_session(path, config.session)
-        self.binding = _onnx.bind_model(self.session, STEREO, model_name=self._model_name)
-        fixed = (self.binding.dims.get("H"), self.binding.dims.get("W"))
-        if (fixed[0] is None) != (fixed[1] is None):
-            raise InputError(f"{self._model_name}: the model fixes only one of H and W ({fixed}); "
-                             "the onnx disparity backend supports fully dynamic or fully fixed sizes")
-        model_hw = None if fixed[0] is None else (int(fixed[0]), int(fixed[1]))
+        self.session, self.binding = self._open(path, config.session, STEREO)
+        model_hw = self._fixed_size_hw(self.binding, self._model_name)
         if model_hw is not None and config.input_size_hw is not None and model_hw != config.input_size_hw:
             raise InputError(f"{self._model_name} has a fixed input size {model_hw} (HxW), "
                              f"but input_size_hw is {config.input_size_hw}")

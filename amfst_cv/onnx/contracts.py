@@ -1,209 +1,23 @@
-"""Shared onnxruntime utilities: sessions, model contracts, input binding.
-
-Learned plug-ins (RAFT-style dense flow, the SENDD-like sparse model, stereo,
-SAM2) are model files the user supplies; nothing is downloaded. This module
-gives every plug-in the same three pieces:
-
-1. :func:`make_session` opens a model file as an ``onnxruntime.InferenceSession``
-   with the execution providers, thread count and graph optimisation level of
-   a :class:`SessionConfig`, and turns every failure into a one-line
-   :class:`~amfst_cv.errors.InputError` (missing or unreadable file) or
-   :class:`~amfst_cv.errors.MissingDependencyError` (provider absent from the
-   installed onnxruntime build).
-2. A *contract* (:class:`ModelContract`, a tuple of :class:`TensorSpec`) says
-   what a kind of model must look like: input and output names (with
-   aliases, because exporters disagree on names), ranks, dtypes and dims.
-   Dims are fixed integers or symbolic names (``"H"``, ``"N"``); a symbolic
-   name must take the same value wherever a model fixes it, so a model with a
-   fixed ``image1 [1,3,440,1024]`` also fixes ``H = 440`` for ``image2``.
-3. :func:`bind_model` reads the names, shapes and dtypes from the session,
-   matches them to the contract and returns the map canonical name -> actual
-   name, or raises an ``InputError`` naming what was expected and what the
-   model has, e.g.::
-
-       raft.onnx does not fit the dense-flow contract: expected inputs
-       image1 [1,3,H,W] float32, image2 [1,3,H,W] float32; got inputs
-       img [1,3,?,?] float32; problems: no input named image1 ...
-
-Contracts are registered by kind in an open registry
-(:func:`register_contract`, :func:`get_contract`, :func:`contract_kinds`) so
-that ``amfst model check FILE --kind K`` can find every one of them. The flow
-contracts (``dense-flow``, ``sparse-encoder``, ``sparse-points``) are defined
-here; the stereo and SAM2 contracts register themselves from the modules
-listed in :data:`CONTRACT_MODULES` (``amfst_cv.stereo.onnx_disparity``,
-``amfst_cv.segmentation.sam2_onnx``), which :func:`load_contracts` imports.
-
-References
-----------
-onnxruntime Python API, https://onnxruntime.ai/docs/api/python/api_summary.html
-"""
+"""Model contracts: what each kind of model must look like, binding a session to one, dry runs."""
 from __future__ import annotations
 
 import dataclasses
 import importlib
-import importlib.util
 import logging
-import time
-from pathlib import Path
+import importlib.util
 from typing import Callable, Mapping, Sequence
 
-import cv2 as cv
 import numpy as np
 import onnxruntime as ort
-from onnxruntime.capi import onnxruntime_pybind11_state as _ort_state
 
-from .config import Config, check_choice
-from .errors import InputError, MissingDependencyError
-
-__all__ = [
-    "SessionConfig", "make_session", "provider_name",
-    "TensorSpec", "TensorInfo", "ModelContract", "ModelBinding",
-    "describe_inputs", "describe_outputs", "format_tensors",
-    "bind_model",
-    "register_contract", "get_contract", "contract_kinds", "load_contracts", "CONTRACT_MODULES",
-    "dry_inputs", "run_timed", "check_run_outputs", "RUN_ERRORS", "rgb_tensor", "pad_amount", "to_model_xy", "from_model_xy",
-    "DENSE_FLOW", "SPARSE_ENCODER", "SPARSE_POINTS",
-]
+from ..errors import InputError
+from .sessions import _ORT_DTYPES
 
 log = logging.getLogger(__name__)
 
-#: Graph optimisation levels by name (onnxruntime's ``GraphOptimizationLevel``).
-GRAPH_OPTIMIZATION_LEVELS = {
-    "disable": ort.GraphOptimizationLevel.ORT_DISABLE_ALL,
-    "basic": ort.GraphOptimizationLevel.ORT_ENABLE_BASIC,
-    "extended": ort.GraphOptimizationLevel.ORT_ENABLE_EXTENDED,
-    "all": ort.GraphOptimizationLevel.ORT_ENABLE_ALL,
-}
-
-#: How to get an onnxruntime build with a given provider (shown when it is absent).
-_PROVIDER_HINTS = {
-    "CUDAExecutionProvider": "pip install onnxruntime-gpu (in place of onnxruntime; needs CUDA and cuDNN)",
-    "TensorrtExecutionProvider": "pip install onnxruntime-gpu (in place of onnxruntime) and install TensorRT",
-    "OpenVINOExecutionProvider": "pip install onnxruntime-openvino (in place of onnxruntime)",
-    "DmlExecutionProvider": "pip install onnxruntime-directml (Windows, in place of onnxruntime)",
-    "QNNExecutionProvider": "pip install onnxruntime-qnn (in place of onnxruntime)",
-    "CoreMLExecutionProvider": "use the macOS onnxruntime wheel",
-}
-
-#: onnxruntime type strings to numpy dtype names.
-_ORT_DTYPES = {
-    "tensor(float)": "float32", "tensor(double)": "float64", "tensor(float16)": "float16",
-    "tensor(int64)": "int64", "tensor(int32)": "int32", "tensor(int16)": "int16", "tensor(int8)": "int8",
-    "tensor(uint8)": "uint8", "tensor(bool)": "bool",
-}
-
-#: onnxruntime load failures that mean "this file is not a usable model".
-_LOAD_ERRORS = (_ort_state.InvalidProtobuf, _ort_state.InvalidGraph, _ort_state.Fail,
-                _ort_state.InvalidArgument, _ort_state.NoSuchFile, _ort_state.NotImplemented)
-#: onnxruntime failures of ``session.run`` on a feed the session accepted by signature
-#: (a node that cannot handle the sizes, e.g. a Reshape that needs multiples of 8).
-RUN_ERRORS = (_ort_state.Fail, _ort_state.InvalidArgument, _ort_state.RuntimeException)
-
-
-def provider_name(name: str) -> str:
-    """Full onnxruntime provider name from a full or short, case-insensitive name.
-
-    ``"cpu"`` -> ``"CPUExecutionProvider"``, ``"cuda"`` -> ``"CUDAExecutionProvider"``;
-    full names pass through.
-
-    Raises
-    ------
-    ValueError
-        If no onnxruntime provider has that name.
-    """
-    if not isinstance(name, str) or not name:
-        raise TypeError(f"provider name must be a non-empty str, got {name!r}")
-    known = ort.get_all_providers()
-    for full in known:
-        if name.lower() in (full.lower(), full.lower().removesuffix("executionprovider")):
-            return full
-    raise ValueError(f"unknown execution provider {name!r}; onnxruntime knows {', '.join(known)}")
-
-
-@dataclasses.dataclass(frozen=True, kw_only=True)
-class SessionConfig(Config):
-    """How to run an ONNX model.
-
-    Attributes
-    ----------
-    providers : tuple of str
-        Execution providers in order of preference, full (``"CUDAExecutionProvider"``)
-        or short (``"cuda"``) names; normalised to full names. Every one must be
-        available in the installed onnxruntime build.
-    intra_op_threads : int
-        Threads used inside one operator; 0 lets onnxruntime choose (all cores).
-    graph_optimization : {"disable", "basic", "extended", "all"}
-        onnxruntime graph optimisation level.
-    """
-
-    providers: tuple[str, ...] = ("CPUExecutionProvider",)
-    intra_op_threads: int = 0
-    graph_optimization: str = "all"
-
-    def __post_init__(self) -> None:
-        owner = type(self).__name__
-        providers = self.providers
-        if isinstance(providers, str):
-            providers = tuple(p.strip() for p in providers.split(",") if p.strip())
-        if not isinstance(providers, (tuple, list)) or not providers:
-            raise ValueError(f"{owner}.providers must be a non-empty tuple of provider names, got {self.providers!r}")
-        try:
-            full = tuple(provider_name(p) for p in providers)
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"{owner}.providers: {exc}") from None
-        object.__setattr__(self, "providers", full)
-        if isinstance(self.intra_op_threads, bool) or not isinstance(self.intra_op_threads, int) \
-                or self.intra_op_threads < 0:
-            raise ValueError(f"{owner}.intra_op_threads must be an int >= 0, got {self.intra_op_threads!r}")
-        check_choice(owner, "graph_optimization", self.graph_optimization, tuple(GRAPH_OPTIMIZATION_LEVELS))
-
-
-def make_session(path: str | Path, config: SessionConfig | None = None) -> ort.InferenceSession:
-    """Open an ONNX model file as an inference session.
-
-    Parameters
-    ----------
-    path : str or pathlib.Path
-        The ``.onnx`` file.
-    config : SessionConfig, optional
-        Providers, threads and optimisation level (default: CPU).
-
-    Returns
-    -------
-    onnxruntime.InferenceSession
-
-    Raises
-    ------
-    InputError
-        The file does not exist or is not a model onnxruntime can load.
-    MissingDependencyError
-        A requested execution provider is not in this onnxruntime build.
-    """
-    if config is None:
-        config = SessionConfig()
-    if not isinstance(config, SessionConfig):
-        raise TypeError(f"config must be a SessionConfig, got {type(config).__name__}")
-    path = Path(path)
-    if not path.is_file():
-        raise InputError(f"model file {path} does not exist" if not path.exists() else f"model path {path} is not a file")
-    available = ort.get_available_providers()
-    missing = [p for p in config.providers if p not in available]
-    if missing:
-        hints = "; ".join(f"for {p}: {_PROVIDER_HINTS[p]}" for p in missing if p in _PROVIDER_HINTS)
-        raise MissingDependencyError(
-            f"execution provider(s) {', '.join(missing)} not available in onnxruntime {ort.__version__} "
-            f"(available: {', '.join(available)})" + (f"; {hints}" if hints else "")
-        )
-    options = ort.SessionOptions()
-    options.intra_op_num_threads = config.intra_op_threads
-    options.graph_optimization_level = GRAPH_OPTIMIZATION_LEVELS[config.graph_optimization]
-    try:
-        session = ort.InferenceSession(str(path), sess_options=options, providers=list(config.providers))
-    except _LOAD_ERRORS as exc:
-        raise InputError(f"cannot load ONNX model {path}: {_one_line(exc)}") from exc
-    log.debug("opened %s with %s", path, session.get_providers())
-    return session
-
+__all__ = ["TensorSpec", "TensorInfo", "ModelContract", "ModelBinding", "describe_inputs", "describe_outputs",
+           "format_tensors", "bind_model", "register_contract", "get_contract", "contract_kinds", "load_contracts",
+           "CONTRACT_MODULES", "dry_inputs", "check_run_outputs", "DENSE_FLOW", "SPARSE_ENCODER", "SPARSE_POINTS"]
 
 # --------------------------------------------------------------------------- contracts
 
@@ -603,83 +417,6 @@ def check_run_outputs(contract: ModelContract, binding: ModelBinding, feed: Mapp
         raise InputError(f"{who} does not fit the {contract.kind} contract at run time: {'; '.join(problems)}")
 
 
-def run_timed(session: ort.InferenceSession, feed: Mapping[str, np.ndarray]
-              ) -> tuple[list[np.ndarray], float]:
-    """Run once; returns the outputs and the wall-clock latency in milliseconds."""
-    start = time.perf_counter()
-    outputs = session.run(None, dict(feed))
-    return outputs, (time.perf_counter() - start) * 1000.0
-
-
-# --------------------------------------------------------------------------- image tensors
-
-def pad_amount(size: int, multiple: int) -> int:
-    """Pixels to add to ``size`` to reach the next multiple of ``multiple`` (0 if it is one)."""
-    return (-size) % multiple
-
-
-def rgb_tensor(frame: np.ndarray, *, size_hw: tuple[int, int] | None = None, pad_multiple: int = 1) -> np.ndarray:
-    """A BGR (or grey) uint8 frame as the ``[1,3,H,W]`` float32 RGB 0-255 tensor of RAFT-style models.
-
-    Either resized to ``size_hw`` (``cv.resize``, bilinear; area averaging when
-    shrinking) or padded at the bottom and right, by edge replication, to
-    multiples of ``pad_multiple``. Padding at the bottom/right keeps pixel
-    coordinates unchanged, so a flow computed on the padded pair is cropped
-    back with ``[:H, :W]``.
-
-    Parameters
-    ----------
-    frame : numpy.ndarray, shape (H, W, 3) BGR or (H, W), uint8
-    size_hw : (int, int), optional
-        Model input size ``(H_in, W_in)``.
-    pad_multiple : int
-        Used when ``size_hw`` is None.
-
-    Returns
-    -------
-    numpy.ndarray, shape (1, 3, H', W'), float32, values 0-255
-    """
-    rgb = cv.cvtColor(frame, cv.COLOR_GRAY2RGB if frame.ndim == 2 else cv.COLOR_BGR2RGB)
-    h, w = rgb.shape[:2]
-    if size_hw is not None:
-        h_in, w_in = size_hw
-        if (h_in, w_in) != (h, w):
-            shrink = h_in < h or w_in < w
-            rgb = cv.resize(rgb, (w_in, h_in), interpolation=cv.INTER_AREA if shrink else cv.INTER_LINEAR)
-    elif pad_multiple > 1:
-        rgb = cv.copyMakeBorder(rgb, 0, pad_amount(h, pad_multiple), 0, pad_amount(w, pad_multiple),
-                                cv.BORDER_REPLICATE)
-    return np.ascontiguousarray(rgb.transpose(2, 0, 1)[None], dtype=np.float32)
-
-
-def to_model_xy(points_xy: np.ndarray, shape_hw: tuple[int, int], size_hw: tuple[int, int]) -> np.ndarray:
-    """Frame pixels to the pixels of the frame resized to ``size_hw`` (cv.resize's pixel-centre mapping).
-
-    ``x_in = (x + 0.5) W_in / W - 0.5`` and likewise for ``y``.
-
-    Parameters
-    ----------
-    points_xy : numpy.ndarray, shape (N, 2), float32, frame pixels
-    shape_hw, size_hw : (int, int)
-        Frame size and model input size.
-
-    Returns
-    -------
-    numpy.ndarray, shape (N, 2), float32, model-input pixels
-    """
-    scale = np.array([size_hw[1] / shape_hw[1], size_hw[0] / shape_hw[0]], np.float32)
-    return ((points_xy + 0.5) * scale - 0.5).astype(np.float32)
-
-
-def from_model_xy(points_xy: np.ndarray, shape_hw: tuple[int, int], size_hw: tuple[int, int]) -> np.ndarray:
-    """Inverse of :func:`to_model_xy`: model-input pixels ``(N, 2)`` to frame pixels ``(N, 2)``, float32."""
-    return to_model_xy(points_xy, size_hw, shape_hw)
-
-
-def _one_line(exc: BaseException) -> str:
-    return " ".join((str(exc) or type(exc).__name__).split())
-
-
 # --------------------------------------------------------------------------- the flow contracts
 
 DENSE_FLOW = register_contract(ModelContract(
@@ -701,7 +438,7 @@ DENSE_FLOW = register_contract(ModelContract(
 
 def _check_sparse_points(inputs: tuple[TensorInfo, ...], outputs: tuple[TensorInfo, ...]) -> list[str]:
     """Every feature input comes as a ``src_<name>`` / ``dst_<name>`` pair."""
-    names = {i.name for i in inputs} - {"src_points"}
+    names = {i.name for i in inputs} - {"src_points", "init_points"}
     problems = []
     odd = sorted(n for n in names if not (n.startswith("src_") or n.startswith("dst_")))
     if odd:
@@ -730,14 +467,16 @@ SPARSE_ENCODER = register_contract(ModelContract(
 SPARSE_POINTS = register_contract(ModelContract(
     kind="sparse-points",
     inputs=(TensorSpec("src_points", ("N", 2), "float32", fill=(0.0, 60.0),
-                       doc="points (x, y) in the source frame, pixels"),),
+                       doc="points (x, y) in the source frame, pixels"),
+            TensorSpec("init_points", ("N", 2), "float32", fill=(0.0, 60.0), optional=True,
+                       doc="initial guesses (x, y) in the destination frame, pixels"),),
     outputs=(
         TensorSpec("dst_points", ("N", 2), "float32", doc="points (x, y) in the destination frame, pixels"),
         TensorSpec("confidence", ("N",), "float32", optional=True, doc="per-point confidence in [0, 1]"),
     ),
     extra_inputs=True,
     description="SENDD-like point graph: src_<f>, dst_<f> for every encoder output f, "
-                "src_points [N,2] -> dst_points [N,2] (+ optional confidence [N])",
+                "src_points [N,2] (+ optional init_points [N,2]) -> dst_points [N,2] (+ optional confidence [N])",
     dry_dims={"N": 16},
     check=_check_sparse_points,
 ))
