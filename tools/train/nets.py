@@ -1,0 +1,257 @@
+"""The package's two small networks, in torch (training only; the package runs their ONNX exports).
+
+``TinyStereoNet`` (contract ``stereo``, SPEC 4.8)
+    Shared features at 1/4 resolution; a correlation cost volume over
+    ``D = max_disp_px / 4`` disparities, ``c_d(x) = <f_L(x), f_R(x - d)> / C``,
+    beside a classical one, ``-mean_c |I_L(x) - I_R(x - d)|`` of the 4x4-pooled
+    normalised images (it gives the aggregation a usable signal from the
+    first step; a CPU training budget is short);
+    a small 2D encoder-decoder over the volume and the left features gives
+    per-disparity logits; the soft-argmin ``d = 4 * sum_d softmax(l)_d d`` is
+    sub-pixel; a residual refinement at 1/2 resolution guided by the left
+    image sharpens edges; bilinear upsampling gives full resolution.
+
+``TinySparseEncoder`` + ``TinySparsePoints`` (contracts ``sparse-encoder`` / ``sparse-points``)
+    SENDD's split: features ``f2, f4, f8`` (strides 2, 4, 8) once per frame;
+    per point, coarse to fine, the source descriptor is correlated with a
+    ``(2r+1)^2`` window of the destination features around the current
+    estimate (starting at the initial guess), and a small MLP reads the
+    correlations and returns a displacement (soft-argmax of the window plus
+    a learned residual). The last stage also returns a confidence.
+
+Images come in as RGB 0-255 ``[1, 3, H, W]``; each net normalises them itself
+(per-image mean and standard deviation per channel), so exposure differences
+between views and frames matter less.
+"""
+from __future__ import annotations
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+
+def conv(cin: int, cout: int, stride: int = 1) -> nn.Sequential:
+    return nn.Sequential(nn.Conv2d(cin, cout, 3, stride, 1), nn.LeakyReLU(0.1))
+
+
+def normalise(x: torch.Tensor) -> torch.Tensor:
+    """Per-image, per-channel standardisation of an RGB 0-255 batch."""
+    mean = x.mean(dim=(2, 3), keepdim=True)
+    std = ((x - mean) ** 2).mean(dim=(2, 3), keepdim=True).sqrt()
+    return (x - mean) / (std + 1.0)
+
+
+# --------------------------------------------------------------------------- stereo
+
+#: Bins on each side of the best one that the soft-argmin averages (1/4-resolution pixels).
+LOCAL_BINS = 2
+
+
+
+class TinyStereoNet(nn.Module):
+    def __init__(self, max_disp_px: int = 128) -> None:
+        super().__init__()
+        assert max_disp_px % 4 == 0
+        self.D = max_disp_px // 4
+        self.f2 = conv(3, 8, 2)
+        self.f4 = nn.Sequential(conv(8, 16, 2), conv(16, 16), nn.Conv2d(16, 16, 3, 1, 1))
+        self.proj = nn.Sequential(nn.Conv2d(16, 8, 1), nn.LeakyReLU(0.1))
+        a = 24
+        self.agg0 = conv(2 * self.D + 8, a)
+        self.down = nn.Sequential(conv(a, 48, 2), conv(48, 48))
+        self.up = nn.Sequential(nn.Conv2d(48 + a, a, 1), nn.LeakyReLU(0.1))
+        self.logits = nn.Conv2d(a, self.D, 3, 1, 1)
+        self.refine = nn.Sequential(conv(8 + 1, 16), nn.Conv2d(16, 1, 3, 1, 1))
+        # 1x1 convolutions with fixed weights do the two channel reductions (the cost volume's
+        # channel mean and the soft-argmin's sums): onnxruntime runs them far faster than
+        # ReduceMean / Softmax along the channel axis.
+        self.register_buffer("mean_weight", torch.full((self.D, 16, 1, 1), 1.0 / 16))
+        self.register_buffer("raw_weight", torch.full((self.D, 3, 1, 1), -1.0 / 3))
+        # the logits are the matching costs, scaled, plus what the aggregation learns on top
+        # (a residual: the distribution peaks at the classical winner from the first step)
+        self.raw_scale = nn.Parameter(torch.tensor(8.0))
+        self.vol_scale = nn.Parameter(torch.tensor(1.0))
+        self.register_buffer("disp_values", torch.arange(self.D, dtype=torch.float32).view(1, -1, 1, 1))
+        soft = torch.stack([torch.arange(self.D, dtype=torch.float32), torch.ones(self.D)])
+        self.register_buffer("soft_weight", soft.view(2, self.D, 1, 1))
+
+    def features(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """1/2-resolution features, 1/4-resolution features, and the 1/4-pooled normalised image."""
+        n = normalise(x)
+        h2 = self.f2(n)
+        return h2, self.f4(h2), F.avg_pool2d(n, 4)
+
+    def raw_volume(self, rl: torch.Tensor, rr: torch.Tensor) -> torch.Tensor:
+        """``-mean_c |I_L(x) - I_R(x - d)|`` of the pooled images: a classical matching cost, right from step 0."""
+        w = rl.shape[-1]
+        rr_pad = F.pad(rr, (self.D, 0))
+        diffs = torch.cat([(rl - rr_pad[..., self.D - d:self.D - d + w]).abs() for d in range(self.D)], 1)
+        return F.conv2d(diffs, self.raw_weight, groups=self.D)
+
+    def cost_volume(self, fl: torch.Tensor, fr: torch.Tensor) -> torch.Tensor:
+        w = fl.shape[-1]
+        fr_pad = F.pad(fr, (self.D, 0))
+        prods = torch.cat([fl * fr_pad[..., self.D - d:self.D - d + w] for d in range(self.D)], 1)
+        return F.conv2d(prods, self.mean_weight, groups=self.D)
+
+    def forward(self, left: torch.Tensor, right: torch.Tensor, *, all_outputs: bool = False):
+        l2, l4, lraw = self.features(left)
+        _, r4, rraw = self.features(right)
+        vol = self.cost_volume(l4, r4)
+        raw = F.avg_pool2d(self.raw_volume(lraw, rraw), 3, 1, 1)  # 3x3 box aggregation
+        x = self.agg0(torch.cat([vol, raw, self.proj(l4)], 1))
+        y = self.down(x)
+        y = F.interpolate(y, size=x.shape[-2:], mode="bilinear", align_corners=False)
+        x = self.up(torch.cat([x, y], 1))
+        # local soft-argmin: sum_d d e^{l_d} / sum_d e^{l_d} over the bins within LOCAL_BINS of the best
+        # one; a plain soft-argmin over all bins is pulled off by every other mode of the volume
+        logits = self.logits(x) + self.raw_scale * raw + self.vol_scale * vol
+        best = logits.argmax(1, keepdim=True).to(logits.dtype)
+        near = ((self.disp_values - best).abs() <= LOCAL_BINS).to(logits.dtype)
+        weights = torch.exp(logits - logits.amax(1, keepdim=True)) * near
+        sums = F.conv2d(weights, self.soft_weight)
+        d4 = sums[:, :1] / sums[:, 1:]  # 1/4-resolution pixels
+        d2 = F.interpolate(d4 * 2.0, scale_factor=2.0, mode="bilinear", align_corners=False)
+        d2 = d2 + self.refine(torch.cat([l2, d2 / 32.0], 1))
+        d1 = F.interpolate(d2 * 2.0, scale_factor=2.0, mode="bilinear", align_corners=False)
+        if all_outputs:
+            return d1, F.interpolate(d4 * 4.0, scale_factor=4.0, mode="bilinear", align_corners=False), logits
+        return d1
+
+
+# --------------------------------------------------------------------------- sparse flow
+
+
+#: Feature levels: stride px, channels, strip length S (the widest window side), padding px.
+LEVELS = {"f2": (2, 8, 4, 2), "f4": (4, 16, 6, 3), "f8": (8, 16, 8, 4)}
+
+#: (level, window radius in feature pixels) per stage, coarse to fine; 2r + 2 <= the level's S.
+STAGES = (("f8", 3), ("f8", 2), ("f4", 2), ("f2", 1))
+
+
+def strips(fmap: torch.Tensor, s: int, p: int) -> torch.Tensor:
+    """Zero-pad ``[B, C, h, w]`` by ``p`` and stack ``s`` horizontal neighbours: ``[B, h+2p, w+2p, s*C]``.
+
+    Cell ``(y, x)`` holds the features of padded pixels ``(y, x) .. (y, x+s-1)``,
+    so a point's ``S x S`` window is ``S`` gathered rows instead of ``S^2``
+    gathered pixels (onnxruntime's Gather pays per index).
+    """
+    w2 = fmap.shape[-1] + 2 * p
+    padded = F.pad(fmap, (p, p + s - 1, p, p))
+    return torch.cat([padded[..., k:k + w2] for k in range(s)], 1).permute(0, 2, 3, 1)
+
+
+class TinySparseEncoder(nn.Module):
+    """Unit-length features (correlations are cosines) at strides 2, 4, 8, as strip maps."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.s2 = conv(3, 8, 2)
+        self.s4 = nn.Sequential(conv(8, 16, 2), conv(16, 16))
+        self.s8 = nn.Sequential(conv(16, 24, 2), conv(24, 24))
+        self.o2 = nn.Conv2d(8, LEVELS["f2"][1], 3, 1, 1)
+        self.o4 = nn.Conv2d(16, LEVELS["f4"][1], 3, 1, 1)
+        self.o8 = nn.Conv2d(24, LEVELS["f8"][1], 3, 1, 1)
+
+    def forward(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``[B, 3, H, W]`` RGB 0-255 -> strip maps ``f2, f4, f8`` (see :func:`strips`)."""
+        h2 = self.s2(normalise(image))
+        h4 = self.s4(h2)
+        h8 = self.s8(h4)
+        out = []
+        for name, o, h in (("f2", self.o2, h2), ("f4", self.o4, h4), ("f8", self.o8, h8)):
+            _, _, s, p = LEVELS[name]
+            out.append(strips(F.normalize(o(h), dim=1), s, p))
+        return tuple(out)
+
+
+def gather_window(smap: torch.Tensor, q: torch.Tensor, r: int, level: str) -> tuple[torch.Tensor, torch.Tensor]:
+    """The ``S' x S'`` integer-grid features (``S' = 2r + 2``) around feature coordinates ``q``.
+
+    Parameters
+    ----------
+    smap : ``[B, h+2p, w+2p, S*C]`` strip map of the level
+    q : ``[B, N, 2]`` feature-map coordinates ``(x, y)`` (pixel centres at integers)
+
+    Returns
+    -------
+    window : ``[B, N, S'*S', C]``, rows y then x, starting at ``floor(q) - r``
+    frac : ``[B, N, 2]``, ``q - floor(q)``
+
+    Correlations are linear in the features, so interpolating the integer-grid
+    correlations afterwards (:func:`interpolate`) is exact bilinear sampling.
+    """
+    _, c, s, p = LEVELS[level]
+    b, hp, wp, _ = smap.shape
+    sw = 2 * r + 2
+    fl = torch.floor(q)
+    base = fl.long() - r + p
+    bx = base[..., 0:1].clamp(0, wp - 1)  # [B, N, 1]
+    iy = (base[..., 1:2] + torch.arange(sw, device=q.device)).clamp(0, hp - 1)  # [B, N, S']
+    batch = torch.arange(b, device=q.device).view(b, 1, 1)
+    idx = (batch * hp + iy) * wp + bx
+    rows = smap.reshape(b * hp * wp, s * c)[idx.reshape(-1)].reshape(b, q.shape[1], sw, s, c)
+    return rows[:, :, :, :sw].reshape(b, q.shape[1], sw * sw, c), q - fl
+
+
+def interpolate(grid: torch.Tensor, frac: torch.Tensor) -> torch.Tensor:
+    """Bilinear interpolation of values on an ``S x S`` integer grid ``[B, N, S, S]`` -> ``[B, N, S-1, S-1]``."""
+    fx = frac[..., 0, None, None]
+    fy = frac[..., 1, None, None]
+    top = grid[..., :-1, :-1] * (1 - fx) + grid[..., :-1, 1:] * fx
+    bottom = grid[..., 1:, :-1] * (1 - fx) + grid[..., 1:, 1:] * fx
+    return top * (1 - fy) + bottom * fy
+
+
+class TinySparsePoints(nn.Module):
+    def __init__(self, hidden: int = 64) -> None:
+        super().__init__()
+        heads = []
+        for i, (_, r) in enumerate(STAGES):
+            k = (2 * r + 1) ** 2
+            g = torch.arange(-r, r + 1, dtype=torch.float32)
+            oy, ox = torch.meshgrid(g, g, indexing="ij")
+            self.register_buffer(f"off{i}", torch.stack([ox.reshape(-1), oy.reshape(-1)], 1))
+            heads.append(nn.Sequential(nn.Linear(k + 1, hidden), nn.LeakyReLU(0.1), nn.Linear(hidden, hidden),
+                                       nn.LeakyReLU(0.1), nn.Linear(hidden, 3)))
+        self.heads = nn.ModuleList(heads)
+        # soft-argmax sharpness per stage (log scale): correlations are cosines in [-1, 1]
+        self.log_temperature = nn.Parameter(torch.full((len(STAGES),), 2.3))
+
+    def forward(self, src_f2, src_f4, src_f8, dst_f2, dst_f4, dst_f8, src_points, init_points,
+                all_outputs: bool = False):
+        """Strip maps ``[B, ., ., .]`` (or unbatched), points ``[B, N, 2]`` (or ``[N, 2]``), pixels."""
+        src_maps = {"f2": src_f2, "f4": src_f4, "f8": src_f8}
+        dst_maps = {"f2": dst_f2, "f4": dst_f4, "f8": dst_f8}
+        batched = src_points.dim() == 3
+        if not batched:
+            src_maps = {k: m[None] for k, m in src_maps.items()}
+            dst_maps = {k: m[None] for k, m in dst_maps.items()}
+        src = src_points if batched else src_points[None]
+        cur = init_points if batched else init_points[None]
+        desc = {}
+        for level in sorted({lv for lv, _ in STAGES}):
+            stride = LEVELS[level][0]
+            window, frac = gather_window(src_maps[level], (src + 0.5) / stride - 0.5, 0, level)
+            corners = window.reshape(*window.shape[:2], 2, 2, -1).permute(0, 1, 4, 2, 3)
+            desc[level] = interpolate(corners, frac[:, :, None]).flatten(2)  # [B, N, C]
+        outs = []
+        conf_logit = cur[..., 0] * 0
+        for i, (level, r) in enumerate(STAGES):
+            stride = LEVELS[level][0]
+            window, frac = gather_window(dst_maps[level], (cur + 0.5) / stride - 0.5, r, level)
+            grid = torch.matmul(window, desc[level][..., None])[..., 0]  # [B, N, S'*S'] cosines
+            sw = 2 * r + 2
+            corr = interpolate(grid.reshape(*grid.shape[:2], sw, sw), frac).flatten(2)  # [B, N, K]
+            out = self.heads[i](torch.cat([corr, corr.amax(-1, keepdim=True)], -1))
+            weights = torch.softmax(corr * self.log_temperature[i].exp(), -1)
+            expected = torch.matmul(weights, getattr(self, f"off{i}"))  # [B, N, 2] feature pixels
+            cur = cur + (expected + out[..., :2]) * stride
+            conf_logit = out[..., 2]
+            outs.append(cur)
+        if all_outputs:
+            return outs, conf_logit
+        conf = torch.sigmoid(conf_logit)
+        if not batched:
+            cur, conf = cur[0], conf[0]
+        return cur, conf
