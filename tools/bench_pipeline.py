@@ -1,0 +1,117 @@
+"""End-to-end ``amfst track`` on generated clips: frames per second, peak memory, and cost per point.
+
+Each row runs ``amfst track`` in a fresh subprocess (``python -m amfst_cv track CLIP --grid G ...``)
+on a clip rendered once by ``amfst_cv.synth`` and written as H.264, and reads:
+
+- ``fps``: frames tracked / wall seconds of the whole command (decode, track, annotated H.264,
+  tracks files, run.json, report.html);
+- ``frame ms``: the median ``frame_ms`` of ``run.json`` (the pipeline's whole-frame time);
+- ``tracker ms``: the median tracker latency of ``run.json``;
+- ``peak RSS``: the child's maximum resident set (``getrusage(RUSAGE_CHILDREN).ru_maxrss``);
+- ``us/pt/frame``: tracker milliseconds per frame / points, in microseconds.
+
+Tables of the closing note (run on a quiet machine)::
+
+    python tools/bench_pipeline.py speed      # 640x512, 1024 points, 300 frames: chain and A-MFST4
+    python tools/bench_pipeline.py memory     # 320x256, 512 points: 300 vs 3000 frames
+    python tools/bench_pipeline.py scale      # 640x512, A-MFST4: 1024 vs ~100 000 points
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from amfst_cv.io.video import AtomicVideoWriter  # noqa: E402
+from amfst_cv.synth import SynthConfig, SyntheticClip  # noqa: E402
+
+
+def render(path: Path, *, frames: int, width: int, height: int, seed: int = 0) -> Path:
+    """Write a synthetic clip (the default preset, looped back and forth past its length) as H.264."""
+    base = min(frames, 150)
+    clip = SyntheticClip(SynthConfig.default(seed=seed, n_frames=base, width_px=width, height_px=height,
+                                             n_points=64))
+    images = list(clip.frames())
+    order = [t % (2 * base - 2) for t in range(frames)]
+    order = [t if t < base else 2 * base - 2 - t for t in order]  # ping-pong: long clips stay continuous
+    with AtomicVideoWriter(path, fps=25.0, size_wh=(width, height)) as video:
+        for t in order:
+            video.write(images[t])
+    return path
+
+
+CHILD = ("import resource, sys\n"
+         "from amfst_cv.cli import main\n"
+         "rc = main(sys.argv[1:])\n"
+         "sys.stderr.write(f'peak_rss_kib {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss}\\n')\n"
+         "sys.exit(rc)\n")
+
+
+def run_track(clip: Path, out: Path, *, tracker: str, frames: int | None, grid: int) -> dict:
+    # the child reports its own peak RSS (ru_maxrss of RUSAGE_CHILDREN would be the max over all runs)
+    cmd = [sys.executable, "-c", CHILD, "track", str(clip), "--tracker", tracker, "--grid", str(grid),
+           "--out", str(out), "-q"]
+    if frames is not None:
+        cmd += ["--frames", str(frames)]
+    t0 = time.perf_counter()
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    if proc.returncode != 0:
+        raise SystemExit(f"{' '.join(cmd)} failed: {proc.stderr.strip()}")
+    peak_kib = int(proc.stderr.strip().splitlines()[-1].split()[-1])
+    report = json.loads((out / "run.json").read_text())
+    n_frames = report["input"]["frames"]["n_frames"]
+    n_points = report["input"]["points"]["n"]
+    tracker_ms = report["latency"]["tracker_ms"]["median_ms"]
+    return {"tracker": tracker if frames is None else f"{tracker}{frames}", "frames": n_frames, "points": n_points,
+            "wall_s": wall, "fps": n_frames / wall, "frame_ms": report["latency"]["frame_ms"]["median_ms"],
+            "tracker_ms": tracker_ms, "peak_rss_mib": peak_kib / 1024.0, "us_per_point": 1e3 * tracker_ms / n_points}
+
+
+def table(rows: list[dict]) -> str:
+    head = "| tracker | frames | points | wall s | fps | frame ms | tracker ms | peak RSS MiB | us/pt/frame |"
+    lines = [head, "|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['tracker']} | {r['frames']} | {r['points']} | {r['wall_s']:.1f} | {r['fps']:.1f} | "
+                     f"{r['frame_ms']:.1f} | {r['tracker_ms']:.1f} | {r['peak_rss_mib']:.0f} | "
+                     f"{r['us_per_point']:.2f} |")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("what", choices=("speed", "memory", "scale"))
+    p.add_argument("--work", type=Path, default=None, help="folder for clips and outputs (default: a temporary one)")
+    args = p.parse_args(argv)
+    work = Path(args.work or tempfile.mkdtemp(prefix="amfst-bench-"))
+    work.mkdir(parents=True, exist_ok=True)
+    rows = []
+    if args.what == "speed":
+        clip = render(work / "speed.mp4", frames=300, width=640, height=512)
+        for tracker, k in (("chain", None), ("amfst", 4)):
+            # grid 16 px on 640x512 with the default field of view: about 1024 points
+            rows.append(run_track(clip, work / f"out-{tracker}", tracker=tracker, frames=k, grid=16))
+    elif args.what == "memory":
+        for frames in (300, 3000):
+            clip = render(work / f"mem{frames}.mp4", frames=frames, width=320, height=256)
+            rows.append(run_track(clip, work / f"out-mem{frames}", tracker="amfst", frames=4, grid=10))
+    else:
+        clip = render(work / "scale.mp4", frames=40, width=640, height=512)
+        for grid in (16, 2):
+            rows.append(run_track(clip, work / f"out-grid{grid}", tracker="amfst", frames=4, grid=grid))
+    print(f"# {args.what}; {os.cpu_count()} cores; clips and outputs in {work}")
+    print(table(rows))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
