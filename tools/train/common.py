@@ -42,6 +42,8 @@ def base_parser(description: str, *, steps: int, out: str, export: str) -> argpa
     p.add_argument("--lr", type=float, default=1e-3)
     p.add_argument("--checkpoint-every", type=int, default=200)
     p.add_argument("--fresh", action="store_true", help="ignore an existing checkpoint in --out")
+    p.add_argument("--stop-at", type=int, default=None,
+                   help="stop after this step with a checkpoint, as an interrupted run would (no export)")
     p.add_argument("-q", "--quiet", action="store_true")
     return p
 

@@ -115,6 +115,9 @@ def main() -> None:
             log.append({"step": step, "loss": float(loss.item()), "epe_px": float((final * v).sum() / nv)})
         if (step + 1) % args.checkpoint_every == 0 or step + 1 == args.steps:
             save_checkpoint(ckpt, modules, opt, step + 1)
+        if args.stop_at is not None and step + 1 >= args.stop_at:
+            save_checkpoint(ckpt, modules, opt, step + 1)
+            return
             (args.out / "log.json").write_text(json.dumps(log))
     wall = time.time() - t0
     enc.eval(), head.eval()

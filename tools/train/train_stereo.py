@@ -131,6 +131,9 @@ def main() -> None:
             log.append({"step": step, "loss": float(loss.item())})
         if (step + 1) % args.checkpoint_every == 0 or step + 1 == args.steps:
             save_checkpoint(ckpt, {"net": net}, opt, step + 1)
+        if args.stop_at is not None and step + 1 >= args.stop_at:
+            save_checkpoint(ckpt, {"net": net}, opt, step + 1)
+            return
     wall = time.time() - t0
     net.eval()
     example = torch.zeros(1, 3, 64, 96)
