@@ -128,7 +128,7 @@ def _encoder_features(path: Path, config: _onnx.SessionConfig, points_session, *
     encoder = _onnx.make_session(path, config)
     binding = _onnx.bind_model(encoder, _onnx.SPARSE_ENCODER, model_name=path.name)
     names = [o.name for o in encoder.get_outputs()]
-    wanted = {i.name for i in points_session.get_inputs()} - {"src_points"}
+    wanted = {i.name for i in points_session.get_inputs()} - {"src_points", "init_points"}
     given = {f"{side}_{n}" for n in names for side in ("src", "dst")}
     if given != wanted:
         raise InputError(f"encoder {path.name} outputs {', '.join(names)}, so the point graph needs inputs "

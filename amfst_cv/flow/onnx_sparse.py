@@ -56,6 +56,7 @@ import dataclasses
 import threading
 from pathlib import Path
 
+import cv2 as cv
 import numpy as np
 
 from .. import onnx as _onnx
@@ -118,10 +119,14 @@ class SparseFeatures:
         Encoder output name -> feature map, as the encoder returned it.
     shape_hw : (int, int)
         Size of the original frame ``(H0, W0)``.
+    frame : numpy.ndarray or None, shape (H0, W0, 3), uint8 BGR
+        The frame itself, kept so that :meth:`OnnxSparseFlow.warp_features`
+        can re-encode it warped (the tracker's anchor warp under zoom and roll).
     """
 
     maps: dict[str, np.ndarray]
     shape_hw: tuple[int, int]
+    frame: np.ndarray | None = None
 
 
 @FLOW_BACKENDS.register("onnx-sparse")
@@ -202,7 +207,23 @@ class OnnxSparseFlow(_onnx.OnnxPlugin):
         maps = self.encoder.run(list(self.feature_names), {self._image_input: tensor})
         with self._lock:
             self.encoder_runs += 1
-        return SparseFeatures(dict(zip(self.feature_names, maps)), (int(frame.shape[0]), int(frame.shape[1])))
+        return SparseFeatures(dict(zip(self.feature_names, maps)), (int(frame.shape[0]), int(frame.shape[1])), frame)
+
+    #: :meth:`warp_features` is available (the tracker warps anchors under zoom, roll and shear).
+    supports_warp = True
+
+    def warp_features(self, features: SparseFeatures, matrix: np.ndarray) -> SparseFeatures:
+        """The features of the frame warped by a homography ``matrix`` (3, 3) (``out(M x) = frame(x)``).
+
+        The kept frame is warped (``cv.warpPerspective``, bilinear, edge replication where there is
+        no source) and encoded again: one encoder run per warped candidate.
+        """
+        if features.frame is None:
+            raise ValueError("these features were made without their frame; warp_features needs it")
+        h, w = features.shape_hw
+        warped = cv.warpPerspective(features.frame, np.asarray(matrix, np.float64), (w, h), flags=cv.INTER_LINEAR,
+                                    borderMode=cv.BORDER_REPLICATE)
+        return self.prepare(warped)
 
     def track(self, src: SparseFeatures, dst: SparseFeatures, pts_xy: np.ndarray,
               init_xy: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:

@@ -1,0 +1,88 @@
+"""The package's own trained models (amfst_cv/models): real onnxruntime inference on the shipped files.
+
+Tolerances are the model cards' measured numbers with a margin; each test fails if the plug-in stops
+using the bundled file, feeds it wrongly (colour order, padding, the guess) or the file changes.
+"""
+from __future__ import annotations
+
+import cv2 as cv
+import numpy as np
+import pytest
+
+from amfst_cv.cli import main
+from amfst_cv.evaluation.track_metrics import track_metrics
+from amfst_cv.flow import make_flow
+from amfst_cv.flow.lk import LKConfig, PyrLKFlow
+from amfst_cv.flow.onnx_sparse import OnnxSparseFlow
+from amfst_cv.models import BUNDLED, MODELS_DIR, bundled_model
+from amfst_cv.synth import SynthConfig, SyntheticClip
+from amfst_cv.tracking import make_tracker
+from scenes import texture, textured_points
+from test_flow import read_flo
+
+KINDS = {"tiny-stereo": "stereo", "tiny-sparse-encoder": "sparse-encoder", "tiny-sparse-points": "sparse-points"}
+
+
+@pytest.mark.parametrize("name", [n for n in BUNDLED if "sparse" in n])
+def test_bundled_files_pass_model_check(name, capsys):
+    path = bundled_model(name)
+    assert path.parent == MODELS_DIR and path.stat().st_size < 5 * 2**20  # "a few MB" at most
+    assert (MODELS_DIR / ("tiny_stereo.md" if "stereo" in name else "tiny_sparse.md")).is_file()  # model card
+    assert main(["model", "check", str(path), "--kind", KINDS[name]]) == 0, capsys.readouterr().err
+
+
+def test_onnx_sparse_defaults_to_the_bundled_pair_and_uses_the_guess():
+    flow = OnnxSparseFlow()
+    assert flow.config.encoder_path == str(bundled_model("tiny-sparse-encoder"))
+    assert flow._init_input == "init_points"
+    tex = texture(0.5)
+    img0 = np.ascontiguousarray(tex[40:296, 40:360])
+    shift = np.array([4.3, -2.6], np.float32)
+    m = np.float32([[1, 0, shift[0]], [0, 1, shift[1]]])
+    img1 = cv.warpAffine(img0, m, (320, 256), flags=cv.INTER_LINEAR, borderMode=cv.BORDER_REFLECT)
+    pts = textured_points(cv.cvtColor(img0, cv.COLOR_BGR2GRAY), 200, margin_px=32)
+    f0, f1 = flow.prepare(img0), flow.prepare(img1)
+    out, valid = flow.track(f0, f1, pts)
+    err = np.linalg.norm(out - (pts + shift), axis=1)
+    assert valid.mean() > 0.8 and np.median(err) < 0.6  # measured 0.89 valid, median 0.37 px (LK: 0.05)
+    # a 40 px jump is beyond the coarse window from the source position, but not from a good guess
+    far = np.float32([[1, 0, 40.0], [0, 1, 0]])
+    img2 = cv.warpAffine(img0, far, (320, 256), flags=cv.INTER_LINEAR, borderMode=cv.BORDER_REFLECT)
+    f2 = flow.prepare(img2)
+    inner = pts[(pts[:, 0] < 260)]
+    guessed, _ = flow.track(f0, f2, inner, inner + np.float32([39.0, 1.0]))
+    blind, _ = flow.track(f0, f2, inner)
+    truth = inner + np.float32([40.0, 0.0])
+    assert np.median(np.linalg.norm(guessed - truth, axis=1)) < 0.5
+    assert np.median(np.linalg.norm(blind - truth, axis=1)) > np.median(np.linalg.norm(guessed - truth, axis=1))
+    assert flow.encoder_runs == 3
+
+
+def test_onnx_sparse_on_flyingchairs_at_most_lk(shared_data):
+    folder = shared_data("flyingchairs_flow_samples")
+    img0 = cv.imread(str(folder / "0000000-img0.ppm"))
+    img1 = cv.imread(str(folder / "0000000-img1.ppm"))
+    gt = read_flo(folder / "0000000-gt.flo")
+    pts = textured_points(cv.cvtColor(img0, cv.COLOR_BGR2GRAY), 400, margin_px=16)
+    truth = pts + gt[np.rint(pts[:, 1]).astype(int), np.rint(pts[:, 0]).astype(int)]
+    medians = {}
+    for name, flow in (("lk", PyrLKFlow(LKConfig(max_residual=None))), ("net", make_flow("onnx-sparse"))):
+        out, _ = flow.track(flow.prepare(img0), flow.prepare(img1), pts)
+        medians[name] = float(np.median(np.linalg.norm(out - truth, axis=1)))
+    assert medians["net"] <= medians["lk"], medians
+
+
+def test_amfst_on_the_learned_flow_tracks_a_synthetic_clip():
+    clip = SyntheticClip(SynthConfig.small(seed=5, n_frames=30, width_px=320, height_px=256, n_points=80))
+    frames = list(clip.frames())
+    scores = {}
+    for flow in ("lk", "onnx-sparse"):
+        tracker = make_tracker("amfst", k=4, flow=flow)
+        pos, vis = [], []
+        for t, f in enumerate(frames):
+            s = tracker.init(f, clip.query_xy) if t == 0 else tracker.track(f)
+            pos.append(s.positions_xy)
+            vis.append(s.visible)
+        scores[flow] = track_metrics(np.stack(pos), np.stack(vis), clip.tracks_xy, clip.occluded,
+                                     (256, 320)).end_delta_avg
+    assert scores["onnx-sparse"] >= scores["lk"] - 5.0, scores
