@@ -86,3 +86,20 @@ def test_amfst_on_the_learned_flow_tracks_a_synthetic_clip():
         scores[flow] = track_metrics(np.stack(pos), np.stack(vis), clip.tracks_xy, clip.occluded,
                                      (256, 320)).end_delta_avg
     assert scores["onnx-sparse"] >= scores["lk"] - 5.0, scores
+
+
+def test_onnx_sparse_warps_anchors_by_the_homography():
+    """The tracker's anchor warp: the kept frame re-encoded warped by M matches a view zoomed and rolled by M."""
+    flow = OnnxSparseFlow()
+    assert flow.supports_warp
+    img0 = np.ascontiguousarray(texture(0.5)[40:296, 40:360])
+    matrix = np.vstack([cv.getRotationMatrix2D((160, 128), 12.0, 1.35), [0, 0, 1]])
+    img1 = cv.warpPerspective(img0, matrix, (320, 256), flags=cv.INTER_LINEAR, borderMode=cv.BORDER_REFLECT)
+    pts = textured_points(cv.cvtColor(img0, cv.COLOR_BGR2GRAY), 60, margin_px=80)
+    target = cv.perspectiveTransform(pts.reshape(-1, 1, 2).astype(np.float64), matrix).reshape(-1, 2).astype(np.float32)
+    f0, f1 = flow.prepare(img0), flow.prepare(img1)
+    warped, _ = flow.track(flow.warp_features(f0, matrix), f1, target, target)
+    plain, _ = flow.track(f0, f1, pts, target)  # the same guess, unwarped appearance
+    err_warped = np.median(np.linalg.norm(warped - target, axis=1))
+    err_plain = np.median(np.linalg.norm(plain - target, axis=1))
+    assert err_warped < 0.6 and err_warped < err_plain, (err_warped, err_plain)
