@@ -14,7 +14,7 @@ Tables of the closing note (run on a quiet machine)::
 
     python tools/bench_pipeline.py speed      # 640x512, 1024 points, 300 frames: chain and A-MFST4
     python tools/bench_pipeline.py memory     # 320x256, 512 points: 300 vs 3000 frames
-    python tools/bench_pipeline.py scale      # 640x512, A-MFST4: 1024 vs ~100 000 points
+    python tools/bench_pipeline.py scale      # 640x512, A-MFST4: 1024 vs 100 000 random points, 40 frames
 """
 from __future__ import annotations
 
@@ -30,6 +30,8 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
+
+import numpy as np  # noqa: E402
 
 from amfst_cv.io.video import AtomicVideoWriter  # noqa: E402
 from amfst_cv.synth import SynthConfig, SyntheticClip  # noqa: E402
@@ -56,10 +58,11 @@ CHILD = ("import resource, sys\n"
          "sys.exit(rc)\n")
 
 
-def run_track(clip: Path, out: Path, *, tracker: str, frames: int | None, grid: int) -> dict:
+def run_track(clip: Path, out: Path, *, tracker: str, frames: int | None, grid: int | None = None,
+              points: Path | None = None) -> dict:
     # the child reports its own peak RSS (ru_maxrss of RUSAGE_CHILDREN would be the max over all runs)
-    cmd = [sys.executable, "-c", CHILD, "track", str(clip), "--tracker", tracker, "--grid", str(grid),
-           "--out", str(out), "-q"]
+    cmd = [sys.executable, "-c", CHILD, "track", str(clip), "--tracker", tracker, "--out", str(out), "-q"]
+    cmd += ["--grid", str(grid)] if points is None else ["--points", str(points)]
     if frames is not None:
         cmd += ["--frames", str(frames)]
     t0 = time.perf_counter()
@@ -106,8 +109,12 @@ def main(argv=None) -> int:
             rows.append(run_track(clip, work / f"out-mem{frames}", tracker="amfst", frames=4, grid=10))
     else:
         clip = render(work / "scale.mp4", frames=40, width=640, height=512)
-        for grid in (16, 2):
-            rows.append(run_track(clip, work / f"out-grid{grid}", tracker="amfst", frames=4, grid=grid))
+        rng = np.random.default_rng(0)
+        for n in (1024, 100_000):
+            pts = np.stack([rng.uniform(16, 623, n), rng.uniform(16, 495, n)], 1)
+            path = work / f"points{n}.csv"
+            np.savetxt(path, pts, delimiter=",", header="x,y", comments="", fmt="%.2f")
+            rows.append(run_track(clip, work / f"out-{n}", tracker="amfst", frames=4, points=path))
     print(f"# {args.what}; {os.cpu_count()} cores; clips and outputs in {work}")
     print(table(rows))
     return 0
