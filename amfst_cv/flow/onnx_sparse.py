@@ -85,14 +85,17 @@ class OnnxSparseConfig(Config):
         Dynamic encoders: pad H and W to multiples of this, pixels (1 = no padding).
     min_confidence : float
         Points whose model confidence is below this are invalid (ignored when
-        the point graph has no ``confidence`` output).
+        the point graph has no ``confidence`` output). 0.1: with the bundled
+        pair, whose confidence is trained against "within 1 px", 0.5 hid
+        points the forward-backward check keeps (round trip, points returned
+        within 4 px: Sintel 38.8 -> 55.5 %, SurgT 57.8 -> 67.2 %).
     """
 
     encoder_path: str | None = None
     points_path: str | None = None
     session: _onnx.SessionConfig = dataclasses.field(default_factory=_onnx.SessionConfig)
     pad_multiple_px: int = 8
-    min_confidence: float = 0.5
+    min_confidence: float = 0.1
 
     def __post_init__(self) -> None:
         owner = type(self).__name__
