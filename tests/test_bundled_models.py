@@ -15,6 +15,7 @@ from amfst_cv.flow import make_flow
 from amfst_cv.flow.lk import LKConfig, PyrLKFlow
 from amfst_cv.flow.onnx_sparse import OnnxSparseFlow
 from amfst_cv.models import BUNDLED, MODELS_DIR, bundled_model
+from amfst_cv.stereo.onnx_disparity import ONNXDisparity
 from amfst_cv.synth import SynthConfig, SyntheticClip
 from amfst_cv.tracking import make_tracker
 from scenes import texture, textured_points
@@ -23,12 +24,43 @@ from test_flow import read_flo
 KINDS = {"tiny-stereo": "stereo", "tiny-sparse-encoder": "sparse-encoder", "tiny-sparse-points": "sparse-points"}
 
 
-@pytest.mark.parametrize("name", [n for n in BUNDLED if "sparse" in n])
+@pytest.mark.parametrize("name", list(BUNDLED))
 def test_bundled_files_pass_model_check(name, capsys):
     path = bundled_model(name)
     assert path.parent == MODELS_DIR and path.stat().st_size < 5 * 2**20  # "a few MB" at most
     assert (MODELS_DIR / ("tiny_stereo.md" if "stereo" in name else "tiny_sparse.md")).is_file()  # model card
     assert main(["model", "check", str(path), "--kind", KINDS[name]]) == 0, capsys.readouterr().err
+
+
+def _shifted_pair(shift_px: int):
+    tex = texture(0.5)[:256, :400]
+    left = np.ascontiguousarray(tex[:, 64:-shift_px] if shift_px else tex[:, 64:])
+    right = np.ascontiguousarray(tex[:, 64 + shift_px:])  # right(x - d) = left(x)
+    return left, right
+
+
+def test_tiny_stereo_is_the_default_and_recovers_a_known_shift():
+    backend = ONNXDisparity()
+    assert backend.config.model_path == str(bundled_model("tiny-stereo"))
+    left, right = _shifted_pair(17)
+    disp = backend.compute(left, right)
+    inner = disp[16:-16, 48:-16]
+    assert np.isfinite(inner).mean() > 0.95
+    assert np.median(np.abs(inner - 17)) < 0.5
+    flipped = backend.compute(left[:, :, ::-1].copy(), right[:, :, ::-1].copy())  # BGR vs RGB: same geometry
+    assert np.median(np.abs(flipped[16:-16, 48:-16] - 17)) < 0.5
+
+
+def test_tiny_stereo_on_middlebury(shared_data):
+    folder = shared_data("middlebury2014_motorcycle_quarter")
+    left = cv.imread(str(folder / "motorcycle_left.png"))
+    right = cv.imread(str(folder / "motorcycle_right.png"))
+    gt = np.load(folder / "motorcycle_disp.npz")["arr_0"]
+    disp = ONNXDisparity().compute(left, right)
+    ok = np.isfinite(gt) & np.isfinite(disp)
+    err = np.abs(disp[ok] - gt[ok])
+    assert ok.sum() / np.isfinite(gt).sum() > 0.95  # dense: no invalidation
+    assert err.mean() <= 2.5  # measured 2.35 px over every valid pixel (SGBM: 1.44 px over its 80 %)
 
 
 def test_onnx_sparse_defaults_to_the_bundled_pair_and_uses_the_guess():
@@ -103,3 +135,19 @@ def test_onnx_sparse_warps_anchors_by_the_homography():
     err_warped = np.median(np.linalg.norm(warped - target, axis=1))
     err_plain = np.median(np.linalg.norm(plain - target, axis=1))
     assert err_warped < 0.6 and err_warped < err_plain, (err_warped, err_plain)
+
+
+def test_cli_runs_the_learned_plugins_without_model_files(tmp_path, capsys):
+    clip = SyntheticClip(SynthConfig.small(seed=1, n_frames=6, width_px=160, height_px=128, n_points=16))
+    folder = tmp_path / "imgs"
+    right = tmp_path / "right"
+    folder.mkdir()
+    right.mkdir()
+    for t in range(clip.n_frames):
+        cv.imwrite(str(folder / f"{t:03d}.png"), clip.frame(t))
+        cv.imwrite(str(right / f"{t:03d}.png"), clip.right_frame(t))
+    assert main(["track", str(folder), "--flow", "onnx-sparse", "--grid", "24", "--out", str(tmp_path / "t"),
+                 "-q"]) == 0, capsys.readouterr().err
+    assert (tmp_path / "t" / "tracks.npz").is_file()
+    assert main(["depth", str(folder), "--right", str(right), "--focal-px", "200", "--baseline-mm", "4",
+                 "--disparity", "onnx", "--out", str(tmp_path / "d"), "-q"]) == 0, capsys.readouterr().err
