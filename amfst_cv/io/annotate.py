@@ -31,9 +31,6 @@ from ..config import Config, check_positive, check_range
 
 __all__ = ["AnnotationStyle", "draw_tracks", "TrackAnnotator"]
 
-# fixed-point bits for sub-pixel drawing (cv.line / cv.circle ``shift``)
-_SHIFT_BITS = 4
-_SHIFT_SCALE = float(1 << _SHIFT_BITS)
 # label layout: margin from the top-left corner and line height at text_scale 1, pixels
 _TEXT_MARGIN_PX = 10
 _TEXT_LINE_PX = 25
@@ -159,26 +156,26 @@ def draw_tracks(frame: np.ndarray, trail_xy: np.ndarray, trail_visible: np.ndarr
     radius_px, hollow_px, line_px, text_scale = style.sizes_for(w)
     n_steps = trail_xy.shape[0]
     finite = np.isfinite(trail_xy).all(axis=2)
-    fixed = np.round(np.where(np.isfinite(trail_xy), trail_xy, 0.0) * _SHIFT_SCALE).astype(np.int32)
     head = np.array(style.trail_head_bgr, np.float64)
     tail = np.array(style.trail_tail_bgr, np.float64)
     n_segments = n_steps - 1
-    for s in range(n_segments):
+    starts, ends, colours = [], [], []
+    for s in range(n_segments):  # oldest first, so newer segments are drawn over older ones
         ok = trail_visible[s] & trail_visible[s + 1] & finite[s] & finite[s + 1]
         if not ok.any():
             continue
         # newest segment (s = n_segments - 1) gets the head colour, the oldest the tail colour
         frac = (s + 1) / n_segments
-        colour = tuple(float(c) for c in tail + frac * (head - tail))
-        segments = np.stack([fixed[s, ok], fixed[s + 1, ok]], axis=1)  # (M, 2, 2)
-        cv.polylines(out, list(segments), False, colour, line_px, cv.LINE_AA, _SHIFT_BITS)
-
-    now_xy = fixed[-1]
-    radius = int(radius_px * _SHIFT_SCALE)
-    for p in np.flatnonzero(finite[-1]):
-        centre = (int(now_xy[p, 0]), int(now_xy[p, 1]))
-        thickness = -1 if trail_visible[-1, p] else hollow_px
-        cv.circle(out, centre, radius, style.point_bgr, thickness, cv.LINE_AA, _SHIFT_BITS)
+        starts.append(trail_xy[s, ok])
+        ends.append(trail_xy[s + 1, ok])
+        colours.append(np.repeat(np.rint(tail + frac * (head - tail))[None], int(ok.sum()), axis=0))
+    if starts:
+        _stamp_segments(out, np.concatenate(starts), np.concatenate(ends), np.concatenate(colours).astype(np.uint8),
+                        line_px)
+    now = finite[-1]
+    if now.any():
+        _stamp_discs(out, trail_xy[-1, now], trail_visible[-1, now], radius_px, hollow_px,
+                     np.array(style.point_bgr, np.uint8))
 
     if style.show_text and label:
         factor = text_scale / style.text_scale
@@ -189,6 +186,64 @@ def draw_tracks(frame: np.ndarray, trail_xy: np.ndarray, trail_visible: np.ndarr
         cv.putText(out, label, origin, cv.FONT_HERSHEY_SIMPLEX, text_scale, (255, 255, 255),
                    max(1, int(round(factor))), cv.LINE_AA)
     return out
+
+
+def _square_offsets(size_px: int) -> np.ndarray:
+    """``(size^2, 2)`` integer offsets of a ``size`` x ``size`` brush around a pixel."""
+    lo = -(size_px // 2)
+    d = np.arange(lo, lo + size_px)
+    return np.stack(np.meshgrid(d, d), -1).reshape(-1, 2)
+
+
+def _put(out: np.ndarray, base_xy: np.ndarray, offsets: np.ndarray, colours: np.ndarray) -> None:
+    """Set ``out[y, x] = colour`` at ``base + offset`` for every base pixel (M, 2) and offset (K, 2).
+
+    ``colours`` is one ``(3,)`` colour or one per base pixel ``(M, 3)``; later base pixels win.
+    """
+    h, w = out.shape[:2]
+    flat = out.reshape(-1, 3)  # a view: out is C-contiguous (a fresh copy of the frame)
+    per_pixel = colours.ndim == 2
+    for dx, dy in offsets:
+        x = base_xy[:, 0] + dx
+        y = base_xy[:, 1] + dy
+        inside = (x >= 0) & (x < w) & (y >= 0) & (y < h)
+        index = (y * w + x)[inside]
+        for c in range(3):  # one channel at a time: a 1-D scatter is several times faster than rows of 3
+            flat[index, c] = colours[inside, c] if per_pixel else colours[c]
+
+
+def _stamp_segments(out: np.ndarray, a_xy: np.ndarray, b_xy: np.ndarray, colours: np.ndarray,
+                    thickness_px: int) -> None:
+    """Draw line segments ``a -> b`` (M, 2) in one vectorised pass: samples every pixel along each
+    segment and stamps a ``thickness`` brush there (no anti-aliasing: a thousand trails a frame cost
+    a few numpy scatters instead of a thousand rasteriser calls)."""
+    length = np.linalg.norm(b_xy - a_xy, axis=1)
+    n = np.ceil(length).astype(np.int64) + 1
+    seg = np.repeat(np.arange(len(n)), n)
+    first = np.repeat(np.cumsum(n) - n, n)
+    t = (np.arange(seg.size) - first) / np.maximum(n[seg] - 1, 1)
+    pts = a_xy[seg] + (b_xy - a_xy)[seg] * t[:, None]
+    _put(out, np.rint(pts).astype(np.int64), _square_offsets(max(1, int(thickness_px))), colours[seg])
+
+
+def _disc_offsets(radius_px: int, hollow_px: int | None) -> np.ndarray:
+    d = np.arange(-radius_px, radius_px + 1)
+    xy = np.stack(np.meshgrid(d, d), -1).reshape(-1, 2)
+    r2 = (xy ** 2).sum(1)
+    keep = r2 <= radius_px ** 2 + radius_px  # the +r rounds the rim like cv.circle
+    if hollow_px is not None:
+        inner = max(radius_px - hollow_px, 0)
+        keep &= r2 > inner ** 2 + inner
+    return xy[keep]
+
+
+def _stamp_discs(out: np.ndarray, centres_xy: np.ndarray, filled: np.ndarray, radius_px: int, hollow_px: int,
+                 colour: np.ndarray) -> None:
+    """Filled discs where ``filled``, rings of width ``hollow_px`` elsewhere, all in one scatter."""
+    base = np.rint(centres_xy).astype(np.int64)
+    for mask, offsets in ((filled, _disc_offsets(radius_px, None)), (~filled, _disc_offsets(radius_px, hollow_px))):
+        if mask.any():
+            _put(out, base[mask], offsets, colour)
 
 
 class TrackAnnotator:
