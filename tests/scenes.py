@@ -64,3 +64,22 @@ def occluder_clip(n_frames: int = 40, size_wh=(320, 256), seed: int = 0):
         masks.append(mask)
         shifts.append(shift)
     return frames, masks, np.stack(shifts)
+
+
+def read_flo(path) -> np.ndarray:
+    """A Middlebury ``.flo`` file as ``(H, W, 2)`` float32 flow (u, v), pixels."""
+    with open(path, "rb") as fh:
+        magic = np.fromfile(fh, np.float32, 1)[0]
+        assert abs(magic - 202021.25) < 1e-3
+        w, h = np.fromfile(fh, np.int32, 2)
+        return np.fromfile(fh, np.float32, int(w) * int(h) * 2).reshape(h, w, 2)
+
+
+def flyingchairs_case(folder: Path, n_points: int = 400):
+    """The FlyingChairs pair in ``folder``: ``img0, img1`` BGR, ``n_points`` corners ``(N, 2)`` and their truth."""
+    img0 = cv.imread(str(folder / "0000000-img0.ppm"))
+    img1 = cv.imread(str(folder / "0000000-img1.ppm"))
+    gt = read_flo(folder / "0000000-gt.flo")
+    pts = textured_points(cv.cvtColor(img0, cv.COLOR_BGR2GRAY), n_points, margin_px=16)
+    truth = pts + gt[np.rint(pts[:, 1]).astype(int), np.rint(pts[:, 0]).astype(int)]
+    return img0, img1, pts, truth

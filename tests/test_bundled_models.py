@@ -9,6 +9,7 @@ import cv2 as cv
 import numpy as np
 import pytest
 
+from amfst_cv import pipeline
 from amfst_cv.cli import main
 from amfst_cv.evaluation.track_metrics import track_metrics
 from amfst_cv.flow import make_flow
@@ -18,8 +19,7 @@ from amfst_cv.models import BUNDLED, MODELS_DIR, bundled_model
 from amfst_cv.stereo.onnx_disparity import ONNXDisparity
 from amfst_cv.synth import SynthConfig, SyntheticClip
 from amfst_cv.tracking import make_tracker
-from scenes import texture, textured_points
-from test_flow import read_flo
+from scenes import flyingchairs_case, texture, textured_points
 
 KINDS = {"tiny-stereo": "stereo", "tiny-sparse-encoder": "sparse-encoder", "tiny-sparse-points": "sparse-points"}
 
@@ -91,12 +91,7 @@ def test_onnx_sparse_defaults_to_the_bundled_pair_and_uses_the_guess():
 
 
 def test_onnx_sparse_on_flyingchairs_at_most_lk(shared_data):
-    folder = shared_data("flyingchairs_flow_samples")
-    img0 = cv.imread(str(folder / "0000000-img0.ppm"))
-    img1 = cv.imread(str(folder / "0000000-img1.ppm"))
-    gt = read_flo(folder / "0000000-gt.flo")
-    pts = textured_points(cv.cvtColor(img0, cv.COLOR_BGR2GRAY), 400, margin_px=16)
-    truth = pts + gt[np.rint(pts[:, 1]).astype(int), np.rint(pts[:, 0]).astype(int)]
+    img0, img1, pts, truth = flyingchairs_case(shared_data("flyingchairs_flow_samples"))
     medians = {}
     for name, flow in (("lk", PyrLKFlow(LKConfig(max_residual=None))), ("net", make_flow("onnx-sparse"))):
         out, _ = flow.track(flow.prepare(img0), flow.prepare(img1), pts)
@@ -109,12 +104,10 @@ def test_amfst_on_the_learned_flow_tracks_a_synthetic_clip():
     frames = list(clip.frames())
     scores = {}
     for flow in ("lk", "onnx-sparse"):
-        tracker = make_tracker("amfst", k=4, flow=flow)
         pos, vis = [], []
-        for t, f in enumerate(frames):
-            s = tracker.init(f, clip.query_xy) if t == 0 else tracker.track(f)
-            pos.append(s.positions_xy)
-            vis.append(s.visible)
+        for r in pipeline.run(frames, clip.query_xy, make_tracker("amfst", k=4, flow=flow)):
+            pos.append(r.step.positions_xy)
+            vis.append(r.step.visible)
         scores[flow] = track_metrics(np.stack(pos), np.stack(vis), clip.tracks_xy, clip.occluded,
                                      (256, 320)).end_delta_avg
     assert scores["onnx-sparse"] >= scores["lk"] - 5.0, scores

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from amfst_cv.flow import DISConfig, DISFlow, LKConfig, PyrLKFlow, available_flows, make_flow
-from scenes import apply_affine, texture, textured_points, warp_affine
+from scenes import apply_affine, flyingchairs_case, texture, textured_points, warp_affine
 
 SIZE = (320, 256)
 
@@ -84,14 +84,6 @@ def test_lk_invalid_outside_image():
     assert valid[1] and abs(out[1, 0] - (w / 2 + 6)) < 0.5
 
 
-def read_flo(path):
-    with open(path, "rb") as fh:
-        magic = np.fromfile(fh, np.float32, 1)[0]
-        assert abs(magic - 202021.25) < 1e-3
-        w, h = np.fromfile(fh, np.int32, 2)
-        return np.fromfile(fh, np.float32, int(w) * int(h) * 2).reshape(h, w, 2)
-
-
 @pytest.mark.parametrize("name", ["lk", "dis"])
 def test_flyingchairs_against_truth(shared_data, name):
     """FlyingChairs pair (motion up to ~78 px, chairs over a photo) against its .flo truth.
@@ -101,14 +93,7 @@ def test_flyingchairs_against_truth(shared_data, name):
     must be accurate (median EPE < 1 px, measured 0.85 LK / 0.71 DIS) and far
     better than the inconsistent ones: the premise of MFST's selection rule.
     """
-    import cv2 as cv
-
-    folder = shared_data("flyingchairs_flow_samples")
-    img0 = cv.imread(str(folder / "0000000-img0.ppm"))
-    img1 = cv.imread(str(folder / "0000000-img1.ppm"))
-    gt = read_flo(folder / "0000000-gt.flo")
-    pts = textured_points(cv.cvtColor(img0, cv.COLOR_BGR2GRAY), 400, margin_px=16)
-    truth = pts + gt[np.rint(pts[:, 1]).astype(int), np.rint(pts[:, 0]).astype(int)]
+    img0, img1, pts, truth = flyingchairs_case(shared_data("flyingchairs_flow_samples"))
     flow = make_flow(name, config=LKConfig(max_residual=None)) if name == "lk" else make_flow(name)
     f0, f1 = flow.prepare(img0), flow.prepare(img1)
     out, valid = flow.track(f0, f1, pts)
@@ -126,14 +111,7 @@ def test_flyingchairs_against_truth(shared_data, name):
 def test_lk_residual_check_rejects_wrong_tracks(shared_data):
     """LK's photometric residual check (max_residual, default 24) on FlyingChairs: the tracks it
     rejects are the wrong ones (measured: 56 % kept, median EPE 0.90 px kept, 22.5 px rejected)."""
-    import cv2 as cv
-
-    folder = shared_data("flyingchairs_flow_samples")
-    img0 = cv.imread(str(folder / "0000000-img0.ppm"))
-    img1 = cv.imread(str(folder / "0000000-img1.ppm"))
-    gt = read_flo(folder / "0000000-gt.flo")
-    pts = textured_points(cv.cvtColor(img0, cv.COLOR_BGR2GRAY), 400, margin_px=16)
-    truth = pts + gt[np.rint(pts[:, 1]).astype(int), np.rint(pts[:, 0]).astype(int)]
+    img0, img1, pts, truth = flyingchairs_case(shared_data("flyingchairs_flow_samples"))
     plain, checked = PyrLKFlow(LKConfig(max_residual=None)), PyrLKFlow()
     assert checked.config.max_residual == 24.0
     f0, f1 = plain.prepare(img0), plain.prepare(img1)

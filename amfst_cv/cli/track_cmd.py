@@ -719,8 +719,6 @@ def _track_loop(source, rectifier, segmentation, first_mask, tracker, query_xy, 
 
     xyz = points_xyz_mm if rectifier is not None else None
 
-    # every output file exists before the first frame (a folder removed mid-run loses them all);
-    # the tracks writer finalises onto the staged names, which the staging commit renames
     tracks = video = bar = None
     figures: dict[str, list] = {"frame_indices": [], "visible_counts": [], "tracker_seconds": [],
                                 "flow_seconds": [], "frame_seconds": []}
@@ -734,21 +732,16 @@ def _track_loop(source, rectifier, segmentation, first_mask, tracker, query_xy, 
                              depth=SINK_QUEUE_FRAMES)
         sinks = [video, tracks] + ([CallbackSink(lambda r: recorder.add(r.step, r.frame))] if recorder else [])
         bar = progress(None, total=source.n_frames, desc="amfst track", quiet=quiet)
-        try:
-            for r in run_pipeline(source, query_xy, tracker, start_frame=start,
-                                  segment=segment if segmentation is not None else None,
-                                  rectify=None if rectifier is None else rectifier.rectify, sinks=sinks,
-                                  prefetch=PREFETCH_FRAMES):
-                figures["frame_indices"].append(r.index)
-                figures["visible_counts"].append(int(r.step.visible.sum()))
-                figures["tracker_seconds"].append(r.tracker_s)
-                figures["flow_seconds"].append(r.flow_s)
-                figures["frame_seconds"].append(r.frame_s)
-                bar.update(1)
-        except ValueError as exc:
-            if "frames is empty" in str(exc):
-                raise InputError("the input has no frame to track") from None
-            raise
+        for r in run_pipeline(source, query_xy, tracker, start_frame=start,
+                              segment=segment if segmentation is not None else None,
+                              rectify=None if rectifier is None else rectifier.rectify, sinks=sinks,
+                              prefetch=PREFETCH_FRAMES):
+            figures["frame_indices"].append(r.index)
+            figures["visible_counts"].append(int(r.step.visible.sum()))
+            figures["tracker_seconds"].append(r.tracker_s)
+            figures["flow_seconds"].append(r.flow_s)
+            figures["frame_seconds"].append(r.frame_s)
+            bar.update(1)
         video.close()
     except BaseException:
         for sink in (video, tracks):

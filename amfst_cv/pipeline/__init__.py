@@ -47,6 +47,7 @@ from typing import Any, Callable, Iterable, Iterator, Sequence
 
 import numpy as np
 
+from ..errors import InputError
 from .prefetch import Prefetch
 
 __all__ = ["FrameResult", "run", "Prefetch"]
@@ -138,8 +139,10 @@ def run(frames: Iterable, query_xy, tracker, *, start_frame: int = 0,
 
     Raises
     ------
+    InputError
+        ``frames`` is empty.
     ValueError
-        ``frames`` is empty, or both ``masks`` and ``segment`` are given.
+        Both ``masks`` and ``segment`` are given.
     """
     if masks is not None and segment is not None:
         raise ValueError("give masks or segment, not both")
@@ -174,4 +177,4 @@ def run(frames: Iterable, query_xy, tracker, *, start_frame: int = 0,
         if source is not None:
             source.close()
     if i < 0:
-        raise ValueError("frames is empty: the video has no frame")
+        raise InputError("the input has no frame to track: frames is empty")

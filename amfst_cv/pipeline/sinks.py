@@ -101,13 +101,8 @@ class VideoSink:
     def _open(self, size_wh: tuple[int, int]) -> None:
         from ..io.video import AtomicVideoWriter
 
-        writer = AtomicVideoWriter(self.path, fps=self.fps, size_wh=size_wh)
-        try:
-            writer.open()
-        except BaseException:  # a signal or a codec error while opening: leave no temporary file
-            writer.abort()
-            raise
-        self._writer = writer
+        # open() removes its temporary file itself when it fails (a signal or a codec error)
+        self._writer = AtomicVideoWriter(self.path, fps=self.fps, size_wh=size_wh).open()
 
     def write(self, result) -> None:
         if self._writer is None:
