@@ -70,6 +70,7 @@ first frame, the depth prompts (near pixels -> K-medoids centres,
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import re
 import datetime
@@ -732,16 +733,20 @@ def _track_loop(source, rectifier, segmentation, first_mask, tracker, query_xy, 
                              depth=SINK_QUEUE_FRAMES)
         sinks = [video, tracks] + ([CallbackSink(lambda r: recorder.add(r.step, r.frame))] if recorder else [])
         bar = progress(None, total=source.n_frames, desc="amfst track", quiet=quiet)
-        for r in run_pipeline(source, query_xy, tracker, start_frame=start,
-                              segment=segment if segmentation is not None else None,
-                              rectify=None if rectifier is None else rectifier.rectify, sinks=sinks,
-                              prefetch=PREFETCH_FRAMES):
-            figures["frame_indices"].append(r.index)
-            figures["visible_counts"].append(int(r.step.visible.sum()))
-            figures["tracker_seconds"].append(r.tracker_s)
-            figures["flow_seconds"].append(r.flow_s)
-            figures["frame_seconds"].append(r.frame_s)
-            bar.update(1)
+        results = run_pipeline(source, query_xy, tracker, start_frame=start,
+                               segment=segment if segmentation is not None else None,
+                               rectify=None if rectifier is None else rectifier.rectify, sinks=sinks,
+                               prefetch=PREFETCH_FRAMES)
+        # closing() stops the prefetch thread here, whatever interrupts the loop (a signal in this
+        # frame would otherwise leave the generator, and its decoding thread, to the garbage collector)
+        with contextlib.closing(results):
+            for r in results:
+                figures["frame_indices"].append(r.index)
+                figures["visible_counts"].append(int(r.step.visible.sum()))
+                figures["tracker_seconds"].append(r.tracker_s)
+                figures["flow_seconds"].append(r.flow_s)
+                figures["frame_seconds"].append(r.frame_s)
+                bar.update(1)
         video.close()
     except BaseException:
         for sink in (video, tracks):
