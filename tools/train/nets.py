@@ -119,6 +119,102 @@ class TinyStereoNet(nn.Module):
         return d1
 
 
+class FixedUpsample2x(nn.Module):
+    """Bilinear 2x upsampling of a one-channel map as a fixed transposed convolution.
+
+    Weights ``[1/4, 3/4, 3/4, 1/4]`` per axis, stride 2, padding 1: the same values as
+    ``F.interpolate(scale_factor=2, mode="bilinear", align_corners=False)`` away from the
+    border; onnxruntime runs it several times faster than its Resize operator.
+    """
+
+    def __init__(self) -> None:
+        super().__init__()
+        k = torch.tensor([0.25, 0.75, 0.75, 0.25])
+        self.register_buffer("weight", (k[:, None] * k[None, :]).view(1, 1, 4, 4))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        # replicate-pad by one so the border rows get the interpolation, not a fade to zero
+        y = F.conv_transpose2d(F.pad(x, (1, 1, 1, 1), mode="replicate"), self.weight, stride=2, padding=1)
+        return y[..., 2:-2, 2:-2]
+
+
+class TinyStereoNetFast(nn.Module):
+    """The stereo net made for a 2-core CPU budget (see the module docstring).
+
+    Against :class:`TinyStereoNet`: 8-channel correlation features (half the volume's
+    memory traffic), 1x1 reductions before every 3x3 convolution at 1/4 resolution,
+    fixed transposed-convolution upsampling and a learned 2x2 sub-pixel residual
+    (DepthToSpace) instead of Resize at full resolution.
+    """
+
+    def __init__(self, max_disp_px: int = 128) -> None:
+        super().__init__()
+        assert max_disp_px % 4 == 0
+        self.D = max_disp_px // 4
+        self.f2 = conv(3, 8, 2)
+        self.f4 = nn.Sequential(conv(8, 16, 2), conv(16, 16))
+        self.corr = nn.Conv2d(16, 8, 1)
+        self.proj = nn.Sequential(nn.Conv2d(16, 8, 1), nn.LeakyReLU(0.1))
+        a = 24
+        self.agg0 = nn.Sequential(nn.Conv2d(2 * self.D + 8, a, 1), nn.LeakyReLU(0.1), conv(a, a))
+        self.down = nn.Sequential(conv(a, 32, 2), conv(32, 32))
+        self.up = nn.Sequential(nn.Conv2d(32 + a, a, 1), nn.LeakyReLU(0.1))
+        self.logits = nn.Conv2d(a, self.D, 1)
+        self.refine2 = nn.Sequential(nn.Conv2d(8 + 1, 8, 1), nn.LeakyReLU(0.1), nn.Conv2d(8, 1 + 4, 3, 1, 1))
+        self.up2 = FixedUpsample2x()
+        self.register_buffer("mean_weight", torch.full((self.D, 8, 1, 1), 1.0 / 8))
+        self.register_buffer("grey_weight", torch.full((1, 3, 1, 1), 1.0 / 3))
+        self.raw_scale = nn.Parameter(torch.tensor(8.0))
+        self.vol_scale = nn.Parameter(torch.tensor(1.0))
+        self.register_buffer("disp_values", torch.arange(self.D, dtype=torch.float32).view(1, -1, 1, 1))
+        soft = torch.stack([torch.arange(self.D, dtype=torch.float32), torch.ones(self.D)])
+        self.register_buffer("soft_weight", soft.view(2, self.D, 1, 1))
+
+    def features(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        n = normalise(x)
+        h2 = self.f2(n)
+        return h2, self.f4(h2), F.avg_pool2d(n, 4)
+
+    def volumes(self, fl, fr, gl, gr) -> tuple[torch.Tensor, torch.Tensor]:
+        """Correlation ``<f_L(x), f_R(x-d)> / C`` and ``-|g_L(x) - g_R(x-d)|`` as ``[B, D, h, w]``.
+
+        ``f`` are the ``[B, C, h, w]`` correlation features, ``g`` the ``[B, 1, h, w]`` pooled grey
+        images; the right view is zero-padded on the left for ``x < d``.
+        """
+        w = fl.shape[-1]
+        fr_pad = F.pad(fr, (self.D, 0))
+        gr_pad = F.pad(gr, (self.D, 0))
+        prods = torch.cat([fl * fr_pad[..., self.D - d:self.D - d + w] for d in range(self.D)], 1)
+        # the channel mean as a grouped 1x1 convolution with fixed weights (faster than ReduceMean)
+        vol = F.conv2d(prods, self.mean_weight, groups=self.D)
+        raw = -torch.cat([(gl - gr_pad[..., self.D - d:self.D - d + w]).abs() for d in range(self.D)], 1)
+        return vol, raw
+
+    def forward(self, left: torch.Tensor, right: torch.Tensor, *, all_outputs: bool = False):
+        l2, l4, lraw = self.features(left)
+        _, r4, rraw = self.features(right)
+        vol, raw = self.volumes(self.corr(l4), self.corr(r4), F.conv2d(lraw, self.grey_weight),
+                                F.conv2d(rraw, self.grey_weight))
+        raw = F.avg_pool2d(raw, 3, 1, 1)
+        x = self.agg0(torch.cat([vol, raw, self.proj(l4)], 1))
+        y = F.interpolate(self.down(x), size=x.shape[-2:], mode="nearest")
+        x = self.up(torch.cat([x, y], 1))
+        logits = self.logits(x) + self.raw_scale * raw + self.vol_scale * vol
+        best = logits.argmax(1, keepdim=True).to(logits.dtype)
+        near = ((self.disp_values - best).abs() <= LOCAL_BINS).to(logits.dtype)
+        weights = torch.exp(logits - logits.amax(1, keepdim=True)) * near
+        sums = F.conv2d(weights, self.soft_weight)
+        d4 = sums[:, :1] / sums[:, 1:]
+        d2 = self.up2(d4 * 2.0)
+        r = self.refine2(torch.cat([l2, d2 / 32.0], 1))
+        d2 = d2 + r[:, :1]
+        # full resolution: the bilinear upsampling plus a learned residual per 2x2 sub-pixel
+        d1 = self.up2(d2 * 2.0) + F.pixel_shuffle(r[:, 1:], 2)
+        if all_outputs:
+            return d1, self.up2(self.up2(d4 * 4.0)), logits
+        return d1
+
+
 # --------------------------------------------------------------------------- sparse flow
 
 

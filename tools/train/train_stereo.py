@@ -24,7 +24,10 @@ import numpy as np
 from common import (REPO, base_parser, export_onnx, load_checkpoint, lr_at, save_checkpoint, seed_everything,
                     step_rng, torch)
 import data
-from nets import TinyStereoNet
+from nets import TinyStereoNet, TinyStereoNetFast
+
+#: ``--net`` choices: the shipped fast net, and the first one (kept to reproduce the earlier file)
+NETS = {"fast": TinyStereoNetFast, "v1": TinyStereoNet}
 
 F = torch.nn.functional
 
@@ -72,7 +75,7 @@ def batch(rng: np.random.Generator, textures, bank, *, size: int, crop_hw: tuple
     return rgb(lefts), rgb(rights), torch.from_numpy(np.stack(disps)[:, None])
 
 
-def middlebury_error(net: TinyStereoNet, data_dir) -> dict:
+def middlebury_error(net, data_dir) -> dict:
     import cv2 as cv
     folder = data_dir / "middlebury2014_motorcycle_quarter"
     if not folder.is_dir():
@@ -98,11 +101,12 @@ def middlebury_error(net: TinyStereoNet, data_dir) -> dict:
 def main() -> None:
     p = base_parser(__doc__.splitlines()[0], steps=5000, out="stereo", export="tiny_stereo.onnx")
     p.add_argument("--batch", type=int, default=6)
-    p.add_argument("--crop", default="128x256", help="training crop HxW (multiples of 8)")
+    p.add_argument("--crop", default="128x320", help="training crop HxW (multiples of 8)")
+    p.add_argument("--net", choices=sorted(NETS), default="fast", help="architecture (default fast)")
     args = p.parse_args()
     crop_hw = tuple(int(v) for v in args.crop.split("x"))
     seed_everything(args.seed, args.threads)
-    net = TinyStereoNet(MAX_DISP_PX)
+    net = NETS[args.net](MAX_DISP_PX)
     opt = torch.optim.Adam(net.parameters(), lr=args.lr)
     ckpt = args.out / "checkpoint.pt"
     start = 0
@@ -141,7 +145,7 @@ def main() -> None:
                       output_names=("disparity",),
                       dynamic_axes={"left": {2: "H", 3: "W"}, "right": {2: "H", 3: "W"},
                                     "disparity": {2: "H", 3: "W"}},
-                      doc=f"TinyStereoNet, max disparity {MAX_DISP_PX} px, seed {args.seed}, {args.steps} steps")
+                      doc=f"{NETS[args.net].__name__}, max disparity {MAX_DISP_PX} px, seed {args.seed}, {args.steps} steps")
     result = {"steps": args.steps, "seed": args.seed, "threads": args.threads, "wall_s_this_run": round(wall, 1),
               "onnx": str(args.export.relative_to(REPO) if args.export.is_relative_to(REPO) else args.export),
               "sha256": sha, "middlebury": middlebury_error(net, args.data), "loss_log": log[-5:]}
