@@ -22,13 +22,34 @@ from __future__ import annotations
 
 import importlib
 import importlib.metadata
+import typing
 from typing import Any, Callable, Generic, Mapping, TypeVar
 
+from .config import Config
 from .errors import InputError
 
-__all__ = ["Registry"]
+__all__ = ["Registry", "config_class_of"]
 
 T = TypeVar("T")
+
+
+def config_class_of(cls: type) -> type[Config] | None:
+    """The :class:`~amfst_cv.config.Config` class a backend takes, or None.
+
+    Its ``config_class`` attribute when it has one, else the type annotated on the
+    ``config`` parameter of its ``__init__`` (``config: LKConfig | None = None``).
+    """
+    explicit = getattr(cls, "config_class", None)
+    if explicit is not None:
+        return explicit
+    try:
+        hint = typing.get_type_hints(cls.__init__).get("config")
+    except (NameError, TypeError):  # unresolvable annotations: the backend documents no config class
+        return None
+    for candidate in (hint, *typing.get_args(hint)):
+        if isinstance(candidate, type) and issubclass(candidate, Config):
+            return candidate
+    return None
 
 
 class Registry(Generic[T]):
@@ -125,7 +146,9 @@ class Registry(Generic[T]):
     def build(self, name: str, mapping: Mapping[str, Any] | None = None, *, flag: str | None = None) -> T:
         """The backend ``name`` built from a plain configuration mapping (a TOML table, flags).
 
-        The mapping becomes the class's ``config_class`` (``from_dict``, unknown keys rejected).
+        The mapping becomes the class's configuration (:func:`config_class_of`; ``from_dict``,
+        unknown keys rejected). Every command builds its backends through this, by way of the
+        stage factories (``build_flow``, ``build_disparity``, ``build_segmenter``).
 
         Parameters
         ----------
@@ -145,7 +168,7 @@ class Registry(Generic[T]):
             cls = self.get(name)
         except ValueError as exc:
             raise InputError(f"{flag + ': ' if flag else ''}{exc}") from None
-        config_cls = getattr(cls, "config_class", None)
+        config_cls = config_class_of(cls)
         try:
             if config_cls is None:
                 if mapping:

@@ -99,11 +99,11 @@ def test_prompts_on_synthetic_stereo_find_the_instrument(stereo_folders, tmp_pat
 @pytest.mark.parametrize("argv,message", [
     (["segment", "LEFT", "--calib", str(SURGT / "calibration.yaml"), "--out", "OUT"], "need stereo input"),
     (["segment", "LEFT", "--segmenter", "nope", "--out", "OUT"], "unknown segmenter 'nope'"),
-    (["segment", "LEFT", "--sam2-encoder", "e.onnx", "--out", "OUT"], "apply to --segmenter sam2-onnx"),
+    (["segment", "LEFT", "--sam2-encoder", "e.onnx", "--out", "OUT"], "--sam2-encoder does not apply to --segmenter classical"),
     (["segment", "LEFT", "--segmenter", "sam2-onnx", "--out", "OUT"], "needs the user's SAM2 encoder"),
     (["depth", "LEFT", "--right", "RIGHT", "--out", "OUT"], "needs --calib FILE, or --focal-px"),
     (["depth", "LEFT", "--right", "RIGHT", "--focal-px", "100", "--baseline-mm", "4", "--disparity-model",
-      "m.onnx", "--out", "OUT"], "applies to --disparity onnx, not sgbm"),
+      "m.onnx", "--out", "OUT"], "--disparity-model does not apply to --disparity sgbm"),
     (["prompts", "LEFT", "--right", "RIGHT", "--focal-px", "100", "--baseline-mm", "4", "--positive", "0",
       "--out", "OUT"], "n_positive"),
 ])

@@ -5,6 +5,7 @@ so the tracks can be checked against the true motion, not only for existing.
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 
@@ -13,6 +14,7 @@ import numpy as np
 import pytest
 
 from amfst_cv.cli import main
+from amfst_cv.config import Config
 from amfst_cv.flow import FLOW_BACKENDS, PyrLKFlow
 from amfst_cv.io.tracks import Tracks
 
@@ -522,3 +524,70 @@ def test_sam2_segmenter_flags_and_session_flags(clips, tmp_path, capsys):
     rc, cap = _run([clips["mono"], "--sam2-encoder", enc, "--out", tmp_path / "b"], capsys)
     assert rc == 2 and "--sam2-encoder only applies with a --segmenter" in cap.err
     assert not (tmp_path / "b").exists()
+
+
+@dataclasses.dataclass(frozen=True)
+class _ConstConfig(Config):
+    """Configuration of the ``test-const`` disparity backend."""
+
+    value_px: float = 4.0
+
+
+class _ConstDisparity:
+    """A disparity backend from outside the package: ``value_px`` everywhere."""
+
+    config_class = _ConstConfig
+    seen: list = []
+
+    def __init__(self, config: _ConstConfig | None = None) -> None:
+        self.config = config or _ConstConfig()
+
+    def compute(self, left_r, right_r):
+        _ConstDisparity.seen.append(self.config.value_px)
+        return np.full(left_r.shape[:2], self.config.value_px, np.float32)
+
+
+@pytest.fixture
+def const_disparity():
+    from amfst_cv.stereo.disparity import DISPARITY_BACKENDS
+
+    _ConstDisparity.seen = []
+    DISPARITY_BACKENDS.register("test-const")(_ConstDisparity)
+    yield "test-const"
+    DISPARITY_BACKENDS.unregister("test-const")
+
+
+def test_track_builds_the_disparity_through_the_library_factory(clips, tmp_path, capsys, box_segmenter,
+                                                                const_disparity):
+    """A registered backend, its [disparity_config] table, and the bundled ONNX model with --disparity-model."""
+    cfg = tmp_path / "const.toml"
+    cfg.write_text("[disparity_config]\nvalue_px = 7.5\n")
+    rc, cap = _run([clips["sbs"], "--sbs", "--calib", clips["calib"], "--grid", GRID_PX, "--segmenter", "test-box",
+                    "--disparity", "test-const", "--config", cfg, "--out", tmp_path / "c"], capsys)
+    assert rc == 0, cap.err
+    assert _ConstDisparity.seen == [7.5] * N_FRAMES       # built from the table, one depth map per frame
+    cfg.write_text("[disparity_config]\nvalue = 7.5\n")
+    rc, cap = _run([clips["sbs"], "--sbs", "--calib", clips["calib"], "--grid", GRID_PX, "--segmenter", "test-box",
+                    "--disparity", "test-const", "--config", cfg, "--out", tmp_path / "d"], capsys)
+    assert rc == 2 and "--disparity test-const: _ConstConfig: unknown key(s) 'value'" in cap.err
+    # --disparity onnx: the bundled model without a file, any stereo model file with --disparity-model
+    from amfst_cv.models import bundled_model
+
+    for extra in ([], ["--disparity-model", str(bundled_model("tiny-stereo")), "--threads", 1]):
+        _BoxSegmenter.calls.clear()
+        out = tmp_path / f"onnx{len(extra)}"
+        rc, cap = _run([clips["sbs"], "--sbs", "--calib", clips["calib"], "--grid", GRID_PX, "--segmenter",
+                        "test-box", "--disparity", "onnx", *extra, "--out", out], capsys)
+        assert rc == 0, cap.err
+        assert all(c[2] for c in _BoxSegmenter.calls)         # every frame got depth from the model
+    garbage = tmp_path / "garbage.onnx"
+    garbage.write_bytes(b"not a model")
+    rc, cap = _run([clips["sbs"], "--sbs", "--calib", clips["calib"], "--segmenter", "test-box", "--disparity", "onnx",
+                    "--disparity-model", garbage, "--out", tmp_path / "g"], capsys)
+    assert rc == 2 and "garbage.onnx" in cap.err and not (tmp_path / "g").exists()   # the file reached the backend
+    rc, cap = _run([clips["mono"], "--disparity-model", str(bundled_model("tiny-stereo")), "--out",
+                    tmp_path / "m"], capsys)
+    assert rc == 2 and "--disparity-model computes depth for the instrument mask; it needs a --segmenter" in cap.err
+    rc, cap = _run([clips["sbs"], "--sbs", "--calib", clips["calib"], "--segmenter", "test-box", "--disparity-model",
+                    str(bundled_model("tiny-stereo")), "--out", tmp_path / "s"], capsys)
+    assert rc == 2 and "--disparity-model does not apply to --disparity sgbm" in cap.err

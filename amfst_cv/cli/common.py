@@ -37,7 +37,9 @@ from typing import Any, Callable, Iterable, Mapping
 
 from ..errors import InputError
 
-__all__ = ["Option", "load_config_file", "resolve_options", "progress", "check_out_dir", "StagedOutputs"]
+__all__ = ["Option", "load_config_file", "resolve_options", "progress", "check_out_dir", "StagedOutputs",
+           "fold_model_flags", "flags_for_fields", "backend_fields", "SAM2_MODEL_FIELDS",
+           "DISPARITY_MODEL_FIELDS"]
 
 if sys.version_info >= (3, 11):
     import tomllib as _toml
@@ -332,3 +334,61 @@ class StagedOutputs:
         if not self._committed:
             self.abort()
 
+
+#: Model-file flags (argparse destinations) and the config fields they fill: the SAM2 segmenter
+#: (:class:`~amfst_cv.segmentation.sam2_onnx.SAM2Config`) and an ONNX disparity backend.
+SAM2_MODEL_FIELDS = {"sam2_encoder": "encoder_path", "sam2_decoder": "decoder_path"}
+DISPARITY_MODEL_FIELDS = {"disparity_model": "model_path"}
+
+
+def fold_model_flags(values: Mapping[str, Any], fields: Iterable[str], opts: Mapping[str, Any],
+                     model_flags: Mapping[str, str], what: str) -> dict:
+    """Fold model-file flags (dest -> config field) and --providers/--threads into a config mapping.
+
+    Model flags must name existing files and fit ``fields``; ``--providers``/``--threads``
+    go into the ``session`` table when the component has one (``opts`` without those keys
+    folds none). The result goes to a stage factory (``build_flow``, ``build_segmenter``,
+    ``build_disparity``).
+    """
+    values = dict(values)
+    for dest, field in model_flags.items():
+        if opts[dest] is None:
+            continue
+        if field not in fields:
+            raise InputError(f"--{dest.replace('_', '-')} does not apply to {what}")
+        if not Path(opts[dest]).is_file():
+            raise InputError(f"model file {opts[dest]} does not exist")
+        values[field] = opts[dest]
+    providers, threads = opts.get("providers"), opts.get("threads")
+    if "session" in fields and (providers is not None or threads is not None):
+        session = dict(values.get("session") or {})
+        if providers is not None:
+            session["providers"] = providers
+        if threads is not None:
+            session["intra_op_threads"] = threads
+        values["session"] = session
+    return values
+
+
+def flags_for_fields(message: str, fields: dict[str, str]) -> str:
+    """Rewrite a library message so that it names command-line flags, not configuration fields.
+
+    ``fields`` maps flag destinations to config fields (``{"encoder_model": "encoder_path"}``);
+    ``"give encoder_path (or config.encoder_path)"`` becomes ``"give --encoder-model"``. A
+    configuration table's list of known keys (``"...; known keys are ..."``) keeps the keys.
+    """
+    message = " ".join(message.split())
+    head, sep, keys = message.partition("known keys are")
+    for dest, field in fields.items():
+        flag = "--" + dest.replace("_", "-")
+        head = re.sub(rf"\s*\(or config\.{field}\)", "", head)
+        head = re.sub(rf"\b(config\.)?{field}\b", flag, head)
+    return head + sep + keys
+
+
+def backend_fields(cls) -> tuple[str, ...]:
+    """The configuration fields a backend class takes (none without a config class)."""
+    from .._registry import config_class_of
+
+    config_cls = config_class_of(cls)
+    return config_cls.field_names() if config_cls is not None else ()

@@ -27,7 +27,8 @@ import cv2 as cv
 import numpy as np
 
 from ..errors import InputError
-from .common import StagedOutputs, check_out_dir
+from .common import (DISPARITY_MODEL_FIELDS, StagedOutputs, backend_fields, check_out_dir, flags_for_fields,
+                     fold_model_flags)
 
 __all__ = ["add_parser", "run", "add_stereo_arguments", "open_stereo_depth", "first_pair", "write_png"]
 
@@ -63,7 +64,7 @@ def open_stereo_depth(args, size_wh: tuple[int, int]):
         Missing or contradictory geometry, unknown disparity backend, a model flag without ``onnx``.
     """
     from ..stereo import StereoDepth, StereoRectifier, load_calibration
-    from ..stereo.disparity import DISPARITY_BACKENDS, make_disparity
+    from ..stereo.disparity import DISPARITY_BACKENDS, build_disparity
 
     if args.calib is not None and (args.focal_px is not None or args.baseline_mm is not None):
         raise InputError("give either --calib or --focal-px/--baseline-mm (already rectified views), not both")
@@ -73,13 +74,13 @@ def open_stereo_depth(args, size_wh: tuple[int, int]):
     if args.disparity not in DISPARITY_BACKENDS:
         raise InputError(f"unknown disparity backend {args.disparity!r}; choose one of "
                          f"{', '.join(DISPARITY_BACKENDS.names())}")
-    if args.disparity == "onnx":
-        # no file: the bundled tiny stereo net (amfst_cv/models/tiny_stereo.onnx)
-        backend = make_disparity("onnx", model_path=args.disparity_model)
-    else:
-        if args.disparity_model is not None:
-            raise InputError(f"--disparity-model applies to --disparity onnx, not {args.disparity}")
-        backend = make_disparity(args.disparity)
+    # --disparity onnx without a file: the bundled tiny stereo net (amfst_cv/models/tiny_stereo.onnx)
+    values = fold_model_flags({}, backend_fields(DISPARITY_BACKENDS.get(args.disparity)), vars(args),
+                              DISPARITY_MODEL_FIELDS, f"--disparity {args.disparity}")
+    try:
+        backend = build_disparity(args.disparity, values, flag="--disparity")
+    except InputError as exc:  # name the flag, not the config field
+        raise InputError(flags_for_fields(str(exc), DISPARITY_MODEL_FIELDS)) from None
     if args.calib is not None:
         rectifier = StereoRectifier(load_calibration(args.calib), size_wh)
         return rectifier, StereoDepth(backend, rectifier)

@@ -44,7 +44,8 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
-from .common import StagedOutputs, check_out_dir, progress, remove_stale_staging, staged_prefix
+from .common import (SAM2_MODEL_FIELDS, StagedOutputs, backend_fields, check_out_dir, flags_for_fields,
+                     fold_model_flags, progress, remove_stale_staging, staged_prefix)
 from .depth_cmd import add_stereo_arguments, open_stereo_depth, write_png
 
 __all__ = ["add_parser", "run", "overlay_mask"]
@@ -96,28 +97,18 @@ def _parse_overrides(items: list[str]) -> dict:
 
 
 def _make_segmenter(args):
-    from ..segmentation.base import SEGMENTERS, available_segmenters
+    """The segmenter, built by the library's one segmenter factory from ``--set`` and the model flags."""
+    from ..segmentation.base import SEGMENTERS, build_segmenter
 
     name = args.segmenter
-    if name not in available_segmenters():
-        raise InputError(f"unknown segmenter {name!r}; choose one of {', '.join(available_segmenters())}")
-    cls = SEGMENTERS.get(name)
-    values = _parse_overrides(args.overrides)
-    models = {k: v for k, v in (("encoder_path", args.sam2_encoder), ("decoder_path", args.sam2_decoder))
-              if v is not None}
-    if models and name != "sam2-onnx":
-        raise InputError(f"--sam2-encoder/--sam2-decoder apply to --segmenter sam2-onnx, not {name}")
-    values.update(models)
-    if name == "none":
-        if values:
-            raise InputError("the 'none' segmenter takes no configuration")
-        return cls()
-    config_cls = cls.config_class
+    if name not in SEGMENTERS:
+        raise InputError(f"unknown segmenter {name!r}; choose one of {', '.join(SEGMENTERS.names())}")
+    values = fold_model_flags(_parse_overrides(args.overrides), backend_fields(SEGMENTERS.get(name)), vars(args),
+                              SAM2_MODEL_FIELDS, f"--segmenter {name}")
     try:
-        config = config_cls.from_dict(values)
-    except (TypeError, ValueError) as exc:
-        raise InputError(f"segmenter {name!r} configuration: {exc}") from exc
-    return cls(config=config)
+        return build_segmenter(name, values, flag="--segmenter")
+    except InputError as exc:  # name the flags, not the config fields
+        raise InputError(flags_for_fields(str(exc), SAM2_MODEL_FIELDS)) from None
 
 
 def run(args: argparse.Namespace) -> int:

@@ -72,12 +72,9 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
-import re
 import datetime
 import logging
 import time
-import typing
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -89,7 +86,8 @@ from ..io.points import FeaturesConfig, FieldOfViewConfig, feature_points, grid_
 from ..io.report_html import REPORT_NAME, DecisionRecorder, build_track_report
 from ..io.run_report import build_run_report, write_run_report
 from ..io.video import open_frames
-from .common import Option, StagedOutputs, check_out_dir, load_config_file, progress, resolve_options
+from .common import (DISPARITY_MODEL_FIELDS, SAM2_MODEL_FIELDS, Option, StagedOutputs, backend_fields, check_out_dir,
+                     flags_for_fields, fold_model_flags, load_config_file, progress, resolve_options)
 
 __all__ = ["add_parser", "run", "TRACK_OPTIONS", "DEFAULT_GRID_PX", "OUTPUT_NAMES"]
 
@@ -102,8 +100,6 @@ OUTPUT_NAMES = ("tracks.npz", "tracks.csv", "annotated.mp4", "run.json")
 #: Model-file flags and the ONNX flow backend config fields they fill
 #: (:class:`~amfst_cv.flow.OnnxDenseConfig`, :class:`~amfst_cv.flow.OnnxSparseConfig`).
 _ONNX_MODEL_FIELDS = {"flow_model": "model_path", "encoder_model": "encoder_path", "points_model": "points_path"}
-#: The same for the SAM2 segmenter (:class:`~amfst_cv.segmentation.sam2_onnx.SAM2Config`).
-_SAM2_MODEL_FIELDS = {"sam2_encoder": "encoder_path", "sam2_decoder": "decoder_path"}
 _TABLES = ("tracker_config", "flow_config", "annotation", "field_of_view", "feature_config", "segmenter_config",
            "disparity_config", "prompt_config")
 
@@ -154,6 +150,7 @@ TRACK_OPTIONS: dict[str, Option] = {
     "flow_model": Option(None, _as_str),
     "encoder_model": Option(None, _as_str),
     "points_model": Option(None, _as_str),
+    "disparity_model": Option(None, _as_str),
     "sam2_encoder": Option(None, _as_str),
     "sam2_decoder": Option(None, _as_str),
     "providers": Option(None, _as_str),
@@ -215,11 +212,13 @@ def add_parser(subparsers, common: argparse.ArgumentParser) -> argparse.Argument
     p.add_argument("--out", default=None, metavar="DIR", help="output folder (required here or in --config)")
     p.add_argument("--no-report", action="store_true", default=False,
                    help="do not write report.html (and its PNG plots) into --out")
-    onnx = p.add_argument_group("ONNX plug-ins (model files you supply)")
+    onnx = p.add_argument_group("ONNX plug-ins (model files; the bundled models where the backend has one)")
     onnx.add_argument("--flow-model", default=None, metavar="FILE", help="dense flow model (--flow onnx-dense)")
     onnx.add_argument("--encoder-model", default=None, metavar="FILE", help="sparse flow encoder (--flow onnx-sparse)")
     onnx.add_argument("--points-model", default=None, metavar="FILE",
                       help="sparse flow point head (--flow onnx-sparse)")
+    onnx.add_argument("--disparity-model", default=None, metavar="FILE",
+                      help="stereo model (--disparity onnx; default: the bundled tiny_stereo.onnx)")
     onnx.add_argument("--sam2-encoder", default=None, metavar="FILE", help="SAM2 image encoder (--segmenter sam2-onnx)")
     onnx.add_argument("--sam2-decoder", default=None, metavar="FILE", help="SAM2 mask decoder (--segmenter sam2-onnx)")
     onnx.add_argument("--providers", default=None, metavar="LIST",
@@ -239,21 +238,6 @@ def _config_from(cls: type[Config], values: dict | None, what: str, **overrides)
         return cls.from_dict(values or {}, **overrides)
     except (TypeError, ValueError) as exc:
         raise InputError(f"{what}: {' '.join(str(exc).split())}") from None
-
-
-def _config_class_of(cls) -> type[Config] | None:
-    """The Config class a backend takes: its ``config_class``, else the type of its ``config`` parameter."""
-    explicit = getattr(cls, "config_class", None)
-    if explicit is not None:
-        return explicit
-    try:
-        hint = typing.get_type_hints(cls.__init__).get("config")
-    except (NameError, TypeError):  # unresolvable annotations: the backend documents no config class
-        return None
-    for candidate in (hint, *typing.get_args(hint)):
-        if isinstance(candidate, type) and issubclass(candidate, Config):
-            return candidate
-    return None
 
 
 def _tracker_choice(opts: dict) -> tuple[str, int | None, dict]:
@@ -280,74 +264,34 @@ def _tracker_choice(opts: dict) -> tuple[str, int | None, dict]:
     return name, k, extra
 
 
-def _onnx_values(values: dict, fields: tuple[str, ...], opts: dict, model_flags: dict[str, str], what: str) -> dict:
-    """Fold model-file flags (dest -> config field) and --providers/--threads into a config mapping.
-
-    Model flags must name existing files and fit ``fields``; ``--providers``/``--threads``
-    go into the ``session`` table when the component has one.
-    """
-    values = dict(values)
-    for dest, field in model_flags.items():
-        if opts[dest] is None:
-            continue
-        if field not in fields:
-            raise InputError(f"--{dest.replace('_', '-')} does not apply to {what}")
-        if not Path(opts[dest]).is_file():
-            raise InputError(f"model file {opts[dest]} does not exist")
-        values[field] = opts[dest]
-    if "session" in fields and (opts["providers"] is not None or opts["threads"] is not None):
-        session = dict(values.get("session") or {})
-        if opts["providers"] is not None:
-            session["providers"] = opts["providers"]
-        if opts["threads"] is not None:
-            session["intra_op_threads"] = opts["threads"]
-        values["session"] = session
-    return values
-
-
-def flags_for_fields(message: str, fields: dict[str, str]) -> str:
-    """Rewrite a library message so that it names command-line flags, not configuration fields.
-
-    ``fields`` maps flag destinations to config fields (``{"encoder_model": "encoder_path"}``);
-    ``"give encoder_path (or config.encoder_path)"`` becomes ``"give --encoder-model"``.
-    """
-    for dest, field in fields.items():
-        flag = "--" + dest.replace("_", "-")
-        message = re.sub(rf"\s*\(or config\.{field}\)", "", message)
-        message = re.sub(rf"\b(config\.)?{field}\b", flag, message)
-    return message
-
-
 def _flag_list(dests) -> str:
     return ", ".join("--" + d.replace("_", "-") for d in dests)
 
 
-def _flow_choice(opts: dict, tables: dict) -> tuple[str, Any]:
-    """Flow backend name and its configuration (ONNX model flags folded in), validated."""
-    from ..flow import FLOW_BACKENDS
+def _flow_choice(opts: dict, tables: dict):
+    """The flow backend, built by the library's one flow factory from ``[flow_config]`` and the model flags."""
+    from ..flow import FLOW_BACKENDS, build_flow
 
     name = opts["flow"]
     if name not in FLOW_BACKENDS:
         raise InputError(f"unknown flow backend {name!r}; choose one of {', '.join(FLOW_BACKENDS.names())}")
-    config_cls = _config_class_of(FLOW_BACKENDS.get(name))
-    fields = config_cls.field_names() if config_cls is not None else ()
+    fields = backend_fields(FLOW_BACKENDS.get(name))
     model_given = [d for d in _ONNX_MODEL_FIELDS if opts[d] is not None]
     if model_given and "session" not in fields:
         verb = "applies" if len(model_given) == 1 else "apply"
         raise InputError(f"{_flag_list(model_given)} only {verb} to the ONNX flow backends, not to --flow {name}")
-    values = _onnx_values(tables.get("flow_config") or {}, fields, opts, _ONNX_MODEL_FIELDS, f"--flow {name}")
-    if config_cls is None:
-        if values:
-            raise InputError(f"flow backend {name!r} takes no configuration")
-        return name, None
-    return name, _config_from(config_cls, values, f"flow backend {name!r} configuration")
+    values = fold_model_flags(tables.get("flow_config") or {}, fields, opts, _ONNX_MODEL_FIELDS, f"--flow {name}")
+    try:
+        return build_flow(name, values, flag="--flow")
+    except InputError as exc:  # name the flags, not the config fields
+        raise InputError(flags_for_fields(str(exc), _ONNX_MODEL_FIELDS)) from None
 
 
 def _segmenter_choice(opts: dict, tables: dict):
     """The segmenter object, or None for ``none``."""
     name = opts["segmenter"]
     unused = [t for t in ("segmenter_config", "disparity_config", "prompt_config") if tables.get(t)]
-    sam2_given = [d for d in _SAM2_MODEL_FIELDS if opts[d] is not None]
+    sam2_given = [d for d in SAM2_MODEL_FIELDS if opts[d] is not None]
     if name == "none":
         if unused or opts["depth_max_mm"] is not None or sam2_given:
             given = [f"[{t}]" for t in unused] + (["--depth-max-mm"] if opts["depth_max_mm"] is not None else [])
@@ -355,36 +299,34 @@ def _segmenter_choice(opts: dict, tables: dict):
             verb = "applies" if len(given) == 1 else "apply"
             raise InputError(f"{', '.join(given)} only {verb} with a --segmenter")
         return None
-    from ..segmentation.base import SEGMENTERS, available_segmenters, make_segmenter
+    from ..segmentation.base import SEGMENTERS, build_segmenter
 
-    names = available_segmenters()
-    if name not in names:
-        raise InputError(f"unknown segmenter {name!r}; choose one of {', '.join(names)}")
-    config_cls = _config_class_of(SEGMENTERS.get(name))
-    fields = config_cls.field_names() if config_cls is not None else ()
-    values = _onnx_values(tables.get("segmenter_config") or {}, fields, opts, _SAM2_MODEL_FIELDS,
-                          f"--segmenter {name}")
-    if config_cls is None:
-        if values:
-            raise InputError(f"segmenter {name!r} takes no configuration")
-        return make_segmenter(name)
-    config = _config_from(config_cls, values, f"segmenter {name!r} configuration")
+    if name not in SEGMENTERS:
+        raise InputError(f"unknown segmenter {name!r}; choose one of {', '.join(SEGMENTERS.names())}")
+    values = fold_model_flags(tables.get("segmenter_config") or {}, backend_fields(SEGMENTERS.get(name)), opts,
+                              SAM2_MODEL_FIELDS, f"--segmenter {name}")
     try:
-        return make_segmenter(name, config=config)
-    except ValueError as exc:  # InputError included: name the flags, not the config fields
-        raise InputError(flags_for_fields(" ".join(str(exc).split()), _SAM2_MODEL_FIELDS)) from None
+        return build_segmenter(name, values, flag="--segmenter")
+    except InputError as exc:  # name the flags, not the config fields
+        raise InputError(flags_for_fields(str(exc), SAM2_MODEL_FIELDS)) from None
 
 
 def _check_session_flags(opts: dict, flow_config, segmenter) -> None:
-    """--providers/--threads need at least one ONNX component (flow backend or segmenter)."""
+    """--providers/--threads need at least one ONNX component (flow backend, segmenter or disparity)."""
+    from ..stereo.disparity import DISPARITY_BACKENDS
+
     given = [d for d in ("providers", "threads") if opts[d] is not None]
     if not given:
         return
     components = [flow_config, getattr(segmenter, "config", None)]
-    if not any(c is not None and "session" in c.field_names() for c in components if isinstance(c, Config)):
+    disparity_onnx = (segmenter is not None and opts["disparity"] in DISPARITY_BACKENDS
+                      and "session" in backend_fields(DISPARITY_BACKENDS.get(opts["disparity"])))
+    if not disparity_onnx and not any(c is not None and "session" in c.field_names()
+                                      for c in components if isinstance(c, Config)):
         verb = "applies" if len(given) == 1 else "apply"
         raise InputError(f"{_flag_list(given)} only {verb} to ONNX plug-ins (--flow onnx-dense/onnx-sparse, "
-                         f"--segmenter sam2-onnx), not to --flow {opts['flow']} with --segmenter {opts['segmenter']}")
+                         f"--segmenter sam2-onnx, --disparity onnx), not to --flow {opts['flow']} with --segmenter "
+                         f"{opts['segmenter']}")
 
 
 class _SegmentationStage:
@@ -415,9 +357,11 @@ class _SegmentationStage:
 def _check_used_options(opts: dict, segmenter, rectifier) -> None:
     """Refuse options that would be accepted and silently do nothing (issue: do the work or say no)."""
     disparity_default = TRACK_OPTIONS["disparity"].default
-    if opts["disparity"] != disparity_default and (segmenter is None or rectifier is None):
+    given = (["--disparity " + opts["disparity"]] if opts["disparity"] != disparity_default else []) \
+        + (["--disparity-model"] if opts["disparity_model"] is not None else [])
+    if given and (segmenter is None or rectifier is None):
         why = "a --segmenter" if segmenter is None else "stereo input with --calib"
-        raise InputError(f"--disparity {opts['disparity']} computes depth for the instrument mask; it needs {why}")
+        raise InputError(f"{' and '.join(given)} computes depth for the instrument mask; it needs {why}")
     if segmenter is not None and rectifier is None and getattr(segmenter, "needs_prompts", False):
         raise InputError(f"--segmenter {opts['segmenter']} is prompted by the near (instrument) pixels of frame 0's "
                          f"depth, which needs stereo input with --calib; on mono video use --segmenter classical")
@@ -432,20 +376,18 @@ def _segmentation_stage(segmenter, opts: dict, tables: dict, rectifier) -> _Segm
     if rectifier is not None:
         from ..segmentation.prompts import PromptConfig
         from ..stereo.depth import StereoDepth
-        from ..stereo.disparity import DISPARITY_BACKENDS, make_disparity
+        from ..stereo.disparity import DISPARITY_BACKENDS, build_disparity
 
         name = opts["disparity"]
         if name not in DISPARITY_BACKENDS:
             raise InputError(f"unknown disparity backend {name!r}; choose one of "
                              f"{', '.join(DISPARITY_BACKENDS.names())}")
-        config_cls = _config_class_of(DISPARITY_BACKENDS.get(name))
-        values = tables.get("disparity_config")
-        if config_cls is not None:
-            backend = make_disparity(name, config=_config_from(config_cls, values, f"disparity {name!r}"))
-        elif values:
-            raise InputError(f"disparity backend {name!r} takes no configuration")
-        else:
-            backend = make_disparity(name)
+        values = fold_model_flags(tables.get("disparity_config") or {}, backend_fields(DISPARITY_BACKENDS.get(name)),
+                                  opts, DISPARITY_MODEL_FIELDS, f"--disparity {name}")
+        try:
+            backend = build_disparity(name, values, flag="--disparity")
+        except InputError as exc:
+            raise InputError(flags_for_fields(str(exc), DISPARITY_MODEL_FIELDS)) from None
         depth = StereoDepth(backend, focal_px=rectifier.focal_px, baseline_mm=rectifier.baseline_mm,
                             doffs_px=rectifier.doffs_px)
         overrides = {} if opts["depth_max_mm"] is None else {"depth_max_mm": opts["depth_max_mm"]}
@@ -543,7 +485,8 @@ def run(args: argparse.Namespace) -> int:
     # --- validate everything before touching the output folder ---
     out_dir = check_out_dir(opts["out"])
     kind, k, tracker_extra = _tracker_choice(opts)
-    flow_name, flow_config = _flow_choice(opts, tables)
+    flow = _flow_choice(opts, tables)
+    flow_name, flow_config = opts["flow"], getattr(flow, "config", None)
     tracker_values = dict(tables.get("tracker_config") or {})
     tracker_values.update(tracker_extra.get("config", {}))
     if opts["tau_px"] is not None:
@@ -568,7 +511,7 @@ def run(args: argparse.Namespace) -> int:
     first_mask = segmentation.mask(first_tracked, first_right, first=True) if segmentation is not None else None
     query_xy, points_info = _query_points(opts, first_left, first_tracked, rectifier, tables, first_mask)
     try:
-        tracker = make_tracker(kind, k=k, flow=flow_name, flow_config=flow_config, config=tracker_config,
+        tracker = make_tracker(kind, k=k, flow=flow, config=tracker_config,
                                variant=tracker_extra.get("variant"))
     except ValueError as exc:
         raise InputError(flags_for_fields(" ".join(str(exc).split()), _ONNX_MODEL_FIELDS)) from None

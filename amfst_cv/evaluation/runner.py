@@ -193,14 +193,12 @@ def _make_tracker(job: EvalJob):
 
 
 def _make_segmenter(name: str):
+    """The segmenter by the library's one segmenter factory, or None for ``none``."""
     if name == "none":
         return None
-    try:
-        from ..segmentation import make_segmenter
-    except ImportError as exc:
-        raise MissingDependencyError(f"segmenter {name!r} needs amfst_cv.segmentation, which failed to import: "
-                                     f"{exc}") from exc
-    return make_segmenter(name)
+    from ..segmentation import build_segmenter
+
+    return build_segmenter(name, flag="--segmenter")
 
 
 def _segment(segmenter, frame: np.ndarray, index: int) -> np.ndarray | None:

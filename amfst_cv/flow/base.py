@@ -17,13 +17,13 @@ Backends are registered by name in :data:`FLOW_BACKENDS` and built with
 """
 from __future__ import annotations
 
-from typing import Any, Protocol, runtime_checkable
+from typing import Any, Mapping, Protocol, runtime_checkable
 
 import numpy as np
 
 from .._registry import Registry
 
-__all__ = ["FlowBackend", "FLOW_BACKENDS", "make_flow", "available_flows"]
+__all__ = ["FlowBackend", "FLOW_BACKENDS", "make_flow", "build_flow", "available_flows"]
 
 
 @runtime_checkable
@@ -92,6 +92,28 @@ def make_flow(name: str, /, **params: Any) -> FlowBackend:
         Keyword parameters of the backend class (usually ``config=``).
     """
     return FLOW_BACKENDS.create(name, **params)
+
+
+def build_flow(name: str, mapping: Mapping[str, Any] | None = None, *, flag: str | None = "--flow") -> FlowBackend:
+    """The flow backend ``name`` from a configuration mapping: the one factory every command uses.
+
+    Parameters
+    ----------
+    name : str
+        Registry name (``"lk"``, ``"dis"``, ``"onnx-dense"``, ``"onnx-sparse"``, entry points).
+    mapping : mapping, optional
+        Its configuration as plain values (a TOML table, folded command-line flags);
+        unknown keys are rejected.
+    flag : str, keyword-only
+        The command-line flag that chose it, named in errors (default ``--flow``; None names
+        the registry instead, for library callers).
+
+    Raises
+    ------
+    InputError
+        Unknown name, a configuration it rejects, or a model file it cannot use.
+    """
+    return FLOW_BACKENDS.build(name, mapping, flag=flag)
 
 
 def available_flows() -> tuple[str, ...]:

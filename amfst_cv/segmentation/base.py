@@ -19,14 +19,14 @@ from the previous frame to this one, used to propagate the previous mask
 """
 from __future__ import annotations
 
-from typing import Any, Iterable, Iterator, Protocol, runtime_checkable
+from typing import Any, Iterable, Iterator, Mapping, Protocol, runtime_checkable
 
 import numpy as np
 
 from .._registry import Registry
 from .._validate import check_frame
 
-__all__ = ["Segmenter", "SEGMENTERS", "make_segmenter", "available_segmenters", "NoSegmenter",
+__all__ = ["Segmenter", "SEGMENTERS", "make_segmenter", "build_segmenter", "available_segmenters", "NoSegmenter",
            "segment_frames", "check_depth", "check_flow"]
 
 
@@ -55,19 +55,35 @@ SEGMENTERS.add_lazy("sam2-onnx", "amfst_cv.segmentation.sam2_onnx:SAM2ONNXSegmen
 
 def make_segmenter(name: str, /, **params: Any) -> Segmenter:
     """Create the segmenter registered as ``name`` (``none``, ``classical``, ``sam2-onnx``)."""
-    _import_backends()
     return SEGMENTERS.create(name, **params)
 
 
+def build_segmenter(name: str, mapping: Mapping[str, Any] | None = None, *,
+                    flag: str | None = "--segmenter") -> Segmenter:
+    """The segmenter ``name`` from a configuration mapping: the one factory every command uses.
+
+    Parameters
+    ----------
+    name : str
+        Registry name (``"none"``, ``"classical"``, ``"sam2-onnx"``, entry points).
+    mapping : mapping, optional
+        Its configuration as plain values (a TOML table, folded command-line flags);
+        unknown keys are rejected.
+    flag : str, keyword-only
+        The command-line flag that chose it, named in errors (default ``--segmenter``; None names
+        the registry instead, for library callers).
+
+    Raises
+    ------
+    InputError
+        Unknown name, a configuration it rejects, or a model file it cannot use.
+    """
+    return SEGMENTERS.build(name, mapping, flag=flag)
+
+
 def available_segmenters() -> tuple[str, ...]:
-    """Names of the segmenters."""
-    _import_backends()
+    """Names of the segmenters (the lazy entries are listed without importing them)."""
     return SEGMENTERS.names()
-
-
-def _import_backends() -> None:
-    # imported on first use so that `import amfst_cv.segmentation` does not load onnxruntime
-    from . import classical, sam2_onnx  # noqa: F401  (they register themselves)
 
 
 def check_depth(depth_mm, shape_hw: tuple[int, int], name: str = "depth_mm") -> np.ndarray | None:

@@ -34,7 +34,7 @@ Backends
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Protocol, runtime_checkable
+from typing import Any, Mapping, Protocol, runtime_checkable
 
 import cv2 as cv
 import numpy as np
@@ -44,7 +44,7 @@ from .._validate import check_frame
 from ..config import Config, check_choice, check_positive, check_range
 from ..errors import InputError, MissingDependencyError
 
-__all__ = ["DisparityBackend", "DISPARITY_BACKENDS", "make_disparity", "available_disparities",
+__all__ = ["DisparityBackend", "DISPARITY_BACKENDS", "make_disparity", "build_disparity", "available_disparities",
            "SGBMConfig", "SGBMDisparity", "depth_from_disparity", "check_stereo_pair"]
 
 
@@ -69,6 +69,29 @@ DISPARITY_BACKENDS: Registry[DisparityBackend] = Registry("disparity backend", e
 def make_disparity(name: str, /, **params: Any) -> DisparityBackend:
     """Create the disparity backend registered as ``name`` (``"sgbm"``, ``"onnx"``)."""
     return DISPARITY_BACKENDS.create(name, **params)
+
+
+def build_disparity(name: str, mapping: Mapping[str, Any] | None = None, *,
+                    flag: str | None = "--disparity") -> DisparityBackend:
+    """The disparity backend ``name`` from a configuration mapping: the one factory every command uses.
+
+    Parameters
+    ----------
+    name : str
+        Registry name (``"sgbm"``, ``"onnx"``, entry points).
+    mapping : mapping, optional
+        Its configuration as plain values (a TOML table, folded command-line flags);
+        unknown keys are rejected.
+    flag : str, keyword-only
+        The command-line flag that chose it, named in errors (default ``--disparity``; None names
+        the registry instead, for library callers).
+
+    Raises
+    ------
+    InputError
+        Unknown name, a configuration it rejects, or a model file it cannot use.
+    """
+    return DISPARITY_BACKENDS.build(name, mapping, flag=flag)
 
 
 def available_disparities() -> tuple[str, ...]:

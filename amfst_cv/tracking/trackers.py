@@ -67,7 +67,7 @@ import numpy as np
 
 from .._validate import as_points_xy, check_frame, check_mask, points_inside
 from ..config import Config, check_choice, check_positive
-from ..flow.base import FLOW_BACKENDS, FlowBackend, make_flow
+from ..flow.base import FlowBackend, build_flow, make_flow
 from .memory import FrameMemory, FrameRecord
 from .motion import IDENTITY, GlobalMotion, GlobalMotionConfig, apply_motion, estimate_global_motion, motion_image, \
     predict_points, warp_distortion
@@ -922,16 +922,10 @@ def make_tracker(name: str, *, k: int | None = None, flow: str | FlowBackend = "
 
 
 def _make_flow_backend(name: str, flow_config) -> FlowBackend:
-    """Backend ``name``; a mapping config is converted with the class's ``config_class``."""
-    cls = FLOW_BACKENDS.get(name)
-    if flow_config is None:
-        return make_flow(name)
-    if isinstance(flow_config, Mapping):
-        config_cls = getattr(cls, "config_class", None)
-        if config_cls is None:
-            raise ValueError(f"flow backend {name!r} takes no configuration mapping")
-        flow_config = config_cls.from_dict(flow_config)
-    return make_flow(name, config=flow_config)
+    """Backend ``name`` from a config instance, or from a mapping through the one flow factory."""
+    if isinstance(flow_config, Config):
+        return make_flow(name, config=flow_config)
+    return build_flow(name, flow_config, flag=None)
 
 
 _SPEC_RE = re.compile(r"^(chain|mfst|amfst)(\d*)((?:\+[a-z]+)*)(?::([a-z]+))?$")
