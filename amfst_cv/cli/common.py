@@ -39,7 +39,7 @@ from ..errors import InputError
 
 __all__ = ["Option", "load_config_file", "resolve_options", "progress", "check_out_dir", "StagedOutputs",
            "fold_model_flags", "flags_for_fields", "backend_fields", "SAM2_MODEL_FIELDS",
-           "DISPARITY_MODEL_FIELDS"]
+           "DISPARITY_MODEL_FIELDS", "names_help"]
 
 if sys.version_info >= (3, 11):
     import tomllib as _toml
@@ -392,3 +392,15 @@ def backend_fields(cls) -> tuple[str, ...]:
 
     config_cls = config_class_of(cls)
     return config_cls.field_names() if config_cls is not None else ()
+
+
+def names_help(registry, default: str | None, *, notes: Mapping[str, str] | None = None) -> str:
+    """A registry's names for a help string, the default first: ``"lk (default), dis, onnx-dense"``.
+
+    Read from the registry when the parser is built, so the help lists what is installed
+    (entry points included) and cannot drift from the default. ``notes`` adds a word per name.
+    """
+    notes = dict(notes or {})
+    names = sorted(registry.names(), key=lambda n: (n != default, n))
+    return ", ".join(n + (f" ({'default' + (', ' + notes[n] if n in notes else '')})" if n == default
+                          else (f" ({notes[n]})" if n in notes else "")) for n in names)

@@ -28,7 +28,7 @@ import numpy as np
 
 from ..errors import InputError
 from .common import (DISPARITY_MODEL_FIELDS, StagedOutputs, backend_fields, check_out_dir, flags_for_fields,
-                     fold_model_flags)
+                     fold_model_flags, names_help)
 
 __all__ = ["add_parser", "run", "add_stereo_arguments", "open_stereo_depth", "first_pair", "write_png"]
 
@@ -45,8 +45,11 @@ def add_stereo_arguments(p: argparse.ArgumentParser, *, required: bool) -> None:
     p.add_argument("--baseline-mm", type=float, default=None,
                    help="already-rectified views: baseline, millimetres (instead of --calib)")
     p.add_argument("--doffs-px", type=float, default=0.0,
-                   help="already-rectified views: principal-point offset cx_right - cx_left, pixels (default 0)")
-    p.add_argument("--disparity", default="sgbm", metavar="NAME", help="disparity backend: sgbm (default), onnx")
+                   help="already-rectified views: principal-point offset cx_right - cx_left, pixels (default %(default)s)")
+    from ..stereo.disparity import DISPARITY_BACKENDS
+
+    p.add_argument("--disparity", default="sgbm", metavar="NAME",
+                   help=f"disparity backend: {names_help(DISPARITY_BACKENDS, 'sgbm')}")
     p.add_argument("--disparity-model", metavar="FILE", default=None,
                    help="ONNX stereo/flow model for --disparity onnx (default: the bundled tiny_stereo.onnx)")
 
@@ -127,7 +130,7 @@ def add_parser(subparsers, common: argparse.ArgumentParser) -> None:
                                           "disparity (SGBM or an ONNX model), Z = f B / (d + doffs).")
     p.add_argument("input", metavar="INPUT", help="video file or image folder (left view, or side by side)")
     add_stereo_arguments(p, required=True)
-    p.add_argument("--frame", type=int, default=0, help="frame index to use (default 0)")
+    p.add_argument("--frame", type=int, default=0, help="frame index to use (default %(default)s)")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     p.set_defaults(run=run)
 

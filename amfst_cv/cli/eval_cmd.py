@@ -16,7 +16,7 @@ from pathlib import Path
 
 from .. import __version__
 from ..errors import InputError
-from .common import check_out_dir, progress
+from .common import check_out_dir, names_help, progress
 
 DEFAULT_TRACKERS = "chain,mfst4,mfst7,amfst3,amfst4,amfst5,amfst6,amfst7"
 HALF_RESOLUTION_SCALE = 0.5
@@ -33,8 +33,11 @@ def add_parser(subparsers, common) -> None:
                    help="TAP-Vid pickles: query mode(s) (default: both)")
     p.add_argument("--trackers", default=DEFAULT_TRACKERS,
                    help=f"comma-separated tracker names (default: {DEFAULT_TRACKERS})")
-    p.add_argument("--segmenter", default="none", help="instrument segmenter name (default: none)")
-    p.add_argument("--flow", default="lk", help="flow backend (default: lk)")
+    from ..flow import FLOW_BACKENDS
+    from ..segmentation.base import SEGMENTERS
+
+    p.add_argument("--segmenter", default="none", help=f"instrument segmenter: {names_help(SEGMENTERS, 'none')}")
+    p.add_argument("--flow", default="lk", help=f"flow backend: {names_help(FLOW_BACKENDS, 'lk')}")
     p.add_argument("--tau-px", type=float, default=None, help="forward-backward threshold override, pixels")
     p.add_argument("--half-resolution", action="store_true",
                    help="track at half resolution (STIR baselines: 640x512) and score at full resolution")
@@ -47,7 +50,7 @@ def add_parser(subparsers, common) -> None:
                         "str(DATA/<dir>/left/seqNN))")
     p.add_argument("--no-dense-truth", action="store_true",
                    help="ignore gt.npz dense truth (skips the occluded-point columns and their second run)")
-    p.add_argument("--workers", type=int, default=1, help="parallel processes over clips (default: 1)")
+    p.add_argument("--workers", type=int, default=1, help="parallel processes over clips (default: %(default)s)")
     p.add_argument("--dask", metavar="ADDRESS", default=None,
                    help="run on a Dask distributed scheduler, e.g. tcp://host:8786 (overrides --workers)")
     p.add_argument("--no-report", action="store_true", help="do not write report.html into --out")

@@ -29,11 +29,11 @@ def add_parser(subparsers, common: argparse.ArgumentParser) -> None:
     check.add_argument("--kind", default=None,
                        help="contract kind: dense-flow, sparse-encoder, sparse-points, stereo, sam2-encoder, "
                             "sam2-decoder (default: try every registered kind)")
-    check.add_argument("--providers", default="CPUExecutionProvider",
-                       help="comma-separated execution providers, full or short names (default: cpu)")
+    check.add_argument("--providers", default=",".join(_onnx.SessionConfig().providers),
+                       help="comma-separated execution providers, full or short names (default: %(default)s)")
     check.add_argument("--threads", type=int, default=0, help="intra-op threads (0 = onnxruntime's choice)")
-    check.add_argument("--optimization", default="all", choices=tuple(_onnx.GRAPH_OPTIMIZATION_LEVELS),
-                       help="graph optimisation level (default: all)")
+    check.add_argument("--optimization", default=_onnx.SessionConfig().graph_optimization,
+                       choices=tuple(_onnx.GRAPH_OPTIMIZATION_LEVELS), help="graph optimisation level (default: %(default)s)")
     check.add_argument("--encoder-model", type=Path, default=None, metavar="FILE",
                        help="sparse-points only: feed the point graph the features this sparse-encoder "
                             "computes on two generated frames instead of random arrays")

@@ -39,10 +39,15 @@ def add_parser(subparsers, common: argparse.ArgumentParser) -> None:
     add_stereo_arguments(p, required=True)
     p.add_argument("--depth-max-mm", type=float, default=None,
                    help="near threshold, mm (default: automatic from the depth histogram)")
-    p.add_argument("--positive", type=int, default=None, help="positive prompt points (default 3)")
-    p.add_argument("--negative", type=int, default=None, help="negative prompt points on far tissue (default 2)")
-    p.add_argument("--seed", type=int, default=None, help="K-medoids seed (default 0)")
-    p.add_argument("--frame", type=int, default=0, help="frame index to use (default 0)")
+    from ..segmentation.prompts import PromptConfig
+
+    defaults = PromptConfig()   # the help reads the configuration's defaults: it cannot drift from them
+    p.add_argument("--positive", type=int, default=None,
+                   help=f"positive prompt points (default {defaults.n_positive})")
+    p.add_argument("--negative", type=int, default=None,
+                   help=f"negative prompt points on far tissue (default {defaults.n_negative})")
+    p.add_argument("--seed", type=int, default=None, help=f"K-medoids seed (default {defaults.seed})")
+    p.add_argument("--frame", type=int, default=0, help="frame index to use (default %(default)s)")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     p.set_defaults(run=run)
 

@@ -45,7 +45,7 @@ import numpy as np
 
 from ..errors import InputError
 from .common import (SAM2_MODEL_FIELDS, StagedOutputs, backend_fields, check_out_dir, flags_for_fields,
-                     fold_model_flags, progress, remove_stale_staging, staged_prefix)
+                     fold_model_flags, names_help, progress, remove_stale_staging, staged_prefix)
 from .depth_cmd import add_stereo_arguments, open_stereo_depth, write_png
 
 __all__ = ["add_parser", "run", "overlay_mask"]
@@ -57,8 +57,11 @@ def add_parser(subparsers, common: argparse.ArgumentParser) -> None:
                                           "DIR/masks/000000.png ... (255 = instrument) and DIR/overlay.mp4.")
     p.add_argument("input", metavar="INPUT", help="video file or image folder (left view for stereo)")
     add_stereo_arguments(p, required=False)
+    from ..segmentation.base import SEGMENTERS
+
     p.add_argument("--segmenter", default="classical", metavar="NAME",
-                   help="classical (default, weight-free), sam2-onnx (needs --sam2-encoder/--sam2-decoder), none")
+                   help=names_help(SEGMENTERS, "classical", notes={"classical": "weight-free",
+                                                                   "sam2-onnx": "needs --sam2-encoder/--sam2-decoder"}))
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="a field of the segmenter's configuration, e.g. --set dilate_px=3 (repeatable)")
     p.add_argument("--sam2-encoder", metavar="FILE", default=None, help="sam2-onnx: SAM2 image encoder .onnx")
@@ -67,7 +70,7 @@ def add_parser(subparsers, common: argparse.ArgumentParser) -> None:
                    help="frame-0 positive prompts (CSV x,y or .npy), in the segmented view")
     p.add_argument("--depth-max-mm", type=float, default=None,
                    help="near threshold for the depth prompts, mm (stereo with geometry; default automatic)")
-    p.add_argument("--start-frame", type=int, default=0, help="first frame (default 0)")
+    p.add_argument("--start-frame", type=int, default=0, help="first frame (default %(default)s)")
     p.add_argument("--end-frame", type=int, default=None, help="one past the last frame (default: to the end)")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     p.set_defaults(run=run)

@@ -86,8 +86,13 @@ from ..io.points import FeaturesConfig, FieldOfViewConfig, feature_points, grid_
 from ..io.report_html import REPORT_NAME, DecisionRecorder, build_track_report
 from ..io.run_report import build_run_report, write_run_report
 from ..io.video import open_frames
+from ..flow import FLOW_BACKENDS
+from ..onnx import SessionConfig
+from ..segmentation.base import SEGMENTERS
+from ..stereo.disparity import DISPARITY_BACKENDS
+from ..tracking import DEFAULT_K, K_RANGES, TRACKER_KINDS, TrackerConfig
 from .common import (DISPARITY_MODEL_FIELDS, SAM2_MODEL_FIELDS, Option, StagedOutputs, backend_fields, check_out_dir,
-                     flags_for_fields, fold_model_flags, load_config_file, progress, resolve_options)
+                     flags_for_fields, fold_model_flags, load_config_file, names_help, progress, resolve_options)
 
 __all__ = ["add_parser", "run", "TRACK_OPTIONS", "DEFAULT_GRID_PX", "OUTPUT_NAMES"]
 
@@ -158,14 +163,8 @@ TRACK_OPTIONS: dict[str, Option] = {
 }
 
 
-def _tracker_defaults():
-    from ..tracking import TrackerConfig
-
-    return TrackerConfig()
-
-
 #: Help strings read the defaults from the configuration, so they cannot drift from it.
-_TRACKER_DEFAULTS = _tracker_defaults()
+_TRACKER_DEFAULTS = TrackerConfig()
 
 
 def add_parser(subparsers, common: argparse.ArgumentParser) -> argparse.ArgumentParser:
@@ -181,7 +180,8 @@ def add_parser(subparsers, common: argparse.ArgumentParser) -> argparse.Argument
                         help="INPUT holds the left and right views side by side")
     p.add_argument("--calib", metavar="FILE", default=None,
                    help="stereo calibration (OpenCV YAML with M1 D1 M2 D2 R T, or STIR calib.json); rectify first")
-    p.add_argument("--start-frame", type=int, default=None, metavar="S", help="first frame (default 0)")
+    p.add_argument("--start-frame", type=int, default=None, metavar="S",
+                   help=f"first frame (default {TRACK_OPTIONS['start_frame'].default})")
     p.add_argument("--end-frame", type=int, default=None, metavar="E",
                    help="one past the last frame (exclusive; default: to the end)")
     pts = p.add_mutually_exclusive_group()
@@ -196,16 +196,21 @@ def add_parser(subparsers, common: argparse.ArgumentParser) -> argparse.Argument
                         "the rectified view that is tracked) or already in the rectified left view; tracks.npz "
                         "stores both (query_xy rectified, query_xy_input)")
     p.add_argument("--tracker", default=None, metavar="NAME",
-                   help="chain, mfst or amfst (default amfst); short names like amfst4, chain+fb also work")
+                   help=f"{', '.join(TRACKER_KINDS)} (default {TRACK_OPTIONS['tracker'].default}); short names "
+                        f"like amfst4, chain+fb also work")
     p.add_argument("--frames", type=int, default=None, metavar="K",
-                   help="k, frames back-checked per frame (chain 1, mfst 2..7, amfst 2..8; default 4)")
+                   help="k, frames back-checked per frame (" + ", ".join(
+                       f"{kind} {lo}" + (f"..{hi} (default {DEFAULT_K[kind]})" if hi > lo else "")
+                       for kind, (lo, hi) in K_RANGES.items()) + ")")
     p.add_argument("--tau-px", type=float, default=None, metavar="T",
                    help=f"forward-backward error threshold, pixels (default {_TRACKER_DEFAULTS.tau_px:g})")
-    p.add_argument("--flow", default=None, metavar="NAME", help="flow backend: lk (default), dis, onnx-dense, ...")
+    p.add_argument("--flow", default=None, metavar="NAME",
+                   help=f"flow backend: {names_help(FLOW_BACKENDS, TRACK_OPTIONS['flow'].default)}")
     p.add_argument("--segmenter", default=None, metavar="NAME",
-                   help="instrument segmenter: none (default), classical, sam2-onnx")
+                   help=f"instrument segmenter: {names_help(SEGMENTERS, TRACK_OPTIONS['segmenter'].default)}")
     p.add_argument("--disparity", default=None, metavar="NAME",
-                   help="disparity backend for the segmenter's depth (stereo with --calib; default sgbm)")
+                   help="disparity backend for the segmenter's depth (stereo with --calib): "
+                        f"{names_help(DISPARITY_BACKENDS, TRACK_OPTIONS['disparity'].default)}")
     p.add_argument("--depth-max-mm", type=float, default=None, metavar="Z",
                    help="near threshold of the depth prompts, mm (default: automatic from the depth histogram)")
     p.add_argument("--config", default=None, metavar="FILE", help="TOML or JSON settings; flags override them")
@@ -222,7 +227,8 @@ def add_parser(subparsers, common: argparse.ArgumentParser) -> argparse.Argument
     onnx.add_argument("--sam2-encoder", default=None, metavar="FILE", help="SAM2 image encoder (--segmenter sam2-onnx)")
     onnx.add_argument("--sam2-decoder", default=None, metavar="FILE", help="SAM2 mask decoder (--segmenter sam2-onnx)")
     onnx.add_argument("--providers", default=None, metavar="LIST",
-                      help="onnxruntime execution providers for every ONNX plug-in, comma-separated (default cpu)")
+                      help="onnxruntime execution providers for every ONNX plug-in, comma-separated (default "
+                           f"{','.join(SessionConfig().providers)})")
     onnx.add_argument("--threads", type=int, default=None, metavar="N",
                       help="onnxruntime intra-op threads of every ONNX plug-in (0 = all cores)")
     p.set_defaults(run=run)

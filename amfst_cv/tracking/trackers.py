@@ -78,10 +78,12 @@ from .selection import (amfst_choose_frames, amfst_objective_matrix, best_candid
                         excluded_candidates, mfst_candidate_frames, mfst_reach_px, occlusion_rule)
 
 __all__ = ["TrackerConfig", "Step", "ChainTracker", "MFSTTracker", "AMFSTTracker", "make_tracker",
-           "parse_tracker_spec", "tracker_from_spec", "TRACKER_KINDS", "K_RANGES", "PAPER_VARIANT"]
+           "parse_tracker_spec", "tracker_from_spec", "TRACKER_KINDS", "K_RANGES", "DEFAULT_K", "PAPER_VARIANT"]
 
 #: Allowed ``k`` per tracker kind (SPEC: MFST 2..7, A-MFST 2..8).
 K_RANGES: dict[str, tuple[int, int]] = {"chain": (1, 1), "mfst": (2, 7), "amfst": (2, 8)}
+#: k when none is given (the paper's A-MFST4 / MFST4; chain checks one frame).
+DEFAULT_K: dict[str, int] = {"chain": 1, "mfst": 4, "amfst": 4}
 TRACKER_KINDS = tuple(K_RANGES)
 #: Field values of the literal paper rule (SPEC 4.5).
 PAPER_VARIANT: dict[str, Any] = {"anchor": False, "score": "epe", "pins": False}
@@ -897,7 +899,7 @@ def make_tracker(name: str, *, k: int | None = None, flow: str | FlowBackend = "
         raise ValueError(f"unknown tracker {name!r}; choose one of {', '.join(TRACKER_KINDS)}")
     low, high = K_RANGES[name]
     if k is None:
-        k = 1 if name == "chain" else 4
+        k = DEFAULT_K[name]
     if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or not low <= k <= high:
         raise ValueError(f"k for {name} must be an int in [{low}, {high}], got {k!r}")
     if config is None:
