@@ -71,10 +71,9 @@ from ..flow.base import FlowBackend, build_flow, make_flow
 from .memory import FrameMemory, FrameRecord
 from .motion import IDENTITY, GlobalMotion, GlobalMotionConfig, apply_motion, estimate_global_motion, motion_image, \
     predict_points, warp_distortion
+from .parts import CoherenceFilter, GuessPolicy, Scorer, check_part, parts_from_config
 from .prior import ConstantVelocityKalman, KalmanPriorConfig
-from .propagation import (MIN_MOVERS, departs_from_affine, departs_from_local_motion, fit_scene_affine,
-                          propagate_hidden, residual_field)
-from .selection import (amfst_choose_frames, amfst_objective_matrix, best_candidate, chained_score, endpoint_error,
+from .selection import (amfst_choose_frames, amfst_objective_matrix, best_candidate, endpoint_error,
                         excluded_candidates, mfst_candidate_frames, mfst_reach_px, occlusion_rule)
 
 __all__ = ["TrackerConfig", "Step", "ChainTracker", "MFSTTracker", "AMFSTTracker", "make_tracker",
@@ -369,22 +368,47 @@ class _Tracker:
     """Shared machinery; subclasses define candidates, choice and what memory keeps.
 
     The per-sequence state is one :class:`SequenceState` (``self.state``); the
-    frame memory holds the per-frame records. The steps the paper's variants
-    share are hooks that :class:`ChainTracker` overrides (the baseline has no
-    chained score, coherence filter, anchored guesses, warped candidates or
-    wide retries): :meth:`_score`, :meth:`_coherence_filter`,
-    :meth:`_guess_policy`, :meth:`_candidate_warp`, :meth:`_wide_retry`.
+    frame memory holds the per-frame records. Scoring, the coherence filter and
+    the guess policy are injected parts (:mod:`~amfst_cv.tracking.parts`), by
+    default the ones the configuration describes (:meth:`default_parts`).
+    :class:`ChainTracker` takes the baseline's parts and overrides two hooks
+    (no warped candidates, no wide retries): :meth:`_candidate_warp`,
+    :meth:`_wide_retry`.
+
+    Parameters
+    ----------
+    flow : FlowBackend
+    k : int, keyword-only
+    config : TrackerConfig, keyword-only
+    scorer : Scorer, keyword-only, optional
+        ``score(memory, candidates, epe_px) -> (F, N)``.
+    coherence : CoherenceFilter, keyword-only, optional
+        ``apply(state, visible, chosen_xy)``, hides in place.
+    guess_policy : GuessPolicy, keyword-only, optional
+        ``next_guess(state, positions, visible, from_query_t) -> (N, 2)``.
+    memory : FrameMemory, keyword-only, optional
+        Where the per-frame records live (a fresh one by default).
     """
 
     kind = ""
     #: Whether candidates need the point to have been visible in frame f (SPEC 4.2).
     require_visible = True
 
-    def __init__(self, flow: FlowBackend, *, k: int, config: TrackerConfig) -> None:
+    def __init__(self, flow: FlowBackend, *, k: int, config: TrackerConfig, scorer: Scorer | None = None,
+                 coherence: CoherenceFilter | None = None, guess_policy: GuessPolicy | None = None,
+                 memory: FrameMemory | None = None) -> None:
         self.flow = flow
         self.k = k
         self.config = config
-        self.memory = FrameMemory()
+        defaults = self.default_parts(config)
+        self.scorer = check_part(defaults["scorer"] if scorer is None else scorer, Scorer, "scorer")
+        self.coherence = check_part(defaults["coherence"] if coherence is None else coherence, CoherenceFilter,
+                                    "coherence")
+        self.guess_policy = check_part(defaults["guess"] if guess_policy is None else guess_policy, GuessPolicy,
+                                       "guess_policy")
+        if memory is not None and not isinstance(memory, FrameMemory):
+            raise TypeError(f"memory must be a FrameMemory, got {type(memory).__name__}")
+        self.memory = FrameMemory() if memory is None else memory
         self._t = -1
         self._executor: concurrent.futures.ThreadPoolExecutor | None = None
         self._flow_seconds = 0.0
@@ -483,14 +507,14 @@ class _Tracker:
         epe = np.stack([r[1] for r in results])  # (F, N)
         mask_matrix = None if mask_b is None else _sample_mask(mask_b, preds)
         excluded = excluded_candidates(epe, mask_matrix)
-        score = self._score(candidates, epe)
+        score = self.scorer.score(self.memory, candidates, epe)
         occluded = occlusion_rule(epe, excluded, self.config.tau_px)
         rows, reliable = self._choose(t, candidates, score, excluded, occluded)
         cols = np.arange(epe.shape[1])
         chosen_epe = epe[rows, cols]
         visible = ~occluded & ~excluded[rows, cols] & (chosen_epe <= self.config.tau_px)
         self.state.step_affine = None  # the frame's scene motion, fitted once and shared with the guess
-        self._coherence_filter(visible, preds[rows, cols])
+        self.coherence.apply(self.state, visible, preds[rows, cols])
         positions = np.where(visible[:, None], preds[rows, cols], self.state.positions).astype(np.float32)
         cand = np.asarray(candidates, np.int64)
         source = np.where(visible, cand[rows], -1).astype(np.int32)
@@ -517,69 +541,14 @@ class _Tracker:
         """Whether points failing the narrow ``t-1`` search get one wide retry this frame."""
         return self.config.wide_retry and not wide and getattr(self.flow, "supports_wide_search", False)
 
-    def _score(self, candidates: Sequence[int], epe: np.ndarray) -> np.ndarray:
-        """The selection score ``(F, N)``: the chained ``sigma_f + E[f]`` or the plain EPE."""
-        if self.config.score == "chained":
-            return chained_score(self.memory.stack(candidates, "sigma_px"), epe)
-        return epe
-
-    def _coherence_filter(self, visible: np.ndarray, chosen_xy: np.ndarray) -> None:
-        """Hide (in place) visible points that move against their neighbourhood (dragged by an instrument)."""
-        if self.config.coherence_px <= 0:
-            return
-        st = self.state
-        movers = np.flatnonzero(visible & st.visible)
-        prev_xy, curr_xy = st.positions[movers], chosen_xy[movers]
-        st.step_affine, _ = fit_scene_affine(prev_xy, curr_xy, ransac_px=self.config.guess_ransac_px)
-        if self.config.coherence_model == "local":
-            bad = departs_from_local_motion(prev_xy, curr_xy, st.step_affine, shape_hw=st.shape_hw,
-                                            coherence_px=self.config.coherence_px,
-                                            sigma_px=self.config.coherence_sigma_px,
-                                            relative=self.config.coherence_relative)
-        else:
-            bad = departs_from_affine(prev_xy, curr_xy, st.step_affine, coherence_px=self.config.coherence_px)
-        visible[movers[bad]] = False
+    @classmethod
+    def default_parts(cls, config: TrackerConfig) -> dict[str, object]:
+        """The parts ``config`` describes (``{"scorer", "coherence", "guess"}``); the chain takes the baseline's."""
+        return parts_from_config(config)
 
     def _update_guess(self, positions: np.ndarray, visible: np.ndarray, from_query_t: np.ndarray | None = None) -> None:
-        """Initial guesses for the next frame (see ``TrackerConfig.initial_guess`` and ``prior``)."""
-        if self.state.prior is not None:
-            self.state.prior.predict()
-            self.state.prior.update(positions, visible)
-            hidden = ~visible
-            guess = positions.copy()
-            if hidden.any():
-                guess[hidden] = self.state.prior.next_positions_xy()[hidden]
-            self.state.guess = guess
-            return
-        self.state.guess = self._guess_policy(positions, visible, from_query_t)
-
-    def _guess_policy(self, positions: np.ndarray, visible: np.ndarray, from_query_t: np.ndarray | None
-                      ) -> np.ndarray:
-        """Initial guesses ``(N, 2)`` for the next frame (``TrackerConfig.initial_guess``), without a prior."""
-        if self.config.initial_guess not in ("neighbours", "anchored"):
-            return positions
-        guess = np.where(visible[:, None], positions, self.state.guess).astype(np.float32)
-        hidden = ~visible
-        if hidden.any() and self.config.initial_guess == "anchored" and visible.sum() >= MIN_MOVERS:
-            # C_t q_p plus the local departure of the visible points from that map, around q_p in the
-            # query frame: a fresh guess each frame, so nothing accumulates while the point is hidden
-            c_t = IDENTITY if from_query_t is None else from_query_t
-            base = apply_motion(c_t, self.state.query)
-            hid = np.flatnonzero(hidden)
-            field, support = residual_field(self.state.query[visible], positions[visible] - base[visible],
-                                            self.state.query[hid], shape_hw=self.state.shape_hw,
-                                            sigma_px=self.config.guess_sigma_px)
-            ok = support >= self.config.guess_min_support
-            guess[hid[ok]] = base[hid[ok]] + field[ok]
-            hidden = hidden.copy()
-            hidden[hid[ok]] = False  # the rest (no visible point near) are carried frame by frame
-        if hidden.any():
-            movers = self.state.visible & visible
-            guess[hidden] = propagate_hidden(self.state.positions[movers], positions[movers], np.ones(int(movers.sum()), bool),
-                                             self.state.guess[hidden], sigma_px=self.config.guess_sigma_px,
-                                             shape_hw=self.state.shape_hw,
-                                             ransac_px=self.config.guess_ransac_px, affine=self.state.step_affine)
-        return guess
+        """Initial guesses for the next frame, from the guess policy."""
+        self.state.guess = self.guess_policy.next_guess(self.state, positions, visible, from_query_t)
 
     def close(self) -> None:
         """Release the worker threads (if ``workers > 1``)."""
@@ -772,17 +741,12 @@ class ChainTracker(_Tracker):
         return self.config.fb_check
 
     # the baseline: plain EPE, no coherence filter, guesses at the latest (held) positions, no warps or retries
+    @classmethod
+    def default_parts(cls, config: TrackerConfig) -> dict[str, object]:
+        return parts_from_config(config, baseline=True)
+
     def _wide_retry(self, wide: bool) -> bool:
         return False
-
-    def _score(self, candidates, epe):
-        return epe
-
-    def _coherence_filter(self, visible, chosen_xy) -> None:
-        return None
-
-    def _guess_policy(self, positions, visible, from_query_t):
-        return positions
 
     def _candidate_warp(self, f, from_query_t):
         return None
@@ -867,7 +831,8 @@ _CLASSES = {"chain": ChainTracker, "mfst": MFSTTracker, "amfst": AMFSTTracker}
 def make_tracker(name: str, *, k: int | None = None, flow: str | FlowBackend = "lk",
                  flow_config: Config | Mapping[str, Any] | None = None,
                  config: TrackerConfig | Mapping[str, Any] | None = None,
-                 variant: str | None = None) -> _Tracker:
+                 variant: str | None = None, scorer: Scorer | None = None, coherence: CoherenceFilter | None = None,
+                 guess_policy: GuessPolicy | None = None) -> _Tracker:
     """Build a tracker by name.
 
     Parameters
@@ -885,6 +850,8 @@ def make_tracker(name: str, *, k: int | None = None, flow: str | FlowBackend = "
     variant : {"paper"}, optional
         ``"paper"``: the literal A-MFST rule (no anchor, ``epe``, no pins),
         applied over ``config``.
+    scorer, coherence, guess_policy : optional
+        Parts replacing the ones ``config`` describes (:mod:`~amfst_cv.tracking.parts`).
 
     Returns
     -------
@@ -920,7 +887,8 @@ def make_tracker(name: str, *, k: int | None = None, flow: str | FlowBackend = "
         if not isinstance(flow, FlowBackend):
             raise TypeError(f"flow must be a backend name or a FlowBackend, got {type(flow).__name__}")
         backend = flow
-    return _CLASSES[name](backend, k=int(k), config=config)
+    return _CLASSES[name](backend, k=int(k), config=config, scorer=scorer, coherence=coherence,
+                          guess_policy=guess_policy)
 
 
 def _make_flow_backend(name: str, flow_config) -> FlowBackend:
