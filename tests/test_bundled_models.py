@@ -14,7 +14,7 @@ from amfst_cv.cli import main
 from amfst_cv.evaluation.track_metrics import track_metrics
 from amfst_cv.flow import make_flow
 from amfst_cv.flow.lk import LKConfig, PyrLKFlow
-from amfst_cv.flow.onnx_sparse import OnnxSparseFlow
+from amfst_cv.flow.onnx_sparse import OnnxSparseConfig, OnnxSparseFlow
 from amfst_cv.models import BUNDLED, MODELS_DIR, bundled_model
 from amfst_cv.stereo.onnx_disparity import ONNXDisparity
 from amfst_cv.synth import SynthConfig, SyntheticClip
@@ -88,6 +88,28 @@ def test_onnx_sparse_defaults_to_the_bundled_pair_and_uses_the_guess():
     assert np.median(np.linalg.norm(guessed - truth, axis=1)) < 0.5
     assert np.median(np.linalg.norm(blind - truth, axis=1)) > np.median(np.linalg.norm(guessed - truth, axis=1))
     assert flow.encoder_runs == 3
+
+
+def test_onnx_sparse_lk_refine_adds_lk_precision_to_the_learned_match():
+    """refine='lk': the network finds a 12 px match blind, LK's guided call polishes it to LK's precision."""
+    tex = texture(0.5)
+    img0 = np.ascontiguousarray(tex[40:296, 40:360])
+    shift = np.array([12.3, -5.6], np.float32)
+    img1 = cv.warpAffine(img0, np.float32([[1, 0, shift[0]], [0, 1, shift[1]]]), (320, 256), flags=cv.INTER_LINEAR,
+                         borderMode=cv.BORDER_REFLECT)
+    pts = textured_points(cv.cvtColor(img0, cv.COLOR_BGR2GRAY), 200, margin_px=32)
+    pts = pts[pts[:, 0] < 280]
+    truth = pts + shift
+    errors = {}
+    for refine in ("none", "lk"):
+        flow = make_flow("onnx-sparse", config=OnnxSparseConfig(refine=refine))
+        out, valid = flow.track(flow.prepare(img0), flow.prepare(img1), pts)
+        errors[refine] = float(np.median(np.linalg.norm(out[valid] - truth[valid], axis=1)))
+        assert valid.mean() > 0.8
+    lk = PyrLKFlow()
+    guided, _ = lk.track(lk.prepare(img0), lk.prepare(img1), pts, init_xy=pts)  # the polish alone, from the source
+    assert errors["none"] > 0.2 and errors["lk"] < 0.1, errors   # measured 0.37 px and 0.03 px
+    assert np.median(np.linalg.norm(guided - truth, axis=1)) > 2.0
 
 
 def test_onnx_sparse_on_flyingchairs_at_most_lk(shared_data):

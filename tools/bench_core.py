@@ -65,11 +65,12 @@ def render_clip(seed: int, *, frames: int, points: int, width: int, height: int,
             "size_hw": (cfg.height_px, cfg.width_px)}
 
 
-def run_tracker(spec: str, clip: dict, config: TrackerConfig, flow_config):
+def run_tracker(spec: str, clip: dict, config: TrackerConfig, flow_config, sparse_config=None):
     """Track one clip; returns (metrics, wall s, CPU s, flow s per frame after SKIP_FRAMES, frames held)."""
     name, _, flow = spec.partition("@")  # "amfst4@onnx-sparse": the flow backend after the tracker
     flow = flow or "lk"
-    tracker = tracker_from_spec(name, config=config, flow=flow, flow_config=flow_config if flow == "lk" else None)
+    tracker = tracker_from_spec(name, config=config, flow=flow, flow_config=flow_config if flow == "lk" else
+                                (sparse_config if flow == "onnx-sparse" else None))
     masks = clip["masks"]
     positions, visible, seconds, cpu_seconds, flow_seconds = [], [], [], [], []
     try:
@@ -105,6 +106,8 @@ def main(argv=None) -> int:
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="TrackerConfig field override (JSON value), e.g. tau_px=3 or anchor=false")
     parser.add_argument("--lk", action="append", default=[], metavar="KEY=VALUE", help="LKConfig override")
+    parser.add_argument("--sparse", action="append", default=[], metavar="KEY=VALUE",
+                        help="OnnxSparseConfig override for the @onnx-sparse specs, e.g. refine=lk")
     parser.add_argument("--json", type=Path, help="also write the rows as JSON")
     args = parser.parse_args(argv)
 
@@ -118,7 +121,7 @@ def main(argv=None) -> int:
         clip = render_clip(args.seed0 + c, frames=args.frames, points=args.points, width=args.width,
                            height=args.height, masks=args.masks, preset=args.preset)
         for spec in specs:
-            m, sec, _cpu, fl, held = run_tracker(spec, clip, config, flow_config)
+            m, sec, _cpu, fl, held = run_tracker(spec, clip, config, flow_config, parse_settings(args.sparse) or None)
             rec = per_tracker[spec]
             rec["metrics"].append(m)
             rec["seconds"].append(sec)

@@ -12,9 +12,10 @@ lk_track recipe computed in the same run.
 Usage::
 
     python tools/roundtrip_corpus.py [--trackers chain amfst4 mfst4] [--grid 32] [--max-frames 60]
-        [--set KEY=VALUE ...] [--lk KEY=VALUE ...] [--json out.json] [--clips apple cholec]
+        [--set KEY=VALUE ...] [--lk KEY=VALUE ...] [--sparse KEY=VALUE ...] [--json out.json] [--clips apple cholec]
 
-``--set`` sets a ``TrackerConfig`` field, ``--lk`` an ``LKConfig`` field (values JSON or a bare word).
+``--set`` sets a ``TrackerConfig`` field, ``--lk`` an ``LKConfig`` field, ``--sparse`` an ``OnnxSparseConfig``
+field of the ``@onnx-sparse`` specs (values JSON or a bare word).
 """
 from __future__ import annotations
 
@@ -57,19 +58,21 @@ def main(argv=None) -> int:
     p.add_argument("--max-frames", type=int, default=None)
     p.add_argument("--set", dest="config", action="append", default=[])
     p.add_argument("--lk", action="append", default=[])
+    p.add_argument("--sparse", action="append", default=[], help="OnnxSparseConfig field for @onnx-sparse specs")
     p.add_argument("--json", default=None)
     args = p.parse_args(argv)
     clips = {name: REAL_CLIPS[name] for name in args.clips}
     for item in args.extra:
         name, _, path = item.partition("=")
         clips[name] = (Path(path), {})
-    config, lk = parse_settings(args.config), parse_settings(args.lk)
+    config, lk, sparse = parse_settings(args.config), parse_settings(args.lk), parse_settings(args.sparse)
     runners = {}
     for spec in args.trackers:  # "amfst4@onnx-sparse": the flow backend after the tracker
         name, _, flow = spec.partition("@")
         flow = flow or "lk"
         runners[spec] = tracker_end_fn(name, config=config or None, flow=flow,
-                                       flow_config=(lk or None) if flow == "lk" else None)
+                                       flow_config=(lk or None) if flow == "lk" else
+                                       ((sparse or None) if flow == "onnx-sparse" else None))
     rows, results = [], {}
     for name, (path, kwargs) in clips.items():
         if not path.exists():

@@ -61,13 +61,17 @@ import numpy as np
 
 from .. import onnx as _onnx
 from .._validate import check_frame, points_inside
-from ..config import Config, check_range
+from ..config import Config, check_choice, check_positive, check_range
 from ..errors import InputError
 from ..models import bundled_model
 from .base import FLOW_BACKENDS
+from .lk import PyrLKFlow
 from .onnx_dense import _points
 
-__all__ = ["OnnxSparseConfig", "OnnxSparseFlow", "SparseFeatures"]
+__all__ = ["OnnxSparseConfig", "OnnxSparseFlow", "SparseFeatures", "REFINE_CHOICES"]
+
+#: ``OnnxSparseConfig.refine``: the model's answers as they are, or polished by a guided LK call.
+REFINE_CHOICES = ("none", "lk")
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -89,6 +93,16 @@ class OnnxSparseConfig(Config):
         pair, whose confidence is trained against "within 1 px", 0.5 hid
         points the forward-backward check keeps (round trip, points returned
         within 4 px: Sintel 38.8 -> 55.5 %, SurgT 57.8 -> 67.2 %).
+    refine : {"none", "lk"}
+        ``lk``: polish each valid answer with the ``lk`` backend's guided call
+        (:class:`~amfst_cv.flow.PyrLKFlow`, default :class:`~amfst_cv.flow.LKConfig`:
+        one pyramid level, 8 iterations from the model's answer). The network
+        finds the match, which LK cannot from far away; LK's sub-pixel
+        precision is what the forward-backward threshold needs. Costs LK's
+        ``prepare`` per frame and one guided LK call per track.
+    refine_max_px : float
+        A polished point further than this from the model's answer (pixels) keeps
+        the model's answer: LK slid off the match.
     """
 
     encoder_path: str | None = None
@@ -96,6 +110,8 @@ class OnnxSparseConfig(Config):
     session: _onnx.SessionConfig = dataclasses.field(default_factory=_onnx.SessionConfig)
     pad_multiple_px: int = 8
     min_confidence: float = 0.1
+    refine: str = "none"
+    refine_max_px: float = 2.0
 
     def __post_init__(self) -> None:
         owner = type(self).__name__
@@ -110,6 +126,8 @@ class OnnxSparseConfig(Config):
                 or self.pad_multiple_px < 1:
             raise ValueError(f"{owner}.pad_multiple_px must be an int >= 1, got {self.pad_multiple_px!r}")
         check_range(owner, "min_confidence", self.min_confidence, 0.0, 1.0)
+        check_choice(owner, "refine", self.refine, REFINE_CHOICES)
+        check_positive(owner, "refine_max_px", self.refine_max_px)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -125,11 +143,14 @@ class SparseFeatures:
     frame : numpy.ndarray or None, shape (H0, W0, 3), uint8 BGR
         The frame itself, kept so that :meth:`OnnxSparseFlow.warp_features`
         can re-encode it warped (the tracker's anchor warp under zoom and roll).
+    lk : numpy.ndarray or None, shape (H0, W0), uint8
+        The ``lk`` backend's feature image of the frame (``refine = "lk"``), else None.
     """
 
     maps: dict[str, np.ndarray]
     shape_hw: tuple[int, int]
     frame: np.ndarray | None = None
+    lk: np.ndarray | None = None
 
 
 @FLOW_BACKENDS.register("onnx-sparse")
@@ -202,6 +223,7 @@ class OnnxSparseFlow(_onnx.OnnxPlugin):
         self._lock = threading.Lock()
         self.encoder_runs = 0
         self.points_runs = 0
+        self._lk = PyrLKFlow() if config.refine == "lk" else None
 
     def prepare(self, frame: np.ndarray) -> SparseFeatures:
         """Run the encoder once on ``frame`` (BGR uint8 ``(H, W, 3)`` or grey); returns its feature maps."""
@@ -210,7 +232,9 @@ class OnnxSparseFlow(_onnx.OnnxPlugin):
         maps = self.encoder.run(list(self.feature_names), {self._image_input: tensor})
         with self._lock:
             self.encoder_runs += 1
-        return SparseFeatures(dict(zip(self.feature_names, maps)), (int(frame.shape[0]), int(frame.shape[1])), frame)
+        lk = None if self._lk is None else self._lk.prepare(frame)
+        return SparseFeatures(dict(zip(self.feature_names, maps)), (int(frame.shape[0]), int(frame.shape[1])), frame,
+                              lk)
 
     #: :meth:`warp_features` is available (the tracker warps anchors under zoom, roll and shear).
     supports_warp = True
@@ -270,4 +294,18 @@ class OnnxSparseFlow(_onnx.OnnxPlugin):
                 raise InputError(f"{Path(self.config.points_path).name} returned confidence of shape "
                                  f"{conf.shape}; the sparse-points contract needs ({pts.shape[0]},)")
             valid &= conf >= self.config.min_confidence
+        if self._lk is not None and valid.any():
+            moved = self._polish(src, dst, pts, moved, valid)
         return moved, valid
+
+    def _polish(self, src: SparseFeatures, dst: SparseFeatures, pts: np.ndarray, moved: np.ndarray,
+                valid: np.ndarray) -> np.ndarray:
+        """The model's valid answers polished by LK's guided call where it stays within ``refine_max_px``."""
+        if src.lk is None or dst.lk is None:
+            raise ValueError("these features were prepared without refine='lk'")
+        idx = np.flatnonzero(valid)
+        polished, ok = self._lk.track(src.lk, dst.lk, pts[idx], init_xy=moved[idx])
+        ok &= np.linalg.norm(polished - moved[idx], axis=1) <= self.config.refine_max_px
+        out = moved.copy()
+        out[idx[ok]] = polished[ok]
+        return out
