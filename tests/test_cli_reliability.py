@@ -239,18 +239,29 @@ def test_a_run_that_cannot_fit_stops_before_it_starts(tmp_path, video, capsys, m
     out = tmp_path / "out"
     assert main(["track", video, "--grid", "4", "--out", str(out)]) == 2
     err = capsys.readouterr().err
-    assert "points over 6 frames need about" in err and "GiB available" in err
+    assert "points need about" in err and "GiB available" in err
     assert not out.exists()
     monkeypatch.setattr(track_cmd, "available_memory_bytes", lambda: 2**34)
     assert main(["track", video, "--grid", "4", "--out", str(out)]) == 0
 
 
-def test_memory_estimate_is_linear_in_points_and_frames():
+def test_memory_check_ignores_the_video_length_the_tracks_are_streamed(monkeypatch):
+    """An hour at 25 fps of 100 000 points fits 4 GiB: amfst track holds no frame's tracks (issue 10)."""
+    import amfst_cv.cli.track_cmd as track_cmd
+    from amfst_cv.errors import InputError
+    from amfst_cv.tracking import make_tracker
     from amfst_cv.tracking.memory import estimate_run_bytes
 
     a = estimate_run_bytes(1000, 100, 4)
-    assert estimate_run_bytes(2000, 100, 4) == 2 * a
-    assert estimate_run_bytes(100_000, 90_000, 4) > 100 * 2**30  # an hour at 25 fps of 100k points: refused
+    assert estimate_run_bytes(2000, 100, 4) == 2 * a                 # linear in points
+    assert estimate_run_bytes(100_000, 90_000, 4) > 100 * 2**30      # what holding every frame would need
+    monkeypatch.setattr(track_cmd, "available_memory_bytes", lambda: 4 * 2**30)
+    frame = np.zeros((512, 640, 3), np.uint8)
+    track_cmd._check_memory(100_000, make_tracker("amfst", k=4), frame)   # no error
+    with pytest.raises(InputError, match="10000000 points need about"):
+        track_cmd._check_memory(10_000_000, make_tracker("amfst", k=4), frame)
+    assert make_tracker("chain").frames_held_bound() < make_tracker("amfst", k=4).frames_held_bound() \
+        < make_tracker("mfst", k=7).frames_held_bound()
 
 
 def test_points_view_input_or_rectified_and_both_stored(tmp_path, capsys):

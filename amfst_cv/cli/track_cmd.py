@@ -522,7 +522,7 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise InputError(flags_for_fields(" ".join(str(exc).split()), _ONNX_MODEL_FIELDS)) from None
     k = tracker.k  # the tracker's default when --frames was not given
-    _check_memory(len(query_xy), source.n_frames, k, first_tracked)
+    _check_memory(len(query_xy), tracker, first_tracked)
     log.info("%r; %d points (%s); tracker %s k=%d, flow %s", source, len(query_xy), points_info["source"], kind, k,
              flow_name)
 
@@ -598,18 +598,21 @@ def available_memory_bytes() -> int | None:
 MEMORY_SHARE = 0.8
 
 
-def _check_memory(n_points: int, n_frames: int, k: int, frame: np.ndarray) -> None:
-    """Stop before the run starts when its estimated memory exceeds what the machine has free."""
+def _check_memory(n_points: int, tracker, frame: np.ndarray) -> None:
+    """Stop before the run starts when its estimated memory exceeds what the machine has free.
+
+    The tracks are streamed to disk, so the video's length does not count: one step's working
+    set over the tracker's candidates and the frames of features its memory holds.
+    """
     from ..tracking.memory import estimate_run_bytes
 
-    # MFST-k holds up to 1 + 2**(k-2) frames of features; A-MFST-k holds k
-    need = estimate_run_bytes(n_points, n_frames, max(k, 1), frame_bytes=frame.shape[0] * frame.shape[1],
-                              frames_held=1 + 2 ** max(k - 2, 0))
+    need = estimate_run_bytes(n_points, 0, tracker.k, frame_bytes=frame.shape[0] * frame.shape[1],
+                              frames_held=tracker.frames_held_bound())
     have = available_memory_bytes()
     if have is not None and need > MEMORY_SHARE * have:
-        raise InputError(f"{n_points} points over {n_frames} frames need about {need / 2**30:.1f} GiB, more than "
+        raise InputError(f"{n_points} points need about {need / 2**30:.1f} GiB, more than "
                          f"{MEMORY_SHARE:.0%} of the {have / 2**30:.1f} GiB available; use fewer points "
-                         f"(a larger --grid) or fewer frames (--end-frame)")
+                         f"(a larger --grid)")
 
 
 def _equivalent_command(input_path, opts: dict, config_path) -> list[str]:

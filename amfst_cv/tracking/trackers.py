@@ -541,6 +541,13 @@ class _Tracker:
         """Whether points failing the narrow ``t-1`` search get one wide retry this frame."""
         return self.config.wide_retry and not wide and getattr(self.flow, "supports_wide_search", False)
 
+    def frames_held_bound(self) -> int:
+        """Frames of features the memory holds at most during a step (A-MFST-k: ``R``, ``t-1``, ``t``).
+
+        An estimate for A-MFST with pins: a pinned frame stays while its point is hidden.
+        """
+        return self.k + 1
+
     @classmethod
     def default_parts(cls, config: TrackerConfig) -> dict[str, object]:
         """The parts ``config`` describes (``{"scorer", "coherence", "guess"}``); the chain takes the baseline's."""
@@ -745,6 +752,9 @@ class ChainTracker(_Tracker):
     def default_parts(cls, config: TrackerConfig) -> dict[str, object]:
         return parts_from_config(config, baseline=True)
 
+    def frames_held_bound(self) -> int:
+        return 2  # t-1 and t
+
     def _wide_retry(self, wide: bool) -> bool:
         return False
 
@@ -777,6 +787,9 @@ class MFSTTracker(_Tracker):
     def _keep_frames(self, t, reliable):
         reach = mfst_reach_px(self.k)
         return {0} | set(range(max(1, t - reach + 1), t + 1))
+
+    def frames_held_bound(self) -> int:
+        return 2 + mfst_reach_px(self.k)  # frame 0, the reach back from t-1, and t while it is added
 
 
 class AMFSTTracker(_Tracker):
