@@ -11,6 +11,14 @@
     sub-pixel; a residual refinement at 1/2 resolution guided by the left
     image sharpens edges; bilinear upsampling gives full resolution.
 
+``TinyStereoNetFast`` (the shipped ``tiny_stereo.onnx``)
+    The same design cut for a 2-core CPU: 8-channel correlation features, the
+    classical volume on the pooled grey image (``-|g_L(x) - g_R(x - d)|``),
+    1x1 reductions before the 3x3 convolutions at 1/4 resolution, bilinear
+    2x upsampling as a fixed transposed convolution, and a learned residual
+    per 2x2 sub-pixel (DepthToSpace) at full resolution. 37 ms against 52 ms
+    for ``TinyStereoNet`` at 640x512 in onnxruntime (random weights, 2 threads).
+
 ``TinySparseEncoder`` + ``TinySparsePoints`` (contracts ``sparse-encoder`` / ``sparse-points``)
     SENDD's split: features ``f2, f4, f8`` (strides 2, 4, 8) once per frame;
     per point, coarse to fine, the source descriptor is correlated with a
