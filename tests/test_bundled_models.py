@@ -64,8 +64,10 @@ def test_tiny_stereo_on_middlebury(shared_data):
 
 
 def test_onnx_sparse_defaults_to_the_bundled_pair_and_uses_the_guess():
-    flow = OnnxSparseFlow()
-    assert flow.config.encoder_path == str(bundled_model("tiny-sparse-encoder"))
+    bundled = OnnxSparseFlow().config
+    assert bundled.encoder_path == str(bundled_model("tiny-sparse-encoder"))
+    assert (bundled.refine, bundled.min_confidence) == ("lk", 0.0)   # "auto" and None, for the bundled pair
+    flow = OnnxSparseFlow(config=OnnxSparseConfig(refine="none"))   # the network alone
     assert flow._init_input == "init_points"
     tex = texture(0.5)
     img0 = np.ascontiguousarray(tex[40:296, 40:360])
@@ -76,7 +78,7 @@ def test_onnx_sparse_defaults_to_the_bundled_pair_and_uses_the_guess():
     f0, f1 = flow.prepare(img0), flow.prepare(img1)
     out, valid = flow.track(f0, f1, pts)
     err = np.linalg.norm(out - (pts + shift), axis=1)
-    assert valid.mean() > 0.8 and np.median(err) < 0.6  # measured 0.89 valid, median 0.37 px (LK: 0.05)
+    assert valid.mean() > 0.8 and np.median(err) < 0.6  # measured median 0.37 px (LK: 0.05)
     # a 40 px jump is beyond the coarse window from the source position, but not from a good guess
     far = np.float32([[1, 0, 40.0], [0, 1, 0]])
     img2 = cv.warpAffine(img0, far, (320, 256), flags=cv.INTER_LINEAR, borderMode=cv.BORDER_REFLECT)

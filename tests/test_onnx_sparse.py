@@ -43,6 +43,8 @@ def model_paths(tmp_path):
 
 
 def test_pair_recovers_the_shift_and_counts_runs(model_paths):
+    assert (OnnxSparseFlow(*model_paths).config.refine, OnnxSparseFlow(*model_paths).config.min_confidence) \
+        == ("none", 0.5)   # a user's models are used as they are
     flow = OnnxSparseFlow(*model_paths)
     assert flow.feature_names == ("feat_s2", "feat_s4")
     frames = _clip(n=4)

@@ -68,10 +68,15 @@ from .base import FLOW_BACKENDS
 from .lk import PyrLKFlow
 from .onnx_dense import _points
 
-__all__ = ["OnnxSparseConfig", "OnnxSparseFlow", "SparseFeatures", "REFINE_CHOICES"]
+__all__ = ["OnnxSparseConfig", "OnnxSparseFlow", "SparseFeatures", "REFINE_CHOICES", "BUNDLED_DEFAULTS",
+           "USER_DEFAULTS"]
 
-#: ``OnnxSparseConfig.refine``: the model's answers as they are, or polished by a guided LK call.
-REFINE_CHOICES = ("none", "lk")
+#: ``OnnxSparseConfig.refine``: the model's answers as they are, or polished by a guided LK call
+#: (``auto``: polished for the bundled pair only).
+REFINE_CHOICES = ("auto", "none", "lk")
+#: What ``refine = "auto"`` and ``min_confidence = None`` become for the bundled pair and for a user's models.
+BUNDLED_DEFAULTS = {"refine": "lk", "min_confidence": 0.0}
+USER_DEFAULTS = {"refine": "none", "min_confidence": 0.5}
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -87,19 +92,25 @@ class OnnxSparseConfig(Config):
         Execution providers, threads, graph optimisation (both models).
     pad_multiple_px : int
         Dynamic encoders: pad H and W to multiples of this, pixels (1 = no padding).
-    min_confidence : float
+    min_confidence : float or None
         Points whose model confidence is below this are invalid (ignored when
-        the point graph has no ``confidence`` output). 0.1: with the bundled
-        pair, whose confidence is trained against "within 1 px", 0.5 hid
-        points the forward-backward check keeps (round trip, points returned
-        within 4 px: Sintel 38.8 -> 55.5 %, SurgT 57.8 -> 67.2 %).
-    refine : {"none", "lk"}
+        the point graph has no ``confidence`` output). None: 0.5 for a user's
+        model (a probability's majority), 0 for the bundled pair: with it, whose confidence is trained against "within 1 px", any threshold
+        hid points that the LK polish and the forward-backward check keep
+        (round trip of A-MFST4, points returned within 4 px over the recipe's,
+        mean of the four real clips: 0.5 gave 0.52, 0.1 gave 0.83 without the
+        polish; with it 0.1 gave 1.21 and 0 gives 1.26).
+    refine : {"auto", "none", "lk"}
+        ``auto``: ``lk`` for the bundled pair, ``none`` for a user's models (used as they are).
         ``lk``: polish each valid answer with the ``lk`` backend's guided call
         (:class:`~amfst_cv.flow.PyrLKFlow`, default :class:`~amfst_cv.flow.LKConfig`:
         one pyramid level, 8 iterations from the model's answer). The network
         finds the match, which LK cannot from far away; LK's sub-pixel
         precision is what the forward-backward threshold needs. Costs LK's
-        ``prepare`` per frame and one guided LK call per track.
+        ``prepare`` per frame and one guided LK call per track. On the bundled pair:
+        0.37 -> 0.03 px median on a translation; A-MFST4 on the hard preset
+        (seeds 100-101) end delta_avg 94.2 -> 97.6 (LK 97.4), and the round trip
+        0.83 -> 1.26 of the recipe (LK 1.40).
     refine_max_px : float
         A polished point further than this from the model's answer (pixels) keeps
         the model's answer: LK slid off the match.
@@ -109,8 +120,8 @@ class OnnxSparseConfig(Config):
     points_path: str | None = None
     session: _onnx.SessionConfig = dataclasses.field(default_factory=_onnx.SessionConfig)
     pad_multiple_px: int = 8
-    min_confidence: float = 0.1
-    refine: str = "none"
+    min_confidence: float | None = None
+    refine: str = "auto"
     refine_max_px: float = 2.0
 
     def __post_init__(self) -> None:
@@ -125,7 +136,8 @@ class OnnxSparseConfig(Config):
         if isinstance(self.pad_multiple_px, bool) or not isinstance(self.pad_multiple_px, int) \
                 or self.pad_multiple_px < 1:
             raise ValueError(f"{owner}.pad_multiple_px must be an int >= 1, got {self.pad_multiple_px!r}")
-        check_range(owner, "min_confidence", self.min_confidence, 0.0, 1.0)
+        if self.min_confidence is not None:
+            check_range(owner, "min_confidence", self.min_confidence, 0.0, 1.0)
         check_choice(owner, "refine", self.refine, REFINE_CHOICES)
         check_positive(owner, "refine_max_px", self.refine_max_px)
 
@@ -185,10 +197,15 @@ class OnnxSparseFlow(_onnx.OnnxPlugin):
     def __init__(self, encoder_path: str | Path | None = None, points_path: str | Path | None = None, *,
                  config: OnnxSparseConfig | None = None) -> None:
         config = self._config_of(config)
-        if encoder_path is None and points_path is None and config.encoder_path is None \
-                and config.points_path is None:
+        bundled = encoder_path is None and points_path is None and config.encoder_path is None \
+            and config.points_path is None
+        if bundled:
             encoder_path = bundled_model("tiny-sparse-encoder")
             points_path = bundled_model("tiny-sparse-points")
+        defaults = BUNDLED_DEFAULTS if bundled else USER_DEFAULTS
+        config = config.replace(
+            refine=defaults["refine"] if config.refine == "auto" else config.refine,
+            min_confidence=defaults["min_confidence"] if config.min_confidence is None else config.min_confidence)
         paths = {}
         for key, given in (("encoder_path", encoder_path), ("points_path", points_path)):
             paths[key] = self._model_path(given, config, key)

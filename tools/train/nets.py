@@ -53,6 +53,9 @@ def normalise(x: torch.Tensor) -> torch.Tensor:
 
 #: Bins on each side of the best one that the soft-argmin averages (1/4-resolution pixels).
 LOCAL_BINS = 2
+#: TinyStereoNetFast's output is NaN where less than this share of the matching distribution lies within
+#: LOCAL_BINS of its peak: the majority rule, not a tuned value (the model card reports the coverage).
+MIN_MASS = 0.5
 
 
 
@@ -155,10 +158,12 @@ class TinyStereoNetFast(nn.Module):
     (DepthToSpace) instead of Resize at full resolution.
     """
 
-    def __init__(self, max_disp_px: int = 128) -> None:
+    def __init__(self, max_disp_px: int = 128, *, min_mass: float = MIN_MASS) -> None:
         super().__init__()
         assert max_disp_px % 4 == 0
         self.D = max_disp_px // 4
+        # not a buffer: the invalidation rule is not learned, and the checkpoints do not carry it
+        self.min_mass = float(min_mass)
         self.f2 = conv(3, 8, 2)
         self.f4 = nn.Sequential(conv(8, 16, 2), conv(16, 16))
         self.corr = nn.Conv2d(16, 8, 1)
@@ -210,8 +215,8 @@ class TinyStereoNetFast(nn.Module):
         logits = self.logits(x) + self.raw_scale * raw + self.vol_scale * vol
         best = logits.argmax(1, keepdim=True).to(logits.dtype)
         near = ((self.disp_values - best).abs() <= LOCAL_BINS).to(logits.dtype)
-        weights = torch.exp(logits - logits.amax(1, keepdim=True)) * near
-        sums = F.conv2d(weights, self.soft_weight)
+        exp = torch.exp(logits - logits.amax(1, keepdim=True))
+        sums = F.conv2d(exp * near, self.soft_weight)
         d4 = sums[:, :1] / sums[:, 1:]
         d2 = self.up2(d4 * 2.0)
         r = self.refine2(torch.cat([l2, d2 / 32.0], 1))
@@ -220,7 +225,13 @@ class TinyStereoNetFast(nn.Module):
         d1 = self.up2(d2 * 2.0) + F.pixel_shuffle(r[:, 1:], 2)
         if all_outputs:
             return d1, self.up2(self.up2(d4 * 4.0)), logits
-        return d1
+        if self.min_mass <= 0:
+            return d1
+        # invalid (NaN) where less than min_mass of the softmax lies within LOCAL_BINS of the winner: a
+        # matching distribution with no clear peak (occlusions, textureless or repeated texture)
+        mass = sums[:, 1:] / F.conv2d(exp, self.soft_weight[1:])
+        keep = F.interpolate(mass, scale_factor=4.0, mode="nearest") >= self.min_mass
+        return torch.where(keep, d1, torch.full_like(d1, float("nan")))
 
 
 # --------------------------------------------------------------------------- sparse flow

@@ -93,9 +93,11 @@ def middlebury_error(net, data_dir) -> dict:
     with torch.no_grad():
         d = net.eval()(t(left), t(right))[0, 0, :h, :w].numpy()
     net.train()
-    ok = np.isfinite(gt)
+    truth = np.isfinite(gt)
+    ok = truth & np.isfinite(d)   # the model marks unclear matches invalid (NaN), as SGBM does
     err = np.abs(d[ok] - gt[ok])
-    return {"mean_px": float(err.mean()), "bad2_pct": float(100 * (err > 2).mean())}
+    return {"mean_px": float(err.mean()), "bad2_pct": float(100 * (err > 2).mean()),
+            "coverage_pct": float(100 * ok.sum() / truth.sum())}
 
 
 def main() -> None:
