@@ -59,8 +59,9 @@ def test_tiny_stereo_on_middlebury(shared_data):
     disp = ONNXDisparity().compute(left, right)
     ok = np.isfinite(gt) & np.isfinite(disp)
     err = np.abs(disp[ok] - gt[ok])
-    assert ok.sum() / np.isfinite(gt).sum() > 0.95  # dense: no invalidation
-    assert err.mean() <= 2.5  # measured 2.35 px over every valid pixel (SGBM: 1.44 px over its 80 %)
+    coverage = ok.sum() / np.isfinite(gt).sum()
+    assert 0.95 < coverage < 0.995  # measured 98.4 %: the unclear matches are NaN
+    assert err.mean() <= 2.3  # measured 2.19 px over the pixels it returns (SGBM: 1.44 px over its 80 %)
 
 
 def test_onnx_sparse_defaults_to_the_bundled_pair_and_uses_the_guess():

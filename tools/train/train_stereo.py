@@ -1,4 +1,4 @@
-"""Train TinyStereoNet and export it as ``amfst_cv/models/tiny_stereo.onnx`` (contract ``stereo``).
+"""Train the tiny stereo net and export it as ``amfst_cv/models/tiny_stereo.onnx`` (contract ``stereo``).
 
 Data: layered stereo scenes cut from real textures (exact disparity and
 occlusions) and ``amfst_cv.synth`` stereo frames (easy and hard presets),
@@ -6,9 +6,9 @@ each view augmented on its own. Loss: smooth L1 on the full-resolution
 disparity plus half of it on the 1/4-resolution soft-argmin, where the truth
 is inside ``[0, max_disp_px)``.
 
-Example (about 40 min on one core of this machine)::
+Example (the shipped file: 60 min on one core of this machine)::
 
-    python tools/train/train_stereo.py --steps 5000
+    python tools/train/train_stereo.py --steps 7000
 
 The run resumes from ``--out/checkpoint.pt`` unless ``--fresh``; at the end it
 exports the ONNX file and prints the Middlebury error (never used to choose
@@ -101,7 +101,7 @@ def middlebury_error(net, data_dir) -> dict:
 
 
 def main() -> None:
-    p = base_parser(__doc__.splitlines()[0], steps=5000, out="stereo", export="tiny_stereo.onnx")
+    p = base_parser(__doc__.splitlines()[0], steps=7000, out="stereo", export="tiny_stereo.onnx")
     p.add_argument("--batch", type=int, default=6)
     p.add_argument("--crop", default="128x320", help="training crop HxW (multiples of 8)")
     p.add_argument("--net", choices=sorted(NETS), default="fast", help="architecture (default fast)")
