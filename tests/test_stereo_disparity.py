@@ -119,3 +119,25 @@ def test_sgbm_range_wider_than_image_is_a_clear_error():
     img = np.zeros((40, 100, 3), np.uint8)
     with pytest.raises(InputError, match="does not fit images 100 px wide"):
         SGBMDisparity().compute(img, img)
+
+
+def test_filter_speckles_removes_small_blobs_only():
+    from amfst_cv.stereo.disparity import filter_speckles
+
+    disp = np.full((60, 80), 10.0, np.float32)
+    disp[5:8, 5:8] = 30.0            # a 9-pixel speckle
+    disp[20:50, 20:60] = 25.0        # a 1200-pixel surface
+    disp[0, 79] = np.nan
+    out = filter_speckles(disp, window_px=50, range_px=2.0)
+    assert np.isnan(out[5:8, 5:8]).all() and np.isnan(out[0, 79])
+    assert np.isfinite(out[20:50, 20:60]).all() and (out[20:50, 20:60] == 25.0).all()
+    assert np.isfinite(out).sum() == np.isfinite(disp).sum() - 9
+    assert np.array_equal(filter_speckles(disp, window_px=0, range_px=2.0), disp, equal_nan=True)
+
+
+def test_onnx_disparity_speckle_filter_is_off_by_default_and_validated():
+    from amfst_cv.stereo.onnx_disparity import OnnxDisparityConfig
+
+    assert OnnxDisparityConfig().speckle_window_px == 0
+    with pytest.raises(ValueError, match="speckle_window_px must be an int >= 0"):
+        OnnxDisparityConfig(speckle_window_px=-1)

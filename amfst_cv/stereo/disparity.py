@@ -45,7 +45,7 @@ from ..config import Config, check_choice, check_positive, check_range
 from ..errors import InputError, MissingDependencyError
 
 __all__ = ["DisparityBackend", "DISPARITY_BACKENDS", "make_disparity", "build_disparity", "available_disparities",
-           "SGBMConfig", "SGBMDisparity", "depth_from_disparity", "check_stereo_pair"]
+           "SGBMConfig", "SGBMDisparity", "depth_from_disparity", "check_stereo_pair", "filter_speckles"]
 
 
 @runtime_checkable
@@ -97,6 +97,42 @@ def build_disparity(name: str, mapping: Mapping[str, Any] | None = None, *,
 def available_disparities() -> tuple[str, ...]:
     """Names of the disparity backends."""
     return DISPARITY_BACKENDS.names()
+
+
+#: Fixed-point scale of cv.filterSpeckles' int16 disparities (OpenCV's DISP_SCALE for StereoSGBM).
+SPECKLE_FIXED_POINT = 16
+
+
+def filter_speckles(disparity_px: np.ndarray, *, window_px: int, range_px: float) -> np.ndarray:
+    """Invalidate small blobs of disparity that differ from their surroundings (``cv.filterSpeckles``).
+
+    A blob is a connected region whose neighbouring disparities differ by at most ``range_px``; a
+    blob of at most ``window_px`` pixels is set to NaN. This is SGBM's own speckle filter, applied to
+    a float map (NaN invalid), e.g. the output of a learned model.
+
+    Parameters
+    ----------
+    disparity_px : numpy.ndarray, shape (H, W), float32, pixels (NaN invalid)
+    window_px : int, keyword-only
+        Largest blob area treated as a speckle, pixels; 0 returns a copy.
+    range_px : float, keyword-only
+        Largest disparity step inside a blob, pixels.
+
+    Returns
+    -------
+    numpy.ndarray, shape (H, W), float32, pixels (NaN invalid)
+    """
+    disparity_px = np.asarray(disparity_px, np.float32)
+    if window_px == 0:
+        return disparity_px.copy()
+    finite = np.isfinite(disparity_px)
+    invalid = np.int16(-SPECKLE_FIXED_POINT)  # below every valid value (disparities are >= 0 here)
+    fixed = np.where(finite, np.clip(disparity_px * SPECKLE_FIXED_POINT, 0, np.iinfo(np.int16).max),
+                     invalid).astype(np.int16)
+    cv.filterSpeckles(fixed, int(invalid), int(window_px), int(round(range_px * SPECKLE_FIXED_POINT)))
+    out = disparity_px.copy()
+    out[fixed == invalid] = np.nan
+    return out
 
 
 def check_stereo_pair(left_r: np.ndarray, right_r: np.ndarray) -> None:

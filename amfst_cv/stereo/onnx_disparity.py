@@ -33,10 +33,10 @@ import cv2 as cv
 import numpy as np
 
 from .. import onnx as _onnx
-from ..config import Config, check_choice
+from ..config import Config, check_choice, check_positive
 from ..errors import InputError
 from ..models import bundled_model
-from .disparity import DISPARITY_BACKENDS, check_stereo_pair
+from .disparity import DISPARITY_BACKENDS, check_stereo_pair, filter_speckles
 
 __all__ = ["OnnxDisparityConfig", "ONNXDisparity", "STEREO"]
 
@@ -97,6 +97,12 @@ class OnnxDisparityConfig(Config):
         ``d = -u``. A map whose valid values are mostly negative after this
         (the wrong sign: every disparity would be NaN) raises an InputError that
         names the option.
+    speckle_window_px : int
+        Invalidate disparity blobs of at most this many pixels that differ from
+        their surroundings (:func:`~amfst_cv.stereo.disparity.filter_speckles`,
+        SGBM's filter); 0 (default) keeps the model's map as it is.
+    speckle_range_px : float
+        Largest disparity step inside one blob, pixels.
     """
 
     model_path: str | None = None
@@ -106,6 +112,8 @@ class OnnxDisparityConfig(Config):
     input_size_hw: tuple[int, int] | None = None
     min_disparity_px: float = 0.0
     sign: str = "as-is"
+    speckle_window_px: int = 0
+    speckle_range_px: float = 2.0
 
     def __post_init__(self) -> None:
         owner = type(self).__name__
@@ -130,6 +138,10 @@ class OnnxDisparityConfig(Config):
         check_choice(owner, "sign", self.sign, ("as-is", "negate"))
         if not np.isfinite(self.min_disparity_px):
             raise ValueError(f"{owner}.min_disparity_px must be finite, got {self.min_disparity_px!r}")
+        if isinstance(self.speckle_window_px, bool) or not isinstance(self.speckle_window_px, int) \
+                or self.speckle_window_px < 0:
+            raise ValueError(f"{owner}.speckle_window_px must be an int >= 0, got {self.speckle_window_px!r}")
+        check_positive(owner, "speckle_range_px", self.speckle_range_px)
 
 
 #: A map is taken to have the wrong sign when more than this share of its finite values is negative ...
@@ -215,4 +227,7 @@ class ONNXDisparity(_onnx.OnnxPlugin):
         else:
             disp = cv.resize(disp, (w, h), interpolation=cv.INTER_LINEAR) * np.float32(w / w_in)
         disp[~(np.isfinite(disp) & (disp >= self.config.min_disparity_px))] = np.nan
+        if self.config.speckle_window_px:
+            disp = filter_speckles(disp, window_px=self.config.speckle_window_px,
+                                   range_px=self.config.speckle_range_px)
         return disp
