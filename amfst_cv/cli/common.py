@@ -39,7 +39,7 @@ from ..errors import InputError
 
 __all__ = ["Option", "load_config_file", "resolve_options", "progress", "check_out_dir", "StagedOutputs",
            "fold_model_flags", "flags_for_fields", "backend_fields", "SAM2_MODEL_FIELDS",
-           "DISPARITY_MODEL_FIELDS", "names_help"]
+           "DISPARITY_MODEL_FIELDS", "names_help", "build_from_flags"]
 
 if sys.version_info >= (3, 11):
     import tomllib as _toml
@@ -404,3 +404,20 @@ def names_help(registry, default: str | None, *, notes: Mapping[str, str] | None
     names = sorted(registry.names(), key=lambda n: (n != default, n))
     return ", ".join(n + (f" ({'default' + (', ' + notes[n] if n in notes else '')})" if n == default
                           else (f" ({notes[n]})" if n in notes else "")) for n in names)
+
+
+def build_from_flags(factory: Callable, registry, name: str, table: Mapping[str, Any] | None,
+                     opts: Mapping[str, Any], model_fields: Mapping[str, str], *, flag: str):
+    """The backend ``name`` from its config ``table`` with the model flags folded in, by the stage's factory.
+
+    ``factory`` is the library's one factory of the kind (``build_flow``, ``build_disparity``,
+    ``build_segmenter``) and ``registry`` its registry. Errors are one-line :class:`InputError`s that
+    name the command-line flags (``--disparity-model``), not the config fields behind them.
+    """
+    if name not in registry:
+        raise InputError(f"unknown {registry.kind} {name!r}; choose one of {', '.join(registry.names())}")
+    values = fold_model_flags(table or {}, backend_fields(registry.get(name)), opts, model_fields, f"{flag} {name}")
+    try:
+        return factory(name, values, flag=flag)
+    except InputError as exc:  # name the flags, not the config fields
+        raise InputError(flags_for_fields(str(exc), model_fields)) from None

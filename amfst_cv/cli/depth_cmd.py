@@ -27,8 +27,7 @@ import cv2 as cv
 import numpy as np
 
 from ..errors import InputError
-from .common import (DISPARITY_MODEL_FIELDS, StagedOutputs, backend_fields, check_out_dir, flags_for_fields,
-                     fold_model_flags, names_help)
+from .common import DISPARITY_MODEL_FIELDS, StagedOutputs, build_from_flags, check_out_dir, names_help
 
 __all__ = ["add_parser", "run", "add_stereo_arguments", "open_stereo_depth", "first_pair", "write_png"]
 
@@ -74,16 +73,9 @@ def open_stereo_depth(args, size_wh: tuple[int, int]):
     if args.calib is None and (args.focal_px is None or args.baseline_mm is None):
         raise InputError("depth in millimetres needs --calib FILE, or --focal-px and --baseline-mm for "
                          "already-rectified views")
-    if args.disparity not in DISPARITY_BACKENDS:
-        raise InputError(f"unknown disparity backend {args.disparity!r}; choose one of "
-                         f"{', '.join(DISPARITY_BACKENDS.names())}")
     # --disparity onnx without a file: the bundled tiny stereo net (amfst_cv/models/tiny_stereo.onnx)
-    values = fold_model_flags({}, backend_fields(DISPARITY_BACKENDS.get(args.disparity)), vars(args),
-                              DISPARITY_MODEL_FIELDS, f"--disparity {args.disparity}")
-    try:
-        backend = build_disparity(args.disparity, values, flag="--disparity")
-    except InputError as exc:  # name the flag, not the config field
-        raise InputError(flags_for_fields(str(exc), DISPARITY_MODEL_FIELDS)) from None
+    backend = build_from_flags(build_disparity, DISPARITY_BACKENDS, args.disparity, None, vars(args),
+                               DISPARITY_MODEL_FIELDS, flag="--disparity")
     if args.calib is not None:
         rectifier = StereoRectifier(load_calibration(args.calib), size_wh)
         return rectifier, StereoDepth(backend, rectifier)

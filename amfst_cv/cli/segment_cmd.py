@@ -44,8 +44,8 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
-from .common import (SAM2_MODEL_FIELDS, StagedOutputs, backend_fields, check_out_dir, flags_for_fields,
-                     fold_model_flags, names_help, progress, remove_stale_staging, staged_prefix)
+from .common import (SAM2_MODEL_FIELDS, StagedOutputs, build_from_flags, check_out_dir, names_help, progress,
+                     remove_stale_staging, staged_prefix)
 from .depth_cmd import add_stereo_arguments, open_stereo_depth, write_png
 
 __all__ = ["add_parser", "run", "overlay_mask"]
@@ -103,15 +103,8 @@ def _make_segmenter(args):
     """The segmenter, built by the library's one segmenter factory from ``--set`` and the model flags."""
     from ..segmentation.base import SEGMENTERS, build_segmenter
 
-    name = args.segmenter
-    if name not in SEGMENTERS:
-        raise InputError(f"unknown segmenter {name!r}; choose one of {', '.join(SEGMENTERS.names())}")
-    values = fold_model_flags(_parse_overrides(args.overrides), backend_fields(SEGMENTERS.get(name)), vars(args),
-                              SAM2_MODEL_FIELDS, f"--segmenter {name}")
-    try:
-        return build_segmenter(name, values, flag="--segmenter")
-    except InputError as exc:  # name the flags, not the config fields
-        raise InputError(flags_for_fields(str(exc), SAM2_MODEL_FIELDS)) from None
+    return build_from_flags(build_segmenter, SEGMENTERS, args.segmenter, _parse_overrides(args.overrides), vars(args),
+                            SAM2_MODEL_FIELDS, flag="--segmenter")
 
 
 def run(args: argparse.Namespace) -> int:

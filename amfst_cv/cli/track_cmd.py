@@ -91,8 +91,8 @@ from ..onnx import SessionConfig
 from ..segmentation.base import SEGMENTERS
 from ..stereo.disparity import DISPARITY_BACKENDS
 from ..tracking import DEFAULT_K, K_RANGES, TRACKER_KINDS, TrackerConfig
-from .common import (DISPARITY_MODEL_FIELDS, SAM2_MODEL_FIELDS, Option, StagedOutputs, backend_fields, check_out_dir,
-                     flags_for_fields, fold_model_flags, load_config_file, names_help, progress, resolve_options)
+from .common import (DISPARITY_MODEL_FIELDS, SAM2_MODEL_FIELDS, Option, StagedOutputs, backend_fields, build_from_flags,
+                     check_out_dir, flags_for_fields, load_config_file, names_help, progress, resolve_options)
 
 __all__ = ["add_parser", "run", "TRACK_OPTIONS", "DEFAULT_GRID_PX", "OUTPUT_NAMES"]
 
@@ -248,7 +248,7 @@ def _config_from(cls: type[Config], values: dict | None, what: str, **overrides)
 
 def _tracker_choice(opts: dict) -> tuple[str, int | None, dict]:
     """Tracker kind, k (None: the tracker's default) and extra options from --tracker / --frames, validated."""
-    from ..tracking import K_RANGES, TRACKER_KINDS, parse_tracker_spec
+    from ..tracking import parse_tracker_spec
 
     spec = opts["tracker"].strip().lower()
     frames = opts["frames"]
@@ -276,21 +276,15 @@ def _flag_list(dests) -> str:
 
 def _flow_choice(opts: dict, tables: dict):
     """The flow backend, built by the library's one flow factory from ``[flow_config]`` and the model flags."""
-    from ..flow import FLOW_BACKENDS, build_flow
+    from ..flow import build_flow
 
     name = opts["flow"]
-    if name not in FLOW_BACKENDS:
-        raise InputError(f"unknown flow backend {name!r}; choose one of {', '.join(FLOW_BACKENDS.names())}")
-    fields = backend_fields(FLOW_BACKENDS.get(name))
     model_given = [d for d in _ONNX_MODEL_FIELDS if opts[d] is not None]
-    if model_given and "session" not in fields:
+    if model_given and name in FLOW_BACKENDS and "session" not in backend_fields(FLOW_BACKENDS.get(name)):
         verb = "applies" if len(model_given) == 1 else "apply"
         raise InputError(f"{_flag_list(model_given)} only {verb} to the ONNX flow backends, not to --flow {name}")
-    values = fold_model_flags(tables.get("flow_config") or {}, fields, opts, _ONNX_MODEL_FIELDS, f"--flow {name}")
-    try:
-        return build_flow(name, values, flag="--flow")
-    except InputError as exc:  # name the flags, not the config fields
-        raise InputError(flags_for_fields(str(exc), _ONNX_MODEL_FIELDS)) from None
+    return build_from_flags(build_flow, FLOW_BACKENDS, name, tables.get("flow_config"), opts, _ONNX_MODEL_FIELDS,
+                            flag="--flow")
 
 
 def _segmenter_choice(opts: dict, tables: dict):
@@ -305,22 +299,14 @@ def _segmenter_choice(opts: dict, tables: dict):
             verb = "applies" if len(given) == 1 else "apply"
             raise InputError(f"{', '.join(given)} only {verb} with a --segmenter")
         return None
-    from ..segmentation.base import SEGMENTERS, build_segmenter
+    from ..segmentation.base import build_segmenter
 
-    if name not in SEGMENTERS:
-        raise InputError(f"unknown segmenter {name!r}; choose one of {', '.join(SEGMENTERS.names())}")
-    values = fold_model_flags(tables.get("segmenter_config") or {}, backend_fields(SEGMENTERS.get(name)), opts,
-                              SAM2_MODEL_FIELDS, f"--segmenter {name}")
-    try:
-        return build_segmenter(name, values, flag="--segmenter")
-    except InputError as exc:  # name the flags, not the config fields
-        raise InputError(flags_for_fields(str(exc), SAM2_MODEL_FIELDS)) from None
+    return build_from_flags(build_segmenter, SEGMENTERS, name, tables.get("segmenter_config"), opts,
+                            SAM2_MODEL_FIELDS, flag="--segmenter")
 
 
 def _check_session_flags(opts: dict, flow_config, segmenter) -> None:
     """--providers/--threads need at least one ONNX component (flow backend, segmenter or disparity)."""
-    from ..stereo.disparity import DISPARITY_BACKENDS
-
     given = [d for d in ("providers", "threads") if opts[d] is not None]
     if not given:
         return
@@ -382,18 +368,10 @@ def _segmentation_stage(segmenter, opts: dict, tables: dict, rectifier) -> _Segm
     if rectifier is not None:
         from ..segmentation.prompts import PromptConfig
         from ..stereo.depth import StereoDepth
-        from ..stereo.disparity import DISPARITY_BACKENDS, build_disparity
+        from ..stereo.disparity import build_disparity
 
-        name = opts["disparity"]
-        if name not in DISPARITY_BACKENDS:
-            raise InputError(f"unknown disparity backend {name!r}; choose one of "
-                             f"{', '.join(DISPARITY_BACKENDS.names())}")
-        values = fold_model_flags(tables.get("disparity_config") or {}, backend_fields(DISPARITY_BACKENDS.get(name)),
-                                  opts, DISPARITY_MODEL_FIELDS, f"--disparity {name}")
-        try:
-            backend = build_disparity(name, values, flag="--disparity")
-        except InputError as exc:
-            raise InputError(flags_for_fields(str(exc), DISPARITY_MODEL_FIELDS)) from None
+        backend = build_from_flags(build_disparity, DISPARITY_BACKENDS, opts["disparity"],
+                                   tables.get("disparity_config"), opts, DISPARITY_MODEL_FIELDS, flag="--disparity")
         depth = StereoDepth(backend, focal_px=rectifier.focal_px, baseline_mm=rectifier.baseline_mm,
                             doffs_px=rectifier.doffs_px)
         overrides = {} if opts["depth_max_mm"] is None else {"depth_max_mm": opts["depth_max_mm"]}
@@ -497,7 +475,7 @@ def run(args: argparse.Namespace) -> int:
     tracker_values.update(tracker_extra.get("config", {}))
     if opts["tau_px"] is not None:
         tracker_values["tau_px"] = opts["tau_px"]
-    from ..tracking import TrackerConfig, make_tracker
+    from ..tracking import make_tracker
 
     tracker_config = _config_from(TrackerConfig, tracker_values, "tracker configuration")
     style = _config_from(AnnotationStyle, tables.get("annotation"), "[annotation]")
