@@ -59,7 +59,40 @@ MIN_MASS = 0.5
 
 
 
-class TinyStereoNet(nn.Module):
+class _StereoMatching(nn.Module):
+    """What both stereo nets share: the normalised-image features and the local soft-argmin."""
+
+    def _matching_parameters(self) -> None:
+        """The volumes' learned scales and the soft-argmin's fixed weights (registered last, in this order)."""
+        # the logits are the matching costs, scaled, plus what the aggregation learns on top
+        # (a residual: the distribution peaks at the classical winner from the first step)
+        self.raw_scale = nn.Parameter(torch.tensor(8.0))
+        self.vol_scale = nn.Parameter(torch.tensor(1.0))
+        self.register_buffer("disp_values", torch.arange(self.D, dtype=torch.float32).view(1, -1, 1, 1))
+        soft = torch.stack([torch.arange(self.D, dtype=torch.float32), torch.ones(self.D)])
+        self.register_buffer("soft_weight", soft.view(2, self.D, 1, 1))
+
+    def features(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """1/2-resolution features, 1/4-resolution features, and the 1/4-pooled normalised image."""
+        n = normalise(x)
+        h2 = self.f2(n)
+        return h2, self.f4(h2), F.avg_pool2d(n, 4)
+
+    def local_soft_argmin(self, logits: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``sum_d d e^{l_d} / sum_d e^{l_d}`` over the bins within LOCAL_BINS of the best one.
+
+        A plain soft-argmin over all bins is pulled off by every other mode of the volume. Returns
+        the 1/4-resolution disparity ``[B, 1, h, w]``, ``e^{l - max l}`` ``[B, D, h, w]`` and the
+        two local sums ``[B, 2, h, w]`` (``sum d e``, ``sum e``).
+        """
+        best = logits.argmax(1, keepdim=True).to(logits.dtype)
+        near = ((self.disp_values - best).abs() <= LOCAL_BINS).to(logits.dtype)
+        exp = torch.exp(logits - logits.amax(1, keepdim=True))
+        sums = F.conv2d(exp * near, self.soft_weight)
+        return sums[:, :1] / sums[:, 1:], exp, sums
+
+
+class TinyStereoNet(_StereoMatching):
     def __init__(self, max_disp_px: int = 128) -> None:
         super().__init__()
         assert max_disp_px % 4 == 0
@@ -78,19 +111,7 @@ class TinyStereoNet(nn.Module):
         # ReduceMean / Softmax along the channel axis.
         self.register_buffer("mean_weight", torch.full((self.D, 16, 1, 1), 1.0 / 16))
         self.register_buffer("raw_weight", torch.full((self.D, 3, 1, 1), -1.0 / 3))
-        # the logits are the matching costs, scaled, plus what the aggregation learns on top
-        # (a residual: the distribution peaks at the classical winner from the first step)
-        self.raw_scale = nn.Parameter(torch.tensor(8.0))
-        self.vol_scale = nn.Parameter(torch.tensor(1.0))
-        self.register_buffer("disp_values", torch.arange(self.D, dtype=torch.float32).view(1, -1, 1, 1))
-        soft = torch.stack([torch.arange(self.D, dtype=torch.float32), torch.ones(self.D)])
-        self.register_buffer("soft_weight", soft.view(2, self.D, 1, 1))
-
-    def features(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """1/2-resolution features, 1/4-resolution features, and the 1/4-pooled normalised image."""
-        n = normalise(x)
-        h2 = self.f2(n)
-        return h2, self.f4(h2), F.avg_pool2d(n, 4)
+        self._matching_parameters()
 
     def raw_volume(self, rl: torch.Tensor, rr: torch.Tensor) -> torch.Tensor:
         """``-mean_c |I_L(x) - I_R(x - d)|`` of the pooled images: a classical matching cost, right from step 0."""
@@ -114,14 +135,8 @@ class TinyStereoNet(nn.Module):
         y = self.down(x)
         y = F.interpolate(y, size=x.shape[-2:], mode="bilinear", align_corners=False)
         x = self.up(torch.cat([x, y], 1))
-        # local soft-argmin: sum_d d e^{l_d} / sum_d e^{l_d} over the bins within LOCAL_BINS of the best
-        # one; a plain soft-argmin over all bins is pulled off by every other mode of the volume
         logits = self.logits(x) + self.raw_scale * raw + self.vol_scale * vol
-        best = logits.argmax(1, keepdim=True).to(logits.dtype)
-        near = ((self.disp_values - best).abs() <= LOCAL_BINS).to(logits.dtype)
-        weights = torch.exp(logits - logits.amax(1, keepdim=True)) * near
-        sums = F.conv2d(weights, self.soft_weight)
-        d4 = sums[:, :1] / sums[:, 1:]  # 1/4-resolution pixels
+        d4, _, _ = self.local_soft_argmin(logits)  # 1/4-resolution pixels
         d2 = F.interpolate(d4 * 2.0, scale_factor=2.0, mode="bilinear", align_corners=False)
         d2 = d2 + self.refine(torch.cat([l2, d2 / 32.0], 1))
         d1 = F.interpolate(d2 * 2.0, scale_factor=2.0, mode="bilinear", align_corners=False)
@@ -149,7 +164,7 @@ class FixedUpsample2x(nn.Module):
         return y[..., 2:-2, 2:-2]
 
 
-class TinyStereoNetFast(nn.Module):
+class TinyStereoNetFast(_StereoMatching):
     """The stereo net made for a 2-core CPU budget (see the module docstring).
 
     Against :class:`TinyStereoNet`: 8-channel correlation features (half the volume's
@@ -177,16 +192,7 @@ class TinyStereoNetFast(nn.Module):
         self.up2 = FixedUpsample2x()
         self.register_buffer("mean_weight", torch.full((self.D, 8, 1, 1), 1.0 / 8))
         self.register_buffer("grey_weight", torch.full((1, 3, 1, 1), 1.0 / 3))
-        self.raw_scale = nn.Parameter(torch.tensor(8.0))
-        self.vol_scale = nn.Parameter(torch.tensor(1.0))
-        self.register_buffer("disp_values", torch.arange(self.D, dtype=torch.float32).view(1, -1, 1, 1))
-        soft = torch.stack([torch.arange(self.D, dtype=torch.float32), torch.ones(self.D)])
-        self.register_buffer("soft_weight", soft.view(2, self.D, 1, 1))
-
-    def features(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        n = normalise(x)
-        h2 = self.f2(n)
-        return h2, self.f4(h2), F.avg_pool2d(n, 4)
+        self._matching_parameters()
 
     def volumes(self, fl, fr, gl, gr) -> tuple[torch.Tensor, torch.Tensor]:
         """Correlation ``<f_L(x), f_R(x-d)> / C`` and ``-|g_L(x) - g_R(x-d)|`` as ``[B, D, h, w]``.
@@ -213,11 +219,7 @@ class TinyStereoNetFast(nn.Module):
         y = F.interpolate(self.down(x), size=x.shape[-2:], mode="nearest")
         x = self.up(torch.cat([x, y], 1))
         logits = self.logits(x) + self.raw_scale * raw + self.vol_scale * vol
-        best = logits.argmax(1, keepdim=True).to(logits.dtype)
-        near = ((self.disp_values - best).abs() <= LOCAL_BINS).to(logits.dtype)
-        exp = torch.exp(logits - logits.amax(1, keepdim=True))
-        sums = F.conv2d(exp * near, self.soft_weight)
-        d4 = sums[:, :1] / sums[:, 1:]
+        d4, exp, sums = self.local_soft_argmin(logits)
         d2 = self.up2(d4 * 2.0)
         r = self.refine2(torch.cat([l2, d2 / 32.0], 1))
         d2 = d2 + r[:, :1]
