@@ -123,6 +123,14 @@ def test_a_part_without_its_method_is_refused(arg, match):
         make_tracker("mfst", **{arg: object()})
 
 
+def test_a_kalman_guess_without_the_prior_is_refused():
+    from amfst_cv.tracking.parts import KalmanGuess
+
+    with pytest.raises(ValueError, match="needs the motion prior"):
+        make_tracker("amfst", guess_policy=KalmanGuess())
+    assert isinstance(make_tracker("amfst", config={"prior": "kalman"}).guess_policy, KalmanGuess)
+
+
 def test_make_tracker_passes_the_parts_on():
     policy = LatestGuess()
     assert make_tracker("amfst", guess_policy=policy).guess_policy is policy

@@ -95,7 +95,8 @@ class OnnxSparseConfig(Config):
     min_confidence : float or None
         Points whose model confidence is below this are invalid (ignored when
         the point graph has no ``confidence`` output). None: 0.5 for a user's
-        model (a probability's majority), 0 for the bundled pair: with it, whose confidence is trained against "within 1 px", any threshold
+        model (a probability's majority), 0 for the bundled pair. The bundled
+        pair's confidence is trained against "within 1 px", and any threshold
         hid points that the LK polish and the forward-backward check keep
         (round trip of A-MFST4, points returned within 4 px over the recipe's,
         mean of the four real clips: 0.5 gave 0.52, 0.1 gave 0.83 without the

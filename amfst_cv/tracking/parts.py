@@ -217,8 +217,11 @@ class NeighbourGuess:
 class KalmanGuess:
     """The constant-velocity prior (``state.prior``, SPEC 4.7): observed points where seen, predicted where hidden."""
 
+    #: The tracker makes the sequence's prior only with ``TrackerConfig.prior = "kalman"``.
+    needs_prior = True
+
     def next_guess(self, state, positions, visible, from_query_t):
-        assert state.prior is not None, "KalmanGuess needs the sequence's prior (TrackerConfig.prior = 'kalman')"
+        assert state.prior is not None, "the tracker checks needs_prior against TrackerConfig.prior"
         state.prior.predict()
         state.prior.update(positions, visible)
         guess = positions.copy()

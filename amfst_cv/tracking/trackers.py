@@ -406,6 +406,9 @@ class _Tracker:
                                     "coherence")
         self.guess_policy = check_part(defaults["guess"] if guess_policy is None else guess_policy, GuessPolicy,
                                        "guess_policy")
+        if getattr(self.guess_policy, "needs_prior", False) and config.prior != "kalman":
+            raise ValueError(f"guess_policy {type(self.guess_policy).__name__} needs the motion prior: "
+                             f"set TrackerConfig.prior = 'kalman'")
         if memory is not None and not isinstance(memory, FrameMemory):
             raise TypeError(f"memory must be a FrameMemory, got {type(memory).__name__}")
         self.memory = FrameMemory() if memory is None else memory
