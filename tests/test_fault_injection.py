@@ -3,6 +3,7 @@ that disappears mid-run. In every case: exit code != 0, one line on stderr, no p
 no staged leftovers, earlier results intact."""
 from __future__ import annotations
 
+import errno
 import random
 import resource
 import shutil
@@ -78,6 +79,23 @@ def test_full_disk(clip, tmp_path):
     _check_outcome(out, proc.returncode, proc.stderr)
 
 
+def _remove_under_a_writer(folder: Path) -> None:
+    """Remove ``folder`` while the run may still be creating files in it: ``rmtree`` lists the folder, deletes
+    what it listed and then fails with ENOTEMPTY if the run staged a new file meanwhile; so it is repeated until
+    the folder is gone (a race the cleanup job would also meet)."""
+    for _ in range(100):
+        try:
+            shutil.rmtree(folder)
+        except FileNotFoundError:  # the run's own cleanup removed the last entry first
+            pass
+        except OSError as error:
+            if error.errno != errno.ENOTEMPTY:
+                raise
+        if not folder.exists():
+            return
+    raise AssertionError(f"{folder} could not be removed under the running command")
+
+
 def test_output_folder_removed_mid_run(clip, tmp_path):
     out = tmp_path / "out"
     _prepare(out)
@@ -86,7 +104,7 @@ def test_output_folder_removed_mid_run(clip, tmp_path):
     while not any(".staged-" in p.name for p in out.iterdir()):
         assert proc.poll() is None and time.monotonic() < deadline
         time.sleep(0.05)
-    shutil.rmtree(out)  # the folder goes away under the run (an unmounted share, a cleanup job)
+    _remove_under_a_writer(out)  # the folder goes away under the run (an unmounted share, a cleanup job)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode != 0
     assert len(err.strip().splitlines()) == 1, err
