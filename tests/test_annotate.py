@@ -79,3 +79,27 @@ def test_sizes_scale_with_wide_frames():
     out = draw_tracks(np.full((40, 1280, 3), GREY, np.uint8), np.array([[[100.0, 20.0]]]), np.ones((1, 1), bool),
                       style=AnnotationStyle(show_text=False))
     assert tuple(out[20, 107]) == (0, 0, 255) and tuple(out[20, 110]) == (GREY, GREY, GREY)   # radius 8
+
+
+@pytest.mark.parametrize("centre_xy", [(-3.0, 20.0), (61.0, 20.0), (30.0, -4.0), (30.0, 43.0), (-4.0, -4.0),
+                                       (-9.0, 20.0), (80.0, 80.0)])
+def test_points_at_and_beyond_the_border_draw_only_their_pixels_inside(centre_xy):
+    # a disc of radius 4 centred on or outside the frame's edge: exactly its pixels inside the frame,
+    # no wrap-around to the opposite edge or the next row, no error for centres far outside
+    h, w = 40, 58
+    style = AnnotationStyle(reference_width_px=None, show_text=False)
+    out = draw_tracks(np.zeros((h, w, 3), np.uint8), np.array([[centre_xy]]), np.array([[True]]), style=style)
+    yy, xx = np.mgrid[0:h, 0:w]
+    r = style.point_radius_px
+    expected = (xx - centre_xy[0]) ** 2 + (yy - centre_xy[1]) ** 2 <= r * r + r
+    assert np.array_equal(np.all(out == style.point_bgr, axis=2), expected)
+    assert np.count_nonzero(out.any(axis=2)) == expected.sum()
+
+
+def test_later_marks_win_where_they_overlap():
+    # a newer segment is drawn over an older one, and points over every segment
+    style = AnnotationStyle(reference_width_px=None, show_text=False, trail_frames=3)
+    trail = np.array([[[10.0, 10.0]], [[30.0, 10.0]], [[10.0, 10.0]]])  # out and back along the same line
+    out = draw_tracks(np.zeros((20, 40, 3), np.uint8), trail, np.ones((3, 1), bool), style=style)
+    assert tuple(out[10, 20]) == style.trail_head_bgr  # the newest segment covers the older one
+    assert tuple(out[10, 10]) == style.point_bgr

@@ -159,23 +159,24 @@ def draw_tracks(frame: np.ndarray, trail_xy: np.ndarray, trail_visible: np.ndarr
     head = np.array(style.trail_head_bgr, np.float64)
     tail = np.array(style.trail_tail_bgr, np.float64)
     n_segments = n_steps - 1
-    starts, ends, colours = [], [], []
+    # palette: one colour per segment age (tail -> head), then the points' colour
+    fracs = np.arange(1, n_segments + 1) / max(n_segments, 1)
+    palette = np.vstack([np.rint(tail + fracs[:, None] * (head - tail)), np.array(style.point_bgr, np.float64)[None]])
+    canvas = _LabelCanvas((h, w), max(radius_px, line_px))
+    starts, ends, ages = [], [], []
     for s in range(n_segments):  # oldest first, so newer segments are drawn over older ones
         ok = trail_visible[s] & trail_visible[s + 1] & finite[s] & finite[s + 1]
         if not ok.any():
             continue
-        # newest segment (s = n_segments - 1) gets the head colour, the oldest the tail colour
-        frac = (s + 1) / n_segments
         starts.append(trail_xy[s, ok])
         ends.append(trail_xy[s + 1, ok])
-        colours.append(np.repeat(np.rint(tail + frac * (head - tail))[None], int(ok.sum()), axis=0))
+        ages.append(np.full(int(ok.sum()), s, np.int16))  # newest segment: the head colour
     if starts:
-        _stamp_segments(out, np.concatenate(starts), np.concatenate(ends), np.concatenate(colours).astype(np.uint8),
-                        line_px)
+        _stamp_segments(canvas, np.concatenate(starts), np.concatenate(ends), np.concatenate(ages), line_px)
     now = finite[-1]
     if now.any():
-        _stamp_discs(out, trail_xy[-1, now], trail_visible[-1, now], radius_px, hollow_px,
-                     np.array(style.point_bgr, np.uint8))
+        _stamp_discs(canvas, trail_xy[-1, now], trail_visible[-1, now], radius_px, hollow_px, n_segments)
+    canvas.paint(out, palette.astype(np.uint8))
 
     if style.show_text and label:
         factor = text_scale / style.text_scale
@@ -195,35 +196,67 @@ def _square_offsets(size_px: int) -> np.ndarray:
     return np.stack(np.meshgrid(d, d), -1).reshape(-1, 2)
 
 
-def _put(out: np.ndarray, base_xy: np.ndarray, offsets: np.ndarray, colours: np.ndarray) -> None:
-    """Set ``out[y, x] = colour`` at ``base + offset`` for every base pixel (M, 2) and offset (K, 2).
+class _LabelCanvas:
+    """Marks stamped as palette indices on a padded integer canvas, then painted in one gather.
 
-    ``colours`` is one ``(3,)`` colour or one per base pixel ``(M, 3)``; later base pixels win.
+    Stamping a brush of K offsets at M pixels is one scatter of ``K * M`` indices (offsets outer,
+    pixels inner, later writes win), with no bounds test per offset: brushes reach at most
+    ``reach_px`` from their centre, centres farther than that outside the frame are dropped first,
+    and the canvas has a border of twice that, which catches the rest. Painting
+    copies ``palette[label]`` to every marked frame pixel. Stamping labels rather than colours
+    writes one int16 per pixel instead of three channel scatters, which made the annotation of
+    1000 trails several times cheaper (tools/bench_pipeline.py).
     """
-    h, w = out.shape[:2]
-    flat = out.reshape(-1, 3)  # a view: out is C-contiguous (a fresh copy of the frame)
-    per_pixel = colours.ndim == 2
-    for dx, dy in offsets:
-        x = base_xy[:, 0] + dx
-        y = base_xy[:, 1] + dy
-        inside = (x >= 0) & (x < w) & (y >= 0) & (y < h)
-        index = (y * w + x)[inside]
-        for c in range(3):  # one channel at a time: a 1-D scatter is several times faster than rows of 3
-            flat[index, c] = colours[inside, c] if per_pixel else colours[c]
+
+    def __init__(self, shape_hw: tuple[int, int], reach_px: int) -> None:
+        self.h, self.w = shape_hw
+        self.reach = int(reach_px)
+        self.pad = 2 * self.reach  # a brush centred up to `reach` outside the frame stays on the canvas
+        self.stride = self.w + 2 * self.pad
+        self.labels = np.full((self.h + 2 * self.pad) * self.stride, -1, np.int16)
+
+    def stamp(self, base_xy: np.ndarray, offsets: np.ndarray, labels) -> None:
+        """Write ``labels`` (one, or (M,)) at ``base_xy + offset`` for integer pixels (M, 2), offsets (K, 2)."""
+        p, r = self.pad, self.reach
+        assert np.abs(offsets).max(initial=0) <= r, "a brush wider than the canvas' reach"
+        x, y = base_xy[:, 0], base_xy[:, 1]
+        near = (x >= -r) & (x < self.w + r) & (y >= -r) & (y < self.h + r)  # farther out: no pixel in the frame
+        if not near.all():
+            base_xy = base_xy[near]
+            labels = labels[near] if np.ndim(labels) else labels
+        base = (base_xy[:, 1] + p) * self.stride + (base_xy[:, 0] + p)
+        shift = offsets[:, 1] * self.stride + offsets[:, 0]
+        index = shift[:, None] + base[None, :]
+        self.labels[index.ravel()] = np.broadcast_to(labels, index.shape).ravel()
+
+    def paint(self, out: np.ndarray, palette: np.ndarray) -> None:
+        """``out[y, x] = palette[label]`` wherever a label was stamped inside the frame."""
+        p = self.pad
+        inside = self.labels.reshape(self.h + 2 * p, self.stride)[p:p + self.h, p:p + self.w]
+        index = np.flatnonzero(inside >= 0)
+        # whole 3-byte pixels as one void item each: one scatter instead of a boolean row assignment
+        pixel = np.dtype((np.void, 3))
+        assert out.flags.c_contiguous and out.dtype == np.uint8 and out.shape[2] == 3
+        out.reshape(-1, 3).view(pixel).reshape(-1)[index] = (
+            np.ascontiguousarray(palette, np.uint8).view(pixel).reshape(-1)[inside.ravel()[index]])
 
 
-def _stamp_segments(out: np.ndarray, a_xy: np.ndarray, b_xy: np.ndarray, colours: np.ndarray,
+def _stamp_segments(canvas: _LabelCanvas, a_xy: np.ndarray, b_xy: np.ndarray, labels: np.ndarray,
                     thickness_px: int) -> None:
     """Draw line segments ``a -> b`` (M, 2) in one vectorised pass: samples every pixel along each
     segment and stamps a ``thickness`` brush there (no anti-aliasing: a thousand trails a frame cost
     a few numpy scatters instead of a thousand rasteriser calls)."""
-    length = np.linalg.norm(b_xy - a_xy, axis=1)
-    n = np.ceil(length).astype(np.int64) + 1
+    # x and y as separate 1-D arrays: gathers of scalars are several times cheaper than of (x, y) rows
+    ax, ay = a_xy[:, 0], a_xy[:, 1]
+    dx, dy = b_xy[:, 0] - ax, b_xy[:, 1] - ay
+    n = np.ceil(np.sqrt(dx * dx + dy * dy)).astype(np.int64) + 1  # samples: every pixel along the segment
     seg = np.repeat(np.arange(len(n)), n)
     first = np.repeat(np.cumsum(n) - n, n)
     t = (np.arange(seg.size) - first) / np.maximum(n[seg] - 1, 1)
-    pts = a_xy[seg] + (b_xy - a_xy)[seg] * t[:, None]
-    _put(out, np.rint(pts).astype(np.int64), _square_offsets(max(1, int(thickness_px))), colours[seg])
+    pts = np.empty((seg.size, 2), np.float64)
+    pts[:, 0] = ax[seg] + dx[seg] * t
+    pts[:, 1] = ay[seg] + dy[seg] * t
+    canvas.stamp(np.rint(pts).astype(np.int64), _square_offsets(max(1, int(thickness_px))), labels[seg])
 
 
 def _disc_offsets(radius_px: int, hollow_px: int | None) -> np.ndarray:
@@ -237,13 +270,13 @@ def _disc_offsets(radius_px: int, hollow_px: int | None) -> np.ndarray:
     return xy[keep]
 
 
-def _stamp_discs(out: np.ndarray, centres_xy: np.ndarray, filled: np.ndarray, radius_px: int, hollow_px: int,
-                 colour: np.ndarray) -> None:
-    """Filled discs where ``filled``, rings of width ``hollow_px`` elsewhere, all in one scatter."""
+def _stamp_discs(canvas: _LabelCanvas, centres_xy: np.ndarray, filled: np.ndarray, radius_px: int,
+                 hollow_px: int, label: int) -> None:
+    """Filled discs where ``filled``, rings of width ``hollow_px`` elsewhere, all with one ``label``."""
     base = np.rint(centres_xy).astype(np.int64)
     for mask, offsets in ((filled, _disc_offsets(radius_px, None)), (~filled, _disc_offsets(radius_px, hollow_px))):
         if mask.any():
-            _put(out, base[mask], offsets, colour)
+            canvas.stamp(base[mask], offsets, label)
 
 
 class TrackAnnotator:
