@@ -168,3 +168,53 @@ def test_track_command_writes_what_the_plain_loop_computes(clip, tmp_path, capsy
     np.testing.assert_array_equal(got.visible, np.stack([v for _, v, *_ in ref]))
     np.testing.assert_array_equal(got.epe_px, np.stack([e for *_, e, _ in ref]))
     assert Tracks.load_csv(tmp_path / "out" / "tracks.csv").n_frames == 16
+
+
+class _ThreadRecordingFlow:
+    """The lk backend, recording the thread each ``prepare`` runs in."""
+
+    def __init__(self):
+        from amfst_cv.flow import build_flow
+        self.inner = build_flow("lk")
+        self.threads = []
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+
+    def prepare(self, frame):
+        self.threads.append(threading.current_thread().name)
+        return self.inner.prepare(frame)
+
+    def track(self, *args, **kwargs):
+        return self.inner.track(*args, **kwargs)
+
+
+def test_prefetch_prepares_each_frame_ahead_in_its_thread_once(clip):
+    # the flow features and the global motion need no tracking state: with prefetch they are made
+    # in the prefetch thread, once per frame, and the tracker's own thread only tracks
+    frames, masks, query = clip
+    flow = _ThreadRecordingFlow()
+    tracker = make_tracker("amfst", k=4, flow=flow)
+    got = list(pipeline.run(iter(frames), query, tracker, masks=masks, prefetch=2))
+    assert len(flow.threads) == len(frames)
+    assert set(flow.threads) == {"amfst-prefetch"}
+    assert all(r.step.prepare_calls == 1 for r in got)
+    assert tracker.last_motion is not None and tracker.last_motion.reliable
+
+
+def test_prepared_frame_must_belong_to_the_frame_and_motion_ahead_needs_the_previous_image(clip):
+    frames, _, query = clip
+    tracker = make_tracker("amfst", k=4)
+    p0 = tracker.prepare_frame(frames[0])
+    with pytest.raises(ValueError, match="prepared was made from another frame"):
+        tracker.init(frames[1], query, prepared=p0)
+    with pytest.raises(TypeError, match="prepared must be a PreparedFrame"):
+        tracker.init(frames[0], query, prepared=object())
+    tracker.init(frames[0], query, prepared=p0)
+    # frame 2 prepared against frame 1 (not the frame the tracker saw last): its motion is not used
+    stale = tracker.prepare_frame(frames[2], tracker.prepare_frame(frames[1]))
+    reference = make_tracker("amfst", k=4)
+    reference.init(frames[0], query)
+    np.testing.assert_array_equal(tracker.track(frames[2], prepared=stale).positions_xy,
+                                  reference.track(frames[2]).positions_xy)
+    assert tracker.last_motion is not stale.motion

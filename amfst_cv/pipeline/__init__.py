@@ -2,9 +2,9 @@
 
 ::
 
-    frames ──(prefetch thread: decode, rectify)──> left, right
+    frames ──(prefetch thread: decode, rectify, tracker.prepare_frame)──> left, right, prepared
         └─> segment(left, right, i)  ──> mask                 (optional)
-        └─> tracker.init / tracker.track(left, mask) ──> Step
+        └─> tracker.init / tracker.track(left, mask, prepared=...) ──> Step
         └─> FrameResult ──> sink.write(result) for each sink  (each sink may run in its own thread)
         └─> yield FrameResult                                 (to the command: stats, report, scores)
 
@@ -19,12 +19,15 @@ Latency is defined here, once:
 
 ``tracker_s``
     Wall seconds inside ``tracker.init`` / ``tracker.track`` (flow, checks,
-    memory update).
+    memory update). With ``prefetch > 0`` the frame's preparation (the flow
+    features and the global motion, :meth:`prepare_frame`) ran ahead in the
+    prefetch thread and is not in it.
 ``tracker_cpu_s``
     Process CPU seconds over the same call (all threads: above ``tracker_s``
     when the flow runs in parallel).
 ``flow_s``
-    The tracker's own measure of its flow calls (``Step.flow_seconds``).
+    The tracker's own measure of its flow calls (``Step.flow_seconds``),
+    the preparation included wherever it ran.
 ``segment_s``
     Wall seconds of the segmentation call (0 without one).
 ``frame_s``
@@ -34,7 +37,10 @@ Latency is defined here, once:
     with the previous result). The first frame counts from the loop's start.
 
 Overlap: with ``prefetch > 0`` a background thread decodes (and rectifies)
-up to that many frames ahead; with :class:`~amfst_cv.pipeline.sinks.ThreadedSink`
+up to that many frames ahead, and does there what each frame needs that
+depends on no tracking state: ``tracker.prepare_frame(frame, previous)``
+(the flow backend's features, LK's normalised image, the global motion
+between consecutive frames; trackers without that method skip it). With :class:`~amfst_cv.pipeline.sinks.ThreadedSink`
 a sink draws and encodes in its own thread. OpenCV, onnxruntime and the H.264
 encoder release the GIL, so on two cores decoding and encoding overlap the
 tracker instead of adding to it.
@@ -103,6 +109,14 @@ def _split(item, rectify: Callable | None) -> tuple[np.ndarray, np.ndarray | Non
     return item, None
 
 
+def _prepared(pairs: Iterable, prepare: Callable) -> Iterator:
+    """``(left, right, prepare(left, previous))``: each frame prepared with the one before (in the prefetch thread)."""
+    previous = None
+    for left, right in pairs:
+        previous = prepare(left, previous)
+        yield left, right, previous
+
+
 def run(frames: Iterable, query_xy, tracker, *, start_frame: int = 0,
         masks: Iterable[np.ndarray | None] | None = None,
         segment: Callable[[np.ndarray, np.ndarray | None, int], np.ndarray | None] | None = None,
@@ -131,7 +145,8 @@ def run(frames: Iterable, query_xy, tracker, *, start_frame: int = 0,
     sinks : sequence, keyword-only
         Objects with ``write(result)``; the caller opens and closes them.
     prefetch : int, keyword-only
-        Frames decoded ahead in a background thread (0: none).
+        Frames decoded (and prepared, see the module docstring) ahead in a
+        background thread (0: none, everything in the caller's thread).
 
     Yields
     ------
@@ -149,12 +164,17 @@ def run(frames: Iterable, query_xy, tracker, *, start_frame: int = 0,
     if isinstance(prefetch, bool) or not isinstance(prefetch, int) or prefetch < 0:
         raise ValueError(f"prefetch must be an int >= 0, got {prefetch!r}")
     pairs: Iterable = (_split(item, rectify) for item in frames)
+    prepare = getattr(tracker, "prepare_frame", None) if prefetch else None
+    if prepare is not None:
+        pairs = _prepared(pairs, prepare)
+    else:
+        pairs = ((left, right, None) for left, right in pairs)
     source = Prefetch(pairs, depth=prefetch) if prefetch else None
     mask_iter = iter(masks) if masks is not None else None
     tick = time.perf_counter()
     i = -1
     try:
-        for i, (left, right) in enumerate(source if source is not None else pairs):
+        for i, (left, right, prepared) in enumerate(source if source is not None else pairs):
             s0 = time.perf_counter()
             if mask_iter is not None:
                 mask = next(mask_iter, None)
@@ -163,7 +183,8 @@ def run(frames: Iterable, query_xy, tracker, *, start_frame: int = 0,
             else:
                 mask = None
             c0, t0 = time.process_time(), time.perf_counter()
-            step = tracker.init(left, query_xy) if i == 0 else tracker.track(left, mask=mask)
+            ahead = {} if prepared is None else {"prepared": prepared}
+            step = tracker.init(left, query_xy, **ahead) if i == 0 else tracker.track(left, mask=mask, **ahead)
             t1, c1 = time.perf_counter(), time.process_time()
             result = FrameResult(start_frame + i, left, right, mask, step, t1 - t0, c1 - c0,
                                  float(step.flow_seconds), t0 - s0, 0.0)

@@ -76,7 +76,7 @@ from .prior import ConstantVelocityKalman, KalmanPriorConfig
 from .selection import (amfst_choose_frames, amfst_objective_matrix, best_candidate, endpoint_error,
                         excluded_candidates, mfst_candidate_frames, mfst_reach_px, occlusion_rule)
 
-__all__ = ["TrackerConfig", "Step", "ChainTracker", "MFSTTracker", "AMFSTTracker", "make_tracker",
+__all__ = ["TrackerConfig", "Step", "PreparedFrame", "ChainTracker", "MFSTTracker", "AMFSTTracker", "make_tracker",
            "parse_tracker_spec", "tracker_from_spec", "TRACKER_KINDS", "K_RANGES", "DEFAULT_K", "PAPER_VARIANT"]
 
 #: Allowed ``k`` per tracker kind (SPEC: MFST 2..7, A-MFST 2..8).
@@ -364,6 +364,42 @@ class SequenceState:
     step_affine: np.ndarray | None = None
 
 
+@dataclasses.dataclass(frozen=True)
+class PreparedFrame:
+    """A frame's work that needs no sequence state, done ahead by :meth:`_Tracker.prepare_frame`.
+
+    The flow backend's features and the global-motion image depend on the
+    frame alone, and the global motion on two consecutive frames alone, so the
+    pipeline computes them in its prefetch thread while the tracker is still on
+    the previous frame (:func:`amfst_cv.pipeline.run`). The results are the
+    same bits as when :meth:`~_Tracker.track` computes them itself.
+
+    Attributes
+    ----------
+    frame : numpy.ndarray, shape (H, W, 3) uint8 BGR (or (H, W) grey)
+        The frame it was made from (``track`` checks that it is given that frame).
+    features : object
+        ``flow.prepare(frame)``.
+    motion_image : numpy.ndarray, shape (H', W'), uint8, or None
+        :func:`~amfst_cv.tracking.motion.motion_image` of the frame (None: motion off).
+    motion : GlobalMotion or None
+        The global motion from ``previous_image`` to ``motion_image`` (None:
+        not estimated ahead; ``track`` then estimates it).
+    previous_image : numpy.ndarray or None
+        The motion image ``motion`` was measured from; ``track`` uses
+        ``motion`` only if that is the image of the frame it tracked last.
+    seconds : float
+        Wall seconds of the flow's ``prepare`` and of the motion estimate.
+    """
+
+    frame: np.ndarray
+    features: Any
+    motion_image: np.ndarray | None
+    motion: GlobalMotion | None
+    previous_image: np.ndarray | None
+    seconds: float
+
+
 class _Tracker:
     """Shared machinery; subclasses define candidates, choice and what memory keeps.
 
@@ -428,7 +464,54 @@ class _Tracker:
         """Index of the last processed frame (-1 before :meth:`init`)."""
         return self._t
 
-    def init(self, frame: np.ndarray, query_xy) -> Step:
+    def prepare_frame(self, frame: np.ndarray, previous: PreparedFrame | None = None) -> PreparedFrame:
+        """The per-frame work of ``frame`` that needs no sequence state (see :class:`PreparedFrame`).
+
+        Safe to call from another thread while the tracker tracks: it reads only
+        the flow backend and the configuration.
+
+        Parameters
+        ----------
+        frame : numpy.ndarray, shape (H, W, 3) uint8 BGR (or (H, W) grey)
+        previous : PreparedFrame, optional
+            The preceding frame's; given, the global motion from it to ``frame``
+            is estimated too.
+
+        Returns
+        -------
+        PreparedFrame
+        """
+        frame = check_frame(frame, "frame")
+        if previous is not None and not isinstance(previous, PreparedFrame):
+            raise TypeError(f"previous must be a PreparedFrame, got {type(previous).__name__}")
+        t0 = time.perf_counter()
+        features = self.flow.prepare(frame)
+        image = motion = None
+        if self.config.motion.model != "none":
+            image = motion_image(frame, self.config.motion)
+            if previous is not None and previous.motion_image is not None:
+                motion = estimate_global_motion(previous.motion_image, image, self.config.motion)
+        return PreparedFrame(frame, features, image, motion, None if motion is None else previous.motion_image,
+                             time.perf_counter() - t0)
+
+    def _take_prepared(self, frame: np.ndarray, prepared: PreparedFrame | None) -> PreparedFrame:
+        """``prepared`` checked against ``frame``, or the frame prepared now (counted in the step)."""
+        if prepared is None:
+            features = self._prepare(frame)
+            t0 = time.perf_counter()
+            image = None if self.config.motion.model == "none" else motion_image(frame, self.config.motion)
+            self._flow_seconds += time.perf_counter() - t0
+            return PreparedFrame(frame, features, image, None, None, 0.0)
+        if not isinstance(prepared, PreparedFrame):
+            raise TypeError(f"prepared must be a PreparedFrame, got {type(prepared).__name__}")
+        if prepared.frame is not frame:
+            raise ValueError("prepared was made from another frame than the one given: "
+                             "pass the frame given to prepare_frame")
+        self._flow_seconds += prepared.seconds
+        self._prepare_count += 1  # made once for this frame, ahead
+        return prepared
+
+    def init(self, frame: np.ndarray, query_xy, *, prepared: PreparedFrame | None = None) -> Step:
         """Start a sequence at ``frame`` (index 0) with the query points.
 
         Parameters
@@ -436,6 +519,8 @@ class _Tracker:
         frame : numpy.ndarray, shape (H, W, 3) uint8 BGR (or (H, W) grey)
         query_xy : array_like, shape (N, 2), pixels
             Points to track, inside the image.
+        prepared : PreparedFrame, keyword-only, optional
+            :meth:`prepare_frame` of ``frame``, made ahead (else made now).
 
         Returns
         -------
@@ -449,7 +534,7 @@ class _Tracker:
         self._flow_seconds = 0.0
         self._track_intervals = []
         self._warp_intervals = []
-        features = self._prepare(frame)
+        prepared = self._take_prepared(frame, prepared)
         prior = None
         if self.config.prior == "kalman":
             prior = ConstantVelocityKalman(self.config.kalman_config())
@@ -458,10 +543,9 @@ class _Tracker:
             like=(frame.shape, frame.dtype), shape_hw=frame.shape[:2], query=query.copy(), positions=query.copy(),
             visible=np.ones(n, bool), guess=query.copy(), last_visible_frame=np.zeros(n, np.int64),
             from_query={0: IDENTITY.copy()},  # frame f -> C_f, the map from the query frame to f
-            motion_image=None if self.config.motion.model == "none" else motion_image(frame, self.config.motion),
-            prior=prior)
+            motion_image=prepared.motion_image, prior=prior)
         self.last_motion: GlobalMotion | None = None
-        self.memory.add(FrameRecord(0, features, query.copy(), np.ones(n, bool), np.zeros(n, np.float32)))
+        self.memory.add(FrameRecord(0, prepared.features, query.copy(), np.ones(n, bool), np.zeros(n, np.float32)))
         self._t = 0
         self._start()
         empty = np.zeros((0, n), np.float32)
@@ -469,7 +553,8 @@ class _Tracker:
                     np.zeros(0, np.int64), empty, empty, None, np.zeros((0, n, 2), np.float32), (0,),
                     self.memory.frames, 0, self._take_prepare_calls(), self._take_flow_seconds(), 0.0)
 
-    def track(self, frame: np.ndarray, mask: np.ndarray | None = None) -> Step:
+    def track(self, frame: np.ndarray, mask: np.ndarray | None = None, *,
+              prepared: PreparedFrame | None = None) -> Step:
         """Track the points into the next frame.
 
         Parameters
@@ -478,6 +563,9 @@ class _Tracker:
             Same shape and dtype as the first frame.
         mask : numpy.ndarray, shape (H, W), bool or uint8, optional
             Instrument mask of this frame (nonzero = instrument).
+        prepared : PreparedFrame, keyword-only, optional
+            :meth:`prepare_frame` of ``frame`` (with the previous frame's as
+            ``previous``), made ahead; else the work is done now.
 
         Returns
         -------
@@ -491,8 +579,9 @@ class _Tracker:
         t = self._t + 1
         self._track_intervals = []
         self._warp_intervals = []
-        features = self._prepare(frame)
-        motion = self._estimate_motion(frame)
+        prepared = self._take_prepared(frame, prepared)
+        features = prepared.features
+        motion = self._estimate_motion(prepared)
         wide = motion is not None and not motion.reliable and getattr(self.flow, "supports_wide_search", False)
         g_t = IDENTITY if motion is None else motion.matrix
         from_query_t = g_t @ self.state.from_query[t - 1]
@@ -608,15 +697,20 @@ class _Tracker:
     def _uses_fb(self) -> bool:
         return True
 
-    def _estimate_motion(self, frame: np.ndarray) -> GlobalMotion | None:
-        """The global motion ``t-1 -> t`` (None when ``motion.model`` is ``none``); keeps frame t's image."""
+    def _estimate_motion(self, prepared: PreparedFrame) -> GlobalMotion | None:
+        """The global motion ``t-1 -> t`` (None when ``motion.model`` is ``none``); keeps frame t's image.
+
+        The estimate made ahead is used when it was measured from the image of
+        frame ``t-1`` as this tracker saw it (the same object), else it is made now.
+        """
         if self.state.motion_image is None:
             return None
-        t0 = time.perf_counter()
-        image = motion_image(frame, self.config.motion)
-        motion = estimate_global_motion(self.state.motion_image, image, self.config.motion)
-        self.state.motion_image = image
-        self._flow_seconds += time.perf_counter() - t0
+        motion = prepared.motion
+        if motion is None or prepared.previous_image is not self.state.motion_image:
+            t0 = time.perf_counter()
+            motion = estimate_global_motion(self.state.motion_image, prepared.motion_image, self.config.motion)
+            self._flow_seconds += time.perf_counter() - t0
+        self.state.motion_image = prepared.motion_image
         self.last_motion = motion
         return motion
 
