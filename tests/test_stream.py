@@ -103,3 +103,21 @@ def test_bad_use(tmp_path):
     with pytest.raises(RuntimeError, match="finalised or aborted"):
         writer.append(0, q, np.ones(3, bool), np.zeros(3), np.zeros(3))
     assert list(tmp_path.iterdir()) == []
+
+
+def test_streamed_csv_with_xyz_is_byte_identical_to_save_csv(tmp_path):
+    base = random_tracks(seed=3)
+    rng = np.random.default_rng(4)
+    xyz = rng.uniform(-50, 120, (base.n_frames, base.n_points, 3)).astype(np.float32)
+    xyz[~base.visible] = np.nan
+    tracks = Tracks(base.positions_xy, base.visible, base.epe_px, base.source_frame, base.frame_indices,
+                    base.query_xy, base.query_frame, base.meta, positions_xyz_mm=xyz)
+    (tmp_path / "whole").mkdir()
+    (tmp_path / "stream").mkdir()
+    tracks.save_csv(tmp_path / "whole" / "tracks.csv")
+    with TracksStreamWriter(tmp_path / "stream", tracks.query_xy, query_frame=tracks.query_frame, meta=tracks.meta,
+                            with_xyz=True, npz_name=None) as w:
+        for i in range(tracks.n_frames):
+            w.append(int(tracks.frame_indices[i]), tracks.positions_xy[i], tracks.visible[i], tracks.epe_px[i],
+                     tracks.source_frame[i], xyz[i])
+    assert (tmp_path / "stream" / "tracks.csv").read_bytes() == (tmp_path / "whole" / "tracks.csv").read_bytes()

@@ -28,6 +28,7 @@ once.
 from __future__ import annotations
 
 import contextlib
+import itertools
 import json
 import os
 import tempfile
@@ -162,16 +163,16 @@ class TracksStreamWriter:
         for name, (_path, fh) in self._spools.items():
             rows[name].tofile(fh)
         if self._csv is not None:
-            xy, vis = rows["positions_xy"], rows["visible"].astype(np.int8)
-            epe, src = rows["epe_px"], rows["source_frame"]
-            f = int(frame_index)
+            # columns as Python lists: formatting Python floats is several times faster than numpy
+            # scalars, and gives the same text (a float32 widens exactly to a float)
+            xy = rows["positions_xy"]
+            columns = [itertools.repeat(int(frame_index), n), range(n), xy[:, 0].tolist(), xy[:, 1].tolist(),
+                       rows["visible"].astype(np.int8).tolist(), rows["epe_px"].tolist(),
+                       rows["source_frame"].tolist()]
             if self.with_xyz:
                 xyz = rows["positions_xyz_mm"]
-                text = "".join(_CSV_ROW_3D.format(f, i, xy[i, 0], xy[i, 1], vis[i], epe[i], src[i],
-                                                  xyz[i, 0], xyz[i, 1], xyz[i, 2]) for i in range(n))
-            else:
-                text = "".join(_CSV_ROW.format(f, i, xy[i, 0], xy[i, 1], vis[i], epe[i], src[i]) for i in range(n))
-            self._csv[1].write(text)
+                columns += [xyz[:, 0].tolist(), xyz[:, 1].tolist(), xyz[:, 2].tolist()]
+            self._csv[1].write("".join(map((_CSV_ROW_3D if self.with_xyz else _CSV_ROW).format, *columns)))
         self.n_frames += 1
 
     def append_step(self, step, *, query_frame: int | None = None) -> None:
