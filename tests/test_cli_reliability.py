@@ -358,3 +358,29 @@ def test_stereo_tracks_carry_3d_positions(tmp_path):
     assert np.median(np.abs(xyz[..., 2][ok] - truth_z[ok])) < 1.0  # mm, at about 60 mm
     csv_tracks = Tracks.load_csv(out / "tracks.csv")
     np.testing.assert_allclose(csv_tracks.positions_xyz_mm[ok], xyz[ok], atol=2e-3)
+
+
+@pytest.mark.parametrize("signame, code", [("SIGHUP", 129), ("SIGTERM", 143), ("SIGINT", 130)])
+def test_signal_during_an_import_still_ends_as_that_signal(tmp_path, video, capsys, monkeypatch, signame, code):
+    # Python 3.11 wraps what a __set_name__ raises in a RuntimeError ("Error calling __set_name__"): a signal
+    # that lands while a class body runs (matplotlib's import, in CI) must still exit 128 + signum
+    import signal
+
+    import amfst_cv.cli.track_cmd as track_cmd
+    from amfst_cv.cli import Terminated
+
+    def raising_signal(*_args, **_kwargs):
+        exc = KeyboardInterrupt() if signame == "SIGINT" else Terminated(getattr(signal, signame))
+
+        class Descriptor:
+            def __set_name__(self, owner, name):
+                raise exc
+
+        type("Formatter", (), {"locs": Descriptor()})  # what an import does when the signal arrives
+
+    monkeypatch.setattr(track_cmd, "build_track_report", raising_signal)
+    rc = main(["track", video, "--grid", "32", "--out", str(tmp_path / "out"), "-q"])
+    err = capsys.readouterr().err
+    assert rc == code, err
+    assert len(err.strip().splitlines()) == 1 and "runtime error" not in err, err
+    assert not (tmp_path / "out").exists() or not any((tmp_path / "out").iterdir())

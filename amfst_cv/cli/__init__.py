@@ -149,7 +149,15 @@ def _main(argv: Sequence[str] | None, start_raising) -> int:
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
     try:
         start_raising()  # a signal received while parsing is raised here
-        return int(args.run(args))
+        try:
+            return int(args.run(args))
+        except Exception as exc:
+            signal_exc = _signal_behind(exc)
+            if signal_exc is None:
+                raise
+            # Python wraps what a class body's __set_name__ raises in a RuntimeError: a signal that
+            # lands while a module (matplotlib, say) is being imported still ends the run as a signal
+            raise signal_exc from exc
     except Terminated as exc:
         print(f"amfst {args.command}: terminated by {exc} (outputs not written; earlier results untouched)",
               file=sys.stderr)
@@ -168,6 +176,17 @@ def _main(argv: Sequence[str] | None, start_raising) -> int:
         print(f"amfst {args.command}: runtime error: {type(exc).__name__}: {_one_line(exc)} "
               f"(run with -v for the traceback)", file=sys.stderr)
         return 1
+
+
+def _signal_behind(exc: BaseException) -> BaseException | None:
+    """The :class:`Terminated` or ``KeyboardInterrupt`` that caused ``exc`` (its cause chain), if any."""
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        seen.add(id(exc))
+        if isinstance(exc, (Terminated, KeyboardInterrupt)):
+            return exc
+        exc = exc.__cause__ or exc.__context__
+    return None
 
 
 def _one_line(exc: BaseException) -> str:
