@@ -33,6 +33,7 @@ def test_session_config_normalises_provider_names():
     ({"providers": ()}, "providers must be a non-empty"),
     ({"intra_op_threads": -1}, "intra_op_threads must be an int >= 0"),
     ({"graph_optimization": "max"}, "graph_optimization must be one of"),
+    ({"allow_spinning": "yes"}, "allow_spinning must be a bool"),
     ({"threads": 2}, "unknown key"),
 ])
 def test_session_config_rejects_bad_values(values, match):
@@ -47,6 +48,10 @@ def test_make_session_applies_threads_and_optimisation(dense_path):
     assert options.intra_op_num_threads == 1
     assert options.graph_optimization_level == ort.GraphOptimizationLevel.ORT_ENABLE_BASIC
     assert session.get_providers() == ["CPUExecutionProvider"]
+    # idle worker threads sleep by default instead of busy-waiting (they would take the cores from LK)
+    assert options.get_session_config_entry("session.intra_op.allow_spinning") == "0"
+    spinning = _onnx.make_session(dense_path, _onnx.SessionConfig(allow_spinning=True)).get_session_options()
+    assert spinning.get_session_config_entry("session.intra_op.allow_spinning") == "1"
 
 
 def test_make_session_missing_file(tmp_path):

@@ -86,11 +86,20 @@ class SessionConfig(Config):
         Threads used inside one operator; 0 lets onnxruntime choose (all cores).
     graph_optimization : {"disable", "basic", "extended", "all"}
         onnxruntime graph optimisation level.
+    allow_spinning : bool
+        Let onnxruntime's intra-op worker threads busy-wait for the next
+        operator (``session.intra_op.allow_spinning``). Off by default: a
+        tracker makes many short runs (the sparse plug-in's point graph, several
+        a frame) between which the spinning threads take the cores from OpenCV's
+        LK, the decoder and the encoder. A-MFST4 on the bundled sparse pair, hard
+        preset seed 100, 60 frames: 267 ms a frame spinning, 183 ms not, the
+        same tracks (README, Learned plug-ins).
     """
 
     providers: tuple[str, ...] = ("CPUExecutionProvider",)
     intra_op_threads: int = 0
     graph_optimization: str = "all"
+    allow_spinning: bool = False
 
     def __post_init__(self) -> None:
         owner = type(self).__name__
@@ -108,6 +117,8 @@ class SessionConfig(Config):
                 or self.intra_op_threads < 0:
             raise ValueError(f"{owner}.intra_op_threads must be an int >= 0, got {self.intra_op_threads!r}")
         check_choice(owner, "graph_optimization", self.graph_optimization, tuple(GRAPH_OPTIMIZATION_LEVELS))
+        if not isinstance(self.allow_spinning, bool):
+            raise ValueError(f"{owner}.allow_spinning must be a bool, got {self.allow_spinning!r}")
 
 
 def make_session(path: str | Path, config: SessionConfig | None = None) -> ort.InferenceSession:
@@ -149,6 +160,7 @@ def make_session(path: str | Path, config: SessionConfig | None = None) -> ort.I
     options = ort.SessionOptions()
     options.intra_op_num_threads = config.intra_op_threads
     options.graph_optimization_level = GRAPH_OPTIMIZATION_LEVELS[config.graph_optimization]
+    options.add_session_config_entry("session.intra_op.allow_spinning", "1" if config.allow_spinning else "0")
     try:
         session = ort.InferenceSession(str(path), sess_options=options, providers=list(config.providers))
     except _LOAD_ERRORS as exc:
