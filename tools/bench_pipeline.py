@@ -7,7 +7,9 @@ on a clip rendered once by ``amfst_cv.synth`` and written as H.264, and reads:
   tracks files, run.json, report.html);
 - ``frame ms``: the median ``frame_ms`` of ``run.json`` (the pipeline's whole-frame time);
 - ``tracker ms``: the median tracker latency of ``run.json``;
-- ``peak RSS``: the child's maximum resident set (``getrusage(RUSAGE_CHILDREN).ru_maxrss``);
+- ``CPU s``: the child's user + system CPU seconds, all threads (``getrusage(RUSAGE_SELF)``): on
+  two cores the wall time cannot fall below half of it;
+- ``peak RSS``: the child's maximum resident set (``getrusage(RUSAGE_SELF).ru_maxrss``);
 - ``us/pt/frame``: tracker milliseconds per frame / points, in microseconds.
 
 Tables of the closing note (run on a quiet machine)::
@@ -54,7 +56,9 @@ def render(path: Path, *, frames: int, width: int, height: int, seed: int = 0) -
 CHILD = ("import resource, sys\n"
          "from amfst_cv.cli import main\n"
          "rc = main(sys.argv[1:])\n"
-         "sys.stderr.write(f'peak_rss_kib {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss}\\n')\n"
+         "use = resource.getrusage(resource.RUSAGE_SELF)\n"
+         "sys.stderr.write(f'cpu_s {use.ru_utime + use.ru_stime}\\n')\n"
+         "sys.stderr.write(f'peak_rss_kib {use.ru_maxrss}\\n')\n"
          "sys.exit(rc)\n")
 
 
@@ -70,21 +74,24 @@ def run_track(clip: Path, out: Path, *, tracker: str, frames: int | None, grid: 
     wall = time.perf_counter() - t0
     if proc.returncode != 0:
         raise SystemExit(f"{' '.join(cmd)} failed: {proc.stderr.strip()}")
-    peak_kib = int(proc.stderr.strip().splitlines()[-1].split()[-1])
+    lines = proc.stderr.strip().splitlines()
+    peak_kib = int(lines[-1].split()[-1])
+    cpu_s = float(lines[-2].split()[-1])
     report = json.loads((out / "run.json").read_text())
     n_frames = report["input"]["frames"]["n_frames"]
     n_points = report["input"]["points"]["n"]
     tracker_ms = report["latency"]["tracker_ms"]["median_ms"]
     return {"tracker": tracker if frames is None else f"{tracker}{frames}", "frames": n_frames, "points": n_points,
             "wall_s": wall, "fps": n_frames / wall, "frame_ms": report["latency"]["frame_ms"]["median_ms"],
-            "tracker_ms": tracker_ms, "peak_rss_mib": peak_kib / 1024.0, "us_per_point": 1e3 * tracker_ms / n_points}
+            "tracker_ms": tracker_ms, "cpu_s": cpu_s, "peak_rss_mib": peak_kib / 1024.0,
+            "us_per_point": 1e3 * tracker_ms / n_points}
 
 
 def table(rows: list[dict]) -> str:
-    head = "| tracker | frames | points | wall s | fps | frame ms | tracker ms | peak RSS MiB | us/pt/frame |"
-    lines = [head, "|---|---|---|---|---|---|---|---|---|"]
+    head = "| tracker | frames | points | wall s | CPU s | fps | frame ms | tracker ms | peak RSS MiB | us/pt/frame |"
+    lines = [head, "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        lines.append(f"| {r['tracker']} | {r['frames']} | {r['points']} | {r['wall_s']:.1f} | {r['fps']:.1f} | "
+        lines.append(f"| {r['tracker']} | {r['frames']} | {r['points']} | {r['wall_s']:.1f} | {r['cpu_s']:.1f} | {r['fps']:.1f} | "
                      f"{r['frame_ms']:.1f} | {r['tracker_ms']:.1f} | {r['peak_rss_mib']:.0f} | "
                      f"{r['us_per_point']:.2f} |")
     return "\n".join(lines)
