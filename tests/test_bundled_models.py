@@ -60,8 +60,19 @@ def test_tiny_stereo_on_middlebury(shared_data):
     ok = np.isfinite(gt) & np.isfinite(disp)
     err = np.abs(disp[ok] - gt[ok])
     coverage = ok.sum() / np.isfinite(gt).sum()
-    assert 0.95 < coverage < 0.995  # measured 98.4 %: the unclear matches are NaN
-    assert err.mean() <= 2.3  # measured 2.19 px over the pixels it returns (SGBM: 1.44 px over its 80 %)
+    # measured 92.6 %: the unclear matches and those the right view contradicts are NaN
+    assert 0.90 < coverage < 0.95
+    assert err.mean() <= 2.0  # measured 1.77 px over the pixels it returns (SGBM: 1.44 px over its 80 %)
+
+
+def test_tiny_stereo_left_right_check_invalidates_pixels_with_no_match():
+    # the left view's first 17 columns show what the right view never saw: the right view's winner
+    # there points elsewhere (or the match falls off the image), so the left-right check makes them NaN;
+    # without the check (the file before it) 1 % of them were
+    left, right = _shifted_pair(17)
+    disp = ONNXDisparity().compute(left, right)
+    assert np.isnan(disp[:, :12]).mean() > 0.9
+    assert np.isfinite(disp[16:-16, 48:-16]).mean() > 0.95
 
 
 def test_onnx_sparse_defaults_to_the_bundled_pair_and_uses_the_guess():

@@ -56,6 +56,12 @@ LOCAL_BINS = 2
 #: TinyStereoNetFast's output is NaN where less than this share of the matching distribution lies within
 #: LOCAL_BINS of its peak: the majority rule, not a tuned value (the model card reports the coverage).
 MIN_MASS = 0.5
+#: A pixel is also invalid where the left and right views disagree: the right view's winner at
+#: ``x - d*`` (the best bin over the same logits, read along the right image) is more than this many
+#: 1/4-resolution bins from ``d*`` (the left-right check of SGBM's ``disp12MaxDiff``). One bin: the
+#: two winners are integer bins of a coarse volume, so a tolerance of one absorbs their rounding;
+#: fixed before any evaluation, not tuned. None = no check.
+LR_MAX_BINS = 1
 
 
 
@@ -173,12 +179,14 @@ class TinyStereoNetFast(_StereoMatching):
     (DepthToSpace) instead of Resize at full resolution.
     """
 
-    def __init__(self, max_disp_px: int = 128, *, min_mass: float = MIN_MASS) -> None:
+    def __init__(self, max_disp_px: int = 128, *, min_mass: float = MIN_MASS,
+                 lr_max_bins: int | None = LR_MAX_BINS) -> None:
         super().__init__()
         assert max_disp_px % 4 == 0
         self.D = max_disp_px // 4
-        # not a buffer: the invalidation rule is not learned, and the checkpoints do not carry it
+        # not buffers: the invalidation rules are not learned, and the checkpoints do not carry them
         self.min_mass = float(min_mass)
+        self.lr_max_bins = lr_max_bins
         self.f2 = conv(3, 8, 2)
         self.f4 = nn.Sequential(conv(8, 16, 2), conv(16, 16))
         self.corr = nn.Conv2d(16, 8, 1)
@@ -227,13 +235,33 @@ class TinyStereoNetFast(_StereoMatching):
         d1 = self.up2(d2 * 2.0) + F.pixel_shuffle(r[:, 1:], 2)
         if all_outputs:
             return d1, self.up2(self.up2(d4 * 4.0)), logits
-        if self.min_mass <= 0:
+        if self.min_mass <= 0 and self.lr_max_bins is None:
             return d1
         # invalid (NaN) where less than min_mass of the softmax lies within LOCAL_BINS of the winner: a
         # matching distribution with no clear peak (occlusions, textureless or repeated texture)
         mass = sums[:, 1:] / F.conv2d(exp, self.soft_weight[1:])
-        keep = F.interpolate(mass, scale_factor=4.0, mode="nearest") >= self.min_mass
+        keep4 = mass >= self.min_mass
+        if self.lr_max_bins is not None:
+            keep4 = keep4 & self.left_right_consistent(logits)
+        keep = F.interpolate(keep4.to(d1.dtype), scale_factor=4.0, mode="nearest") > 0.5
         return torch.where(keep, d1, torch.full_like(d1, float("nan")))
+
+    def left_right_consistent(self, logits: torch.Tensor) -> torch.Tensor:
+        """``[B, 1, h, w]`` bool: the left winner ``d*(x)`` and the right view's winner at ``x - d*(x)`` agree.
+
+        ``logits[:, d, :, x]`` scores left pixel ``x`` against right pixel ``x - d``; read along the
+        right image, right pixel ``r`` has the candidates ``logits[:, d, :, r + d]`` (the volume
+        skewed by one column per bin), and its winner is their argmax. Left pixels whose match falls
+        left of the image (``x - d* < 0``) are inconsistent.
+        """
+        w = logits.shape[-1]
+        best_l = logits.argmax(1, keepdim=True)
+        padded = F.pad(logits, (0, self.D), value=-1e4)  # no candidate beyond the right border
+        skewed = torch.cat([padded[:, d:d + 1, :, d:d + w] for d in range(self.D)], 1)
+        best_r = skewed.argmax(1, keepdim=True)
+        x_r = torch.arange(w, device=logits.device).view(1, 1, 1, w) - best_l
+        back = torch.gather(best_r, 3, x_r.clamp(min=0))
+        return (x_r >= 0) & ((back - best_l).abs() <= self.lr_max_bins)
 
 
 # --------------------------------------------------------------------------- sparse flow
