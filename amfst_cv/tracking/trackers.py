@@ -7,6 +7,12 @@ Every tracker follows ``N`` query points through a video, one frame at a time::
     for frame, mask in stream:
         step = tracker.track(frame, mask=mask)     # a Step per frame
 
+What a frame needs that depends on no tracking state (the flow features, the
+global motion from the previous frame) can be made ahead, in another thread:
+``prepared = tracker.prepare_frame(frame, previous_prepared)``, then
+``tracker.track(frame, mask=mask, prepared=prepared)`` (the pipeline's
+prefetch thread does this; the tracks are the same bits).
+
 Per frame ``t`` each tracker
 
 1. prepares the frame's flow features once (kept in the frame memory);
