@@ -580,12 +580,13 @@ def _check_memory(n_points: int, tracker, frame: np.ndarray) -> None:
     """Stop before the run starts when its estimated memory exceeds what the machine has free.
 
     The tracks are streamed to disk, so the video's length does not count: one step's working
-    set over the tracker's candidates and the frames of features its memory holds.
+    set over the tracker's candidates, the frames of features its memory holds, and those prepared
+    ahead by the prefetch thread (its queue, the one being made and the previous one).
     """
     from ..tracking.memory import estimate_run_bytes
 
     need = estimate_run_bytes(n_points, 0, tracker.k, frame_bytes=frame.shape[0] * frame.shape[1],
-                              frames_held=tracker.frames_held_bound())
+                              frames_held=tracker.frames_held_bound() + PREFETCH_FRAMES + 2)
     have = available_memory_bytes()
     if have is not None and need > MEMORY_SHARE * have:
         raise InputError(f"{n_points} points need about {need / 2**30:.1f} GiB, more than "
