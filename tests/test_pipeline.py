@@ -66,6 +66,12 @@ def test_segment_callable_and_rectify_pairs(clip):
     assert out[0].index == 10 and out[-1].index == 15
     np.testing.assert_array_equal(out[-1].source_frame_video, np.where(out[-1].step.source_frame >= 0,
                                                                        out[-1].step.source_frame + 10, -1))
+    # prefetched, the frames are prepared after rectification: the same tracks
+    ahead = list(pipeline.run(pairs, query, make_tracker("chain"), segment=segment, rectify=rectify, start_frame=10,
+                              prefetch=2))
+    for a, b in zip(ahead, out):
+        np.testing.assert_array_equal(a.step.positions_xy, b.step.positions_xy)
+        np.testing.assert_array_equal(a.step.visible, b.step.visible)
     with pytest.raises(ValueError, match="masks or segment, not both"):
         next(pipeline.run(pairs, query, make_tracker("chain"), masks=masks, segment=segment))
     with pytest.raises(ValueError, match="frames is empty"):
