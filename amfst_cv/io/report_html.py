@@ -248,12 +248,22 @@ def _flatten(mapping: Mapping[str, Any], prefix: str = "") -> list[tuple[str, st
 # plots (matplotlib Agg canvas, PNG bytes)
 # ----------------------------------------------------------------------------------------------------------
 
-def _figure_canvas(width_in: float, height_in: float, ncols: int = 1):
+#: Figure margins, inches (left, right, bottom, top): room for tick labels, axis labels and the title.
+#: Fixed margins instead of matplotlib's constrained layout, which draws every figure again to measure
+#: it: the 9 plots of a 100-frame amfst track run took 2.4 s with it and 1.3 s without.
+_MARGINS_IN = (0.75, 0.2, 0.6, 0.4)
+
+
+def _figure_canvas(width_in: float, height_in: float, ncols: int = 1, *,
+                   margins_in: tuple[float, float, float, float] = _MARGINS_IN, wspace: float = 0.22):
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(width_in, height_in), layout="constrained")
+    fig = Figure(figsize=(width_in, height_in))
     FigureCanvasAgg(fig)
+    left, right, bottom, top = margins_in
+    fig.subplots_adjust(left=left / width_in, right=1.0 - right / width_in, bottom=bottom / height_in,
+                        top=1.0 - top / height_in, wspace=wspace)
     axes = [fig.add_subplot(1, ncols, i + 1) for i in range(ncols)]
     return fig, axes
 
@@ -350,7 +360,7 @@ def _plot_epe_matrix(d: FrameDecision, start: int, tau_px: float | None) -> byte
 
     epe = d.epe_matrix
     f, n = epe.shape
-    fig, (ax,) = _figure_canvas(9, max(1.8, 0.9 + 0.32 * f))
+    fig, (ax,) = _figure_canvas(9, max(1.8, 0.9 + 0.32 * f), margins_in=(0.95, 0.1, 0.5, 0.3))
     vmax = 4.0 * tau_px if tau_px else max(1.0, float(np.nanmax(np.where(np.isfinite(epe), epe, 0))))
     cmap = colormaps["viridis"].with_extremes(over="#f2c14e", bad="#7a7a7a")
     shown = np.where(np.isfinite(epe), epe, np.nan)
@@ -372,7 +382,8 @@ def _plot_epe_matrix(d: FrameDecision, start: int, tau_px: float | None) -> byte
 def _plot_sources(d: FrameDecision, start: int) -> bytes:
     img = d.image[..., ::-1]
     h, w = img.shape[:2]
-    fig, (ax,) = _figure_canvas(max(4.0, 7.0 * w / max(w, h)) + 2.2, max(3.0, 7.0 * h / max(w, h)))
+    fig, (ax,) = _figure_canvas(max(4.0, 7.0 * w / max(w, h)) + 2.2, max(3.0, 7.0 * h / max(w, h)),
+                                margins_in=(0.1, 2.2, 0.1, 0.35))  # the legend sits in the right margin
     ax.imshow(img)
     sources = sorted({int(s) for s in d.source_frame if s >= 0})
     colours = ["#e6194b", "#3cb44b", "#4363d8", "#f58231", "#911eb4", "#42d4f4", "#f032e6", "#bfef45", "#fabed4"]
