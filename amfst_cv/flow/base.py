@@ -41,6 +41,11 @@ class FlowBackend(Protocol):
     def prepare(self, frame: np.ndarray) -> Any:
         """Compute the per-frame features of ``frame``.
 
+        It may run in another thread than :meth:`track`, while ``track`` runs
+        on earlier frames (the pipeline prepares frames ahead in its prefetch
+        thread, :func:`amfst_cv.pipeline.run`): it must not change state that
+        ``track`` reads, and must not depend on the order of calls.
+
         Parameters
         ----------
         frame : numpy.ndarray, shape (H, W, 3) uint8 BGR, or (H, W) uint8 grey
