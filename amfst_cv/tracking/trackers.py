@@ -292,9 +292,9 @@ class Step:
     flow_calls : int
         Backend ``track`` calls made at this frame.
     prepare_calls : int
-        Backend ``prepare`` calls made at this frame, counted as they happen
-        (1 by design: features are computed once per frame and reused by every
-        back-check).
+        Backend ``prepare`` calls made for this frame, at the step or ahead
+        (:meth:`prepare_frame`; 1 by design: features are computed once per
+        frame and reused by every back-check).
     flow_seconds : float
         Wall time during which a backend ``prepare`` or ``track`` call was
         running (with concurrent calls, the union of their intervals; so
@@ -501,20 +501,16 @@ class _Tracker:
                              time.perf_counter() - t0)
 
     def _take_prepared(self, frame: np.ndarray, prepared: PreparedFrame | None) -> PreparedFrame:
-        """``prepared`` checked against ``frame``, or the frame prepared now (counted in the step)."""
+        """``prepared`` checked against ``frame``, or the frame prepared now; counted in the step either way."""
         if prepared is None:
-            features = self._prepare(frame)
-            t0 = time.perf_counter()
-            image = None if self.config.motion.model == "none" else motion_image(frame, self.config.motion)
-            self._flow_seconds += time.perf_counter() - t0
-            return PreparedFrame(frame, features, image, None, None, 0.0)
-        if not isinstance(prepared, PreparedFrame):
+            prepared = self.prepare_frame(frame)  # no previous: the step estimates the global motion itself
+        elif not isinstance(prepared, PreparedFrame):
             raise TypeError(f"prepared must be a PreparedFrame, got {type(prepared).__name__}")
-        if prepared.frame is not frame:
+        elif prepared.frame is not frame:
             raise ValueError("prepared was made from another frame than the one given: "
                              "pass the frame given to prepare_frame")
         self._flow_seconds += prepared.seconds
-        self._prepare_count += 1  # made once for this frame, ahead
+        self._prepare_count += 1  # one backend prepare per frame, now or ahead
         return prepared
 
     def init(self, frame: np.ndarray, query_xy, *, prepared: PreparedFrame | None = None) -> Step:
@@ -668,13 +664,6 @@ class _Tracker:
         self.close()
 
     # -- shared machinery -------------------------------------------------
-    def _prepare(self, frame: np.ndarray) -> Any:
-        t0 = time.perf_counter()
-        features = self.flow.prepare(frame)
-        self._flow_seconds += time.perf_counter() - t0
-        self._prepare_count += 1
-        return features
-
     def _take_prepare_calls(self) -> int:
         """Backend ``prepare`` calls since the last step (reset)."""
         count, self._prepare_count = self._prepare_count, 0
