@@ -84,18 +84,20 @@ class _StereoMatching(nn.Module):
         h2 = self.f2(n)
         return h2, self.f4(h2), F.avg_pool2d(n, 4)
 
-    def local_soft_argmin(self, logits: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def local_soft_argmin(self, logits: torch.Tensor
+                          ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """``sum_d d e^{l_d} / sum_d e^{l_d}`` over the bins within LOCAL_BINS of the best one.
 
         A plain soft-argmin over all bins is pulled off by every other mode of the volume. Returns
-        the 1/4-resolution disparity ``[B, 1, h, w]``, ``e^{l - max l}`` ``[B, D, h, w]`` and the
-        two local sums ``[B, 2, h, w]`` (``sum d e``, ``sum e``).
+        the 1/4-resolution disparity ``[B, 1, h, w]``, ``e^{l - max l}`` ``[B, D, h, w]``, the
+        two local sums ``[B, 2, h, w]`` (``sum d e``, ``sum e``) and the best bin ``[B, 1, h, w]``
+        (int64, the left-right check reuses it).
         """
-        best = logits.argmax(1, keepdim=True).to(logits.dtype)
-        near = ((self.disp_values - best).abs() <= LOCAL_BINS).to(logits.dtype)
+        best = logits.argmax(1, keepdim=True)
+        near = ((self.disp_values - best.to(logits.dtype)).abs() <= LOCAL_BINS).to(logits.dtype)
         exp = torch.exp(logits - logits.amax(1, keepdim=True))
         sums = F.conv2d(exp * near, self.soft_weight)
-        return sums[:, :1] / sums[:, 1:], exp, sums
+        return sums[:, :1] / sums[:, 1:], exp, sums, best
 
 
 class TinyStereoNet(_StereoMatching):
@@ -142,7 +144,7 @@ class TinyStereoNet(_StereoMatching):
         y = F.interpolate(y, size=x.shape[-2:], mode="bilinear", align_corners=False)
         x = self.up(torch.cat([x, y], 1))
         logits = self.logits(x) + self.raw_scale * raw + self.vol_scale * vol
-        d4, _, _ = self.local_soft_argmin(logits)  # 1/4-resolution pixels
+        d4, _, _, _ = self.local_soft_argmin(logits)  # 1/4-resolution pixels
         d2 = F.interpolate(d4 * 2.0, scale_factor=2.0, mode="bilinear", align_corners=False)
         d2 = d2 + self.refine(torch.cat([l2, d2 / 32.0], 1))
         d1 = F.interpolate(d2 * 2.0, scale_factor=2.0, mode="bilinear", align_corners=False)
@@ -227,7 +229,7 @@ class TinyStereoNetFast(_StereoMatching):
         y = F.interpolate(self.down(x), size=x.shape[-2:], mode="nearest")
         x = self.up(torch.cat([x, y], 1))
         logits = self.logits(x) + self.raw_scale * raw + self.vol_scale * vol
-        d4, exp, sums = self.local_soft_argmin(logits)
+        d4, exp, sums, best = self.local_soft_argmin(logits)
         d2 = self.up2(d4 * 2.0)
         r = self.refine2(torch.cat([l2, d2 / 32.0], 1))
         d2 = d2 + r[:, :1]
@@ -242,12 +244,13 @@ class TinyStereoNetFast(_StereoMatching):
         mass = sums[:, 1:] / F.conv2d(exp, self.soft_weight[1:])
         keep4 = mass >= self.min_mass
         if self.lr_max_bins is not None:
-            keep4 = keep4 & self.left_right_consistent(logits)
+            keep4 = keep4 & self.left_right_consistent(logits, best)
         keep = F.interpolate(keep4.to(d1.dtype), scale_factor=4.0, mode="nearest") > 0.5
         return torch.where(keep, d1, torch.full_like(d1, float("nan")))
 
-    def left_right_consistent(self, logits: torch.Tensor) -> torch.Tensor:
-        """``[B, 1, h, w]`` bool: the left winner ``d*(x)`` and the right view's winner at ``x - d*(x)`` agree.
+    def left_right_consistent(self, logits: torch.Tensor, best_l: torch.Tensor) -> torch.Tensor:
+        """``[B, 1, h, w]`` bool: the left winner ``d*(x)`` (``best_l``, int64) and the right view's winner at
+        ``x - d*(x)`` agree.
 
         ``logits[:, d, :, x]`` scores left pixel ``x`` against right pixel ``x - d``; read along the
         right image, right pixel ``r`` has the candidates ``logits[:, d, :, r + d]`` (the volume
@@ -255,7 +258,6 @@ class TinyStereoNetFast(_StereoMatching):
         left of the image (``x - d* < 0``) are inconsistent.
         """
         w = logits.shape[-1]
-        best_l = logits.argmax(1, keepdim=True)
         padded = F.pad(logits, (0, self.D), value=-1e4)  # no candidate beyond the right border
         skewed = torch.cat([padded[:, d:d + 1, :, d:d + w] for d in range(self.D)], 1)
         best_r = skewed.argmax(1, keepdim=True)
