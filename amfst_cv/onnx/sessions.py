@@ -92,8 +92,9 @@ class SessionConfig(Config):
         tracker makes many short runs (the sparse plug-in's point graph, several
         a frame) between which the spinning threads take the cores from OpenCV's
         LK, the decoder and the encoder. A-MFST4 on the bundled sparse pair, hard
-        preset seed 100, 60 frames: 267 ms a frame spinning, 183 ms not, the
-        same tracks (README, Learned plug-ins).
+        preset seed 100, 60 frames, alternating runs of ``tools/bench_core.py``:
+        223-225 ms a frame spinning, 147-166 ms not, the same tracks (README,
+        Learned plug-ins).
     """
 
     providers: tuple[str, ...] = ("CPUExecutionProvider",)
