@@ -91,7 +91,8 @@ def table(rows: list[dict]) -> str:
     head = "| tracker | frames | points | wall s | CPU s | fps | frame ms | tracker ms | peak RSS MiB | us/pt/frame |"
     lines = [head, "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        lines.append(f"| {r['tracker']} | {r['frames']} | {r['points']} | {r['wall_s']:.1f} | {r['cpu_s']:.1f} | {r['fps']:.1f} | "
+        lines.append(f"| {r['tracker']} | {r['frames']} | {r['points']} | {r['wall_s']:.1f} | {r['cpu_s']:.1f} | "
+                     f"{r['fps']:.1f} | "
                      f"{r['frame_ms']:.1f} | {r['tracker_ms']:.1f} | {r['peak_rss_mib']:.0f} | "
                      f"{r['us_per_point']:.2f} |")
     return "\n".join(lines)
