@@ -33,10 +33,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from common import REPO, export_onnx, seed_everything, torch  # noqa: E402
+from common import REPO, seed_everything, torch  # noqa: E402
 import data  # noqa: E402
 from nets import LR_MAX_BINS, MIN_MASS, TinyStereoNetFast  # noqa: E402
-from train_stereo import MAX_DISP_PX, batch, middlebury_error  # noqa: E402
+from train_stereo import MAX_DISP_PX, batch, export_stereo, middlebury_error  # noqa: E402
 
 VARIANTS = {"mass": dict(min_mass=MIN_MASS, lr_max_bins=None),
             "mass+lr": dict(min_mass=MIN_MASS, lr_max_bins=LR_MAX_BINS),
@@ -61,10 +61,7 @@ def reexport(model: Path, out: Path) -> None:
 
     doc = onnx.load(str(model)).doc_string
     net = load_from_onnx(model)  # the constructor's defaults: the rules a training run exports
-    example = torch.zeros(1, 3, 64, 96)
-    sha = export_onnx(net, (example, example), out, input_names=("left", "right"), output_names=("disparity",),
-                      dynamic_axes={"left": {2: "H", 3: "W"}, "right": {2: "H", 3: "W"},
-                                    "disparity": {2: "H", 3: "W"}}, doc=doc)
+    sha = export_stereo(net, out, doc=doc)
     print(f"wrote {out} (sha256 {sha})")
 
 

@@ -100,6 +100,14 @@ def middlebury_error(net, data_dir) -> dict:
             "coverage_pct": float(100 * ok.sum() / truth.sum())}
 
 
+def export_stereo(net, path, *, doc: str) -> str:
+    """Export ``net`` in the stereo contract (``left``, ``right`` -> ``disparity``, any H and W); its SHA-256."""
+    example = torch.zeros(1, 3, 64, 96)
+    return export_onnx(net, (example, example), path, input_names=("left", "right"), output_names=("disparity",),
+                       dynamic_axes={"left": {2: "H", 3: "W"}, "right": {2: "H", 3: "W"},
+                                     "disparity": {2: "H", 3: "W"}}, doc=doc)
+
+
 def main() -> None:
     p = base_parser(__doc__.splitlines()[0], steps=7000, out="stereo", export="tiny_stereo.onnx")
     p.add_argument("--batch", type=int, default=6)
@@ -142,12 +150,8 @@ def main() -> None:
             return
     wall = time.time() - t0
     net.eval()
-    example = torch.zeros(1, 3, 64, 96)
-    sha = export_onnx(net, (example, example), args.export, input_names=("left", "right"),
-                      output_names=("disparity",),
-                      dynamic_axes={"left": {2: "H", 3: "W"}, "right": {2: "H", 3: "W"},
-                                    "disparity": {2: "H", 3: "W"}},
-                      doc=f"{NETS[args.net].__name__}, max disparity {MAX_DISP_PX} px, seed {args.seed}, {args.steps} steps")
+    sha = export_stereo(net, args.export,
+                        doc=f"{NETS[args.net].__name__}, max disparity {MAX_DISP_PX} px, seed {args.seed}, {args.steps} steps")
     result = {"steps": args.steps, "seed": args.seed, "threads": args.threads, "wall_s_this_run": round(wall, 1),
               "onnx": str(args.export.relative_to(REPO) if args.export.is_relative_to(REPO) else args.export),
               "sha256": sha, "middlebury": middlebury_error(net, args.data), "loss_log": log[-5:]}
