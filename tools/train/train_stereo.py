@@ -150,8 +150,8 @@ def main() -> None:
             return
     wall = time.time() - t0
     net.eval()
-    sha = export_stereo(net, args.export,
-                        doc=f"{NETS[args.net].__name__}, max disparity {MAX_DISP_PX} px, seed {args.seed}, {args.steps} steps")
+    doc = f"{NETS[args.net].__name__}, max disparity {MAX_DISP_PX} px, seed {args.seed}, {args.steps} steps"
+    sha = export_stereo(net, args.export, doc=doc)
     result = {"steps": args.steps, "seed": args.seed, "threads": args.threads, "wall_s_this_run": round(wall, 1),
               "onnx": str(args.export.relative_to(REPO) if args.export.is_relative_to(REPO) else args.export),
               "sha256": sha, "middlebury": middlebury_error(net, args.data), "loss_log": log[-5:]}
