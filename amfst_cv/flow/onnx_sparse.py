@@ -41,9 +41,9 @@ A point graph without ``init_points`` ignores ``init_xy``.
 
 Without model files the backend runs the package's own trained pair,
 ``amfst_cv/models/tiny_sparse_encoder.onnx`` and ``tiny_sparse_points.onnx``
-(model card ``amfst_cv/models/tiny_sparse.md``): strip-map features at
-strides 2, 4 and 8, and a coarse-to-fine correlation head that starts at the
-initial guess.
+(model card ``amfst_cv/models/tiny_sparse.md``): zero-padded, channels-last
+feature maps at strides 2, 4 and 8 (4.5 MB a frame at 640x512), and a
+coarse-to-fine correlation head that starts at the initial guess.
 
 References
 ----------

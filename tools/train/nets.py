@@ -269,27 +269,23 @@ class TinyStereoNetFast(_StereoMatching):
 # --------------------------------------------------------------------------- sparse flow
 
 
-#: Feature levels: stride px, channels, strip length S (the widest window side), padding px.
-LEVELS = {"f2": (2, 8, 4, 2), "f4": (4, 16, 6, 3), "f8": (8, 16, 8, 4)}
+#: Feature levels: stride px, channels, zero padding in feature pixels (covers the widest window, 2r + 2).
+LEVELS = {"f2": (2, 8, 2), "f4": (4, 16, 3), "f8": (8, 16, 4)}
 
-#: (level, window radius in feature pixels) per stage, coarse to fine; 2r + 2 <= the level's S.
+#: (level, window radius in feature pixels) per stage, coarse to fine; r + 1 <= the level's padding.
 STAGES = (("f8", 3), ("f8", 2), ("f4", 2), ("f2", 1))
 
 
-def strips(fmap: torch.Tensor, s: int, p: int) -> torch.Tensor:
-    """Zero-pad ``[B, C, h, w]`` by ``p`` and stack ``s`` horizontal neighbours: ``[B, h+2p, w+2p, s*C]``.
-
-    Cell ``(y, x)`` holds the features of padded pixels ``(y, x) .. (y, x+s-1)``,
-    so a point's ``S x S`` window is ``S`` gathered rows instead of ``S^2``
-    gathered pixels (onnxruntime's Gather pays per index).
-    """
-    w2 = fmap.shape[-1] + 2 * p
-    padded = F.pad(fmap, (p, p + s - 1, p, p))
-    return torch.cat([padded[..., k:k + w2] for k in range(s)], 1).permute(0, 2, 3, 1)
-
-
 class TinySparseEncoder(nn.Module):
-    """Unit-length features (correlations are cosines) at strides 2, 4, 8, as strip maps."""
+    """Unit-length features (correlations are cosines) at strides 2, 4, 8, zero-padded, channels last.
+
+    Each level comes out as ``[B, h + 2p, w + 2p, C]``: the padding lets a window near the border be
+    gathered without bounds tests, and channels last make a feature pixel one contiguous row, so
+    :func:`gather_window` fetches a ``S x S`` window as ``S^2`` rows of one Gather. (The first export
+    emitted "strip maps", each cell holding its row's next ``S`` pixels, to gather ``S`` rows instead;
+    building them was half of the encoder's time and 22 MB a frame at 640x512, for a point graph that
+    is no faster, and the same weights give the same answers in both layouts.)
+    """
 
     def __init__(self) -> None:
         super().__init__()
@@ -301,44 +297,46 @@ class TinySparseEncoder(nn.Module):
         self.o8 = nn.Conv2d(24, LEVELS["f8"][1], 3, 1, 1)
 
     def forward(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """``[B, 3, H, W]`` RGB 0-255 -> strip maps ``f2, f4, f8`` (see :func:`strips`)."""
+        """``[B, 3, H, W]`` RGB 0-255 -> padded channels-last maps ``f2, f4, f8`` ``[B, h+2p, w+2p, C]``."""
         h2 = self.s2(normalise(image))
         h4 = self.s4(h2)
         h8 = self.s8(h4)
         out = []
         for name, o, h in (("f2", self.o2, h2), ("f4", self.o4, h4), ("f8", self.o8, h8)):
-            _, _, s, p = LEVELS[name]
-            out.append(strips(F.normalize(o(h), dim=1), s, p))
+            p = LEVELS[name][2]
+            out.append(F.pad(F.normalize(o(h), dim=1), (p, p, p, p)).permute(0, 2, 3, 1))
         return tuple(out)
 
 
-def gather_window(smap: torch.Tensor, q: torch.Tensor, r: int, level: str) -> tuple[torch.Tensor, torch.Tensor]:
-    """The ``S' x S'`` integer-grid features (``S' = 2r + 2``) around feature coordinates ``q``.
+def gather_window(pmap: torch.Tensor, q: torch.Tensor, r: int, level: str) -> tuple[torch.Tensor, torch.Tensor]:
+    """The ``S x S`` integer-grid features (``S = 2r + 2``) around feature coordinates ``q``.
 
     Parameters
     ----------
-    smap : ``[B, h+2p, w+2p, S*C]`` strip map of the level
+    pmap : ``[B, h+2p, w+2p, C]`` padded map of the level (:class:`TinySparseEncoder`)
     q : ``[B, N, 2]`` feature-map coordinates ``(x, y)`` (pixel centres at integers)
 
     Returns
     -------
-    window : ``[B, N, S'*S', C]``, rows y then x, starting at ``floor(q) - r``
+    window : ``[B, N, S*S, C]``, rows y then x, starting at ``floor(q) - r``
     frac : ``[B, N, 2]``, ``q - floor(q)``
 
     Correlations are linear in the features, so interpolating the integer-grid
     correlations afterwards (:func:`interpolate`) is exact bilinear sampling.
+    Windows reaching past the padding are clamped to the map's edge.
     """
-    _, c, s, p = LEVELS[level]
-    b, hp, wp, _ = smap.shape
+    p = LEVELS[level][2]
+    b, hp, wp, c = pmap.shape
     sw = 2 * r + 2
     fl = torch.floor(q)
     base = fl.long() - r + p
-    bx = base[..., 0:1].clamp(0, wp - 1)  # [B, N, 1]
-    iy = (base[..., 1:2] + torch.arange(sw, device=q.device)).clamp(0, hp - 1)  # [B, N, S']
-    batch = torch.arange(b, device=q.device).view(b, 1, 1)
-    idx = (batch * hp + iy) * wp + bx
-    rows = smap.reshape(b * hp * wp, s * c)[idx.reshape(-1)].reshape(b, q.shape[1], sw, s, c)
-    return rows[:, :, :, :sw].reshape(b, q.shape[1], sw * sw, c), q - fl
+    d = torch.arange(sw, device=q.device)
+    ix = (base[..., 0:1] + d).clamp(0, wp - 1)  # [B, N, S]
+    iy = (base[..., 1:2] + d).clamp(0, hp - 1)
+    batch = torch.arange(b, device=q.device).view(b, 1, 1, 1)
+    idx = (batch * hp + iy[..., :, None]) * wp + ix[..., None, :]  # [B, N, S, S]
+    rows = pmap.reshape(b * hp * wp, c)[idx.reshape(-1)]
+    return rows.reshape(b, q.shape[1], sw * sw, c), q - fl
 
 
 def interpolate(grid: torch.Tensor, frac: torch.Tensor) -> torch.Tensor:
@@ -367,7 +365,7 @@ class TinySparsePoints(nn.Module):
 
     def forward(self, src_f2, src_f4, src_f8, dst_f2, dst_f4, dst_f8, src_points, init_points,
                 all_outputs: bool = False):
-        """Strip maps ``[B, ., ., .]`` (or unbatched), points ``[B, N, 2]`` (or ``[N, 2]``), pixels."""
+        """Padded maps ``[B, ., ., C]`` (or unbatched), points ``[B, N, 2]`` (or ``[N, 2]``), pixels."""
         src_maps = {"f2": src_f2, "f4": src_f4, "f8": src_f8}
         dst_maps = {"f2": dst_f2, "f4": dst_f4, "f8": dst_f8}
         batched = src_points.dim() == 3

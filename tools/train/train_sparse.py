@@ -66,6 +66,43 @@ def batch(rng, textures, bank, *, size: int, crop_hw: tuple[int, int], points: i
     return rgb(im0), rgb(im1), t(src), t(dst), t(vis), t(guess)
 
 
+class Unbatched(torch.nn.Module):
+    """The encoder on one image, its maps without the batch axis (the ``sparse-encoder`` contract's layout)."""
+
+    def __init__(self, encoder) -> None:
+        super().__init__()
+        self.encoder = encoder
+
+    def forward(self, image):
+        return tuple(f[0] for f in self.encoder(image))
+
+
+#: The encoder's outputs, fed to the point graph as src_<name> / dst_<name>.
+FEATURES = ("f2", "f4", "f8")
+
+
+def export_sparse(enc, head, encoder_path, points_path, *, doc_encoder: str, doc_points: str) -> tuple[str, str]:
+    """Export the pair in the ``sparse-encoder`` / ``sparse-points`` contracts (any H, W and N); their SHA-256."""
+    enc.eval(), head.eval()
+    image = torch.zeros(1, 3, 64, 96)
+    sha_e = export_onnx(Unbatched(enc), (image,), encoder_path, input_names=("image",), output_names=FEATURES,
+                        dynamic_axes={"image": {2: "H", 3: "W"},
+                                      **{n: {0: f"{n}_h", 1: f"{n}_w"} for n in FEATURES}},
+                        doc=doc_encoder)
+    with torch.no_grad():
+        feats = Unbatched(enc)(image)
+    pts = torch.tensor([[10.0, 12.0], [40.0, 30.0]])
+    inputs = [f"src_{n}" for n in FEATURES] + [f"dst_{n}" for n in FEATURES] + ["src_points", "init_points"]
+    sha_p = export_onnx(head, (*feats, *feats, pts, pts), points_path, input_names=inputs,
+                        output_names=("dst_points", "confidence"),
+                        dynamic_axes={**{f"{side}_{n}": {0: f"{n}_h", 1: f"{n}_w"} for side in ("src", "dst")
+                                         for n in FEATURES},
+                                      "src_points": {0: "N"}, "init_points": {0: "N"},
+                                      "dst_points": {0: "N"}, "confidence": {0: "N"}},
+                        doc=doc_points)
+    return sha_e, sha_p
+
+
 def main() -> None:
     p = base_parser(__doc__.splitlines()[0], steps=6000, out="sparse", export="tiny_sparse_encoder.onnx")
     p.add_argument("--export-points", default=None, help="point graph file (default: beside --export)")
@@ -117,37 +154,13 @@ def main() -> None:
             save_checkpoint(ckpt, modules, opt, step + 1)
         if args.stop_at is not None and step + 1 >= args.stop_at:
             save_checkpoint(ckpt, modules, opt, step + 1)
-            return
             (args.out / "log.json").write_text(json.dumps(log))
+            return
     wall = time.time() - t0
-    enc.eval(), head.eval()
-
-    class Unbatched(torch.nn.Module):
-        def __init__(self, encoder):
-            super().__init__()
-            self.encoder = encoder
-
-        def forward(self, image):
-            return tuple(f[0] for f in self.encoder(image))
-
-    image = torch.zeros(1, 3, 64, 96)
     points_path = args.export.with_name(args.export_points or "tiny_sparse_points.onnx")
-    names = ("f2", "f4", "f8")
-    sha_e = export_onnx(Unbatched(enc), (image,), args.export, input_names=("image",), output_names=names,
-                        dynamic_axes={"image": {2: "H", 3: "W"},
-                                      **{n: {0: f"{n}_h", 1: f"{n}_w"} for n in names}},
-                        doc=f"TinySparseEncoder, seed {args.seed}, {args.steps} steps")
-    with torch.no_grad():
-        feats = Unbatched(enc)(image)
-    pts = torch.tensor([[10.0, 12.0], [40.0, 30.0]])
-    inputs = [f"src_{n}" for n in names] + [f"dst_{n}" for n in names] + ["src_points", "init_points"]
-    sha_p = export_onnx(head, (*feats, *feats, pts, pts), points_path, input_names=inputs,
-                        output_names=("dst_points", "confidence"),
-                        dynamic_axes={**{f"{side}_{n}": {0: f"{n}_h", 1: f"{n}_w"} for side in ("src", "dst")
-                                         for n in names},
-                                      "src_points": {0: "N"}, "init_points": {0: "N"},
-                                      "dst_points": {0: "N"}, "confidence": {0: "N"}},
-                        doc=f"TinySparsePoints, seed {args.seed}, {args.steps} steps")
+    sha_e, sha_p = export_sparse(enc, head, args.export, points_path,
+                                 doc_encoder=f"TinySparseEncoder, seed {args.seed}, {args.steps} steps",
+                                 doc_points=f"TinySparsePoints, seed {args.seed}, {args.steps} steps")
     result = {"steps": args.steps, "seed": args.seed, "threads": args.threads, "wall_s_this_run": round(wall, 1),
               "sha256": {"encoder": sha_e, "points": sha_p}, "loss_log": log[-5:]}
     (args.out / "result.json").write_text(json.dumps(result, indent=1))
