@@ -90,6 +90,35 @@ def test_h264_readback_codec_pixfmt_frames_and_values(tmp_path):
     assert sorted(os.listdir(tmp_path)) == ["clip.mp4"]
 
 
+def _x264_options(path) -> dict[str, str]:
+    """The encoder settings libx264 writes into the stream (its SEI text), as ``{name: value}``."""
+    found = re.search(rb"x264 - core .*? options: ([ -~]*)", path.read_bytes())
+    if found is None:
+        pytest.skip("this PyAV build encodes H.264 without libx264 (no crf or preset to check)")
+    return dict(item.split("=", 1) for item in found.group(1).decode().split() if "=" in item)
+
+
+def test_review_videos_are_encoded_cheaply_and_data_clips_carefully(tmp_path):
+    from types import SimpleNamespace
+
+    from amfst_cv.io.video import H264_CRF, REVIEW_H264_CRF
+    from amfst_cv.pipeline.sinks import VideoSink
+
+    frames = _smooth_frames()
+    _write(tmp_path / "data.mp4", frames)
+    sink = VideoSink(tmp_path / "review.mp4", FPS, size_wh=(W, H))
+    pts = np.float32([[10.0, 12.0], [30.0, 20.0]])
+    for i, f in enumerate(frames):
+        sink.write(SimpleNamespace(frame=f, step=SimpleNamespace(positions_xy=pts, visible=np.ones(2, bool)),
+                                   mask=None, index=i))
+    sink.close()
+    data, review = _x264_options(tmp_path / "data.mp4"), _x264_options(tmp_path / "review.mp4")
+    # veryfast (the data default) keeps CABAC and the deblocking filter; ultrafast drops both
+    assert (data["cabac"], data["deblock"][0], float(data["crf"])) == ("1", "1", H264_CRF), data
+    assert (review["cabac"], review["deblock"][0], float(review["crf"])) == ("0", "0", REVIEW_H264_CRF), review
+    assert len(_read_pyav(tmp_path / "review.mp4")[4]) == N
+
+
 def test_h264_is_fast_start_moov_before_mdat(tmp_path):
     path = tmp_path / "clip.mp4"
     _write(path, _smooth_frames())

@@ -110,7 +110,7 @@ def _make_segmenter(args):
 def run(args: argparse.Namespace) -> int:
     """Run ``amfst segment``; returns the exit code."""
     from ..io.points import load_points
-    from ..io.video import AtomicVideoWriter, open_frames
+    from ..io.video import REVIEW_H264_CRF, REVIEW_H264_PRESET, AtomicVideoWriter, open_frames
     from ..segmentation.prompts import PromptConfig, depth_prompts
 
     out = check_out_dir(args.out)
@@ -139,7 +139,8 @@ def run(args: argparse.Namespace) -> int:
               "depth": depth is not None}
     try:
         with StagedOutputs(out) as staged:
-            with AtomicVideoWriter(staged.path("overlay.mp4"), fps=source.fps, size_wh=source.size_wh) as video:
+            with AtomicVideoWriter(staged.path("overlay.mp4"), fps=source.fps, size_wh=source.size_wh,
+                                   crf=REVIEW_H264_CRF, preset=REVIEW_H264_PRESET) as video:
                 frames = progress(zip(source.frame_indices, source), total=source.n_frames, desc="segment",
                                   quiet=args.quiet)
                 for i, (index, item) in enumerate(frames):

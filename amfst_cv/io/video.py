@@ -119,6 +119,15 @@ H264_ENCODERS: tuple[str, ...] = ("libx264", "h264")
 H264_CRF: int = 20
 H264_PRESET: str = "veryfast"
 
+#: libx264 settings of the annotated review videos (``pipeline.VideoSink``: ``amfst track``'s
+#: ``annotated.mp4``, ``amfst segment``'s overlay). Marks drawn on a frame compress poorly: on the
+#: apple clip (1296x720, 3397 trails) ``veryfast`` at crf 20 took 57 CPU ms a frame, more than the
+#: tracker. ``ultrafast`` at crf 23 took 12 ms with the same PSNR (29.1 against 28.9 dB) and 1.4x
+#: the bytes; on a 640x512 synthetic clip with 1140 trails 5.8 against 18.3 ms, 28.6 against 29.4 dB,
+#: 1.5x the bytes. Clips written as data (``amfst synth``) keep :data:`H264_CRF` / :data:`H264_PRESET`.
+REVIEW_H264_CRF: int = 23
+REVIEW_H264_PRESET: str = "ultrafast"
+
 # FFmpeg's AVColorSpace / AVColorRange values written into the H.264 stream (what OpenCV's I420 conversion does)
 _AVCOL_SPC_SMPTE170M = 6   # BT.601 matrix
 _AVCOL_RANGE_MPEG = 1      # limited ("tv") range, Y 16..235

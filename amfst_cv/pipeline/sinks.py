@@ -85,13 +85,20 @@ class VideoSink:
         Frame size; given, the file is opened now (every output exists before
         the loop starts), else at the first frame.
     style : AnnotationStyle, keyword-only
+    crf, preset : int, str, keyword-only
+        libx264 quality and speed (default :data:`~amfst_cv.io.video.REVIEW_H264_CRF` and
+        :data:`~amfst_cv.io.video.REVIEW_H264_PRESET`: a review video, cheap to encode).
     """
 
-    def __init__(self, path, fps: float, *, size_wh: tuple[int, int] | None = None, style=None) -> None:
+    def __init__(self, path, fps: float, *, size_wh: tuple[int, int] | None = None, style=None,
+                 crf: int | None = None, preset: str | None = None) -> None:
         from ..io.annotate import TrackAnnotator
+        from ..io.video import REVIEW_H264_CRF, REVIEW_H264_PRESET
 
         self.path = Path(path)
         self.fps = float(fps)
+        self.crf = REVIEW_H264_CRF if crf is None else crf
+        self.preset = REVIEW_H264_PRESET if preset is None else preset
         self.annotator = TrackAnnotator(style=style)
         self._writer = None
         self.frames_written = 0
@@ -102,7 +109,8 @@ class VideoSink:
         from ..io.video import AtomicVideoWriter
 
         # open() removes its temporary file itself when it fails (a signal or a codec error)
-        self._writer = AtomicVideoWriter(self.path, fps=self.fps, size_wh=size_wh).open()
+        self._writer = AtomicVideoWriter(self.path, fps=self.fps, size_wh=size_wh, crf=self.crf,
+                                         preset=self.preset).open()
 
     def write(self, result) -> None:
         if self._writer is None:
