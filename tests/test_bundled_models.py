@@ -126,6 +126,28 @@ def test_onnx_sparse_lk_refine_adds_lk_precision_to_the_learned_match():
     assert np.median(np.linalg.norm(guided - truth, axis=1)) > 2.0
 
 
+def test_onnx_sparse_polish_runs_on_the_pyramid_levels_it_is_given():
+    """``refine_levels`` is the polishing call's pyramid (default 0): from 6 px off only a coarser level reaches."""
+    tex = texture(0.5)
+    img0 = np.ascontiguousarray(tex[40:296, 40:360])
+    shift = np.float32([3.0, -1.0])
+    img1 = cv.warpAffine(img0, np.float32([[1, 0, shift[0]], [0, 1, shift[1]]]), (320, 256),
+                         flags=cv.INTER_LINEAR, borderMode=cv.BORDER_REFLECT)
+    pts = textured_points(cv.cvtColor(img0, cv.COLOR_BGR2GRAY), 100, margin_px=32)
+    truth = pts + shift
+    answers = truth + np.float32([6.0, 0.0])  # as if the model had answered 6 px off
+    recovered = {}
+    for levels in (0, 1):
+        # refine_max_px 20: every polish is kept, so the test sees where LK itself ends
+        flow = make_flow("onnx-sparse", config=OnnxSparseConfig(refine_levels=levels, refine_max_px=20.0))
+        polished = flow._polish(flow.prepare(img0), flow.prepare(img1), pts, answers, np.ones(len(pts), bool))
+        recovered[levels] = float(np.mean(np.linalg.norm(polished - truth, axis=1) < 0.1))
+    assert recovered[0] < 0.5 < 0.9 < recovered[1], recovered  # measured 0.06 and 0.99
+    assert OnnxSparseConfig().refine_levels == 0
+    with pytest.raises(ValueError, match="refine_levels"):
+        OnnxSparseConfig(refine_levels=-1)
+
+
 def test_onnx_sparse_on_flyingchairs_at_most_lk(shared_data):
     img0, img1, pts, truth = flyingchairs_case(shared_data("flyingchairs_flow_samples"))
     medians = {}

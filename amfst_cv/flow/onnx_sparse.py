@@ -65,7 +65,7 @@ from ..config import Config, check_choice, check_positive, check_range
 from ..errors import InputError
 from ..models import bundled_model
 from .base import FLOW_BACKENDS
-from .lk import PyrLKFlow
+from .lk import LKConfig, PyrLKFlow
 from .onnx_dense import _points
 
 __all__ = ["OnnxSparseConfig", "OnnxSparseFlow", "SparseFeatures", "REFINE_CHOICES", "BUNDLED_DEFAULTS",
@@ -105,7 +105,7 @@ class OnnxSparseConfig(Config):
         ``auto``: ``lk`` for the bundled pair, ``none`` for a user's models (used as they are).
         ``lk``: polish each valid answer with the ``lk`` backend's guided call
         (:class:`~amfst_cv.flow.PyrLKFlow`, default :class:`~amfst_cv.flow.LKConfig`:
-        one pyramid level, 8 iterations from the model's answer). The network
+        ``refine_levels`` pyramid levels, 8 iterations from the model's answer). The network
         finds the match, which LK cannot from far away; LK's sub-pixel
         precision is what the forward-backward threshold needs. Costs LK's
         ``prepare`` per frame and one guided LK call per track. On the bundled pair:
@@ -115,6 +115,17 @@ class OnnxSparseConfig(Config):
     refine_max_px : float
         A polished point further than this from the model's answer (pixels) keeps
         the model's answer: LK slid off the match.
+    refine_levels : int
+        Pyramid levels above the base of the polishing LK call (its
+        ``LKConfig.guess_levels``; LK's own guided calls use 1). The call
+        starts at the model's answer, and a polish is only kept within
+        ``refine_max_px`` of it, a distance the base level reaches (from 6 px
+        off it does not: ``tests/test_bundled_models.py``). 0 against 1, A-MFST4 on the bundled pair: round
+        trip of the four real clips 1.27 against 1.25 of the recipe; hard
+        preset seeds 100-101 end delta_avg 97.7 against 97.6, once-occluded
+        MEE 1.10 against 1.20 px, 111 against 117 ms a frame; easy seeds the
+        same scores, 109 against 125 ms (``tools/roundtrip_corpus.py``,
+        ``tools/bench_core.py --sparse refine_levels=...``, 2026-12-18).
     """
 
     encoder_path: str | None = None
@@ -124,6 +135,7 @@ class OnnxSparseConfig(Config):
     min_confidence: float | None = None
     refine: str = "auto"
     refine_max_px: float = 2.0
+    refine_levels: int = 0
 
     def __post_init__(self) -> None:
         owner = type(self).__name__
@@ -141,6 +153,9 @@ class OnnxSparseConfig(Config):
             check_range(owner, "min_confidence", self.min_confidence, 0.0, 1.0)
         check_choice(owner, "refine", self.refine, REFINE_CHOICES)
         check_positive(owner, "refine_max_px", self.refine_max_px)
+        if isinstance(self.refine_levels, bool) or not isinstance(self.refine_levels, int) \
+                or not 0 <= self.refine_levels <= 8:
+            raise ValueError(f"{owner}.refine_levels must be an int in [0, 8], got {self.refine_levels!r}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -241,7 +256,7 @@ class OnnxSparseFlow(_onnx.OnnxPlugin):
         self._lock = threading.Lock()
         self.encoder_runs = 0
         self.points_runs = 0
-        self._lk = PyrLKFlow() if config.refine == "lk" else None
+        self._lk = PyrLKFlow(LKConfig(guess_levels=config.refine_levels)) if config.refine == "lk" else None
 
     def prepare(self, frame: np.ndarray) -> SparseFeatures:
         """Run the encoder once on ``frame`` (BGR uint8 ``(H, W, 3)`` or grey); returns its feature maps."""
