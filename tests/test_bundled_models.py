@@ -78,7 +78,7 @@ def test_tiny_stereo_left_right_check_invalidates_pixels_with_no_match():
 def test_onnx_sparse_defaults_to_the_bundled_pair_and_uses_the_guess():
     bundled = OnnxSparseFlow().config
     assert bundled.encoder_path == str(bundled_model("tiny-sparse-encoder"))
-    assert (bundled.refine, bundled.min_confidence) == ("lk", 0.0)   # "auto" and None, for the bundled pair
+    assert (bundled.refine, bundled.min_confidence) == ("lk+guess", 0.0)   # "auto" and None, for the bundled pair
     flow = OnnxSparseFlow(config=OnnxSparseConfig(refine="none"))   # the network alone
     assert flow._init_input == "init_points"
     tex = texture(0.5)
@@ -139,13 +139,45 @@ def test_onnx_sparse_polish_runs_on_the_pyramid_levels_it_is_given():
     recovered = {}
     for levels in (0, 1):
         # refine_max_px 20: every polish is kept, so the test sees where LK itself ends
-        flow = make_flow("onnx-sparse", config=OnnxSparseConfig(refine_levels=levels, refine_max_px=20.0))
-        polished = flow._polish(flow.prepare(img0), flow.prepare(img1), pts, answers, np.ones(len(pts), bool))
+        flow = make_flow("onnx-sparse", config=OnnxSparseConfig(refine="lk", refine_levels=levels, refine_max_px=20.0))
+        polished, _ = flow._refine(flow.prepare(img0), flow.prepare(img1), pts, answers, np.ones(len(pts), bool), None)
         recovered[levels] = float(np.mean(np.linalg.norm(polished - truth, axis=1) < 0.1))
     assert recovered[0] < 0.5 < 0.9 < recovered[1], recovered  # measured 0.06 and 0.99
     assert OnnxSparseConfig().refine_levels == 0
     with pytest.raises(ValueError, match="refine_levels"):
         OnnxSparseConfig(refine_levels=-1)
+
+
+def test_onnx_sparse_lk_plus_guess_keeps_the_lower_residual_of_the_polish_and_lk_from_the_guess():
+    """refine='lk+guess' (the bundled default): per point the polish or LK's own answer, whichever fits better."""
+    tex = texture(0.5)
+    img0 = np.ascontiguousarray(tex[40:296, 40:360])
+    shift = np.float32([7.3, -3.6])
+    img1 = cv.warpAffine(img0, np.float32([[1, 0, shift[0]], [0, 1, shift[1]]]), (320, 256),
+                         flags=cv.INTER_LINEAR, borderMode=cv.BORDER_REFLECT)
+    pts = textured_points(cv.cvtColor(img0, cv.COLOR_BGR2GRAY), 300, margin_px=32)
+    pts = pts[pts[:, 0] < 280]
+    truth = pts + shift
+    guess = (truth + np.random.default_rng(1).normal(0.0, 6.0, truth.shape)).astype(np.float32)
+    answers = {}
+    for refine in ("lk", "lk+guess"):
+        flow = make_flow("onnx-sparse", config=OnnxSparseConfig(refine=refine))
+        answers[refine] = flow.track(flow.prepare(img0), flow.prepare(img1), pts, guess)
+    assert OnnxSparseFlow().config.refine == "lk+guess"
+    lk = PyrLKFlow()
+    own, own_ok, _ = lk.track_with_residual(lk.prepare(img0), lk.prepare(img1), pts, guess)
+    out, valid = answers["lk+guess"]
+    from_guess = np.all(out == own, axis=1) & own_ok
+    from_polish = np.all(out == answers["lk"][0], axis=1)
+    assert valid.all() and (from_guess | from_polish).all()
+    assert 0.2 < from_guess.mean() < 0.8, from_guess.mean()  # both hypotheses win somewhere (measured 0.45)
+
+    def share_within(xy, ok):
+        return float(np.mean(ok & (np.linalg.norm(xy - truth, axis=1) < 0.1)))
+
+    scores = {"polish": share_within(*answers["lk"]), "guess": share_within(own, own_ok),
+              "both": share_within(out, valid)}
+    assert scores["both"] >= max(scores["polish"], scores["guess"]), scores  # measured 0.97, 0.83, 0.97
 
 
 def test_onnx_sparse_on_flyingchairs_at_most_lk(shared_data):

@@ -247,9 +247,26 @@ class PyrLKFlow:
         ``guess_max_iterations``: the tracker asks for it when it has no
         reliable estimate of the frame's motion.
         """
+        out, valid, _ = self.track_with_residual(src, dst, pts_xy, init_xy, wide=wide)
+        return out, valid
+
+    def track_with_residual(self, src: np.ndarray, dst: np.ndarray, pts_xy: np.ndarray,
+                            init_xy: np.ndarray | None = None, *,
+                            wide: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`track`, and each point's photometric residual.
+
+        Returns
+        -------
+        positions_xy : numpy.ndarray, shape (N, 2), float32, pixels
+        valid : numpy.ndarray, shape (N,), bool
+        residual : numpy.ndarray, shape (N,), float32, grey levels
+            OpenCV's ``err``: the mean absolute difference per window pixel between
+            the source window and the destination window where the track ended
+            (the quantity ``max_residual`` bounds).
+        """
         n = pts_xy.shape[0]
         if n == 0:
-            return np.zeros((0, 2), np.float32), np.zeros(0, bool)
+            return np.zeros((0, 2), np.float32), np.zeros(0, bool), np.zeros(0, np.float32)
         p0 = np.ascontiguousarray(pts_xy, dtype=np.float32).reshape(-1, 1, 2)
         flags = 0
         p1 = None
@@ -264,7 +281,8 @@ class PyrLKFlow:
             criteria=criteria, flags=flags, minEigThreshold=self.config.min_eig_threshold,
         )
         out = p1.reshape(n, 2)
+        residual = err.reshape(n).astype(np.float32)
         valid = status.reshape(n).astype(bool) & np.isfinite(out).all(axis=1) & points_inside(out, dst.shape[:2])
         if self.config.max_residual is not None:
-            valid &= err.reshape(n) <= self.config.max_residual
-        return out, valid
+            valid &= residual <= self.config.max_residual
+        return out, valid, residual

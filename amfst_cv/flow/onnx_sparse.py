@@ -71,11 +71,11 @@ from .onnx_dense import _points
 __all__ = ["OnnxSparseConfig", "OnnxSparseFlow", "SparseFeatures", "REFINE_CHOICES", "BUNDLED_DEFAULTS",
            "USER_DEFAULTS"]
 
-#: ``OnnxSparseConfig.refine``: the model's answers as they are, or polished by a guided LK call
-#: (``auto``: polished for the bundled pair only).
-REFINE_CHOICES = ("auto", "none", "lk")
+#: ``OnnxSparseConfig.refine``: the model's answers as they are, polished by a guided LK call, or
+#: polished and weighed against LK's own answer (``auto``: ``lk+guess`` for the bundled pair only).
+REFINE_CHOICES = ("auto", "none", "lk", "lk+guess")
 #: What ``refine = "auto"`` and ``min_confidence = None`` become for the bundled pair and for a user's models.
-BUNDLED_DEFAULTS = {"refine": "lk", "min_confidence": 0.0}
+BUNDLED_DEFAULTS = {"refine": "lk+guess", "min_confidence": 0.0}
 USER_DEFAULTS = {"refine": "none", "min_confidence": 0.5}
 
 
@@ -101,8 +101,8 @@ class OnnxSparseConfig(Config):
         (round trip of A-MFST4, points returned within 4 px over the recipe's,
         mean of the four real clips: 0.5 gave 0.52, 0.1 gave 0.83 without the
         polish; with it 0.1 gave 1.21 and 0 gives 1.26).
-    refine : {"auto", "none", "lk"}
-        ``auto``: ``lk`` for the bundled pair, ``none`` for a user's models (used as they are).
+    refine : {"auto", "none", "lk", "lk+guess"}
+        ``auto``: ``lk+guess`` for the bundled pair, ``none`` for a user's models (used as they are).
         ``lk``: polish each valid answer with the ``lk`` backend's guided call
         (:class:`~amfst_cv.flow.PyrLKFlow`, default :class:`~amfst_cv.flow.LKConfig`:
         ``refine_levels`` pyramid levels, 8 iterations from the model's answer). The network
@@ -112,6 +112,21 @@ class OnnxSparseConfig(Config):
         0.37 -> 0.03 px median on a translation; A-MFST4 on the hard preset
         (seeds 100-101) end delta_avg 94.2 -> 97.6 (LK 97.4), and the round trip
         0.83 -> 1.26 of the recipe (LK 1.40).
+        ``lk+guess``: ``lk``, and also the ``lk`` backend's own answer to the same
+        call (its guided call from the tracker's ``init_xy``, default
+        :class:`~amfst_cv.flow.LKConfig`); per point, of the valid answers the
+        one with the lower photometric residual (OpenCV's ``err``) wins. The
+        network's answer is a second hypothesis where LK's from the guess is
+        worse, and the polish no longer costs the points where the network is
+        off but LK from the guess is not (17 % of the polishes on CholecSeg8k
+        moved more than ``refine_max_px`` or failed). One more guided LK call per
+        track. Against ``lk``, A-MFST4 on the bundled pair (2026-12-18): round
+        trip 1.42 against 1.27 of the recipe (LK 1.40; apple 1.74, CholecSeg8k
+        1.95, Sintel 1.00, SurgT 1.01); hard preset seeds 100-101 end
+        delta_avg 98.1 against 97.7 (LK 97.4), once-occluded MEE 0.89 against
+        1.10 px (LK 1.35), 138.5 / 141.7 against 125.8 / 134.2 ms a frame
+        (alternating runs; LK 31-38); easy seeds the same scores, 145 against
+        127 ms; FlyingChairs median EPE 5.16 against 6.95 px (LK 10.78).
     refine_max_px : float
         A polished point further than this from the model's answer (pixels) keeps
         the model's answer: LK slid off the match.
@@ -256,7 +271,10 @@ class OnnxSparseFlow(_onnx.OnnxPlugin):
         self._lock = threading.Lock()
         self.encoder_runs = 0
         self.points_runs = 0
-        self._lk = PyrLKFlow(LKConfig(guess_levels=config.refine_levels)) if config.refine == "lk" else None
+        polish = config.refine in ("lk", "lk+guess")
+        self._lk = PyrLKFlow(LKConfig(guess_levels=config.refine_levels)) if polish else None
+        # refine = "lk+guess": the lk backend with its defaults, as `--flow lk` would answer the same call
+        self._lk_guess = PyrLKFlow() if config.refine == "lk+guess" else None
 
     def prepare(self, frame: np.ndarray) -> SparseFeatures:
         """Run the encoder once on ``frame`` (BGR uint8 ``(H, W, 3)`` or grey); returns its feature maps."""
@@ -327,18 +345,28 @@ class OnnxSparseFlow(_onnx.OnnxPlugin):
                 raise InputError(f"{Path(self.config.points_path).name} returned confidence of shape "
                                  f"{conf.shape}; the sparse-points contract needs ({pts.shape[0]},)")
             valid &= conf >= self.config.min_confidence
-        if self._lk is not None and valid.any():
-            moved = self._polish(src, dst, pts, moved, valid)
+        if self._lk is not None:
+            moved, valid = self._refine(src, dst, pts, moved, valid, None if init_xy is None else _points(init_xy))
         return moved, valid
 
-    def _polish(self, src: SparseFeatures, dst: SparseFeatures, pts: np.ndarray, moved: np.ndarray,
-                valid: np.ndarray) -> np.ndarray:
-        """The model's valid answers polished by LK's guided call where it stays within ``refine_max_px``."""
+    def _refine(self, src: SparseFeatures, dst: SparseFeatures, pts: np.ndarray, moved: np.ndarray,
+                valid: np.ndarray, init_xy: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        """``refine = "lk"`` / ``"lk+guess"`` on the model's answers ``moved`` (N, 2); returns them and validity."""
         if src.lk is None or dst.lk is None:
             raise ValueError("these features were prepared without refine='lk'")
-        idx = np.flatnonzero(valid)
-        polished, ok = self._lk.track(src.lk, dst.lk, pts[idx], init_xy=moved[idx])
-        ok &= np.linalg.norm(polished - moved[idx], axis=1) <= self.config.refine_max_px
         out = moved.copy()
-        out[idx[ok]] = polished[ok]
-        return out
+        # residual of each point's kept polish; inf where there is none, so that any valid LK answer beats it
+        residual = np.full(len(pts), np.inf, np.float32)
+        idx = np.flatnonzero(valid)
+        if idx.size:
+            polished, ok, res = self._lk.track_with_residual(src.lk, dst.lk, pts[idx], init_xy=moved[idx])
+            ok &= np.linalg.norm(polished - moved[idx], axis=1) <= self.config.refine_max_px
+            out[idx[ok]] = polished[ok]
+            residual[idx[ok]] = res[ok]
+        if self._lk_guess is None:
+            return out, valid
+        # the lk backend's own answer to this call (guided from the tracker's guess): the lower residual wins
+        alt, alt_ok, alt_res = self._lk_guess.track_with_residual(src.lk, dst.lk, pts, init_xy=init_xy)
+        better = alt_ok & (alt_res < residual)
+        out[better] = alt[better]
+        return out, valid | better
