@@ -232,9 +232,13 @@ v.addEventListener("error", () => {
 
 
 @needs_chromium
-def test_headless_chromium_plays_the_video(tmp_path):
+@pytest.mark.parametrize("settings", ["data", "review"])
+def test_headless_chromium_plays_the_video(tmp_path, settings):
+    from amfst_cv.io.video import REVIEW_H264_CRF, REVIEW_H264_PRESET
+
     fps, n = 25.0, 50  # 2.0 s
-    _write(tmp_path / "clip.mp4", _smooth_frames(n), fps=fps)
+    extra = {"crf": REVIEW_H264_CRF, "preset": REVIEW_H264_PRESET} if settings == "review" else {}
+    _write(tmp_path / "clip.mp4", _smooth_frames(n), fps=fps, **extra)
     page = tmp_path / "page.html"
     page.write_text(_PAGE, encoding="utf-8")
     cmd = [chromium(), "--headless=new", "--no-sandbox", "--disable-gpu",
