@@ -15,6 +15,8 @@ on a clip rendered once by ``amfst_cv.synth`` and written as H.264, and reads:
 Tables of the closing note (run on a quiet machine)::
 
     python tools/bench_pipeline.py speed      # 640x512, 1024 points, 300 frames: chain and A-MFST4
+    python tools/bench_pipeline.py speed --no-report   # the same without report.html (SPEC 9's outputs:
+                                                       # decode, track, annotated H.264, tracks files)
     python tools/bench_pipeline.py memory     # 320x256, 512 points: 300 vs 3000 frames
     python tools/bench_pipeline.py scale      # 640x512, A-MFST4: 1024 vs 100 000 random points, 40 frames
 """
@@ -63,9 +65,10 @@ CHILD = ("import resource, sys\n"
 
 
 def run_track(clip: Path, out: Path, *, tracker: str, frames: int | None, grid: int | None = None,
-              points: Path | None = None) -> dict:
+              points: Path | None = None, report: bool = True) -> dict:
     # the child reports its own peak RSS (ru_maxrss of RUSAGE_CHILDREN would be the max over all runs)
     cmd = [sys.executable, "-c", CHILD, "track", str(clip), "--tracker", tracker, "--out", str(out), "-q"]
+    cmd += [] if report else ["--no-report"]
     cmd += ["--grid", str(grid)] if points is None else ["--points", str(points)]
     if frames is not None:
         cmd += ["--frames", str(frames)]
@@ -102,6 +105,7 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("what", choices=("speed", "memory", "scale"))
     p.add_argument("--work", type=Path, default=None, help="folder for clips and outputs (default: a temporary one)")
+    p.add_argument("--no-report", action="store_true", help="run amfst track with --no-report")
     args = p.parse_args(argv)
     work = Path(args.work or tempfile.mkdtemp(prefix="amfst-bench-"))
     work.mkdir(parents=True, exist_ok=True)
@@ -110,11 +114,13 @@ def main(argv=None) -> int:
         clip = render(work / "speed.mp4", frames=300, width=640, height=512)
         for tracker, k in (("chain", None), ("amfst", 4)):
             # grid 16 px on 640x512 with the default field of view: about 1024 points
-            rows.append(run_track(clip, work / f"out-{tracker}", tracker=tracker, frames=k, grid=16))
+            rows.append(run_track(clip, work / f"out-{tracker}", tracker=tracker, frames=k, grid=16,
+                                  report=not args.no_report))
     elif args.what == "memory":
         for frames in (300, 3000):
             clip = render(work / f"mem{frames}.mp4", frames=frames, width=320, height=256)
-            rows.append(run_track(clip, work / f"out-mem{frames}", tracker="amfst", frames=4, grid=10))
+            rows.append(run_track(clip, work / f"out-mem{frames}", tracker="amfst", frames=4, grid=10,
+                                  report=not args.no_report))
     else:
         clip = render(work / "scale.mp4", frames=40, width=640, height=512)
         rng = np.random.default_rng(0)
@@ -122,8 +128,9 @@ def main(argv=None) -> int:
             pts = np.stack([rng.uniform(16, 623, n), rng.uniform(16, 495, n)], 1)
             path = work / f"points{n}.csv"
             np.savetxt(path, pts, delimiter=",", header="x,y", comments="", fmt="%.2f")
-            rows.append(run_track(clip, work / f"out-{n}", tracker="amfst", frames=4, points=path))
-    print(f"# {args.what}; {os.cpu_count()} cores; clips and outputs in {work}")
+            rows.append(run_track(clip, work / f"out-{n}", tracker="amfst", frames=4, points=path,
+                                  report=not args.no_report))
+    print(f"# {args.what}{' --no-report' if args.no_report else ''}; {os.cpu_count()} cores; clips and outputs in {work}")
     print(table(rows))
     return 0
 
