@@ -101,6 +101,12 @@ def check_range(owner: str, name: str, value: float, low: float, high: float) ->
         raise ValueError(f"{owner}.{name} must be in [{low}, {high}], got {value!r}")
 
 
+def check_int_range(owner: str, name: str, value: int, low: int, high: int) -> None:
+    """Raise ``ValueError`` unless ``value`` is an int (not a bool) with ``low <= value <= high``."""
+    if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
+        raise ValueError(f"{owner}.{name} must be an int in [{low}, {high}], got {value!r}")
+
+
 def check_choice(owner: str, name: str, value: Any, choices: tuple) -> None:
     """Raise ``ValueError`` unless ``value`` is one of ``choices``."""
     if value not in choices:

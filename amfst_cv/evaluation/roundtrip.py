@@ -38,7 +38,7 @@ import cv2 as cv
 import numpy as np
 
 from .._validate import as_points_xy
-from ..config import Config, check_positive
+from ..config import Config, check_int_range, check_positive
 
 __all__ = ["LKRecipeConfig", "RoundTripConfig", "lk_recipe_track", "round_trip_scores", "run_round_trip", "plot_round_trip",
            "left_frames",
@@ -76,8 +76,7 @@ class LKRecipeConfig(Config):
         owner = type(self).__name__
         if isinstance(self.window_px, bool) or not isinstance(self.window_px, int) or self.window_px < 3:
             raise ValueError(f"{owner}.window_px must be an int >= 3, got {self.window_px!r}")
-        if isinstance(self.levels, bool) or not isinstance(self.levels, int) or not 0 <= self.levels <= 8:
-            raise ValueError(f"{owner}.levels must be an int in [0, 8], got {self.levels!r}")
+        check_int_range(owner, "levels", self.levels, 0, 8)
         if isinstance(self.max_iterations, bool) or not isinstance(self.max_iterations, int) or self.max_iterations < 1:
             raise ValueError(f"{owner}.max_iterations must be an int >= 1, got {self.max_iterations!r}")
         check_positive(owner, "epsilon_px", self.epsilon_px)

@@ -28,7 +28,7 @@ import cv2 as cv
 import numpy as np
 
 from .._validate import points_inside
-from ..config import Config, check_choice, check_positive
+from ..config import Config, check_choice, check_int_range, check_positive
 from .base import FLOW_BACKENDS
 
 __all__ = ["LKConfig", "PyrLKFlow", "to_grey"]
@@ -135,9 +135,7 @@ class LKConfig(Config):
         check_choice(owner, "preprocess", self.preprocess, _PREPROCESS)
         check_positive(owner, "norm_sigma_px", self.norm_sigma_px)
         check_positive(owner, "norm_gain", self.norm_gain)
-        if isinstance(self.norm_downsample, bool) or not isinstance(self.norm_downsample, int) or not (
-                1 <= self.norm_downsample <= 8):
-            raise ValueError(f"{owner}.norm_downsample must be an int in [1, 8], got {self.norm_downsample!r}")
+        check_int_range(owner, "norm_downsample", self.norm_downsample, 1, 8)
 
 
 def to_grey(frame: np.ndarray) -> np.ndarray:

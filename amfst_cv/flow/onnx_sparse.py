@@ -61,7 +61,7 @@ import numpy as np
 
 from .. import onnx as _onnx
 from .._validate import check_frame, points_inside
-from ..config import Config, check_choice, check_positive, check_range
+from ..config import Config, check_choice, check_int_range, check_positive, check_range
 from ..errors import InputError
 from ..models import bundled_model
 from .base import FLOW_BACKENDS
@@ -135,8 +135,9 @@ class OnnxSparseConfig(Config):
         ``LKConfig.guess_levels``; LK's own guided calls use 1). The call
         starts at the model's answer, and a polish is only kept within
         ``refine_max_px`` of it, a distance the base level reaches (from 6 px
-        off it does not: ``tests/test_bundled_models.py``). 0 against 1, A-MFST4 on the bundled pair: round
-        trip of the four real clips 1.27 against 1.25 of the recipe; hard
+        off it does not: ``tests/test_bundled_models.py``). 0 against 1,
+        A-MFST4 on the bundled pair: round trip of the four real clips 1.27
+        against 1.25 of the recipe; hard
         preset seeds 100-101 end delta_avg 97.7 against 97.6, once-occluded
         MEE 1.10 against 1.20 px, 111 against 117 ms a frame; easy seeds the
         same scores, 109 against 125 ms (``tools/roundtrip_corpus.py``,
@@ -168,9 +169,7 @@ class OnnxSparseConfig(Config):
             check_range(owner, "min_confidence", self.min_confidence, 0.0, 1.0)
         check_choice(owner, "refine", self.refine, REFINE_CHOICES)
         check_positive(owner, "refine_max_px", self.refine_max_px)
-        if isinstance(self.refine_levels, bool) or not isinstance(self.refine_levels, int) \
-                or not 0 <= self.refine_levels <= 8:
-            raise ValueError(f"{owner}.refine_levels must be an int in [0, 8], got {self.refine_levels!r}")
+        check_int_range(owner, "refine_levels", self.refine_levels, 0, 8)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -29,7 +29,7 @@ import dataclasses
 import cv2 as cv
 import numpy as np
 
-from ..config import Config, check_positive
+from ..config import Config, check_int_range, check_positive
 
 __all__ = ["SparseStereoConfig", "sparse_disparity", "points_xyz_mm", "visible_points_xyz_mm"]
 
@@ -67,8 +67,7 @@ class SparseStereoConfig(Config):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < low:
                 raise ValueError(f"{owner}.{name} must be an int >= {low}, got {value!r}")
-        if isinstance(self.levels, bool) or not isinstance(self.levels, int) or not 0 <= self.levels <= 8:
-            raise ValueError(f"{owner}.levels must be an int in [0, 8], got {self.levels!r}")
+        check_int_range(owner, "levels", self.levels, 0, 8)
         check_positive(owner, "fb_px", self.fb_px)
         check_positive(owner, "max_row_px", self.max_row_px)
         check_positive(owner, "min_disparity_px", self.min_disparity_px, allow_zero=True)

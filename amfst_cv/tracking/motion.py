@@ -52,7 +52,7 @@ import dataclasses
 import cv2 as cv
 import numpy as np
 
-from ..config import Config, check_choice, check_positive, check_range
+from ..config import Config, check_choice, check_int_range, check_positive, check_range
 from .propagation import residual_field
 
 __all__ = ["GlobalMotionConfig", "GlobalMotion", "estimate_global_motion", "motion_image", "apply_motion",
@@ -129,8 +129,7 @@ class GlobalMotionConfig(Config):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < low:
                 raise ValueError(f"{owner}.{name} must be an int >= {low}, got {value!r}")
-        if isinstance(self.levels, bool) or not isinstance(self.levels, int) or not 0 <= self.levels <= 8:
-            raise ValueError(f"{owner}.levels must be an int in [0, 8], got {self.levels!r}")
+        check_int_range(owner, "levels", self.levels, 0, 8)
         check_range(owner, "corner_quality", self.corner_quality, 1e-6, 1.0)
         check_positive(owner, "corner_distance_px", self.corner_distance_px, allow_zero=True)
         check_positive(owner, "fb_px", self.fb_px)
