@@ -75,18 +75,26 @@ def test_tiny_stereo_left_right_check_invalidates_pixels_with_no_match():
     assert np.isfinite(disp[16:-16, 48:-16]).mean() > 0.95
 
 
+def _translated_texture(shift_xy, n_points: int):
+    """A 320x256 texture crop, the same crop translated by ``shift_xy`` (bilinear, reflected border), textured points.
+
+    Returns ``img0, img1, pts, shift`` (``pts`` (N, 2) float32 in ``img0``; ``shift`` float32 (2,)).
+    """
+    img0 = np.ascontiguousarray(texture(0.5)[40:296, 40:360])
+    shift = np.float32(shift_xy)
+    img1 = cv.warpAffine(img0, np.float32([[1, 0, shift[0]], [0, 1, shift[1]]]), (320, 256),
+                         flags=cv.INTER_LINEAR, borderMode=cv.BORDER_REFLECT)
+    pts = textured_points(cv.cvtColor(img0, cv.COLOR_BGR2GRAY), n_points, margin_px=32)
+    return img0, img1, pts, shift
+
+
 def test_onnx_sparse_defaults_to_the_bundled_pair_and_uses_the_guess():
     bundled = OnnxSparseFlow().config
     assert bundled.encoder_path == str(bundled_model("tiny-sparse-encoder"))
     assert (bundled.refine, bundled.min_confidence) == ("lk+guess", 0.0)   # "auto" and None, for the bundled pair
     flow = OnnxSparseFlow(config=OnnxSparseConfig(refine="none"))   # the network alone
     assert flow._init_input == "init_points"
-    tex = texture(0.5)
-    img0 = np.ascontiguousarray(tex[40:296, 40:360])
-    shift = np.array([4.3, -2.6], np.float32)
-    m = np.float32([[1, 0, shift[0]], [0, 1, shift[1]]])
-    img1 = cv.warpAffine(img0, m, (320, 256), flags=cv.INTER_LINEAR, borderMode=cv.BORDER_REFLECT)
-    pts = textured_points(cv.cvtColor(img0, cv.COLOR_BGR2GRAY), 200, margin_px=32)
+    img0, img1, pts, shift = _translated_texture([4.3, -2.6], 200)
     f0, f1 = flow.prepare(img0), flow.prepare(img1)
     out, valid = flow.track(f0, f1, pts)
     err = np.linalg.norm(out - (pts + shift), axis=1)
@@ -106,12 +114,7 @@ def test_onnx_sparse_defaults_to_the_bundled_pair_and_uses_the_guess():
 
 def test_onnx_sparse_lk_refine_adds_lk_precision_to_the_learned_match():
     """refine='lk': the network finds a 12 px match blind, LK's guided call polishes it to LK's precision."""
-    tex = texture(0.5)
-    img0 = np.ascontiguousarray(tex[40:296, 40:360])
-    shift = np.array([12.3, -5.6], np.float32)
-    img1 = cv.warpAffine(img0, np.float32([[1, 0, shift[0]], [0, 1, shift[1]]]), (320, 256), flags=cv.INTER_LINEAR,
-                         borderMode=cv.BORDER_REFLECT)
-    pts = textured_points(cv.cvtColor(img0, cv.COLOR_BGR2GRAY), 200, margin_px=32)
+    img0, img1, pts, shift = _translated_texture([12.3, -5.6], 200)
     pts = pts[pts[:, 0] < 280]
     truth = pts + shift
     errors = {}
@@ -128,12 +131,7 @@ def test_onnx_sparse_lk_refine_adds_lk_precision_to_the_learned_match():
 
 def test_onnx_sparse_polish_runs_on_the_pyramid_levels_it_is_given():
     """``refine_levels`` is the polishing call's pyramid (default 0): from 6 px off only a coarser level reaches."""
-    tex = texture(0.5)
-    img0 = np.ascontiguousarray(tex[40:296, 40:360])
-    shift = np.float32([3.0, -1.0])
-    img1 = cv.warpAffine(img0, np.float32([[1, 0, shift[0]], [0, 1, shift[1]]]), (320, 256),
-                         flags=cv.INTER_LINEAR, borderMode=cv.BORDER_REFLECT)
-    pts = textured_points(cv.cvtColor(img0, cv.COLOR_BGR2GRAY), 100, margin_px=32)
+    img0, img1, pts, shift = _translated_texture([3.0, -1.0], 100)
     truth = pts + shift
     answers = truth + np.float32([6.0, 0.0])  # as if the model had answered 6 px off
     recovered = {}
@@ -150,12 +148,7 @@ def test_onnx_sparse_polish_runs_on_the_pyramid_levels_it_is_given():
 
 def test_onnx_sparse_lk_plus_guess_keeps_the_lower_residual_of_the_polish_and_lk_from_the_guess():
     """refine='lk+guess' (the bundled default): per point the polish or LK's own answer, whichever fits better."""
-    tex = texture(0.5)
-    img0 = np.ascontiguousarray(tex[40:296, 40:360])
-    shift = np.float32([7.3, -3.6])
-    img1 = cv.warpAffine(img0, np.float32([[1, 0, shift[0]], [0, 1, shift[1]]]), (320, 256),
-                         flags=cv.INTER_LINEAR, borderMode=cv.BORDER_REFLECT)
-    pts = textured_points(cv.cvtColor(img0, cv.COLOR_BGR2GRAY), 300, margin_px=32)
+    img0, img1, pts, shift = _translated_texture([7.3, -3.6], 300)
     pts = pts[pts[:, 0] < 280]
     truth = pts + shift
     guess = (truth + np.random.default_rng(1).normal(0.0, 6.0, truth.shape)).astype(np.float32)
