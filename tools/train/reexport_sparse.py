@@ -81,13 +81,12 @@ def main() -> None:
     p.add_argument("--out-encoder", type=Path, default=None, help="default: --encoder (in place)")
     p.add_argument("--out-points", type=Path, default=None, help="default: --points (in place)")
     args = p.parse_args()
+    import onnx
+
     from amfst_cv.synth import SynthConfig, SyntheticClip
 
     old = (args.encoder.read_bytes(), args.points.read_bytes())
-    docs = []
-    import onnx
-    for path in (args.encoder, args.points):
-        docs.append(onnx.load(str(path)).doc_string)
+    docs = [onnx.load_from_string(data).doc_string for data in old]
     enc, head = load_pair(args.encoder, args.points)
     clip = SyntheticClip(SynthConfig.default(seed=3, n_frames=4, width_px=640, height_px=512, n_points=16))
     frames = list(clip.frames())[1:3]
