@@ -110,17 +110,18 @@ def main(argv=None) -> int:
     work = Path(args.work or tempfile.mkdtemp(prefix="amfst-bench-"))
     work.mkdir(parents=True, exist_ok=True)
     rows = []
+    report = not args.no_report
     if args.what == "speed":
         clip = render(work / "speed.mp4", frames=300, width=640, height=512)
         for tracker, k in (("chain", None), ("amfst", 4)):
             # grid 16 px on 640x512 with the default field of view: about 1024 points
             rows.append(run_track(clip, work / f"out-{tracker}", tracker=tracker, frames=k, grid=16,
-                                  report=not args.no_report))
+                                  report=report))
     elif args.what == "memory":
         for frames in (300, 3000):
             clip = render(work / f"mem{frames}.mp4", frames=frames, width=320, height=256)
             rows.append(run_track(clip, work / f"out-mem{frames}", tracker="amfst", frames=4, grid=10,
-                                  report=not args.no_report))
+                                  report=report))
     else:
         clip = render(work / "scale.mp4", frames=40, width=640, height=512)
         rng = np.random.default_rng(0)
@@ -129,7 +130,7 @@ def main(argv=None) -> int:
             path = work / f"points{n}.csv"
             np.savetxt(path, pts, delimiter=",", header="x,y", comments="", fmt="%.2f")
             rows.append(run_track(clip, work / f"out-{n}", tracker="amfst", frames=4, points=path,
-                                  report=not args.no_report))
+                                  report=report))
     print(f"# {args.what}{' --no-report' if args.no_report else ''}; {os.cpu_count()} cores; clips and outputs in {work}")
     print(table(rows))
     return 0
