@@ -138,7 +138,7 @@ def test_onnx_sparse_polish_runs_on_the_pyramid_levels_it_is_given():
     for levels in (0, 1):
         # refine_max_px 20: every polish is kept, so the test sees where LK itself ends
         flow = make_flow("onnx-sparse", config=OnnxSparseConfig(refine="lk", refine_levels=levels, refine_max_px=20.0))
-        polished, _ = flow._refine(flow.prepare(img0), flow.prepare(img1), pts, answers, np.ones(len(pts), bool), None)
+        polished, _, _ = flow._polish(flow.prepare(img0), flow.prepare(img1), pts, answers, np.ones(len(pts), bool))
         recovered[levels] = float(np.mean(np.linalg.norm(polished - truth, axis=1) < 0.1))
     assert recovered[0] < 0.5 < 0.9 < recovered[1], recovered  # measured 0.06 and 0.99
     assert OnnxSparseConfig().refine_levels == 0

@@ -74,6 +74,8 @@ __all__ = ["OnnxSparseConfig", "OnnxSparseFlow", "SparseFeatures", "REFINE_CHOIC
 #: ``OnnxSparseConfig.refine``: the model's answers as they are, polished by a guided LK call, or
 #: polished and weighed against LK's own answer (``auto``: ``lk+guess`` for the bundled pair only).
 REFINE_CHOICES = ("auto", "none", "lk", "lk+guess")
+#: ``OnnxSparseConfig.warp``: how :meth:`OnnxSparseFlow.warp_features` makes a warped anchor's features.
+WARP_CHOICES = ("encode", "points")
 #: What ``refine = "auto"`` and ``min_confidence = None`` become for the bundled pair and for a user's models.
 BUNDLED_DEFAULTS = {"refine": "lk+guess", "min_confidence": 0.0}
 USER_DEFAULTS = {"refine": "none", "min_confidence": 0.5}
@@ -152,6 +154,8 @@ class OnnxSparseConfig(Config):
     refine: str = "auto"
     refine_max_px: float = 2.0
     refine_levels: int = 0
+    gate_residual: float | None = None
+    warp: str = "encode"
 
     def __post_init__(self) -> None:
         owner = type(self).__name__
@@ -170,6 +174,9 @@ class OnnxSparseConfig(Config):
         check_choice(owner, "refine", self.refine, REFINE_CHOICES)
         check_positive(owner, "refine_max_px", self.refine_max_px)
         check_int_range(owner, "refine_levels", self.refine_levels, 0, 8)
+        if self.gate_residual is not None:
+            check_range(owner, "gate_residual", self.gate_residual, 0.0, 255.0)
+        check_choice(owner, "warp", self.warp, WARP_CHOICES)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -193,6 +200,7 @@ class SparseFeatures:
     shape_hw: tuple[int, int]
     frame: np.ndarray | None = None
     lk: np.ndarray | None = None
+    to_maps: np.ndarray | None = None
 
 
 @FLOW_BACKENDS.register("onnx-sparse")
@@ -295,6 +303,11 @@ class OnnxSparseFlow(_onnx.OnnxPlugin):
         The kept frame is warped (``cv.warpPerspective``, bilinear, edge replication where there is
         no source) and encoded again: one encoder run per warped candidate.
         """
+        if self.config.warp == "points":
+            matrix = np.asarray(matrix, np.float64)
+            back = np.linalg.inv(matrix) if features.to_maps is None else features.to_maps @ np.linalg.inv(matrix)
+            lk = None if self._lk is None else self._lk.warp_features(features.lk, matrix)
+            return dataclasses.replace(features, frame=None, lk=lk, to_maps=back)
         if features.frame is None:
             raise ValueError("these features were made without their frame; warp_features needs it")
         h, w = features.shape_hw
@@ -316,14 +329,48 @@ class OnnxSparseFlow(_onnx.OnnxPlugin):
         pts = _points(pts_xy)
         if src.shape_hw != dst.shape_hw:
             raise ValueError(f"src and dst come from frames of different sizes: {src.shape_hw} vs {dst.shape_hw}")
-        model_pts = pts if self.input_size_hw is None else _onnx.to_model_xy(pts, src.shape_hw, self.input_size_hw)
-        feed = {self._points_input: model_pts}
+        guess = None if init_xy is None else _points(init_xy)
+        if guess is not None and guess.shape != pts.shape:
+            raise ValueError(f"init_xy has shape {guess.shape}; pts_xy has {pts.shape}")
+        if self._lk is None:
+            return self._network(src, dst, pts, guess)
+        if src.lk is None or dst.lk is None:
+            raise ValueError("these features were prepared without refine='lk'")
+        out = np.full(pts.shape, np.nan, np.float32)
+        valid = np.zeros(len(pts), bool)
+        # residual of each point's kept answer; inf where there is none, so that any valid answer beats it
+        residual = np.full(len(pts), np.inf, np.float32)
+        ask = np.arange(len(pts))
+        if self._lk_guess is not None:
+            # the lk backend's own answer to this call (guided from the tracker's guess)
+            out, valid, residual = self._lk_guess.track_with_residual(src.lk, dst.lk, pts, init_xy=guess)
+            residual = np.where(valid, residual, np.inf).astype(np.float32)
+            if self.config.gate_residual is not None:
+                ask = np.flatnonzero(~(residual <= self.config.gate_residual))
+        if ask.size == 0:
+            return out, valid
+        moved, ok = self._network(src, dst, pts[ask], None if guess is None else guess[ask])
+        polished, kept, res = self._polish(src, dst, pts[ask], moved, ok)
+        # the polished network answer where it has the lower residual; an unpolished valid one where LK has none
+        better = kept & (res <= residual[ask])
+        fallback = ok & ~kept & ~valid[ask]
+        take = better | fallback
+        # where neither answer is valid the network's stands (as the tracker reports no position for it)
+        out[ask[take | ~valid[ask]]] = polished[take | ~valid[ask]]
+        valid[ask[take]] = True
+        return out, valid
+
+    def _network(self, src: SparseFeatures, dst: SparseFeatures, pts: np.ndarray,
+                 guess: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        """The point graph's answers ``(N, 2)`` float32 frame pixels and their validity ``(N,)`` bool."""
+        if pts.shape[0] == 0:
+            return np.zeros((0, 2), np.float32), np.zeros(0, bool)
+        # warp = "points": a warped anchor's maps are the unwarped frame's; its points go there and back
+        src_pts = _transform(src.to_maps, pts)
+        feed = {self._points_input: self._to_model(src_pts, src.shape_hw)}
         if self._init_input is not None:
-            guess = pts if init_xy is None else _points(init_xy)
-            if guess.shape != pts.shape:
-                raise ValueError(f"init_xy has shape {guess.shape}; pts_xy has {pts.shape}")
-            feed[self._init_input] = guess if self.input_size_hw is None else \
-                _onnx.to_model_xy(guess, src.shape_hw, self.input_size_hw)
+            feed[self._init_input] = self._to_model(_transform(dst.to_maps, pts if guess is None else guess),
+                                                    dst.shape_hw)
         for f in self.feature_names:
             feed[f"src_{f}"] = src.maps[f]
             feed[f"dst_{f}"] = dst.maps[f]
@@ -337,6 +384,8 @@ class OnnxSparseFlow(_onnx.OnnxPlugin):
                              f"for {pts.shape[0]} points; the sparse-points contract needs {pts.shape}")
         if self.input_size_hw is not None:
             moved = _onnx.from_model_xy(moved, src.shape_hw, self.input_size_hw)
+        if dst.to_maps is not None:
+            moved = _transform(np.linalg.inv(dst.to_maps), moved)
         valid = np.isfinite(moved).all(axis=1) & points_inside(moved, dst.shape_hw)
         if self._conf_output:
             conf = np.asarray(outs[1], np.float32).reshape(-1)
@@ -344,28 +393,34 @@ class OnnxSparseFlow(_onnx.OnnxPlugin):
                 raise InputError(f"{Path(self.config.points_path).name} returned confidence of shape "
                                  f"{conf.shape}; the sparse-points contract needs ({pts.shape[0]},)")
             valid &= conf >= self.config.min_confidence
-        if self._lk is not None:
-            moved, valid = self._refine(src, dst, pts, moved, valid, None if init_xy is None else _points(init_xy))
         return moved, valid
 
-    def _refine(self, src: SparseFeatures, dst: SparseFeatures, pts: np.ndarray, moved: np.ndarray,
-                valid: np.ndarray, init_xy: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
-        """``refine = "lk"`` / ``"lk+guess"`` on the model's answers ``moved`` (N, 2); returns them and validity."""
-        if src.lk is None or dst.lk is None:
-            raise ValueError("these features were prepared without refine='lk'")
+    def _to_model(self, pts: np.ndarray, shape_hw: tuple[int, int]) -> np.ndarray:
+        return pts if self.input_size_hw is None else _onnx.to_model_xy(pts, shape_hw, self.input_size_hw)
+
+    def _polish(self, src: SparseFeatures, dst: SparseFeatures, pts: np.ndarray, moved: np.ndarray,
+                valid: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The guided LK polish of the valid answers ``moved`` (N, 2).
+
+        Returns the answers with each kept polish in place ``(N, 2)`` float32, which polishes were kept
+        ``(N,)`` bool (valid, and within ``refine_max_px`` of the network's answer), and their residuals
+        ``(N,)`` float32 grey levels (inf where none was kept).
+        """
         out = moved.copy()
-        # residual of each point's kept polish; inf where there is none, so that any valid LK answer beats it
+        kept = np.zeros(len(pts), bool)
         residual = np.full(len(pts), np.inf, np.float32)
         idx = np.flatnonzero(valid)
         if idx.size:
             polished, ok, res = self._lk.track_with_residual(src.lk, dst.lk, pts[idx], init_xy=moved[idx])
             ok &= np.linalg.norm(polished - moved[idx], axis=1) <= self.config.refine_max_px
             out[idx[ok]] = polished[ok]
+            kept[idx[ok]] = True
             residual[idx[ok]] = res[ok]
-        if self._lk_guess is None:
-            return out, valid
-        # the lk backend's own answer to this call (guided from the tracker's guess): the lower residual wins
-        alt, alt_ok, alt_res = self._lk_guess.track_with_residual(src.lk, dst.lk, pts, init_xy=init_xy)
-        better = alt_ok & (alt_res < residual)
-        out[better] = alt[better]
-        return out, valid | better
+        return out, kept, residual
+
+
+def _transform(matrix: np.ndarray | None, pts: np.ndarray) -> np.ndarray:
+    """``x' ~ M x`` for points ``(N, 2)`` float32 (``M`` None: unchanged)."""
+    if matrix is None:
+        return pts
+    return cv.perspectiveTransform(pts.reshape(-1, 1, 2).astype(np.float64), matrix).reshape(-1, 2).astype(np.float32)
