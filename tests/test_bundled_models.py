@@ -5,6 +5,8 @@ using the bundled file, feeds it wrongly (colour order, padding, the guess) or t
 """
 from __future__ import annotations
 
+import dataclasses
+
 import cv2 as cv
 import numpy as np
 import pytest
@@ -154,7 +156,8 @@ def test_onnx_sparse_lk_plus_guess_keeps_the_lower_residual_of_the_polish_and_lk
     guess = (truth + np.random.default_rng(1).normal(0.0, 6.0, truth.shape)).astype(np.float32)
     answers = {}
     for refine in ("lk", "lk+guess"):
-        flow = make_flow("onnx-sparse", config=OnnxSparseConfig(refine=refine))
+        # no gate: every point gets both hypotheses (the gate has its own test below)
+        flow = make_flow("onnx-sparse", config=OnnxSparseConfig(refine=refine, gate_residual=None))
         answers[refine] = flow.track(flow.prepare(img0), flow.prepare(img1), pts, guess)
     assert OnnxSparseFlow().config.refine == "lk+guess"
     lk = PyrLKFlow()
@@ -171,6 +174,47 @@ def test_onnx_sparse_lk_plus_guess_keeps_the_lower_residual_of_the_polish_and_lk
     scores = {"polish": share_within(*answers["lk"]), "guess": share_within(own, own_ok),
               "both": share_within(out, valid)}
     assert scores["both"] >= max(scores["polish"], scores["guess"]), scores  # measured 0.97, 0.83, 0.97
+
+
+def test_onnx_sparse_gate_asks_the_network_only_where_lk_fits_badly():
+    """``gate_residual``: LK's own answer stands where it fits; the point graph sees only the other points."""
+    img0, img1, pts, shift = _translated_texture([7.3, -3.6], 300)
+    guess = (pts + shift + np.random.default_rng(1).normal(0.0, 6.0, pts.shape)).astype(np.float32)
+    flow = make_flow("onnx-sparse")
+    assert flow.config.gate_residual == 12.0 and flow.supports_wide_search
+    seen = []
+    run = flow.points.run
+    flow.points.run = lambda names, feed: seen.append(len(feed[flow._points_input])) or run(names, feed)
+    out, valid = flow.track(flow.prepare(img0), flow.prepare(img1), pts, guess)
+    lk = PyrLKFlow()
+    own, own_ok, own_res = lk.track_with_residual(lk.prepare(img0), lk.prepare(img1), pts, guess)
+    fits = own_ok & (own_res <= 12.0)
+    assert 0.2 < fits.mean() < 0.9, fits.mean()  # both kinds of point are in the scene (measured 0.76)
+    assert seen == [int((~fits).sum())]
+    assert np.array_equal(out[fits], own[fits]) and valid[fits].all()
+    # the gated points are where the network's hypothesis pays: more of them end within 0.1 px than LK's alone
+    truth = pts + shift
+    near = np.linalg.norm(out - truth, axis=1) < 0.1
+    near_lk = own_ok & (np.linalg.norm(own - truth, axis=1) < 0.1)
+    assert near[~fits].mean() > near_lk[~fits].mean() + 0.2, (near[~fits].mean(), near_lk[~fits].mean())
+
+
+def test_onnx_sparse_wide_search_is_lk_s_wide_call():
+    """With ``lk+guess`` the tracker's wide search reaches LK's answer; other refinements refuse it."""
+    img0, img1, pts, shift = _translated_texture([7.3, -3.6], 100)
+    flow = make_flow("onnx-sparse", config=OnnxSparseConfig(gate_residual=255.0))  # asked only where LK fails
+    f0, f1 = flow.prepare(img0), flow.prepare(img1)
+    out, valid = flow.track(f0, f1, pts, pts, wide=True)
+    lk = PyrLKFlow()
+    own, own_ok = lk.track(lk.prepare(img0), lk.prepare(img1), pts, pts, wide=True)
+    narrow, _ = lk.track(lk.prepare(img0), lk.prepare(img1), pts, pts)
+    fits = valid & own_ok
+    assert fits.mean() > 0.5 and np.array_equal(out[fits], own[fits])
+    assert not np.array_equal(own, narrow)  # the wide call is a different call
+    polish_only = make_flow("onnx-sparse", config=OnnxSparseConfig(refine="lk"))
+    assert not polish_only.supports_wide_search
+    with pytest.raises(ValueError, match="wide=True needs refine='lk\\+guess'"):
+        polish_only.track(polish_only.prepare(img0), polish_only.prepare(img1), pts, pts, wide=True)
 
 
 def test_onnx_sparse_on_flyingchairs_at_most_lk(shared_data):
@@ -211,6 +255,27 @@ def test_onnx_sparse_warps_anchors_by_the_homography():
     err_warped = np.median(np.linalg.norm(warped - target, axis=1))
     err_plain = np.median(np.linalg.norm(plain - target, axis=1))
     assert err_warped < 0.6 and err_warped < err_plain, (err_warped, err_plain)
+
+
+def test_onnx_sparse_warp_points_maps_the_points_instead_of_encoding():
+    """``warp = "points"``: no encoder run; points go through the inverse warp into the anchor's own maps."""
+    flow = OnnxSparseFlow(config=OnnxSparseConfig(warp="points", refine="none"))
+    img0 = np.ascontiguousarray(texture(0.5)[40:296, 40:360])
+    matrix = np.vstack([cv.getRotationMatrix2D((160, 128), 6.0, 1.15), [0, 0, 1]])
+    img1 = cv.warpPerspective(img0, matrix, (320, 256), flags=cv.INTER_LINEAR, borderMode=cv.BORDER_REFLECT)
+    pts = textured_points(cv.cvtColor(img0, cv.COLOR_BGR2GRAY), 60, margin_px=80)
+    target = cv.perspectiveTransform(pts.reshape(-1, 1, 2).astype(np.float64), matrix).reshape(-1, 2).astype(np.float32)
+    f0, f1 = flow.prepare(img0), flow.prepare(img1)
+    runs = flow.encoder_runs
+    warped = flow.warp_features(f0, matrix)
+    assert flow.encoder_runs == runs and warped.to_maps is not None
+    guess = target + np.float32([3.0, -2.0])
+    unmapped = dataclasses.replace(warped, to_maps=None)  # the anchor's maps read as if they were warped
+    for src, dst in ((warped, f1), (f1, warped)):  # the forward and the backward call of a warped candidate
+        mapped, _ = flow.track(src, dst, target, guess)
+        wrong, _ = flow.track(unmapped if src is warped else src, unmapped if dst is warped else dst, target, guess)
+        err = np.median(np.linalg.norm(mapped - target, axis=1))
+        assert err < 1.0 < 5.0 < np.median(np.linalg.norm(wrong - target, axis=1)), err  # measured 0.66-0.71, 8-10
 
 
 def test_cli_runs_the_learned_plugins_without_model_files(tmp_path, capsys):

@@ -108,8 +108,14 @@ def main(argv=None) -> int:
     parser.add_argument("--lk", action="append", default=[], metavar="KEY=VALUE", help="LKConfig override")
     parser.add_argument("--sparse", action="append", default=[], metavar="KEY=VALUE",
                         help="OnnxSparseConfig override for the @onnx-sparse specs, e.g. refine=lk")
+    parser.add_argument("--repeats", type=int, default=1,
+                        help="run every tracker this many times on each clip, alternating, and pool the latencies "
+                             "(accuracy from the first run: the trackers are deterministic); on a machine whose "
+                             "speed drifts, alternation keeps the time ratios fair")
     parser.add_argument("--json", type=Path, help="also write the rows as JSON")
     args = parser.parse_args(argv)
+    if args.repeats < 1:
+        parser.error(f"--repeats must be >= 1, got {args.repeats}")
 
     if args.frames is None:
         args.frames = 300 if args.preset == "hard" else 150
@@ -120,13 +126,16 @@ def main(argv=None) -> int:
     for c in range(args.clips):
         clip = render_clip(args.seed0 + c, frames=args.frames, points=args.points, width=args.width,
                            height=args.height, masks=args.masks, preset=args.preset)
-        for spec in specs:
-            m, sec, _cpu, fl, held = run_tracker(spec, clip, config, flow_config, parse_settings(args.sparse) or None)
-            rec = per_tracker[spec]
-            rec["metrics"].append(m)
-            rec["seconds"].append(sec)
-            rec["flow"].append(fl)
-            rec["held"] = held
+        for repeat in range(args.repeats):
+            for spec in specs:
+                m, sec, _cpu, fl, held = run_tracker(spec, clip, config, flow_config,
+                                                     parse_settings(args.sparse) or None)
+                rec = per_tracker[spec]
+                if repeat == 0:
+                    rec["metrics"].append(m)
+                rec["seconds"].append(sec)
+                rec["flow"].append(fl)
+                rec["held"] = held
         del clip
 
     rows = []
@@ -150,20 +159,23 @@ def main(argv=None) -> int:
             "flow_share": float(np.sum(fl) / np.sum(sec)),
             "frames_held": rec["held"],
         })
+    for r in rows:
+        r["time_ratio"] = r["median_ms"] / rows[0]["median_ms"]
 
-    print(f"# preset {args.preset}, {args.clips} clip(s) x {args.frames} frames, {args.points} points, {args.width}x{args.height}, "
+    print(f"# preset {args.preset}, {args.clips} clip(s) x {args.frames} frames x {args.repeats} run(s), {args.points} points, {args.width}x{args.height}, "
           f"seeds {args.seed0}..{args.seed0 + args.clips - 1}, masks={'truth' if args.masks else 'none'}, "
           f"config={config.to_dict()}")
     header = ("tracker", "MEE px", "d_avg", "occ MEE", "occ d_avg", "occ <d64", "AJ", "occ acc", "false hid %",
               "med ms",
-              "P95 ms", "flow %", "held")
+              "P95 ms", f"x {specs[0]}", "flow %", "held")
     print("| " + " | ".join(header) + " |")
     print("|" + "---|" * len(header))
     for r in rows:
         print(f"| {r['tracker']} | {r['mee_px']:.2f} | {r['delta_avg']:.1f} | {r['occ_mee_px']:.2f} | "
               f"{r['occ_delta_avg']:.1f} | {r['occ_within_64']:.1f} | {r['aj']:.1f} | {r['occ_acc']:.1f} | "
               f"{r['false_hidden_pct']:.1f} | "
-              f"{r['median_ms']:.1f} | {r['p95_ms']:.1f} | {100 * r['flow_share']:.0f} | {r['frames_held']} |")
+              f"{r['median_ms']:.1f} | {r['p95_ms']:.1f} | {r['time_ratio']:.2f} | {100 * r['flow_share']:.0f} | "
+              f"{r['frames_held']} |")
     if args.json:
         args.json.write_text(json.dumps({"args": vars(args) | {"json": str(args.json)}, "rows": rows}, indent=2,
                                         default=str))

@@ -144,6 +144,36 @@ class OnnxSparseConfig(Config):
         MEE 1.10 against 1.20 px, 111 against 117 ms a frame; easy seeds the
         same scores, 109 against 125 ms (``tools/roundtrip_corpus.py``,
         ``tools/bench_core.py --sparse refine_levels=...``, 2026-12-18).
+    gate_residual : float or None
+        ``refine = "lk+guess"`` only: LK's own answer comes first, and the
+        network (and its polish) is asked only for the points where that
+        answer failed or its residual is above this, grey levels of LK's
+        normalised image (OpenCV's ``err``; LK itself rejects above
+        ``LKConfig.max_residual``, 24). None: every point gets both hypotheses.
+        Where LK fits that well, the network's polish lands on the same
+        match, so the gate trades little accuracy for most of the point
+        graph's and the polish's time (on the hard preset about a fifth of the
+        points pass 12). With ``lk+guess`` the backend also offers the
+        tracker's wide search (``supports_wide_search``: LK's own answer
+        searches with its full pyramid), as ``--flow lk`` does. A-MFST4, the
+        gate with the wide search against no gate and no wide search (the
+        default before 2026-12-18): round trip of the four real clips 1.42
+        against 1.42 of the recipe (apple 1.76, CholecSeg8k 1.90, Sintel
+        1.00, SurgT 1.01; 16: 1.41, 20: 1.42, 30 and above, the network only
+        where LK fails: 1.36); hard preset seeds 100-101 end delta_avg 98.1
+        against 98.1, once-occluded MEE 0.89 against 0.89 px (20: 0.93), AJ
+        94.2 against 94.1; time: see the model card.
+    warp : {"encode", "points"}
+        How a warped anchor's features are made (:meth:`OnnxSparseFlow.warp_features`).
+        ``encode``: the kept frame is warped and encoded again (one encoder
+        run per warped candidate, the cost that dominates the backend's time).
+        ``points``: no encoder run; the anchor's own maps are kept and the
+        points are mapped into them through the inverse warp, so the network
+        compares unwarped appearance (only LK's image is warped). Faster, and
+        less accurate under zoom and roll, because the features are not
+        invariant to them: A-MFST4 on the hard preset (seeds 100-101, gate
+        12) once-occluded MEE 1.23 against 0.89 px, end delta_avg 97.8
+        against 98.1; round trip 1.40 against 1.42 (2026-12-18).
     """
 
     encoder_path: str | None = None
@@ -154,7 +184,7 @@ class OnnxSparseConfig(Config):
     refine: str = "auto"
     refine_max_px: float = 2.0
     refine_levels: int = 0
-    gate_residual: float | None = None
+    gate_residual: float | None = 12.0
     warp: str = "encode"
 
     def __post_init__(self) -> None:
@@ -315,8 +345,13 @@ class OnnxSparseFlow(_onnx.OnnxPlugin):
                                     borderMode=cv.BORDER_REPLICATE)
         return self.prepare(warped)
 
+    @property
+    def supports_wide_search(self) -> bool:
+        """``track(..., wide=True)`` is offered with ``refine = "lk+guess"``: LK's own answer searches wide."""
+        return self._lk_guess is not None
+
     def track(self, src: SparseFeatures, dst: SparseFeatures, pts_xy: np.ndarray,
-              init_xy: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+              init_xy: np.ndarray | None = None, *, wide: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """Track ``pts_xy`` ``(N, 2)`` float32 from ``src`` to ``dst`` with the point graph.
 
         ``init_xy`` ``(N, 2)`` float32 (frame pixels, default ``pts_xy``) is
@@ -332,6 +367,8 @@ class OnnxSparseFlow(_onnx.OnnxPlugin):
         guess = None if init_xy is None else _points(init_xy)
         if guess is not None and guess.shape != pts.shape:
             raise ValueError(f"init_xy has shape {guess.shape}; pts_xy has {pts.shape}")
+        if wide and not self.supports_wide_search:
+            raise ValueError(f"wide=True needs refine='lk+guess' (this backend has refine={self.config.refine!r})")
         if self._lk is None:
             return self._network(src, dst, pts, guess)
         if src.lk is None or dst.lk is None:
@@ -343,7 +380,7 @@ class OnnxSparseFlow(_onnx.OnnxPlugin):
         ask = np.arange(len(pts))
         if self._lk_guess is not None:
             # the lk backend's own answer to this call (guided from the tracker's guess)
-            out, valid, residual = self._lk_guess.track_with_residual(src.lk, dst.lk, pts, init_xy=guess)
+            out, valid, residual = self._lk_guess.track_with_residual(src.lk, dst.lk, pts, init_xy=guess, wide=wide)
             residual = np.where(valid, residual, np.inf).astype(np.float32)
             if self.config.gate_residual is not None:
                 ask = np.flatnonzero(~(residual <= self.config.gate_residual))
