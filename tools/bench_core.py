@@ -7,8 +7,9 @@ tracker on each, printing one row per tracker:
 
 * accuracy at the last frame: MEE (px), delta_avg (%), and for points occluded
   at least once: MEE, delta_avg and <delta^64 (%); TAP-Vid AJ (%);
-* latency per frame (median and P95 in ms, first 15 frames skipped) and the
-  share spent inside the flow backend; frames of features held at the end.
+* latency per frame (median and P95 in ms, first 15 frames skipped), its
+  ratio to the first tracker's median, and the share spent inside the flow
+  backend; frames of features held at the end.
 
 Frames of a clip are rendered once and reused by every tracker (so the render
 time is not in the latency). Metrics are pooled over clips by averaging the
@@ -19,6 +20,7 @@ Examples
     python tools/bench_core.py                      # 3 clips, 150 frames, 1024 points, 640x512
     python tools/bench_core.py --clips 1 --frames 60 --trackers chain,amfst4
     python tools/bench_core.py --set tau_px=3 --trackers amfst4 --json out.json
+    python tools/bench_core.py --preset hard --clips 1 --trackers amfst4,amfst4@onnx-sparse --repeats 3
 """
 from __future__ import annotations
 

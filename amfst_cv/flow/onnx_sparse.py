@@ -36,8 +36,16 @@ and back with ``x_in = (x + 0.5) W_in / W0 - 0.5``.
 The features are the encoder outputs (:class:`SparseFeatures`); the tracker's
 frame memory holds them for its reliable frames, so every back-check reuses
 them. :attr:`OnnxSparseFlow.encoder_runs` counts encoder inferences: after a
-video of ``T`` frames it is ``T`` whatever the number of candidates.
+video of ``T`` frames it is ``T`` plus one per warped candidate (the
+tracker's anchor warp, ``OnnxSparseConfig.warp = "encode"``; ``T`` with
+``"points"``) whatever the number of unwarped candidates.
 A point graph without ``init_points`` ignores ``init_xy``.
+
+With the bundled pair's ``refine = "lk+guess"`` a call is two hypotheses per
+point, LK's own answer from the tracker's guess and the network's answer
+polished by LK, and the one with the lower photometric residual wins.
+``gate_residual`` asks the network only where LK's answer failed or fits
+badly, so most points cost one LK call, as with ``--flow lk``.
 
 Without model files the backend runs the package's own trained pair,
 ``amfst_cv/models/tiny_sparse_encoder.onnx`` and ``tiny_sparse_points.onnx``
@@ -146,23 +154,25 @@ class OnnxSparseConfig(Config):
         ``tools/bench_core.py --sparse refine_levels=...``, 2026-12-18).
     gate_residual : float or None
         ``refine = "lk+guess"`` only: LK's own answer comes first, and the
-        network (and its polish) is asked only for the points where that
-        answer failed or its residual is above this, grey levels of LK's
-        normalised image (OpenCV's ``err``; LK itself rejects above
-        ``LKConfig.max_residual``, 24). None: every point gets both hypotheses.
-        Where LK fits that well, the network's polish lands on the same
-        match, so the gate trades little accuracy for most of the point
-        graph's and the polish's time (on the hard preset about a fifth of the
-        points pass 12). With ``lk+guess`` the backend also offers the
-        tracker's wide search (``supports_wide_search``: LK's own answer
-        searches with its full pyramid), as ``--flow lk`` does. A-MFST4, the
-        gate with the wide search against no gate and no wide search (the
-        default before 2026-12-18): round trip of the four real clips 1.42
-        against 1.42 of the recipe (apple 1.76, CholecSeg8k 1.90, Sintel
-        1.00, SurgT 1.01; 16: 1.41, 20: 1.42, 30 and above, the network only
-        where LK fails: 1.36); hard preset seeds 100-101 end delta_avg 98.1
-        against 98.1, once-occluded MEE 0.89 against 0.89 px (20: 0.93), AJ
-        94.2 against 94.1; time: see the model card.
+        network and its polish are asked only for the points where that
+        answer failed or its residual is above this, in grey levels of LK's
+        normalised image (OpenCV's ``err``; LK itself rejects answers above
+        ``LKConfig.max_residual``, 24). None: every point gets both
+        hypotheses. Where LK fits that well, the polish of the network's answer lands on the
+        same match, so the gate costs little accuracy and saves most of the point
+        graph's and the polish's time. On the hard preset about a quarter of the points pass 12. With
+        ``lk+guess`` the backend also offers the tracker's wide search
+        (``supports_wide_search``: LK's own answer then searches with its full
+        pyramid, as ``--flow lk`` does). A-MFST4 on the bundled pair, 2026-12-18,
+        with the wide search:
+        - Round trip of the four real clips, points returned within 4 px over the recipe's:
+          1.418 at 12, the default (apple 1.76, CholecSeg8k 1.90, Sintel 1.00, SurgT 1.01; LK 1.40).
+          20 and None also give 1.418. 30 and above give 1.363 (the network then runs only where LK fails).
+        - Hard preset, seeds 100-101: end delta_avg 98.1 and once-occluded MEE 0.89 px at 12;
+          98.1 and 0.93 px at 20; 98.2 and 0.89 px with no gate.
+        - Without the wide search the gate costs round trip: 1.390 at 12 and 1.405 at 20.
+        - The default before, no gate and no wide search, gave a round trip of 1.425 (1.74, 1.95, 1.00,
+          1.01) and on the hard preset 98.1 and 0.89 px, in 1.8 to 2.0 times the time a frame (model card).
     warp : {"encode", "points"}
         How a warped anchor's features are made (:meth:`OnnxSparseFlow.warp_features`).
         ``encode``: the kept frame is warped and encoded again (one encoder
@@ -173,7 +183,7 @@ class OnnxSparseConfig(Config):
         less accurate under zoom and roll, because the features are not
         invariant to them: A-MFST4 on the hard preset (seeds 100-101, gate
         12) once-occluded MEE 1.23 against 0.89 px, end delta_avg 97.8
-        against 98.1; round trip 1.40 against 1.42 (2026-12-18).
+        against 98.1; round trip 1.390 against 1.418 (2026-12-18).
     """
 
     encoder_path: str | None = None
