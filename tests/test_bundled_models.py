@@ -197,6 +197,8 @@ def test_onnx_sparse_gate_asks_the_network_only_where_lk_fits_badly():
     near = np.linalg.norm(out - truth, axis=1) < 0.1
     near_lk = own_ok & (np.linalg.norm(own - truth, axis=1) < 0.1)
     assert near[~fits].mean() > near_lk[~fits].mean() + 0.2, (near[~fits].mean(), near_lk[~fits].mean())
+    with pytest.raises(ValueError, match="gate_residual must be in"):
+        OnnxSparseConfig(gate_residual=-1.0)
 
 
 def test_onnx_sparse_wide_search_is_lk_s_wide_call():
@@ -276,6 +278,8 @@ def test_onnx_sparse_warp_points_maps_the_points_instead_of_encoding():
         wrong, _ = flow.track(unmapped if src is warped else src, unmapped if dst is warped else dst, target, guess)
         err = np.median(np.linalg.norm(mapped - target, axis=1))
         assert err < 1.0 < 5.0 < np.median(np.linalg.norm(wrong - target, axis=1)), err  # measured 0.66-0.71, 8-10
+    with pytest.raises(ValueError, match="warp must be one of"):
+        OnnxSparseConfig(warp="features")
 
 
 def test_cli_runs_the_learned_plugins_without_model_files(tmp_path, capsys):

@@ -234,6 +234,9 @@ class SparseFeatures:
         can re-encode it warped (the tracker's anchor warp under zoom and roll).
     lk : numpy.ndarray or None, shape (H0, W0), uint8
         The ``lk`` backend's feature image of the frame (``refine = "lk"``), else None.
+    to_maps : numpy.ndarray or None, shape (3, 3), float64
+        Homography from these features' pixels to the pixels of the frame the maps were
+        encoded from (``warp = "points"`` for a warped anchor); None: the same frame.
     """
 
     maps: dict[str, np.ndarray]
@@ -340,8 +343,10 @@ class OnnxSparseFlow(_onnx.OnnxPlugin):
     def warp_features(self, features: SparseFeatures, matrix: np.ndarray) -> SparseFeatures:
         """The features of the frame warped by a homography ``matrix`` (3, 3) (``out(M x) = frame(x)``).
 
-        The kept frame is warped (``cv.warpPerspective``, bilinear, edge replication where there is
-        no source) and encoded again: one encoder run per warped candidate.
+        ``warp = "encode"``: the kept frame is warped (``cv.warpPerspective``, bilinear, edge
+        replication where there is no source) and encoded again: one encoder run per warped candidate.
+        ``warp = "points"``: only LK's image is warped; the maps stay the frame's own, and
+        ``to_maps`` (the inverse warp) takes the points there in :meth:`track`.
         """
         if self.config.warp == "points":
             matrix = np.asarray(matrix, np.float64)
@@ -366,8 +371,9 @@ class OnnxSparseFlow(_onnx.OnnxPlugin):
 
         ``init_xy`` ``(N, 2)`` float32 (frame pixels, default ``pts_xy``) is
         fed as ``init_points`` when the graph has that input, else ignored.
-        Returns positions ``(N, 2)`` float32 frame pixels and validity
-        ``(N,)`` bool.
+        ``wide=True`` (``refine = "lk+guess"`` only) makes LK's own answer a
+        wide search, as the ``lk`` backend's. Returns positions ``(N, 2)``
+        float32 frame pixels and validity ``(N,)`` bool.
         """
         if pts_xy.shape[0] == 0:
             return np.zeros((0, 2), np.float32), np.zeros(0, bool)
@@ -402,8 +408,9 @@ class OnnxSparseFlow(_onnx.OnnxPlugin):
         better = kept & (res <= residual[ask])
         fallback = ok & ~kept & ~valid[ask]
         take = better | fallback
-        # where neither answer is valid the network's stands (as the tracker reports no position for it)
-        out[ask[take | ~valid[ask]]] = polished[take | ~valid[ask]]
+        # where neither answer is valid the network's stands (as before the gate; no valid point moves)
+        use = take | ~valid[ask]
+        out[ask[use]] = polished[use]
         valid[ask[take]] = True
         return out, valid
 
@@ -443,6 +450,7 @@ class OnnxSparseFlow(_onnx.OnnxPlugin):
         return moved, valid
 
     def _to_model(self, pts: np.ndarray, shape_hw: tuple[int, int]) -> np.ndarray:
+        """Frame pixels -> the model's input pixels (a fixed-size encoder), else unchanged."""
         return pts if self.input_size_hw is None else _onnx.to_model_xy(pts, shape_hw, self.input_size_hw)
 
     def _polish(self, src: SparseFeatures, dst: SparseFeatures, pts: np.ndarray, moved: np.ndarray,
