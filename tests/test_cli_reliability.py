@@ -116,6 +116,15 @@ def _long_clip(tmp_path):
     return _write_video(tmp_path / "long.mp4", _frames(n=400, h=192, w=256))
 
 
+def _default_signals():
+    """The child starts as from a terminal, whatever this process ignores (pytest in a background job
+    inherits an ignored SIGINT, and the command line keeps a signal its parent ignores)."""
+    import signal
+
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        signal.signal(sig, signal.SIG_DFL)
+
+
 @pytest.mark.parametrize("signame", ["SIGTERM", "SIGHUP", "SIGINT"])
 def test_signal_mid_run_leaves_no_staged_or_partial_file(tmp_path, signame):
     import signal
@@ -128,7 +137,8 @@ def test_signal_mid_run_leaves_no_staged_or_partial_file(tmp_path, signame):
     out.mkdir()
     (out / "tracks.csv").write_text("earlier result\n")
     proc = subprocess.Popen([sys.executable, "-m", "amfst_cv", "track", video, "--tracker", "mfst", "--frames", "7",
-                             "--grid", "8", "--out", str(out)], stderr=subprocess.PIPE, text=True)
+                             "--grid", "8", "--out", str(out)], stderr=subprocess.PIPE, text=True,
+                            preexec_fn=_default_signals)
     deadline = time.monotonic() + 60
     # wait until the run is writing (a staged file appears), then signal it
     while not any(".staged-" in p.name for p in out.iterdir()):
@@ -384,3 +394,32 @@ def test_signal_during_an_import_still_ends_as_that_signal(tmp_path, video, caps
     assert rc == code, err
     assert len(err.strip().splitlines()) == 1 and "runtime error" not in err, err
     assert not (tmp_path / "out").exists() or not any((tmp_path / "out").iterdir())
+
+
+def test_a_signal_the_parent_ignores_stays_ignored(tmp_path):
+    """``nohup``: SIGHUP is ignored for the child, so closing the terminal does not end the run."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    video = _write_video(tmp_path / "clip.mp4", _frames(n=120, h=192, w=256))
+    out = tmp_path / "out"
+    out.mkdir()
+
+    def ignore_hangup():
+        _default_signals()
+        signal.signal(signal.SIGHUP, signal.SIG_IGN)
+
+    proc = subprocess.Popen([sys.executable, "-m", "amfst_cv", "track", video, "--tracker", "mfst", "--frames", "7",
+                             "--grid", "8", "--out", str(out), "--no-report"], stderr=subprocess.PIPE, text=True,
+                            preexec_fn=ignore_hangup)
+    deadline = time.monotonic() + 60
+    while not any(".staged-" in p.name for p in out.iterdir()):
+        assert proc.poll() is None, proc.stderr.read()
+        assert time.monotonic() < deadline
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGHUP)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 0, err
+    assert {"tracks.csv", "tracks.npz", "annotated.mp4"} <= {p.name for p in out.iterdir()}

@@ -92,16 +92,23 @@ def _terminate_on_signals():
 
     Yields a function that starts raising: until it is called (while the parser imports the
     commands, and with them numpy and OpenCV, whose initialisation must not be interrupted) a
-    signal is only recorded, and raised as soon as raising starts.
+    signal is only recorded, and raised as soon as raising starts. A signal that the parent process
+    set to be ignored stays ignored: ``nohup`` ignores SIGHUP, and a shell script's background job
+    SIGINT.
     """
-    wanted = [getattr(signal, name) for name in ("SIGTERM", "SIGHUP") if hasattr(signal, name)]
+    def handled(name: str) -> list[int]:
+        sig = getattr(signal, name, None)
+        return [] if sig is None or signal.getsignal(sig) is signal.SIG_IGN else [sig]
+
+    wanted = handled("SIGTERM") + handled("SIGHUP")
+    interrupt = handled("SIGINT")
     pending: list[int] = []
 
     def defer(signum, frame) -> None:
         pending.append(signum)
 
     try:  # SIGINT is deferred too, then gets its usual handler (KeyboardInterrupt) back
-        previous = {sig: signal.signal(sig, defer) for sig in wanted + [signal.SIGINT]}
+        previous = {sig: signal.signal(sig, defer) for sig in wanted + interrupt}
     except ValueError:  # not the main thread (main() called from a worker): leave signals alone
         previous = {}
 
@@ -109,7 +116,8 @@ def _terminate_on_signals():
         if previous:
             for sig in wanted:
                 signal.signal(sig, _raise_terminated)
-            signal.signal(signal.SIGINT, previous[signal.SIGINT])
+            for sig in interrupt:
+                signal.signal(sig, previous[sig])
         if pending and pending[0] == signal.SIGINT:
             raise KeyboardInterrupt
         if pending:
