@@ -90,6 +90,20 @@ def _translated_texture(shift_xy, n_points: int):
     return img0, img1, pts, shift
 
 
+def _zoomed_rolled_texture(roll_deg: float, zoom: float):
+    """A 320x256 texture crop, the crop rolled and zoomed about its centre by ``M``, textured points.
+
+    Returns ``img0, img1, matrix, pts, target`` (``matrix`` (3, 3) float64 ``M``; ``pts`` (N, 2)
+    float32 in ``img0``; ``target`` their images ``M pts`` in ``img1``).
+    """
+    img0 = np.ascontiguousarray(texture(0.5)[40:296, 40:360])
+    matrix = np.vstack([cv.getRotationMatrix2D((160, 128), roll_deg, zoom), [0, 0, 1]])
+    img1 = cv.warpPerspective(img0, matrix, (320, 256), flags=cv.INTER_LINEAR, borderMode=cv.BORDER_REFLECT)
+    pts = textured_points(cv.cvtColor(img0, cv.COLOR_BGR2GRAY), 60, margin_px=80)
+    target = cv.perspectiveTransform(pts.reshape(-1, 1, 2).astype(np.float64), matrix).reshape(-1, 2).astype(np.float32)
+    return img0, img1, matrix, pts, target
+
+
 def test_onnx_sparse_defaults_to_the_bundled_pair_and_uses_the_guess():
     bundled = OnnxSparseFlow().config
     assert bundled.encoder_path == str(bundled_model("tiny-sparse-encoder"))
@@ -246,11 +260,7 @@ def test_onnx_sparse_warps_anchors_by_the_homography():
     """The tracker's anchor warp: the kept frame re-encoded warped by M matches a view zoomed and rolled by M."""
     flow = OnnxSparseFlow()
     assert flow.supports_warp
-    img0 = np.ascontiguousarray(texture(0.5)[40:296, 40:360])
-    matrix = np.vstack([cv.getRotationMatrix2D((160, 128), 12.0, 1.35), [0, 0, 1]])
-    img1 = cv.warpPerspective(img0, matrix, (320, 256), flags=cv.INTER_LINEAR, borderMode=cv.BORDER_REFLECT)
-    pts = textured_points(cv.cvtColor(img0, cv.COLOR_BGR2GRAY), 60, margin_px=80)
-    target = cv.perspectiveTransform(pts.reshape(-1, 1, 2).astype(np.float64), matrix).reshape(-1, 2).astype(np.float32)
+    img0, img1, matrix, pts, target = _zoomed_rolled_texture(12.0, 1.35)
     f0, f1 = flow.prepare(img0), flow.prepare(img1)
     warped, _ = flow.track(flow.warp_features(f0, matrix), f1, target, target)
     plain, _ = flow.track(f0, f1, pts, target)  # the same guess, unwarped appearance
@@ -262,11 +272,7 @@ def test_onnx_sparse_warps_anchors_by_the_homography():
 def test_onnx_sparse_warp_points_maps_the_points_instead_of_encoding():
     """``warp = "points"``: no encoder run; points go through the inverse warp into the anchor's own maps."""
     flow = OnnxSparseFlow(config=OnnxSparseConfig(warp="points", refine="none"))
-    img0 = np.ascontiguousarray(texture(0.5)[40:296, 40:360])
-    matrix = np.vstack([cv.getRotationMatrix2D((160, 128), 6.0, 1.15), [0, 0, 1]])
-    img1 = cv.warpPerspective(img0, matrix, (320, 256), flags=cv.INTER_LINEAR, borderMode=cv.BORDER_REFLECT)
-    pts = textured_points(cv.cvtColor(img0, cv.COLOR_BGR2GRAY), 60, margin_px=80)
-    target = cv.perspectiveTransform(pts.reshape(-1, 1, 2).astype(np.float64), matrix).reshape(-1, 2).astype(np.float32)
+    img0, img1, matrix, _, target = _zoomed_rolled_texture(6.0, 1.15)
     f0, f1 = flow.prepare(img0), flow.prepare(img1)
     runs = flow.encoder_runs
     warped = flow.warp_features(f0, matrix)
