@@ -125,26 +125,38 @@ def _default_signals():
         signal.signal(sig, signal.SIG_DFL)
 
 
+def _run_until_staging(out, *command, preexec_fn=_default_signals):
+    """``amfst <command>`` as a child process writing into ``out``, returned once it is writing (a staged
+    file has appeared there). The child starts with default signal dispositions unless ``preexec_fn``
+    says otherwise."""
+    import subprocess
+    import sys
+    import time
+
+    proc = subprocess.Popen([sys.executable, "-m", "amfst_cv", *command, "--out", str(out)], stderr=subprocess.PIPE,
+                            text=True, preexec_fn=preexec_fn)
+    deadline = time.monotonic() + 60
+    while not any(".staged-" in p.name for p in out.iterdir()):
+        assert proc.poll() is None, proc.stderr.read()
+        assert time.monotonic() < deadline
+        time.sleep(0.05)
+    return proc
+
+
+#: ``amfst track`` as the signal tests run it (MFST-7, grid 8)
+_TRACK = ("track", "--tracker", "mfst", "--frames", "7", "--grid", "8")
+
+
 @pytest.mark.parametrize("signame", ["SIGTERM", "SIGHUP", "SIGINT"])
 def test_signal_mid_run_leaves_no_staged_or_partial_file(tmp_path, signame):
     import signal
-    import subprocess
-    import sys
     import time
 
     video = _long_clip(tmp_path)
     out = tmp_path / "out"
     out.mkdir()
     (out / "tracks.csv").write_text("earlier result\n")
-    proc = subprocess.Popen([sys.executable, "-m", "amfst_cv", "track", video, "--tracker", "mfst", "--frames", "7",
-                             "--grid", "8", "--out", str(out)], stderr=subprocess.PIPE, text=True,
-                            preexec_fn=_default_signals)
-    deadline = time.monotonic() + 60
-    # wait until the run is writing (a staged file appears), then signal it
-    while not any(".staged-" in p.name for p in out.iterdir()):
-        assert proc.poll() is None, proc.stderr.read()
-        assert time.monotonic() < deadline
-        time.sleep(0.05)
+    proc = _run_until_staging(out, *_TRACK, video)
     time.sleep(0.3)
     proc.send_signal(getattr(signal, signame))
     _, err = proc.communicate(timeout=60)
@@ -320,20 +332,12 @@ def test_depth_png_has_a_colour_scale():
 
 def test_segment_terminated_leaves_no_staged_masks(tmp_path):
     import signal
-    import subprocess
-    import sys
     import time
 
     video = _long_clip(tmp_path)
     out = tmp_path / "seg"
     out.mkdir()
-    proc = subprocess.Popen([sys.executable, "-m", "amfst_cv", "segment", video, "--segmenter", "classical",
-                             "--out", str(out)], stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 60
-    while not any(".staged-" in p.name for p in out.iterdir()):
-        assert proc.poll() is None, proc.stderr.read()
-        assert time.monotonic() < deadline
-        time.sleep(0.05)
+    proc = _run_until_staging(out, "segment", video, "--segmenter", "classical")
     time.sleep(0.3)
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=60)
@@ -399,9 +403,6 @@ def test_signal_during_an_import_still_ends_as_that_signal(tmp_path, video, caps
 def test_a_signal_the_parent_ignores_stays_ignored(tmp_path):
     """``nohup``: SIGHUP is ignored for the child, so closing the terminal does not end the run."""
     import signal
-    import subprocess
-    import sys
-    import time
 
     video = _write_video(tmp_path / "clip.mp4", _frames(n=120, h=192, w=256))
     out = tmp_path / "out"
@@ -411,14 +412,7 @@ def test_a_signal_the_parent_ignores_stays_ignored(tmp_path):
         _default_signals()
         signal.signal(signal.SIGHUP, signal.SIG_IGN)
 
-    proc = subprocess.Popen([sys.executable, "-m", "amfst_cv", "track", video, "--tracker", "mfst", "--frames", "7",
-                             "--grid", "8", "--out", str(out), "--no-report"], stderr=subprocess.PIPE, text=True,
-                            preexec_fn=ignore_hangup)
-    deadline = time.monotonic() + 60
-    while not any(".staged-" in p.name for p in out.iterdir()):
-        assert proc.poll() is None, proc.stderr.read()
-        assert time.monotonic() < deadline
-        time.sleep(0.05)
+    proc = _run_until_staging(out, *_TRACK, video, "--no-report", preexec_fn=ignore_hangup)
     proc.send_signal(signal.SIGHUP)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 0, err
