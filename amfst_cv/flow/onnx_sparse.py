@@ -416,9 +416,7 @@ class OnnxSparseFlow(_onnx.OnnxPlugin):
 
     def _network(self, src: SparseFeatures, dst: SparseFeatures, pts: np.ndarray,
                  guess: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
-        """The point graph's answers ``(N, 2)`` float32 frame pixels and their validity ``(N,)`` bool."""
-        if pts.shape[0] == 0:
-            return np.zeros((0, 2), np.float32), np.zeros(0, bool)
+        """The point graph's answers ``(N, 2)`` float32 frame pixels (N >= 1) and their validity ``(N,)`` bool."""
         # warp = "points": a warped anchor's maps are the unwarped frame's; its points go there and back
         src_pts = _transform(src.to_maps, pts)
         feed = {self._points_input: self._to_model(src_pts, src.shape_hw)}
