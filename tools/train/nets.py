@@ -304,51 +304,90 @@ class TinySparseEncoder(nn.Module):
         out = []
         for name, o, h in (("f2", self.o2, h2), ("f4", self.o4, h4), ("f8", self.o8, h8)):
             p = LEVELS[name][2]
-            out.append(F.pad(F.normalize(o(h), dim=1), (p, p, p, p)).permute(0, 2, 3, 1))
+            f = o(h)
+            # F.normalize's arithmetic without its expand_as, a frame-sized copy in the exported graph
+            f = f / torch.linalg.vector_norm(f, dim=1, keepdim=True).clamp_min(1e-12)
+            out.append(F.pad(f, (p, p, p, p)).permute(0, 2, 3, 1))
         return tuple(out)
 
 
-def gather_window(pmap: torch.Tensor, q: torch.Tensor, r: int, level: str) -> tuple[torch.Tensor, torch.Tensor]:
+def flat_level(pmap: torch.Tensor, level: str) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, int]:
+    """A padded map as one table of feature pixels, with what :func:`gather_window` needs of its shape.
+
+    Parameters
+    ----------
+    pmap : ``[B, h+2p, w+2p, C]`` or unbatched ``[h+2p, w+2p, C]`` padded map (:class:`TinySparseEncoder`)
+
+    Returns
+    -------
+    table : ``[B * (h+2p) * (w+2p), C]``, rows y then x (then the batch)
+    last_x, last_y : the largest column and row index of one map (0-d int64)
+    rows_per_map : ``(h+2p) * (w+2p)`` when batched (added per batch item to its indices), else 0
+
+    The shape is read once per map and level, not once per window: in the exported graph every
+    ``.shape`` is a node, and the point graph runs several times a frame on a few hundred points, where
+    the number of nodes, not the arithmetic, sets its time.
+    """
+    hp, wp = pmap.shape[-3], pmap.shape[-2]
+    rows_per_map = hp * wp if pmap.dim() == 4 else 0
+    return pmap.reshape(-1, LEVELS[level][1]), wp - 1, hp - 1, rows_per_map
+
+
+def gather_window(level_map: tuple, q: torch.Tensor, r: int, level: str) -> tuple[torch.Tensor, torch.Tensor]:
     """The ``S x S`` integer-grid features (``S = 2r + 2``) around feature coordinates ``q``.
 
     Parameters
     ----------
-    pmap : ``[B, h+2p, w+2p, C]`` padded map of the level (:class:`TinySparseEncoder`)
-    q : ``[B, N, 2]`` feature-map coordinates ``(x, y)`` (pixel centres at integers)
+    level_map : :func:`flat_level` of the level's padded map
+    q : ``[B, N, 2]`` (or ``[N, 2]`` with an unbatched map) feature-map coordinates ``(x, y)``
+        (pixel centres at integers)
 
     Returns
     -------
-    window : ``[B, N, S*S, C]``, rows y then x, starting at ``floor(q) - r``
-    frac : ``[B, N, 2]``, ``q - floor(q)``
+    window : ``[B, N, S*S, C]`` (or ``[N, S*S, C]``), rows y then x, starting at ``floor(q) - r``
+    frac : like ``q``, ``q - floor(q)``
 
     Correlations are linear in the features, so interpolating the integer-grid
     correlations afterwards (:func:`interpolate`) is exact bilinear sampling.
     Windows reaching past the padding are clamped to the map's edge.
     """
+    table, last_x, last_y, rows_per_map = level_map
     p = LEVELS[level][2]
-    b, hp, wp, c = pmap.shape
     sw = 2 * r + 2
     fl = torch.floor(q)
-    base = fl.long() - r + p
+    base = fl.long() + (p - r)
     d = torch.arange(sw, device=q.device)
-    ix = (base[..., 0:1] + d).clamp(0, wp - 1)  # [B, N, S]
-    iy = (base[..., 1:2] + d).clamp(0, hp - 1)
-    batch = torch.arange(b, device=q.device).view(b, 1, 1, 1)
-    idx = (batch * hp + iy[..., :, None]) * wp + ix[..., None, :]  # [B, N, S, S]
-    rows = pmap.reshape(b * hp * wp, c)[idx.reshape(-1)]
-    return rows.reshape(b, q.shape[1], sw * sw, c), q - fl
+    ix = torch.clamp(base[..., 0:1] + d, min=0, max=last_x)  # [B, N, S]
+    iy = torch.clamp(base[..., 1:2] + d, min=0, max=last_y)
+    idx = (iy * (last_x + 1)).unsqueeze(-1) + ix.unsqueeze(-2)  # [B, N, S, S]
+    if q.dim() == 3:
+        idx = idx + (torch.arange(q.shape[0], device=q.device) * rows_per_map).view(-1, 1, 1, 1)
+    rows = torch.index_select(table, 0, idx.reshape(-1))
+    return rows.reshape(q.shape[:-2] + (-1, sw * sw, LEVELS[level][1])), q - fl
 
 
 def interpolate(grid: torch.Tensor, frac: torch.Tensor) -> torch.Tensor:
-    """Bilinear interpolation of values on an ``S x S`` integer grid ``[B, N, S, S]`` -> ``[B, N, S-1, S-1]``."""
-    fx = frac[..., 0, None, None]
-    fy = frac[..., 1, None, None]
+    """Bilinear interpolation of values on an ``S x S`` integer grid ``[..., S, S]`` -> ``[..., S-1, S-1]``.
+
+    ``frac`` is ``[..., 2]``, the ``(x, y)`` fractions (slices, not indexing: an index is a node of its own).
+    """
+    fx = frac[..., 0:1].unsqueeze(-1)
+    fy = frac[..., 1:2].unsqueeze(-1)
     top = grid[..., :-1, :-1] * (1 - fx) + grid[..., :-1, 1:] * fx
     bottom = grid[..., 1:, :-1] * (1 - fx) + grid[..., 1:, 1:] * fx
     return top * (1 - fy) + bottom * fy
 
 
 class TinySparsePoints(nn.Module):
+    """The per-point head: coarse-to-fine window correlation, an MLP per stage, a confidence at the end.
+
+    One code path for training (batched maps ``[B, ., ., C]``, points ``[B, N, 2]``) and export
+    (unbatched maps, points ``[N, 2]``). It is written for a small exported graph (shapes read once per
+    level, slices instead of indexing, no batch axis in the unbatched graph): 0.25 against 0.35 ms at one
+    point and 6.1 against 8.1 ms at 1000 points for the first export of the same weights, whose answers
+    are the same bits (``reexport_sparse.py``, ``tools/bench_sparse_graphs.py``, 2026-12-20).
+    """
+
     def __init__(self, hidden: int = 64) -> None:
         super().__init__()
         heads = []
@@ -368,35 +407,32 @@ class TinySparsePoints(nn.Module):
         """Padded maps ``[B, ., ., C]`` (or unbatched), points ``[B, N, 2]`` (or ``[N, 2]``), pixels."""
         src_maps = {"f2": src_f2, "f4": src_f4, "f8": src_f8}
         dst_maps = {"f2": dst_f2, "f4": dst_f4, "f8": dst_f8}
-        batched = src_points.dim() == 3
-        if not batched:
-            src_maps = {k: m[None] for k, m in src_maps.items()}
-            dst_maps = {k: m[None] for k, m in dst_maps.items()}
-        src = src_points if batched else src_points[None]
-        cur = init_points if batched else init_points[None]
+        levels = sorted({lv for lv, _ in STAGES})
+        src_flat = {lv: flat_level(src_maps[lv], lv) for lv in levels}
+        dst_flat = {lv: flat_level(dst_maps[lv], lv) for lv in levels}
+        src, cur = src_points, init_points
+        lead = src.shape[:-2]  # (B,) or ()
         desc = {}
-        for level in sorted({lv for lv, _ in STAGES}):
+        for level in levels:
             stride = LEVELS[level][0]
-            window, frac = gather_window(src_maps[level], (src + 0.5) / stride - 0.5, 0, level)
-            corners = window.reshape(*window.shape[:2], 2, 2, -1).permute(0, 1, 4, 2, 3)
-            desc[level] = interpolate(corners, frac[:, :, None]).flatten(2)  # [B, N, C]
+            window, frac = gather_window(src_flat[level], (src + 0.5) / stride - 0.5, 0, level)
+            corners = window.reshape(lead + (-1, 2, 2, LEVELS[level][1])).transpose(-1, -3).transpose(-1, -2)
+            desc[level] = interpolate(corners, frac.unsqueeze(-2)).reshape(lead + (-1, LEVELS[level][1]))
         outs = []
-        conf_logit = cur[..., 0] * 0
+        conf_logit = cur[..., 0:1] * 0
         for i, (level, r) in enumerate(STAGES):
             stride = LEVELS[level][0]
-            window, frac = gather_window(dst_maps[level], (cur + 0.5) / stride - 0.5, r, level)
-            grid = torch.matmul(window, desc[level][..., None])[..., 0]  # [B, N, S'*S'] cosines
             sw = 2 * r + 2
-            corr = interpolate(grid.reshape(*grid.shape[:2], sw, sw), frac).flatten(2)  # [B, N, K]
+            window, frac = gather_window(dst_flat[level], (cur + 0.5) / stride - 0.5, r, level)
+            grid = torch.matmul(window, desc[level].unsqueeze(-1))  # [B, N, S'*S', 1] cosines
+            corr = interpolate(grid.reshape(lead + (-1, sw, sw)), frac).reshape(lead + (-1, (sw - 1) ** 2))
             out = self.heads[i](torch.cat([corr, corr.amax(-1, keepdim=True)], -1))
             weights = torch.softmax(corr * self.log_temperature[i].exp(), -1)
             expected = torch.matmul(weights, getattr(self, f"off{i}"))  # [B, N, 2] feature pixels
-            cur = cur + (expected + out[..., :2]) * stride
-            conf_logit = out[..., 2]
+            cur = cur + (expected + out[..., 0:2]) * stride
+            conf_logit = out[..., 2:3]
             outs.append(cur)
+        conf_logit = conf_logit.squeeze(-1)
         if all_outputs:
             return outs, conf_logit
-        conf = torch.sigmoid(conf_logit)
-        if not batched:
-            cur, conf = cur[0], conf[0]
-        return cur, conf
+        return cur, torch.sigmoid(conf_logit)

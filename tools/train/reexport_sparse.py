@@ -44,17 +44,22 @@ def load_pair(encoder_path: Path, points_path: Path) -> tuple[TinySparseEncoder,
               for i in onnx.load(str(encoder_path)).graph.initializer}
     enc.load_state_dict(stored, strict=True)
     arrays = {i.name: numpy_helper.to_array(i).copy() for i in onnx.load(str(points_path)).graph.initializer}
-    matmuls = [a for n, a in arrays.items() if n.startswith("onnx::MatMul")]  # initialiser order = layer order
     temperatures = [float(a) for n, a in arrays.items() if n.startswith("onnx::Exp")]
     layers = (0, 2, 4)
-    if len(matmuls) != len(STAGES) * len(layers) or len(temperatures) != len(STAGES):
-        raise SystemExit(f"{points_path}: {len(matmuls)} MatMul and {len(temperatures)} temperature initialisers; "
-                         f"a TinySparsePoints export has {len(STAGES) * len(layers)} and {len(STAGES)}")
+    names = [f"heads.{i}.{layer}" for i in range(len(STAGES)) for layer in layers]
+    if all(f"net.{n}.weight" in arrays for n in names):
+        # the lean export (unbatched 2-D points): each Linear is a Gemm holding its weight by name
+        weights = [arrays[f"net.{n}.weight"] for n in names]
+    else:
+        # the first export (3-D points): each Linear is a MatMul of the transposed weight, in layer order
+        weights = [a.T for n, a in arrays.items() if n.startswith("onnx::MatMul")]
+    if len(weights) != len(names) or len(temperatures) != len(STAGES):
+        raise SystemExit(f"{points_path}: {len(weights)} Linear weights and {len(temperatures)} temperature "
+                         f"initialisers; a TinySparsePoints export has {len(names)} and {len(STAGES)}")
     state = {k: v for k, v in head.state_dict().items() if k.startswith("off")}  # fixed window offsets
-    for i in range(len(STAGES)):
-        for j, layer in enumerate(layers):
-            state[f"heads.{i}.{layer}.weight"] = torch.from_numpy(matmuls[3 * i + j].T.copy())
-            state[f"heads.{i}.{layer}.bias"] = torch.from_numpy(arrays[f"net.heads.{i}.{layer}.bias"])
+    for n, w in zip(names, weights):
+        state[f"{n}.weight"] = torch.from_numpy(w.copy())
+        state[f"{n}.bias"] = torch.from_numpy(arrays[f"net.{n}.bias"])
     state["log_temperature"] = torch.tensor(temperatures)
     head.load_state_dict(state, strict=True)  # strict: the shapes must be the net's
     return enc.eval(), head.eval()
