@@ -1,4 +1,6 @@
 """Concurrent candidate flow calls (``workers > 1``) give the same steps as the sequential path, bit for bit."""
+import os
+
 import numpy as np
 import pytest
 
@@ -62,3 +64,46 @@ def test_concurrent_flow_seconds_is_wall_time_within_the_step(clip):
     steps = run("amfst4", clip, TrackerConfig(workers=2))
     for s in steps[1:]:
         assert 0.0 < s.flow_seconds <= s.seconds
+
+
+def test_workers_default_is_the_backends_preference():
+    """``workers=None`` resolves to the backend's ``preferred_workers`` (LK: none, so 1), capped by the CPUs."""
+    from amfst_cv.flow.base import preferred_workers
+
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    lk = tracker_from_spec("amfst4", config=TrackerConfig())
+    sparse = tracker_from_spec("amfst4", config=TrackerConfig(), flow="onnx-sparse")
+    pinned = tracker_from_spec("amfst4", config=TrackerConfig(workers=1), flow="onnx-sparse")
+    try:
+        assert lk.config.workers == 1
+        assert sparse.config.workers == min(2, cpus)  # the tracker's config holds what it runs with
+        assert pinned.config.workers == 1  # a number given is kept
+    finally:
+        for tracker in (lk, sparse, pinned):
+            tracker.close()
+
+    class Greedy:
+        preferred_workers = 10_000
+
+    class Broken:
+        preferred_workers = 0
+
+    assert preferred_workers(Greedy()) == cpus
+    with pytest.raises(ValueError, match="Broken.preferred_workers must be an int >= 1"):
+        preferred_workers(Broken())
+    with pytest.raises(ValueError, match="workers must be None or an int >= 1"):
+        TrackerConfig(workers=0)
+
+
+def test_bundled_sparse_flow_concurrent_equals_sequential():
+    """The learned backend's default (two candidates at once) tracks the same bits as one at a time."""
+    frames, masks, _shift = occluder_clip(n_frames=12)
+    query = textured_points(frames[0][..., 1], 60)
+    steps = {}
+    for workers in (1, 2):
+        tracker = tracker_from_spec("amfst4", config=TrackerConfig(workers=workers), flow="onnx-sparse")
+        try:
+            steps[workers] = list(iter_steps(frames, query, tracker, masks))
+        finally:
+            tracker.close()
+    assert_same_steps(steps[1], steps[2])

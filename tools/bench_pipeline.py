@@ -17,6 +17,7 @@ Tables of the closing note (run on a quiet machine)::
     python tools/bench_pipeline.py speed      # 640x512, 1024 points, 300 frames: chain and A-MFST4
     python tools/bench_pipeline.py speed --no-report   # the same without report.html (SPEC 9's outputs:
                                                        # decode, track, annotated H.264, tracks files)
+    python tools/bench_pipeline.py speed --no-report --flow lk --flow onnx-sparse   # A-MFST4 on both backends
     python tools/bench_pipeline.py memory     # 320x256, 512 points: 300 vs 3000 frames
     python tools/bench_pipeline.py scale      # 640x512, A-MFST4: 1024 vs 100 000 random points, 40 frames
 """
@@ -41,11 +42,11 @@ from amfst_cv.io.video import AtomicVideoWriter  # noqa: E402
 from amfst_cv.synth import SynthConfig, SyntheticClip  # noqa: E402
 
 
-def render(path: Path, *, frames: int, width: int, height: int, seed: int = 0) -> Path:
-    """Write a synthetic clip (the default preset, looped back and forth past its length) as H.264."""
+def render(path: Path, *, frames: int, width: int, height: int, seed: int = 0, preset: str = "default") -> Path:
+    """Write a synthetic clip (``preset``, looped back and forth past its length) as H.264."""
     base = min(frames, 150)
-    clip = SyntheticClip(SynthConfig.default(seed=seed, n_frames=base, width_px=width, height_px=height,
-                                             n_points=64))
+    make = SynthConfig.hard if preset == "hard" else SynthConfig.default
+    clip = SyntheticClip(make(seed=seed, n_frames=base, width_px=width, height_px=height, n_points=64))
     images = list(clip.frames())
     order = [t % (2 * base - 2) for t in range(frames)]
     order = [t if t < base else 2 * base - 2 - t for t in order]  # ping-pong: long clips stay continuous
@@ -65,10 +66,11 @@ CHILD = ("import resource, sys\n"
 
 
 def run_track(clip: Path, out: Path, *, tracker: str, frames: int | None, grid: int | None = None,
-              points: Path | None = None, report: bool = True) -> dict:
+              points: Path | None = None, report: bool = True, flow: str = "lk") -> dict:
     # the child reports its own peak RSS (ru_maxrss of RUSAGE_CHILDREN would be the max over all runs)
     cmd = [sys.executable, "-c", CHILD, "track", str(clip), "--tracker", tracker, "--out", str(out), "-q"]
     cmd += [] if report else ["--no-report"]
+    cmd += [] if flow == "lk" else ["--flow", flow]
     cmd += ["--grid", str(grid)] if points is None else ["--points", str(points)]
     if frames is not None:
         cmd += ["--frames", str(frames)]
@@ -84,7 +86,8 @@ def run_track(clip: Path, out: Path, *, tracker: str, frames: int | None, grid: 
     n_frames = report["input"]["frames"]["n_frames"]
     n_points = report["input"]["points"]["n"]
     tracker_ms = report["latency"]["tracker_ms"]["median_ms"]
-    return {"tracker": tracker if frames is None else f"{tracker}{frames}", "frames": n_frames, "points": n_points,
+    name = tracker if frames is None else f"{tracker}{frames}"
+    return {"tracker": name if flow == "lk" else f"{name}@{flow}", "frames": n_frames, "points": n_points,
             "wall_s": wall, "fps": n_frames / wall, "frame_ms": report["latency"]["frame_ms"]["median_ms"],
             "tracker_ms": tracker_ms, "cpu_s": cpu_s, "peak_rss_mib": peak_kib / 1024.0,
             "us_per_point": 1e3 * tracker_ms / n_points}
@@ -106,17 +109,24 @@ def main(argv=None) -> int:
     p.add_argument("what", choices=("speed", "memory", "scale"))
     p.add_argument("--work", type=Path, default=None, help="folder for clips and outputs (default: a temporary one)")
     p.add_argument("--no-report", action="store_true", help="run amfst track with --no-report")
+    p.add_argument("--preset", choices=("default", "hard"), default="default",
+                   help="speed: the synthetic preset of the clip (default: the easy family)")
+    p.add_argument("--seed", type=int, default=0, help="speed: the clip's seed")
+    p.add_argument("--flow", action="append", default=None,
+                   help="speed: flow backend(s) of the A-MFST4 rows, repeatable (default: lk; chain always runs lk)")
     args = p.parse_args(argv)
     work = Path(args.work or tempfile.mkdtemp(prefix="amfst-bench-"))
     work.mkdir(parents=True, exist_ok=True)
     rows = []
     report = not args.no_report
     if args.what == "speed":
-        clip = render(work / "speed.mp4", frames=300, width=640, height=512)
-        for tracker, k in (("chain", None), ("amfst", 4)):
+        clip = render(work / f"speed-{args.preset}{args.seed}.mp4", frames=300, width=640, height=512,
+                      seed=args.seed, preset=args.preset)
+        runs = [("chain", None, "lk")] + [("amfst", 4, flow) for flow in (args.flow or ["lk"])]
+        for tracker, k, flow in runs:
             # grid 16 px on 640x512 with the default field of view: about 1024 points
-            rows.append(run_track(clip, work / f"out-{tracker}", tracker=tracker, frames=k, grid=16,
-                                  report=report))
+            rows.append(run_track(clip, work / f"out-{tracker}-{flow}", tracker=tracker, frames=k, grid=16,
+                                  report=report, flow=flow))
     elif args.what == "memory":
         for frames in (300, 3000):
             clip = render(work / f"mem{frames}.mp4", frames=frames, width=320, height=256)
@@ -131,7 +141,9 @@ def main(argv=None) -> int:
             np.savetxt(path, pts, delimiter=",", header="x,y", comments="", fmt="%.2f")
             rows.append(run_track(clip, work / f"out-{n}", tracker="amfst", frames=4, points=path,
                                   report=report))
-    print(f"# {args.what}{' --no-report' if args.no_report else ''}; {os.cpu_count()} cores; clips and outputs in {work}")
+    preset = f" --preset {args.preset} --seed {args.seed}" if args.what == "speed" else ""
+    print(f"# {args.what}{preset}{' --no-report' if args.no_report else ''}; {os.cpu_count()} cores; "
+          f"clips and outputs in {work}")
     print(table(rows))
     return 0
 

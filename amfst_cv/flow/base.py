@@ -14,16 +14,23 @@ never recomputes the features of either frame.
 
 Backends are registered by name in :data:`FLOW_BACKENDS` and built with
 :func:`make_flow`.
+
+Optional attributes a backend may offer (the tracker reads them with a default):
+``supports_wide_search`` (``track(..., wide=True)``), ``supports_warp``
+(``warp_features``) and ``preferred_workers``, the number of candidate frames
+whose calls the tracker should run at once when ``TrackerConfig.workers`` is
+None (:func:`preferred_workers`).
 """
 from __future__ import annotations
 
+import os
 from typing import Any, Mapping, Protocol, runtime_checkable
 
 import numpy as np
 
 from .._registry import Registry
 
-__all__ = ["FlowBackend", "FLOW_BACKENDS", "make_flow", "build_flow", "available_flows"]
+__all__ = ["FlowBackend", "FLOW_BACKENDS", "make_flow", "build_flow", "available_flows", "preferred_workers"]
 
 
 @runtime_checkable
@@ -124,3 +131,25 @@ def build_flow(name: str, mapping: Mapping[str, Any] | None = None, *, flag: str
 def available_flows() -> tuple[str, ...]:
     """Names of the registered flow backends."""
     return FLOW_BACKENDS.names()
+
+
+def preferred_workers(flow: Any) -> int:
+    """Threads the tracker gives ``flow``'s candidate calls when ``TrackerConfig.workers`` is None.
+
+    The backend's ``preferred_workers`` attribute (1 when it has none), at most the
+    CPUs this process may run on: a second thread only helps where a core would
+    otherwise wait.
+
+    Parameters
+    ----------
+    flow : FlowBackend
+
+    Returns
+    -------
+    int, >= 1
+    """
+    wanted = getattr(flow, "preferred_workers", 1)
+    if isinstance(wanted, bool) or not isinstance(wanted, int) or wanted < 1:
+        raise ValueError(f"{type(flow).__name__}.preferred_workers must be an int >= 1, got {wanted!r}")
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return max(1, min(wanted, cpus))

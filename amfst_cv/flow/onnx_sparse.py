@@ -339,6 +339,11 @@ class OnnxSparseFlow(_onnx.OnnxPlugin):
 
     #: :meth:`warp_features` is available (the tracker warps anchors under zoom, roll and shear).
     supports_warp = True
+    #: Candidate frames the tracker runs at once when ``TrackerConfig.workers`` is None
+    #: (:func:`amfst_cv.flow.base.preferred_workers`). The point graph runs several times a frame on a
+    #: few hundred points, where onnxruntime's dispatch of its nodes, one thread, sets the time, so a
+    #: second candidate's calls fill the other core. The tracks are the same bits.
+    preferred_workers = 2
 
     def warp_features(self, features: SparseFeatures, matrix: np.ndarray) -> SparseFeatures:
         """The features of the frame warped by a homography ``matrix`` (3, 3) (``out(M x) = frame(x)``).

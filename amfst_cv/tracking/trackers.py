@@ -73,7 +73,7 @@ import numpy as np
 
 from .._validate import as_points_xy, check_frame, check_mask, points_inside
 from ..config import Config, check_choice, check_positive
-from ..flow.base import FlowBackend, build_flow, make_flow
+from ..flow.base import FlowBackend, build_flow, make_flow, preferred_workers
 from .memory import FrameMemory, FrameRecord
 from .motion import IDENTITY, GlobalMotion, GlobalMotionConfig, apply_motion, estimate_global_motion, motion_image, \
     predict_points, warp_distortion
@@ -173,9 +173,15 @@ class TrackerConfig(Config):
         ``kalman`` prior: per-frame velocity factor in (0, 1] (1 = constant velocity).
     penalty_px : float
         Finite stand-in for an excluded entry in the A-MFST objective.
-    workers : int
+    workers : int or None
         Threads running the candidates' flow calls concurrently (1 = sequential).
-        Results are identical; OpenCV releases the GIL inside its calls.
+        Results are identical; OpenCV and onnxruntime release the GIL inside their calls.
+        None (the default): the flow backend's ``preferred_workers`` (1 when it has
+        none), at most the CPUs this process may use (:func:`preferred_workers`); the
+        tracker's ``config`` holds the number it resolved to. ``lk`` runs one (OpenCV
+        already spreads each LK call over the cores); ``onnx-sparse`` two, because
+        its point graph runs several times a frame on a few hundred points, where
+        onnxruntime's node dispatch, one thread, sets the time.
     motion : GlobalMotionConfig
         Global frame-to-frame motion estimated before the per-point calls
         (:mod:`amfst_cv.tracking.motion`): every initial guess is moved by it,
@@ -216,7 +222,7 @@ class TrackerConfig(Config):
     prior_measurement_var_px2: float = 0.25
     prior_velocity_decay: float = 1.0
     penalty_px: float = 1.0e4
-    workers: int = 1
+    workers: int | None = None
     motion: GlobalMotionConfig = dataclasses.field(default_factory=GlobalMotionConfig)
     wide_retry: bool = True
     anchor_warp: bool = True
@@ -243,8 +249,9 @@ class TrackerConfig(Config):
                              f"'latest' or 'neighbours', not 'none'")
         self.kalman_config()  # validates the prior's noise parameters
         check_positive(owner, "penalty_px", self.penalty_px)
-        if not isinstance(self.workers, int) or isinstance(self.workers, bool) or self.workers < 1:
-            raise ValueError(f"{owner}.workers must be an int >= 1, got {self.workers!r}")
+        if self.workers is not None and (not isinstance(self.workers, int) or isinstance(self.workers, bool)
+                                         or self.workers < 1):
+            raise ValueError(f"{owner}.workers must be None or an int >= 1, got {self.workers!r}")
         if not isinstance(self.motion, GlobalMotionConfig):
             raise TypeError(f"{owner}.motion must be a GlobalMotionConfig (or a mapping of its fields)")
         check_positive(owner, "warp_min_distortion", self.warp_min_distortion)
@@ -441,6 +448,8 @@ class _Tracker:
                  memory: FrameMemory | None = None) -> None:
         self.flow = flow
         self.k = k
+        if config.workers is None:
+            config = config.replace(workers=preferred_workers(flow))
         self.config = config
         defaults = self.default_parts(config)
         self.scorer = check_part(defaults["scorer"] if scorer is None else scorer, Scorer, "scorer")
