@@ -6,6 +6,7 @@ using the bundled file, feeds it wrongly (colour order, padding, the guess) or t
 from __future__ import annotations
 
 import dataclasses
+import json
 
 import cv2 as cv
 import numpy as np
@@ -15,6 +16,7 @@ from amfst_cv import pipeline
 from amfst_cv.cli import main
 from amfst_cv.evaluation.track_metrics import track_metrics
 from amfst_cv.flow import make_flow
+from amfst_cv.flow.base import preferred_workers
 from amfst_cv.flow.lk import LKConfig, PyrLKFlow
 from amfst_cv.flow.onnx_sparse import OnnxSparseConfig, OnnxSparseFlow
 from amfst_cv.models import BUNDLED, MODELS_DIR, bundled_model
@@ -102,6 +104,21 @@ def _zoomed_rolled_texture(roll_deg: float, zoom: float):
     pts = textured_points(cv.cvtColor(img0, cv.COLOR_BGR2GRAY), 60, margin_px=80)
     target = cv.perspectiveTransform(pts.reshape(-1, 1, 2).astype(np.float64), matrix).reshape(-1, 2).astype(np.float32)
     return img0, img1, matrix, pts, target
+
+
+def test_bundled_point_graph_is_the_lean_export():
+    """The point graph runs several times a frame on a few hundred points, where its node count sets its time.
+
+    The lean export (``tools/train/nets.py``, model card) has no batch axis, so each of the head's 12
+    ``Linear`` layers is one ``Gemm``; the first export of the same weights had 3-D ``MatMul`` layers and
+    1258 nodes.
+    """
+    import onnx
+
+    graph = onnx.load(str(bundled_model("tiny-sparse-points"))).graph
+    ops = [node.op_type for node in graph.node]
+    assert ops.count("Gemm") == 12
+    assert len(ops) < 1000, len(ops)
 
 
 def test_onnx_sparse_defaults_to_the_bundled_pair_and_uses_the_guess():
@@ -300,5 +317,8 @@ def test_cli_runs_the_learned_plugins_without_model_files(tmp_path, capsys):
     assert main(["track", str(folder), "--flow", "onnx-sparse", "--grid", "24", "--out", str(tmp_path / "t"),
                  "-q"]) == 0, capsys.readouterr().err
     assert (tmp_path / "t" / "tracks.npz").is_file()
+    # run.json records the workers the tracker resolved for this backend (TrackerConfig.workers = None)
+    ran = json.loads((tmp_path / "t" / "run.json").read_text())["parameters"]["tracker_config"]["workers"]
+    assert ran == preferred_workers(OnnxSparseFlow)
     assert main(["depth", str(folder), "--right", str(right), "--focal-px", "200", "--baseline-mm", "4",
                  "--disparity", "onnx", "--out", str(tmp_path / "d"), "-q"]) == 0, capsys.readouterr().err
