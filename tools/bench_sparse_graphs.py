@@ -57,7 +57,8 @@ def main(argv=None) -> int:
     rng = np.random.default_rng(args.seed)
     enc_ms = [[] for _ in pairs]
     pts_ms = [{n: [] for n in POINT_COUNTS} for _ in pairs]
-    answers = [{} for _ in pairs]
+    answers = [None] * len(pairs)  # each pair's dst_points at the current N
+    diffs = [0.0] * len(pairs)  # largest difference from the first pair's answers, pixels
     for _ in range(args.repeats):
         for n in POINT_COUNTS:
             src = rng.uniform([0, 0], [639, 511], (n, 2)).astype(np.float32)
@@ -69,18 +70,17 @@ def main(argv=None) -> int:
                 enc_ms[k].append((time.perf_counter() - t0) * 500.0)  # two frames: ms per frame
                 feed = {**{f"src_{m}": a for m, a in zip(names, maps[0])},
                         **{f"dst_{m}": a for m, a in zip(names, maps[1])}, "src_points": src, "init_points": guess}
-                answers[k][n] = head.run(["dst_points"], feed)[0]
+                answers[k] = head.run(["dst_points"], feed)[0]
                 for _ in range(15):
                     t0 = time.perf_counter()
                     head.run(None, feed)
                     pts_ms[k][n].append((time.perf_counter() - t0) * 1e3)
             for k in range(1, len(pairs)):
-                diff = float(np.abs(answers[k][n] - answers[0][n]).max())
-                answers[k]["diff"] = max(answers[k].get("diff", 0.0), diff)
+                diffs[k] = max(diffs[k], float(np.abs(answers[k] - answers[0]).max()))
     print("| pair | encoder ms | " + " | ".join(f"points ms, N={n}" for n in POINT_COUNTS) + " | max answer diff px |")
     print("|---" * (len(POINT_COUNTS) + 3) + "|")
     for k, (e, q) in enumerate(pairs):
-        diff = "(reference)" if k == 0 else f"{answers[k]['diff']:.2e}"
+        diff = "(reference)" if k == 0 else f"{diffs[k]:.2e}"
         cells = " | ".join(f"{np.median(pts_ms[k][n]):.2f}" for n in POINT_COUNTS)
         print(f"| {e.name} + {q.name} | {np.median(enc_ms[k]):.2f} | {cells} | {diff} |")
     return 0
