@@ -212,15 +212,16 @@ def test_onnx_sparse_gate_asks_the_network_only_where_lk_fits_badly():
     img0, img1, pts, shift = _translated_texture([7.3, -3.6], 300)
     guess = (pts + shift + np.random.default_rng(1).normal(0.0, 6.0, pts.shape)).astype(np.float32)
     flow = make_flow("onnx-sparse")
-    assert flow.config.gate_residual == 12.0 and flow.supports_wide_search
+    gate = flow.config.gate_residual
+    assert gate == 20.0 and flow.supports_wide_search
     seen = []
     run = flow.points.run
     flow.points.run = lambda names, feed: seen.append(len(feed[flow._points_input])) or run(names, feed)
     out, valid = flow.track(flow.prepare(img0), flow.prepare(img1), pts, guess)
     lk = PyrLKFlow()
     own, own_ok, own_res = lk.track_with_residual(lk.prepare(img0), lk.prepare(img1), pts, guess)
-    fits = own_ok & (own_res <= 12.0)
-    assert 0.2 < fits.mean() < 0.9, fits.mean()  # both kinds of point are in the scene (measured 0.76)
+    fits = own_ok & (own_res <= gate)
+    assert 0.2 < fits.mean() < 0.95, fits.mean()  # both kinds of point are in the scene (measured 0.86)
     assert seen == [int((~fits).sum())]
     assert np.array_equal(out[fits], own[fits]) and valid[fits].all()
     # the gated points are where the network's hypothesis pays: more of them end within 0.1 px than LK's alone

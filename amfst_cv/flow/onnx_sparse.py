@@ -160,19 +160,26 @@ class OnnxSparseConfig(Config):
         ``LKConfig.max_residual``, 24). None: every point gets both
         hypotheses. Where LK fits that well, the polish of the network's answer lands on the
         same match, so the gate costs little accuracy and saves most of the point
-        graph's and the polish's time. On the hard preset about a quarter of the points pass 12. With
-        ``lk+guess`` the backend also offers the tracker's wide search
-        (``supports_wide_search``: LK's own answer then searches with its full
-        pyramid, as ``--flow lk`` does). A-MFST4 on the bundled pair, 2026-12-18,
-        with the wide search:
-        - Round trip of the four real clips, points returned within 4 px over the recipe's:
-          1.418 at 12, the default (apple 1.76, CholecSeg8k 1.90, Sintel 1.00, SurgT 1.01; LK 1.40).
-          20 and None also give 1.418. 30 and above give 1.363 (the network then runs only where LK fails).
-        - Hard preset, seeds 100-101: end delta_avg 98.1 and once-occluded MEE 0.89 px at 12;
-          98.1 and 0.93 px at 20; 98.2 and 0.89 px with no gate.
-        - Without the wide search the gate costs round trip: 1.390 at 12 and 1.405 at 20.
-        - The default before, no gate and no wide search, gave a round trip of 1.425 (1.74, 1.95, 1.00,
-          1.01) and on the hard preset 98.1 and 0.89 px, in 1.8 to 2.0 times the time a frame (model card).
+        graph's and the polish's time. With ``lk+guess`` the backend also offers the tracker's wide
+        search (``supports_wide_search``: LK's own answer then searches with its full pyramid, as
+        ``--flow lk`` does). A-MFST4 on the bundled pair, with the wide search:
+
+        - Round trip of the four real clips, points returned within 4 px over the recipe's (LK: apple
+          1.70, CholecSeg8k 1.87, Sintel 1.01, SurgT 1.01, mean 1.40): at 20, the default since
+          2026-12-20, 1.73, 1.92, 1.01, 1.01; at 12, the default before, 1.76, 1.90, 1.00, 1.01; both
+          means 1.42 (1.418 on 2026-12-18, None as well). 30 and above give 1.363 (the network then
+          runs only where LK fails).
+        - Hard preset, seeds 100-101 (tuning): end delta_avg 98.1 and once-occluded MEE 0.93 px at 20,
+          98.1 and 0.89 px at 12, 98.2 and 0.89 px with no gate. Seeds 102-103 (held out): 97.1 and
+          2.15 px at 20, 97.1 and 2.14 px at 12 (LK 95.4 and 3.11). Easy seeds 102-103: the same
+          scores.
+        - Time a frame, the tracker alone, alternating runs on 2026-12-20: hard seeds 102-103 63.6 /
+          59.7 ms at 20 against 67.4 / 71.2 at 12 (LK 31.4-36.9); seeds 100-101 59.6 against 67.8
+          (LK 35.8 / 33.8); easy 52.7 against 52.5. So 20: on the hard preset 6 to 16 % faster than
+          12, for 0.04 px of once-occluded MEE on the tuning seeds and 0.01 px held out.
+        - Without the wide search the gate costs round trip: 1.390 at 12 and 1.405 at 20 (2026-12-18).
+        - The default before 2026-12-18, no gate and no wide search, gave a round trip of 1.425 (1.74,
+          1.95, 1.00, 1.01) and on the hard preset 98.1 and 0.89 px.
     warp : {"encode", "points"}
         How a warped anchor's features are made (:meth:`OnnxSparseFlow.warp_features`).
         ``encode``: the kept frame is warped and encoded again (one encoder
@@ -194,7 +201,7 @@ class OnnxSparseConfig(Config):
     refine: str = "auto"
     refine_max_px: float = 2.0
     refine_levels: int = 0
-    gate_residual: float | None = 12.0
+    gate_residual: float | None = 20.0
     warp: str = "encode"
 
     def __post_init__(self) -> None:
