@@ -122,6 +122,17 @@ def test_default_and_small_presets_unchanged():
         assert _sha(f6) == _DEFAULT100["frame6"] and _sha(d.tracks_xy) == _DEFAULT100["tracks"]
 
 
+def test_presets_by_name_are_the_preset_constructors():
+    """``SynthConfig.preset(name)`` (the benchmark tools, ``amfst synth --preset``) is the named constructor."""
+    from amfst_cv.cli.synth_cmd import _PRESETS
+
+    assert _PRESETS == SynthConfig.PRESETS  # the CLI spells them out to keep its start-up light
+    for name in SynthConfig.PRESETS:
+        assert SynthConfig.preset(name, seed=7, n_points=16) == getattr(SynthConfig, name)(seed=7, n_points=16)
+    with pytest.raises(ValueError, match="unknown synthetic preset 'easy'; known presets are default, small, hard"):
+        SynthConfig.preset("easy")
+
+
 # ------------------------------------------------------------------------------------------- hard clips
 @pytest.fixture(scope="module")
 def tiny_hard() -> SyntheticClip:

@@ -59,8 +59,8 @@ def parse_settings(items: list[str]) -> dict:
 def render_clip(seed: int, *, frames: int, points: int, width: int, height: int, masks: bool = False,
                 preset: str = "default") -> dict:
     """Render one benchmark clip (frames held in memory so every tracker sees the same pixels)."""
-    make = SynthConfig.hard if preset == "hard" else SynthConfig.default
-    cfg = make(seed=seed, n_frames=frames, width_px=width, height_px=height, n_points=points)
+    cfg = SynthConfig.preset(preset, seed=seed, n_frames=frames, width_px=width, height_px=height,
+                             n_points=points)
     clip = SyntheticClip(cfg)
     return {"frames": list(clip.frames()), "masks": [clip.mask(t) for t in range(cfg.n_frames)] if masks else None,
             "query_xy": clip.query_xy, "tracks_xy": clip.tracks_xy, "occluded": clip.occluded,

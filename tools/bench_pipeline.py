@@ -45,8 +45,8 @@ from amfst_cv.synth import SynthConfig, SyntheticClip  # noqa: E402
 def render(path: Path, *, frames: int, width: int, height: int, seed: int = 0, preset: str = "default") -> Path:
     """Write a synthetic clip (``preset``, looped back and forth past its length) as H.264."""
     base = min(frames, 150)
-    make = SynthConfig.hard if preset == "hard" else SynthConfig.default
-    clip = SyntheticClip(make(seed=seed, n_frames=base, width_px=width, height_px=height, n_points=64))
+    clip = SyntheticClip(SynthConfig.preset(preset, seed=seed, n_frames=base, width_px=width, height_px=height,
+                                            n_points=64))
     images = list(clip.frames())
     order = [t % (2 * base - 2) for t in range(frames)]
     order = [t if t < base else 2 * base - 2 - t for t in order]  # ping-pong: long clips stay continuous

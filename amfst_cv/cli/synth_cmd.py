@@ -24,6 +24,7 @@ from pathlib import Path
 from ..errors import InputError
 from .common import check_out_dir, progress, remove_stale_staging, staged_prefix
 
+#: ``SynthConfig.PRESETS``, spelt out so that building the parser does not import amfst_cv.synth (about 0.2 s)
 _PRESETS = ("default", "small", "hard")
 
 
@@ -84,8 +85,7 @@ def _build_config(args: argparse.Namespace):
         if value is not None:
             values[key] = value
     try:
-        preset = {"small": SynthConfig.small, "hard": SynthConfig.hard}.get(args.preset, SynthConfig.default)
-        return preset(**values)
+        return SynthConfig.preset(args.preset, **values)
     except (TypeError, ValueError) as exc:
         raise InputError(str(exc)) from exc
 

@@ -437,6 +437,22 @@ class SynthConfig(Config):
         values.update(overrides)
         return cls.from_dict(values)
 
+    #: The preset constructors by name (``amfst synth --preset``, the benchmark tools' ``--preset``).
+    PRESETS = ("default", "small", "hard")
+
+    @classmethod
+    def preset(cls, name: str, **overrides: Any) -> "SynthConfig":
+        """The preset called ``name`` (one of :attr:`PRESETS`), with ``overrides``.
+
+        Raises
+        ------
+        ValueError
+            ``name`` is not a preset.
+        """
+        if name not in cls.PRESETS:
+            raise ValueError(f"unknown synthetic preset {name!r}; known presets are {', '.join(cls.PRESETS)}")
+        return getattr(cls, name)(**overrides)
+
     @property
     def grid_px(self) -> int:
         """Grid spacing ``h`` of the inverse map, pixels.
