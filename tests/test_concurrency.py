@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from amfst_cv.tracking import TrackerConfig, tracker_from_spec
-from amfst_cv.tracking.video import iter_steps
+from amfst_cv.pipeline import iter_steps
 from scenes import occluder_clip, textured_points
 
 ARRAY_FIELDS = ("positions_xy", "visible", "epe_px", "source_frame", "candidate_frames", "epe_matrix",

@@ -8,7 +8,7 @@ import pytest
 from amfst_cv.io.stream import TracksStreamWriter
 from amfst_cv.io.tracks import Tracks
 from amfst_cv.tracking import make_tracker, tracker_from_spec
-from amfst_cv.tracking.video import iter_steps
+from amfst_cv.pipeline import iter_steps
 
 H = W = 16
 N_POINTS = 6

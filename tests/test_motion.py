@@ -201,7 +201,7 @@ def test_anchored_guess_keeps_hidden_points_on_the_tissue():
             movers = visible & tracker.state.visible
             tracker.state.step_affine = (cv.estimateAffine2D(tracker.state.positions[movers], pos[movers])[0]
                                     if movers.sum() >= 6 else None)
-            tracker._update_guess(held, visible, c_map(t))
+            tracker.state.guess = tracker.guess_policy.next_guess(tracker.state, held, visible, c_map(t))
             tracker.state.positions, tracker.state.visible = held, visible
         errors[mode] = np.linalg.norm(tracker.state.guess[patch] - truth(20)[patch], axis=1).mean()
     assert errors["anchored"] < 0.5

@@ -13,6 +13,7 @@ from amfst_cv.io.tracks import Tracks
 from amfst_cv.pipeline import Prefetch
 from amfst_cv.pipeline.sinks import CallbackSink, ThreadedSink, TracksSink, VideoSink
 from amfst_cv.tracking import make_tracker
+from amfst_cv.tracking import trackers as trackers_module
 from scenes import occluder_clip, textured_points
 
 
@@ -195,20 +196,29 @@ class _ThreadRecordingFlow:
         return self.inner.track(*args, **kwargs)
 
 
-def test_prefetch_prepares_each_frame_ahead_in_its_thread_once(clip):
+def test_prefetch_prepares_each_frame_ahead_in_its_thread_once(clip, monkeypatch):
     # the flow features and the global motion need no tracking state: with prefetch they are made
     # in the prefetch thread, once per frame, and the tracker's own thread only tracks
     frames, masks, query = clip
     flow = _ThreadRecordingFlow()
     tracker = make_tracker("amfst", k=4, flow=flow)
+    motions = []
+    estimate = trackers_module.estimate_global_motion
+
+    def recording_estimate(*args, **kwargs):
+        motions.append((threading.current_thread().name, estimate(*args, **kwargs)))
+        return motions[-1][1]
+
+    monkeypatch.setattr(trackers_module, "estimate_global_motion", recording_estimate)
     got = list(pipeline.run(iter(frames), query, tracker, masks=masks, prefetch=2))
     assert len(flow.threads) == len(frames)
     assert set(flow.threads) == {"amfst-prefetch"}
     assert all(r.step.prepare_calls == 1 for r in got)
-    assert tracker.last_motion is not None and tracker.last_motion.reliable
+    assert len(motions) == len(frames) - 1 and {name for name, _ in motions} == {"amfst-prefetch"}
+    assert all(m.reliable for _, m in motions)
 
 
-def test_prepared_frame_must_belong_to_the_frame_and_motion_ahead_needs_the_previous_image(clip):
+def test_prepared_frame_must_belong_to_the_frame_and_motion_ahead_needs_the_previous_image(clip, monkeypatch):
     frames, _, query = clip
     tracker = make_tracker("amfst", k=4)
     p0 = tracker.prepare_frame(frames[0])
@@ -221,6 +231,10 @@ def test_prepared_frame_must_belong_to_the_frame_and_motion_ahead_needs_the_prev
     stale = tracker.prepare_frame(frames[2], tracker.prepare_frame(frames[1]))
     reference = make_tracker("amfst", k=4)
     reference.init(frames[0], query)
+    made_now = []
+    estimate = trackers_module.estimate_global_motion
+    monkeypatch.setattr(trackers_module, "estimate_global_motion",
+                        lambda *a, **kw: made_now.append(1) or estimate(*a, **kw))
     np.testing.assert_array_equal(tracker.track(frames[2], prepared=stale).positions_xy,
                                   reference.track(frames[2]).positions_xy)
-    assert tracker.last_motion is not stale.motion
+    assert len(made_now) == 2  # the stale estimate was made again by the tracker (and once by the reference)

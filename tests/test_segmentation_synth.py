@@ -8,7 +8,8 @@ from amfst_cv.evaluation.track_metrics import track_metrics
 from amfst_cv.segmentation import ClassicalConfig, ClassicalSegmenter, depth_prompts
 from amfst_cv.stereo import SGBMConfig, SGBMDisparity, StereoDepth, depth_from_disparity
 from amfst_cv.synth import SynthConfig, SyntheticClip
-from amfst_cv.tracking import make_tracker, track_video
+from amfst_cv.pipeline import track_video
+from amfst_cv.tracking import make_tracker
 
 W, H, N_FRAMES = 256, 192, 48
 # the clip's largest disparity is 84 px (instrument at its nearest); SGBM must search beyond it

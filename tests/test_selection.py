@@ -9,7 +9,7 @@ from hypothesis.extra.numpy import arrays
 
 from amfst_cv.tracking.selection import (amfst_choose_frames, amfst_objective_matrix, best_candidate,
                                          chained_score, endpoint_error, excluded_candidates,
-                                         mfst_candidate_frames, mfst_reach_px, occlusion_rule)
+                                         mfst_candidate_frames, mfst_reach_frames, occlusion_rule)
 
 
 def test_endpoint_error_values_and_invalid():
@@ -39,8 +39,8 @@ def test_mfst_candidates_distinct_and_reach():
         for k in range(2, 8):
             c = mfst_candidate_frames(t, k)
             assert len(c) == len(set(c)) and c[0] == 0 and all(0 <= f < t for f in c)
-            assert all(f == 0 or f >= t - mfst_reach_px(k) for f in c)
-    assert mfst_reach_px(7) == 32 and mfst_reach_px(4) == 4 and mfst_reach_px(2) == 1
+            assert all(f == 0 or f >= t - mfst_reach_frames(k) for f in c)
+    assert mfst_reach_frames(7) == 32 and mfst_reach_frames(4) == 4 and mfst_reach_frames(2) == 1
 
 
 def test_occlusion_rule_mask_and_tau():

@@ -4,7 +4,8 @@ import pytest
 
 from amfst_cv.io.stream import TracksStreamWriter, stream_tracks
 from amfst_cv.io.tracks import Tracks
-from amfst_cv.tracking import make_tracker, track_video
+from amfst_cv.pipeline import track_video
+from amfst_cv.tracking import make_tracker
 
 
 def random_tracks(t=12, n=9, seed=0, query_frame=5):

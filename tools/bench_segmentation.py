@@ -48,7 +48,8 @@ from amfst_cv.segmentation import ClassicalConfig, ClassicalSegmenter, depth_pro
 from amfst_cv.stereo import (SGBMConfig, SGBMDisparity, StereoDepth, StereoRectifier,  # noqa: E402
                              load_calibration)
 from amfst_cv.synth import SynthConfig, SyntheticClip  # noqa: E402
-from amfst_cv.tracking import make_tracker, track_video  # noqa: E402
+from amfst_cv.pipeline import track_video  # noqa: E402
+from amfst_cv.tracking import make_tracker  # noqa: E402
 from bench_core import parse_settings  # noqa: E402  (tools/ is on sys.path when run as a script)
 
 DATA = REPO.parent / "shared" / "data"

@@ -183,7 +183,7 @@ def tracker_end_fn(spec: str, **tracker_kwargs) -> Callable[[Sequence[np.ndarray
         ``flow_config``, ``config``); a fresh tracker is built per call.
     """
     from ..tracking import tracker_from_spec
-    from ..tracking.video import iter_steps
+    from ..pipeline import iter_steps
 
     tracker_from_spec(spec, **tracker_kwargs).close()  # validate the spec now, not mid-run
 

@@ -129,7 +129,7 @@ def evaluate_tapvid_clip(clip: TapVidClip, run, mode: str, *, query_stride: int 
 def tracker_tracks_fn(spec: str, **tracker_kwargs) -> Callable:
     """``(frames, query_xy) -> (positions (T, Q, 2), visible (T, Q))`` running an ``amfst_cv`` tracker."""
     from ..tracking import tracker_from_spec
-    from ..tracking.video import track_video
+    from ..pipeline import track_video
 
     tracker_from_spec(spec, **tracker_kwargs).close()  # validate now
 

@@ -286,7 +286,7 @@ def stream_tracks(frames: Iterable[np.ndarray], query_xy, tracker, writer: Track
     int
         Number of frames written.
     """
-    from ..tracking.video import iter_steps  # tracking imports io; import here to keep io free of it
+    from ..pipeline import iter_steps  # the pipeline imports io
 
     count = 0
     for step in iter_steps(frames, query_xy, tracker, masks):

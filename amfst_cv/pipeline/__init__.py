@@ -12,8 +12,8 @@
 each :class:`FrameResult` (``amfst track`` hands them to streaming sinks,
 ``amfst eval`` and the benchmarks keep positions or timings, the round trip
 keeps visibility). Nothing else in the package steps a tracker through a
-video; :func:`amfst_cv.tracking.iter_steps` and
-:func:`~amfst_cv.tracking.track_video` are thin views of this loop.
+video; :func:`iter_steps` and :func:`track_video` (:mod:`~amfst_cv.pipeline.views`)
+are thin views of this loop.
 
 Latency is defined here, once:
 
@@ -56,7 +56,7 @@ import numpy as np
 from ..errors import InputError
 from .prefetch import Prefetch
 
-__all__ = ["FrameResult", "run", "Prefetch"]
+__all__ = ["FrameResult", "run", "Prefetch", "iter_steps", "track_video"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -199,3 +199,6 @@ def run(frames: Iterable, query_xy, tracker, *, start_frame: int = 0,
             source.close()
     if i < 0:
         raise InputError("the input has no frame to track: frames is empty")
+
+
+from .views import iter_steps, track_video  # noqa: E402  (views of run, defined above)

@@ -1,16 +1,23 @@
-"""Trackers (chain, MFST-k, A-MFST-k), their frame memory and the pure selection maths."""
+"""Trackers (chain, MFST-k, A-MFST-k), their frame memory and the pure selection maths.
+
+Layout: ``config`` (TrackerConfig, kinds, k ranges), ``state`` (Step,
+SequenceState, PreparedFrame), ``trackers`` (the method), ``factory``
+(make_tracker and the short-name parser), ``selection`` (pure maths),
+``parts`` (scorer, coherence filter, guess policy), ``motion``,
+``propagation``, ``prior``, ``memory``, ``timed_flow`` (the flow calls and their clock).
+"""
+from .config import DEFAULT_K, K_RANGES, PAPER_VARIANT, TRACKER_KINDS, TrackerConfig, check_k
+from .factory import make_tracker, parse_tracker_spec, tracker_from_spec
 from .memory import FrameMemory, FrameRecord
-from .selection import (amfst_choose_frames, amfst_objective_matrix, best_candidate, chained_score, endpoint_error,
-                        excluded_candidates, mfst_candidate_frames, mfst_reach_px, occlusion_rule)
 from .parts import CoherenceFilter, GuessPolicy, Scorer, parts_from_config
-from .trackers import (DEFAULT_K, K_RANGES, PAPER_VARIANT, TRACKER_KINDS, AMFSTTracker, ChainTracker, MFSTTracker,
-                       PreparedFrame, Step,
-                       TrackerConfig, make_tracker, parse_tracker_spec, tracker_from_spec)
-from .video import iter_steps, track_video
+from .selection import (amfst_choose_frames, amfst_objective_matrix, best_candidate, chained_score, endpoint_error,
+                        excluded_candidates, mfst_candidate_frames, mfst_reach_frames, occlusion_rule)
+from .state import PreparedFrame, SequenceState, Step
+from .trackers import AMFSTTracker, ChainTracker, MFSTTracker, Tracker
 
 __all__ = ["FrameMemory", "FrameRecord", "amfst_choose_frames", "amfst_objective_matrix", "best_candidate",
-           "chained_score", "endpoint_error", "excluded_candidates", "mfst_candidate_frames", "mfst_reach_px",
+           "chained_score", "endpoint_error", "excluded_candidates", "mfst_candidate_frames", "mfst_reach_frames",
            "occlusion_rule", "DEFAULT_K", "K_RANGES", "PAPER_VARIANT", "TRACKER_KINDS", "AMFSTTracker", "ChainTracker",
-           "MFSTTracker", "PreparedFrame", "Step", "TrackerConfig", "make_tracker", "parse_tracker_spec",
-           "tracker_from_spec",
-           "iter_steps", "track_video", "Scorer", "CoherenceFilter", "GuessPolicy", "parts_from_config"]
+           "MFSTTracker", "Tracker", "PreparedFrame", "SequenceState", "Step", "TrackerConfig", "check_k",
+           "make_tracker", "parse_tracker_spec", "tracker_from_spec", "Scorer", "CoherenceFilter", "GuessPolicy",
+           "parts_from_config"]

@@ -44,9 +44,10 @@ from .propagation import (MIN_MOVERS, departs_from_affine, departs_from_local_mo
                           propagate_hidden, residual_field)
 from .selection import chained_score
 
-if TYPE_CHECKING:  # the state class lives with the trackers, which import this module
+if TYPE_CHECKING:  # annotations only
     from .memory import FrameMemory
-    from .trackers import SequenceState, TrackerConfig
+    from .config import TrackerConfig
+    from .state import SequenceState
 
 __all__ = ["Scorer", "EndpointScore", "ChainedScore", "CoherenceFilter", "NoCoherence", "AffineCoherence",
            "LocalCoherence", "GuessPolicy", "LatestGuess", "NeighbourGuess", "KalmanGuess", "parts_from_config",

@@ -57,7 +57,7 @@ __all__ = [
     "endpoint_error",
     "chained_score",
     "mfst_candidate_frames",
-    "mfst_reach_px",
+    "mfst_reach_frames",
     "excluded_candidates",
     "occlusion_rule",
     "best_candidate",
@@ -147,7 +147,7 @@ def mfst_candidate_frames(t: int, k: int) -> list[int]:
     return out
 
 
-def mfst_reach_px(k: int) -> int:
+def mfst_reach_frames(k: int) -> int:
     """Largest back-check offset of MFST-k, ``2**(k-2)`` frames (0 for k = 1).
 
     A stored frame ``s > 0`` can still be a candidate at some future ``t' > t``

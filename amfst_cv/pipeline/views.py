@@ -1,4 +1,4 @@
-"""Streaming a whole video through a tracker: views of the one loop, :func:`amfst_cv.pipeline.run`."""
+"""Two views of the one loop, :func:`amfst_cv.pipeline.run`: every :class:`Step`, or the whole :class:`Tracks`."""
 from __future__ import annotations
 
 from typing import Any, Iterable, Iterator
@@ -6,6 +6,7 @@ from typing import Any, Iterable, Iterator
 import numpy as np
 
 from ..io.tracks import Tracks
+from . import run  # defined before the package imports this module
 
 __all__ = ["track_video", "iter_steps"]
 
@@ -23,8 +24,6 @@ def iter_steps(frames: Iterable[np.ndarray], query_xy, tracker, masks: Iterable[
     masks : iterable of (H, W) bool/uint8 or None, optional
         Instrument mask per frame (the first frame's mask is not used).
     """
-    from ..pipeline import run  # the pipeline imports the trackers' package
-
     for result in run(frames, query_xy, tracker, masks=masks):
         yield result.step
 

@@ -1,0 +1,170 @@
+"""The trackers' configuration: :class:`TrackerConfig`, the tracker kinds and their ``k`` ranges.
+
+Every threshold of the method is a named, unit-suffixed field of one frozen,
+validated dataclass that rejects unknown keys (:class:`amfst_cv.config.Config`);
+``check_k`` is the one ``k``-range check that the factory, the tracker-spec
+parser and the command line share.
+"""
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import numpy as np
+
+from ..config import Config, check_choice, check_positive
+from .motion import GlobalMotionConfig
+from .prior import KalmanPriorConfig
+
+__all__ = ["TrackerConfig", "K_RANGES", "DEFAULT_K", "TRACKER_KINDS", "PAPER_VARIANT", "check_k"]
+
+#: Allowed ``k`` per tracker kind (SPEC: MFST 2..7, A-MFST 2..8).
+K_RANGES: dict[str, tuple[int, int]] = {"chain": (1, 1), "mfst": (2, 7), "amfst": (2, 8)}
+#: k when none is given (the paper's A-MFST4 / MFST4; chain checks one frame).
+DEFAULT_K: dict[str, int] = {"chain": 1, "mfst": 4, "amfst": 4}
+TRACKER_KINDS = tuple(K_RANGES)
+#: Field values of the literal paper rule (SPEC 4.5).
+PAPER_VARIANT: dict[str, Any] = {"anchor": False, "score": "epe", "pins": False}
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class TrackerConfig(Config):
+    """Parameters shared by the trackers (defaults chosen in ``docs/method.md``, "Real footage").
+
+    Attributes
+    ----------
+    tau_px : float
+        Forward-backward threshold, pixels: a point whose best candidate has
+        ``E > tau_px`` is occluded (SPEC 4.4).
+    score : {"epe", "chained"}
+        What MFST/A-MFST compare: the instantaneous ``E``, or MFT's chained
+        uncertainty ``sqrt(sigma_f^2 + E^2)`` (SPEC 4.5).
+    anchor : bool
+        A-MFST: frame 0 never leaves the reliable set.
+    pins : bool
+        A-MFST: the frame holding a hidden point's last visible position stays
+        in the reliable set (the oldest pin is released when they do not fit).
+    fb_check : bool
+        Chain only: apply the ``tau_px`` rule (``chain+fb``).
+    initial_guess : {"anchored", "neighbours", "latest", "none"}
+        Where each forward track starts (:mod:`~amfst_cv.tracking.parts`):
+        the latest (held) position; hidden points carried with their visible
+        neighbours; ``anchored``, hidden points placed afresh each frame at
+        ``C_t q_p`` plus their neighbours' departure from that map; or zero motion.
+    guess_sigma_px, guess_ransac_px : float
+        Neighbourhood Gaussian scale and RANSAC threshold of the guesses, pixels.
+    guess_min_support : float
+        Gaussian weight of visible neighbours an ``anchored`` guess needs.
+    coherence_px : float
+        MFST/A-MFST (0 = off): a visible point whose step departs from the
+        scene's motion by more than this is hidden, catching points dragged by
+        an instrument that pass the forward-backward test.
+    coherence_model : {"local", "affine"}
+        Compared with the scene affine, or (``local``) that plus the
+        neighbours' mean residual motion (parallax, non-rigid tissue).
+    coherence_sigma_px : float
+        ``local`` coherence: Gaussian scale of the neighbourhood, pixels.
+    coherence_relative : float
+        ``local`` coherence: extra tolerance as a share of the local motion.
+    prior : {"none", "kalman"}
+        Motion prior of hidden points (SPEC 4.7, :mod:`~amfst_cv.tracking.prior`).
+    prior_process_var_px2, prior_measurement_var_px2 : float
+        ``kalman``: white-acceleration variance (px/frame^2)^2, position variance px^2.
+    prior_velocity_decay : float
+        ``kalman``: per-frame velocity factor in (0, 1].
+    penalty_px : float
+        Finite stand-in for an excluded entry in the A-MFST objective.
+    workers : int or None
+        Threads for the candidates' flow calls (same results); None takes the
+        backend's ``preferred_workers``, at most the usable CPUs.
+    motion : GlobalMotionConfig
+        Frame-to-frame global motion that moves every guess first
+        (:mod:`~amfst_cv.tracking.motion`); ``model = "none"`` turns it off.
+    wide_retry : bool
+        Points whose ``t-1`` candidate fails the narrow search are tracked
+        again with the backend's wide search, kept where ``E`` is lower.
+    anchor_warp : bool
+        Warp a candidate's features by the ``f -> t`` map when it zooms, rolls
+        or shears by more than ``warp_min_distortion`` (backends with ``supports_warp``).
+    warp_min_distortion : float
+        ``||J - I||_2`` of the ``f -> t`` map from which a candidate is warped.
+    """
+
+    tau_px: float = 1.0
+    score: str = "chained"
+    anchor: bool = True
+    pins: bool = True
+    fb_check: bool = False
+    initial_guess: str = "anchored"
+    guess_sigma_px: float = 40.0
+    guess_ransac_px: float = 3.0
+    guess_min_support: float = 1.0
+    coherence_px: float = 3.0
+    coherence_model: str = "local"
+    coherence_sigma_px: float = 40.0
+    coherence_relative: float = 0.5
+    prior: str = "none"
+    prior_process_var_px2: float = 0.05
+    prior_measurement_var_px2: float = 0.25
+    prior_velocity_decay: float = 1.0
+    penalty_px: float = 1.0e4
+    workers: int | None = None
+    motion: GlobalMotionConfig = dataclasses.field(default_factory=GlobalMotionConfig)
+    wide_retry: bool = True
+    anchor_warp: bool = True
+    warp_min_distortion: float = 0.05
+
+    def __post_init__(self) -> None:
+        owner = type(self).__name__
+        check_positive(owner, "tau_px", self.tau_px)
+        check_choice(owner, "score", self.score, ("epe", "chained"))
+        for name in ("anchor", "pins", "fb_check", "anchor_warp", "wide_retry"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{owner}.{name} must be a bool, got {getattr(self, name)!r}")
+        check_choice(owner, "initial_guess", self.initial_guess, ("anchored", "neighbours", "latest", "none"))
+        check_positive(owner, "guess_sigma_px", self.guess_sigma_px)
+        check_positive(owner, "guess_ransac_px", self.guess_ransac_px)
+        check_positive(owner, "guess_min_support", self.guess_min_support)
+        check_positive(owner, "coherence_px", self.coherence_px, allow_zero=True)
+        check_choice(owner, "coherence_model", self.coherence_model, ("local", "affine"))
+        check_positive(owner, "coherence_sigma_px", self.coherence_sigma_px)
+        check_positive(owner, "coherence_relative", self.coherence_relative, allow_zero=True)
+        check_choice(owner, "prior", self.prior, ("none", "kalman"))
+        if self.prior == "kalman" and self.initial_guess == "none":
+            raise ValueError(f"{owner}.prior='kalman' seeds the initial guess; it needs initial_guess "
+                             f"'latest' or 'neighbours', not 'none'")
+        self.kalman_config()  # validates the prior's noise parameters
+        check_positive(owner, "penalty_px", self.penalty_px)
+        if self.workers is not None and (not isinstance(self.workers, int) or isinstance(self.workers, bool)
+                                         or self.workers < 1):
+            raise ValueError(f"{owner}.workers must be None or an int >= 1, got {self.workers!r}")
+        if not isinstance(self.motion, GlobalMotionConfig):
+            raise TypeError(f"{owner}.motion must be a GlobalMotionConfig (or a mapping of its fields)")
+        check_positive(owner, "warp_min_distortion", self.warp_min_distortion)
+
+    def kalman_config(self) -> KalmanPriorConfig:
+        """The :class:`~amfst_cv.tracking.prior.KalmanPriorConfig` of the ``prior_*`` fields."""
+        try:
+            return KalmanPriorConfig(process_var_px2=self.prior_process_var_px2,
+                                     measurement_var_px2=self.prior_measurement_var_px2,
+                                     velocity_decay=self.prior_velocity_decay)
+        except ValueError as exc:
+            raise ValueError(f"{type(self).__name__}: {exc}") from None
+
+
+def check_k(name: str, k: Any) -> int:
+    """``k`` of tracker kind ``name`` as an int, or ``DEFAULT_K[name]`` when ``k`` is None.
+
+    Raises
+    ------
+    ValueError
+        Unknown kind, or ``k`` not an int in ``K_RANGES[name]``.
+    """
+    if name not in K_RANGES:
+        raise ValueError(f"unknown tracker {name!r}; choose one of {', '.join(TRACKER_KINDS)}")
+    if k is None:
+        return DEFAULT_K[name]
+    low, high = K_RANGES[name]
+    if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or not low <= k <= high:
+        raise ValueError(f"k for {name} must be an int in [{low}, {high}], got {k!r}")
+    return int(k)

@@ -1,0 +1,121 @@
+"""The tracker's door to its flow backend: the calls of a step, on worker threads when asked, and their clock.
+
+A tracker makes several independent flow calls per frame (one forward and one
+backward pass per candidate frame). :class:`TimedFlow` runs the candidates'
+passes concurrently when ``workers > 1`` (OpenCV and onnxruntime release the
+GIL inside their calls, so the results are the same bits) and records the wall
+interval of every call, so that a :class:`~amfst_cv.tracking.state.Step` can
+say how much of its time was the backend's: the union of the intervals, since
+concurrent calls overlap. The method itself (:mod:`~amfst_cv.tracking.trackers`)
+never reads a clock.
+"""
+from __future__ import annotations
+
+import concurrent.futures
+import time
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from ..flow.base import FlowBackend
+
+__all__ = ["TimedFlow", "union_seconds"]
+
+
+class TimedFlow:
+    """A flow backend whose ``track`` and ``warp_features`` calls are timed per step.
+
+    Parameters
+    ----------
+    flow : FlowBackend
+        The backend (SPEC 4.1) the calls go to.
+    workers : int, keyword-only
+        Threads for :meth:`map` (1 = in the caller's thread).
+
+    Notes
+    -----
+    A step is bracketed by :meth:`begin_step` and :meth:`end_step`; between
+    them :meth:`add_seconds` adds backend work timed elsewhere (a frame's
+    ``prepare``, made ahead in the pipeline's prefetch thread).
+    """
+
+    def __init__(self, flow: FlowBackend, *, workers: int) -> None:
+        self.flow = flow
+        self.workers = workers
+        self._executor: concurrent.futures.ThreadPoolExecutor | None = None
+        # (start, end) of each call of the current step; list.append is atomic under the GIL,
+        # so worker threads record without a lock
+        self._track_intervals: list[tuple[float, float]] = []
+        self._warp_intervals: list[tuple[float, float]] = []
+        self._seconds = 0.0
+        self._prepares = 0
+
+    # -- the calls ----------------------------------------------------------
+    def track(self, src: Any, dst: Any, pts_xy: np.ndarray, init_xy: np.ndarray | None,
+              wide: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """``flow.track(src, dst, pts_xy, init_xy=init_xy)`` (``wide=True`` passed on only when set), timed."""
+        t0 = time.perf_counter()
+        if wide:
+            out = self.flow.track(src, dst, pts_xy, init_xy=init_xy, wide=True)
+        else:
+            out = self.flow.track(src, dst, pts_xy, init_xy=init_xy)
+        self._track_intervals.append((t0, time.perf_counter()))
+        return out
+
+    def warp_features(self, features: Any, warp: np.ndarray) -> Any:
+        """``flow.warp_features(features, warp)``, timed (it counts as backend time, not as a call)."""
+        t0 = time.perf_counter()
+        out = self.flow.warp_features(features, warp)
+        self._warp_intervals.append((t0, time.perf_counter()))
+        return out
+
+    def map(self, fn: Callable[[int], Any], items: Sequence[int]) -> list:
+        """``[fn(f) for f in items]``, on the worker threads when there are several of both."""
+        if self.workers > 1 and len(items) > 1:
+            if self._executor is None:
+                self._executor = concurrent.futures.ThreadPoolExecutor(self.workers, thread_name_prefix="amfst-flow")
+            return list(self._executor.map(fn, items))
+        return [fn(f) for f in items]
+
+    # -- the clock ----------------------------------------------------------
+    def begin_step(self) -> None:
+        """Forget the previous step's call intervals."""
+        self._track_intervals = []
+        self._warp_intervals = []
+
+    def add_seconds(self, seconds: float, *, prepare: bool = False) -> None:
+        """Add backend time measured elsewhere; ``prepare=True`` also counts one ``prepare`` call."""
+        self._seconds += seconds
+        self._prepares += int(prepare)
+
+    def end_step(self) -> tuple[int, int, float]:
+        """``(track_calls, prepare_calls, flow_seconds)`` of the step, and reset the counters.
+
+        ``flow_seconds`` is the added time plus the union of the call intervals.
+        """
+        seconds = self._seconds + union_seconds(self._track_intervals + self._warp_intervals)
+        counts = (len(self._track_intervals), self._prepares, seconds)
+        self._seconds = 0.0
+        self._prepares = 0
+        return counts
+
+    def reset(self) -> None:
+        """Start a new sequence: no time, no calls counted."""
+        self.begin_step()
+        self._seconds = 0.0
+
+    def close(self) -> None:
+        """Release the worker threads."""
+        if self._executor is not None:
+            self._executor.shutdown(wait=True)
+            self._executor = None
+
+
+def union_seconds(intervals: Sequence[tuple[float, float]]) -> float:
+    """Total length of the union of ``(start, end)`` time intervals, seconds."""
+    total, reach = 0.0, -np.inf
+    for start, end in sorted(intervals):
+        if end > reach:
+            total += end - max(start, reach)
+            reach = end
+    return total
