@@ -50,15 +50,15 @@ class LKConfig(Config):
     guess_levels : int or None
         Pyramid levels of a call that is given an initial guess (``init_xy``);
         None = ``levels``. A guess near the answer (the trackers always give
-        one) needs no coarse levels, and on the synthetic tuning seeds they
-        made long back-checks worse as well as slower (README, Performance).
+        one) needs no coarse levels; on the tuning seeds they made long
+        back-checks less accurate as well as slower.
     max_iterations : int
         Gauss-Newton iterations per level.
     guess_max_iterations : int or None
         Iterations per level of a call given an initial guess; None =
         ``max_iterations``. Started near the answer, a few iterations refine
         it; many let the window slide onto a passing instrument or a similar
-        texture (measured on the tuning seeds, README Performance).
+        texture.
     epsilon_px : float
         Stop iterating when the update is smaller than this, pixels.
     min_eig_threshold : float
@@ -71,15 +71,13 @@ class LKConfig(Config):
         this is reported invalid; None = no check. It catches tracks that
         stopped on an instrument near the initial guess, whose backward track
         then starts at the answer and passes the forward-backward test.
-        Default 24 (grey levels of the ``normalized`` image, about 0.6 local
-        standard deviations per pixel). On tuning seeds 0 and 2 it took
-        A-MFST4 from end MEE 2.7 to 0.6-1.1 px (16 gave 0.5-0.6 px, 12
-        rejected good returns); 24 rather than 16 because on real frames
-        fewer tracks are lost (docs/method.md).
+        Default 24 grey levels of the ``normalized`` image, about 0.6 local
+        standard deviations per pixel: tighter thresholds also reject good
+        tracks on real frames.
     preprocess : {"grey", "normalized"}
         Feature image, see the module docstring. ``normalized`` is the
-        default: on the synthetic clips (moving light, tint change) it cut
-        the end drift of never-occluded points from 1.9 px to 0.36 px median.
+        default: it keeps lighting changes (a moving light, a tint) from
+        being read as motion.
     norm_sigma_px : float
         Gaussian scale of the local normalisation, pixels.
     norm_gain : float
@@ -88,18 +86,15 @@ class LKConfig(Config):
         Compute the local mean and variance (``G_s * .``) at ``1 / norm_downsample``
         resolution (area-averaged, blurred with ``norm_sigma_px / norm_downsample``,
         bilinearly enlarged). 1 = exact. Both fields are smooth on the scale of
-        ``norm_sigma_px``, so 2 changes the normalised image by 0.17 grey levels
-        on average (measured on a synthetic frame) at a quarter of the cost.
-        Default 2: chain 85 -> 146 frames/s and A-MFST4 22 -> 25 frames/s at
-        1024 points, 640x512, with equal or better accuracy on the tuning and
-        evaluation seeds (README Performance, docs/method.md).
+        ``norm_sigma_px``, so 2 changes the normalised image little, at a
+        quarter of the cost of 1.
+
+    The measurements behind these defaults are in ``docs/performance.md``, "LKConfig".
     """
 
-    # Defaults from tools/tune_tracker.py on tuning seeds 0..7 (A-MFST4, README Performance): a
-    # 15 px window and, for guided calls, one pyramid level and 8 iterations beat 21 px / 3 levels /
-    # 30 iterations in accuracy at about a third of the CPU time. Fewer iterations (5) measured
-    # better still for A-MFST but let the chain baseline slide less far with a passing occluder than
-    # tests/test_trackers.py expects of it (8.7 px instead of > 10 px); 8 keeps that baseline behaviour.
+    # Defaults tuned on the synthetic tuning seeds (tools/tune_tracker.py): started at a guess, few
+    # levels and iterations are both more accurate and cheaper. 8 iterations rather than fewer keep the
+    # chain baseline sliding with a passing occluder as tests/test_trackers.py expects of it.
     window_px: int = 15
     levels: int = 3
     guess_levels: int | None = 1

@@ -93,6 +93,13 @@ USER_DEFAULTS = {"refine": "none", "min_confidence": 0.5}
 class OnnxSparseConfig(Config):
     """Parameters of :class:`OnnxSparseFlow`.
 
+    The bundled pair is a coarse matcher: its network finds a match from far away, which LK
+    cannot, while LK gives the sub-pixel precision that the tracker's forward-backward threshold
+    needs. So by default (``refine = "auto"``) the bundled pair's answers are polished by LK and
+    weighed against LK's own answer, and the network is asked only where LK fits badly; a user's
+    models are used as they are. The measurements behind each default: ``docs/performance.md``,
+    "OnnxSparseConfig", and the model card ``amfst_cv/models/tiny_sparse.md``.
+
     Attributes
     ----------
     encoder_path, points_path : str or None
@@ -103,83 +110,43 @@ class OnnxSparseConfig(Config):
     pad_multiple_px : int
         Dynamic encoders: pad H and W to multiples of this, pixels (1 = no padding).
     min_confidence : float or None
-        Points whose model confidence is below this are invalid (ignored when
-        the point graph has no ``confidence`` output). None: 0.5 for a user's
-        model (a probability's majority), 0 for the bundled pair. The bundled
-        pair's confidence is trained against "within 1 px", and any threshold
-        hid points that the LK polish and the forward-backward check keep
-        (round trip of A-MFST4, points returned within 4 px over the recipe's,
-        mean of the four real clips: 0.5 gave 0.52, 0.1 gave 0.83 without the
-        polish; with it 0.1 gave 1.21 and 0 gives 1.26).
+        Points whose model confidence (in ``[0, 1]``) is below this are invalid
+        (ignored when the point graph has no ``confidence`` output). None: 0.5
+        for a user's model (a probability's majority), 0 for the bundled pair,
+        whose confidence is trained against "within 1 px", so that any
+        threshold hides points the LK polish and the forward-backward check keep.
     refine : {"auto", "none", "lk", "lk+guess"}
-        ``auto``: ``lk+guess`` for the bundled pair, ``none`` for a user's models (used as they are).
+        ``auto``: ``lk+guess`` for the bundled pair, ``none`` for a user's models.
+        ``none``: the model's answers as they are.
         ``lk``: polish each valid answer with the ``lk`` backend's guided call
         (:class:`~amfst_cv.flow.PyrLKFlow`, default :class:`~amfst_cv.flow.LKConfig`:
-        ``refine_levels`` pyramid levels, 8 iterations from the model's answer). The network
-        finds the match, which LK cannot from far away; LK's sub-pixel
-        precision is what the forward-backward threshold needs. Costs LK's
-        ``prepare`` per frame and one guided LK call per track. On the bundled pair:
-        0.37 -> 0.03 px median on a translation; A-MFST4 on the hard preset
-        (seeds 100-101) end delta_avg 94.2 -> 97.6 (LK 97.4), and the round trip
-        0.83 -> 1.26 of the recipe (LK 1.40).
-        ``lk+guess``: ``lk``, and also the ``lk`` backend's own answer to the same
-        call (its guided call from the tracker's ``init_xy``, default
-        :class:`~amfst_cv.flow.LKConfig`); per point, of the valid answers the
-        one with the lower photometric residual (OpenCV's ``err``) wins. The
-        network's answer is a second hypothesis where LK's from the guess is
-        worse, and the polish no longer costs the points where the network is
-        off but LK from the guess is not (17 % of the polishes on CholecSeg8k
-        moved more than ``refine_max_px`` or failed). One more guided LK call per
-        track. Against ``lk``, A-MFST4 on the bundled pair (2026-12-18): round
-        trip 1.42 against 1.27 of the recipe (LK 1.40; apple 1.74, CholecSeg8k
-        1.95, Sintel 1.00, SurgT 1.01); hard preset seeds 100-101 end
-        delta_avg 98.1 against 97.7 (LK 97.4), once-occluded MEE 0.89 against
-        1.10 px (LK 1.35), 138.5 / 141.7 against 125.8 / 134.2 ms a frame
-        (alternating runs; LK 31-38); easy seeds the same scores, 145 against
-        127 ms; FlyingChairs median EPE 5.16 against 6.95 px (LK 10.78).
+        ``refine_levels`` pyramid levels, 8 iterations from the model's answer).
+        Costs LK's ``prepare`` per frame and one guided LK call per track.
+        ``lk+guess``: ``lk``, and also the ``lk`` backend's own answer to the
+        same call (guided from the tracker's ``init_xy``); per point, of the
+        valid answers the one with the lower photometric residual ``r``
+        (OpenCV's ``err``) wins. A polish that slides off the match then no
+        longer loses a point that LK from the guess tracks. One more guided LK
+        call per track.
     refine_max_px : float
         A polished point further than this from the model's answer (pixels) keeps
         the model's answer: LK slid off the match.
     refine_levels : int
         Pyramid levels above the base of the polishing LK call (its
-        ``LKConfig.guess_levels``; LK's own guided calls use 1). The call
-        starts at the model's answer, and a polish is only kept within
-        ``refine_max_px`` of it, a distance the base level reaches (from 6 px
-        off it does not: ``tests/test_bundled_models.py``). 0 against 1,
-        A-MFST4 on the bundled pair: round trip of the four real clips 1.27
-        against 1.25 of the recipe; hard
-        preset seeds 100-101 end delta_avg 97.7 against 97.6, once-occluded
-        MEE 1.10 against 1.20 px, 111 against 117 ms a frame; easy seeds the
-        same scores, 109 against 125 ms (``tools/roundtrip_corpus.py``,
-        ``tools/bench_core.py --sparse refine_levels=...``, 2026-12-18).
+        ``LKConfig.guess_levels``; LK's own guided calls use 1). The polish
+        starts at the model's answer and is kept only within
+        ``refine_max_px`` of it, a distance the base level reaches.
     gate_residual : float or None
         ``refine = "lk+guess"`` only: LK's own answer comes first, and the
         network and its polish are asked only for the points where that
-        answer failed or its residual is above this, in grey levels of LK's
-        normalised image (OpenCV's ``err``; LK itself rejects answers above
-        ``LKConfig.max_residual``, 24). None: every point gets both
-        hypotheses. Where LK fits that well, the polish of the network's answer lands on the
-        same match, so the gate costs little accuracy and saves most of the point
-        graph's and the polish's time. With ``lk+guess`` the backend also offers the tracker's wide
-        search (``supports_wide_search``: LK's own answer then searches with its full pyramid, as
-        ``--flow lk`` does). A-MFST4 on the bundled pair, with the wide search:
-
-        - Round trip of the four real clips, points returned within 4 px over the recipe's (LK: apple
-          1.70, CholecSeg8k 1.87, Sintel 1.01, SurgT 1.01, mean 1.40): at 20, the default since
-          2026-12-20, 1.73, 1.92, 1.01, 1.01; at 12, the default before, 1.76, 1.90, 1.00, 1.01; both
-          means 1.42 (1.418 on 2026-12-18, None as well). 30 and above give 1.363 (the network then
-          runs only where LK fails).
-        - Hard preset, seeds 100-101 (tuning): end delta_avg 98.1 and once-occluded MEE 0.93 px at 20,
-          98.1 and 0.89 px at 12, 98.2 and 0.89 px with no gate. Seeds 102-103 (held out): 97.1 and
-          2.15 px at 20, 97.1 and 2.14 px at 12 (LK 95.4 and 3.11). Easy seeds 102-103: the same
-          scores.
-        - Time a frame, the tracker alone, alternating runs on 2026-12-20: hard seeds 102-103 63.6 /
-          59.7 ms at 20 against 67.4 / 71.2 at 12 (LK 31.4-36.9); seeds 100-101 59.6 against 67.8
-          (LK 35.8 / 33.8); easy 52.7 against 52.5. So 20: on the hard preset 6 to 16 % faster than
-          12, for 0.04 px of once-occluded MEE on the tuning seeds and 0.01 px held out.
-        - Without the wide search the gate costs round trip: 1.390 at 12 and 1.405 at 20 (2026-12-18).
-        - The default before 2026-12-18, no gate and no wide search, gave a round trip of 1.425 (1.74,
-          1.95, 1.00, 1.01) and on the hard preset 98.1 and 0.89 px.
+        answer failed or ``r > gate_residual``, in grey levels of LK's
+        normalised image (LK itself rejects ``r > LKConfig.max_residual``, 24).
+        None: every point gets both hypotheses. Where LK fits that well, the
+        polish of the network's answer lands on the same match, so the gate
+        costs little accuracy and saves most of the point graph's and the
+        polish's time. With ``lk+guess`` the backend also offers the tracker's
+        wide search (``supports_wide_search``: LK's own answer then searches
+        with its full pyramid, as ``--flow lk`` does).
     warp : {"encode", "points"}
         How a warped anchor's features are made (:meth:`OnnxSparseFlow.warp_features`).
         ``encode``: the kept frame is warped and encoded again (one encoder
@@ -188,9 +155,7 @@ class OnnxSparseConfig(Config):
         points are mapped into them through the inverse warp, so the network
         compares unwarped appearance (only LK's image is warped). Faster, and
         less accurate under zoom and roll, because the features are not
-        invariant to them: A-MFST4 on the hard preset (seeds 100-101, gate
-        12) once-occluded MEE 1.23 against 0.89 px, end delta_avg 97.8
-        against 98.1; round trip 1.390 against 1.418 (2026-12-18).
+        invariant to them.
     """
 
     encoder_path: str | None = None

@@ -91,10 +91,8 @@ class SessionConfig(Config):
         operator (``session.intra_op.allow_spinning``). Off by default: a
         tracker makes many short runs (the sparse plug-in's point graph, several
         a frame) between which the spinning threads take the cores from OpenCV's
-        LK, the decoder and the encoder. A-MFST4 on the bundled sparse pair, hard
-        preset seed 100, 60 frames, alternating runs of ``tools/bench_core.py``:
-        223-225 ms a frame spinning, 147-166 ms not, the same tracks (README,
-        Learned plug-ins).
+        LK, the decoder and the encoder; the tracks are the same either way
+        (measurements: ``docs/performance.md``, "SessionConfig").
     """
 
     providers: tuple[str, ...] = ("CPUExecutionProvider",)

@@ -44,8 +44,8 @@ def rgb_tensor(frame: np.ndarray, *, size_hw: tuple[int, int] | None = None, pad
     elif pad_multiple > 1:
         rgb = cv.copyMakeBorder(rgb, 0, pad_amount(h, pad_multiple), 0, pad_amount(w, pad_multiple),
                                 cv.BORDER_REPLICATE)
-    # one plane at a time: a strided transpose-and-convert of the whole frame took three times as long
-    # (1.0 against 0.35 ms at 640x512); the values are the same
+    # one plane at a time: a strided transpose-and-convert of the whole frame is about three times
+    # slower (docs/performance.md); the values are the same
     out = np.empty((1, 3) + rgb.shape[:2], np.float32)
     for c, plane in enumerate(cv.split(rgb)):
         out[0, c] = plane

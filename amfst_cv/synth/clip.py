@@ -38,8 +38,8 @@ def _noise_lut(sigma: float) -> np.ndarray:
     """(1, 256) float32 table turning uniform bytes into Gaussian quantiles (fast seeded noise).
 
     Entry ``k`` is ``sigma * Phi^-1((k + 0.5) / 256)``, so a uniform random byte
-    maps to a 256-level quantised normal variate; ``cv.LUT`` applies it in about
-    a millisecond per 640x512 frame (``Generator.standard_normal`` takes ~12 ms).
+    maps to a 256-level quantised normal variate; ``cv.LUT`` applies it about
+    ten times faster than ``Generator.standard_normal`` draws the noise.
     """
     normal = statistics.NormalDist()
     z = [normal.inv_cdf((k + 0.5) / 256.0) for k in range(256)]
