@@ -88,6 +88,9 @@ class TrackerConfig(Config):
         or shears by more than ``warp_min_distortion`` (backends with ``supports_warp``).
     warp_min_distortion : float
         ``||J - I||_2`` of the ``f -> t`` map from which a candidate is warped.
+    hidden_follows_guess : bool
+        A hidden point's reported position is its guess (carried by its visible
+        neighbourhood, SPEC 4.5a) instead of its last visible position.
     """
 
     tau_px: float = 1.0
@@ -113,12 +116,13 @@ class TrackerConfig(Config):
     wide_retry: bool = True
     anchor_warp: bool = True
     warp_min_distortion: float = 0.05
+    hidden_follows_guess: bool = False
 
     def __post_init__(self) -> None:
         owner = type(self).__name__
         check_positive(owner, "tau_px", self.tau_px)
         check_choice(owner, "score", self.score, ("epe", "chained"))
-        for name in ("anchor", "pins", "fb_check", "anchor_warp", "wide_retry"):
+        for name in ("anchor", "pins", "fb_check", "anchor_warp", "wide_retry", "hidden_follows_guess"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{owner}.{name} must be a bool, got {getattr(self, name)!r}")
         check_choice(owner, "initial_guess", self.initial_guess, ("anchored", "neighbours", "latest", "none"))

@@ -306,6 +306,10 @@ class Tracker:
                   reliable: Sequence[int], from_query_t: np.ndarray) -> None:
         """Commit frame ``t`` to the state and the memory; drop the frames no candidate can reach."""
         self.state.guess = self.guess_policy.next_guess(self.state, positions, visible, from_query_t)
+        if self.config.hidden_follows_guess:
+            # a hidden point's best estimate is where its visible neighbourhood carries it, not where it was lost
+            hidden = ~visible
+            positions[hidden] = self.state.guess[hidden]
         self.state.positions = positions
         self.state.visible = visible
         self.state.last_visible_frame[visible] = t

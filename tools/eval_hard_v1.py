@@ -1,0 +1,110 @@
+#!/usr/bin/env python3
+"""Score trackers on clips rendered by ``../shared/bench/hard_v1/make_hard.py``, with its own scorer.
+
+Each clip folder holds ``frames/``, ``query.csv`` and ``gt.npz``; the tracks are
+scored by ``score.py`` beside the generator (independent of the project's metric
+code), imported from ``../shared``, never copied. One row per clip and tracker,
+then the mean per tracker, and the share of clips on which each adaptive
+tracker is at least its fixed counterpart at the same k.
+
+Usage::
+
+    python tools/eval_hard_v1.py /tmp/hv1/seed7 /tmp/hv1/seed8 [--trackers chain mfst4 amfst4]
+        [--set KEY=VALUE ...] [--max-frames N] [--json out.json]
+"""
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from amfst_cv import pipeline  # noqa: E402
+from amfst_cv.io.points import load_points  # noqa: E402
+from amfst_cv.io.video import open_frames  # noqa: E402
+from amfst_cv.tracking import tracker_from_spec  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_core import parse_settings  # noqa: E402
+
+HARD_V1 = REPO.parent / "shared" / "bench" / "hard_v1"
+
+
+def load_scorer():
+    """``score(pred_xy, pred_vis, gt_xy, gt_occ)`` of hard_v1's ``score.py``."""
+    spec = importlib.util.spec_from_file_location("hard_v1_score", HARD_V1 / "score.py")
+    if spec is None or not (HARD_V1 / "score.py").exists():
+        raise SystemExit(f"hard_v1 scorer not found at {HARD_V1 / 'score.py'}")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.score
+
+
+def track_clip(clip: Path, spec: str, config: dict, max_frames: int | None):
+    """Positions (T, N, 2), visibility (T, N) and the tracker's median ms per frame on one clip."""
+    query = load_points(clip / "query.csv")
+    tracker = tracker_from_spec(spec, config=config)
+    positions, visible, ms = [], [], []
+    for r in pipeline.run(open_frames(clip / "frames", end_frame=max_frames), query, tracker):
+        positions.append(r.step.positions_xy)
+        visible.append(r.step.visible)
+        ms.append(r.tracker_s * 1e3)
+    tracker.close()
+    return np.stack(positions), np.stack(visible), float(np.median(ms[15:] or ms))
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("clips", nargs="+", type=Path)
+    p.add_argument("--trackers", nargs="+", default=["chain", "mfst4", "amfst4", "mfst7", "amfst7"])
+    p.add_argument("--set", dest="config", action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("--max-frames", type=int, default=None)
+    p.add_argument("--json", type=Path, default=None)
+    args = p.parse_args(argv)
+    score = load_scorer()
+    config = parse_settings(args.config)
+    rows = []
+    for clip in args.clips:
+        gt = np.load(clip / "gt.npz")
+        for spec in args.trackers:
+            t0 = time.perf_counter()
+            pos, vis, ms = track_clip(clip, spec, config, args.max_frames)
+            t = pos.shape[0]
+            s = score(pos.astype(np.float64), vis, gt["tracks_xy"][:t], gt["occluded"][:t])
+            # false-hidden: points visible in the truth at the end that the tracker flags hidden
+            truth_vis = ~gt["occluded"][t - 1]
+            false_hidden = float((~vis[-1] & truth_vis).sum() / max(1, truth_vis.sum()) * 100)
+            row = {"clip": clip.name, "tracker": spec, "d_avg": s["end_all"]["d_avg"],
+                   "mee_px": s["end_all"]["mee"], "occ_mee_px": s["end_once_occluded"]["mee"],
+                   "occ_d_avg": s["end_once_occluded"]["d_avg"], "false_hidden_pct": false_hidden,
+                   "tracker_ms": ms, "wall_s": time.perf_counter() - t0}
+            rows.append(row)
+            print(f"{row['clip']:>10} {spec:>14}  d_avg {row['d_avg']:6.1f}  MEE {row['mee_px']:7.2f}  "
+                  f"occ MEE {row['occ_mee_px']:7.2f}  false-hidden {false_hidden:5.1f} %  {ms:6.1f} ms",
+                  flush=True)
+    print("\n| tracker | mean d_avg | mean end MEE px | mean once-occ MEE px | mean false-hidden % |")
+    print("|---|---|---|---|---|")
+    for spec in args.trackers:
+        mine = [r for r in rows if r["tracker"] == spec]
+        print(f"| {spec} | {np.mean([r['d_avg'] for r in mine]):.1f} | {np.mean([r['mee_px'] for r in mine]):.2f} | "
+              f"{np.mean([r['occ_mee_px'] for r in mine]):.2f} | {np.mean([r['false_hidden_pct'] for r in mine]):.1f} |")
+    for k in (4, 7):
+        a, m = f"amfst{k}", f"mfst{k}"
+        if a in args.trackers and m in args.trackers:
+            wins = [next(r for r in rows if r["clip"] == c.name and r["tracker"] == a)["d_avg"]
+                    >= next(r for r in rows if r["clip"] == c.name and r["tracker"] == m)["d_avg"] for c in args.clips]
+            print(f"{a} >= {m} on {sum(wins)}/{len(wins)} clips")
+    if args.json:
+        args.json.write_text(json.dumps({"config": config, "rows": rows}, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
