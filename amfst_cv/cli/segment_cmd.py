@@ -35,10 +35,10 @@ Decisions
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import shutil
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
@@ -107,21 +107,23 @@ def _make_segmenter(args):
                             SAM2_MODEL_FIELDS, flag="--segmenter")
 
 
-def run(args: argparse.Namespace) -> int:
-    """Run ``amfst segment``; returns the exit code."""
+def _segmentation_stage(args, source):
+    """The rectifier (or None) and the one :class:`~amfst_cv.segmentation.stage.SegmentationStage`, from the flags."""
     from ..io.points import load_points
-    from ..io.video import REVIEW_H264_CRF, REVIEW_H264_PRESET, AtomicVideoWriter, open_frames
-    from ..segmentation.prompts import PromptConfig, depth_prompts
+    from ..segmentation.prompts import PromptConfig
+    from ..segmentation.stage import SegmentationStage
+    from ..stereo import StereoDepth
 
-    out = check_out_dir(args.out)
-    source = open_frames(args.input, right=args.right, sbs=bool(args.sbs), start_frame=args.start_frame,
-                         end_frame=args.end_frame)
     geometry = args.calib is not None or args.focal_px is not None or args.baseline_mm is not None
     if geometry and not source.is_stereo:
         raise InputError("--calib / --focal-px / --baseline-mm need stereo input: give --right VIDEO or --sbs")
     if args.depth_max_mm is not None and not geometry:
         raise InputError("--depth-max-mm needs stereo input with --calib (or --focal-px and --baseline-mm)")
     rectifier, depth = open_stereo_depth(args, source.size_wh) if geometry else (None, None)
+    if depth is not None and rectifier is not None:
+        # the pipeline rectifies (in its prefetch thread); the stage gets rectified pairs
+        depth = StereoDepth(depth.disparity, focal_px=rectifier.focal_px, baseline_mm=rectifier.baseline_mm,
+                            doffs_px=rectifier.doffs_px)
     segmenter = _make_segmenter(args)
     prompt_points = None
     if args.prompt_points is not None:
@@ -130,44 +132,46 @@ def run(args: argparse.Namespace) -> int:
         prompt_config = PromptConfig(depth_max_mm=args.depth_max_mm)
     except ValueError as exc:
         raise InputError(str(exc)) from exc
+    return rectifier, SegmentationStage(segmenter, depth=depth, prompt_config=prompt_config,
+                                        prompt_points=prompt_points)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``amfst segment``; returns the exit code."""
+    from ..io.video import REVIEW_H264_CRF, REVIEW_H264_PRESET, AtomicVideoWriter, open_frames
+    from ..pipeline import run as run_pipeline
+
+    out = check_out_dir(args.out)
+    source = open_frames(args.input, right=args.right, sbs=bool(args.sbs), start_frame=args.start_frame,
+                         end_frame=args.end_frame)
+    rectifier, stage = _segmentation_stage(args, source)
 
     out.mkdir(parents=True, exist_ok=True)
     remove_stale_staging(out)
     staging = Path(tempfile.mkdtemp(prefix=staged_prefix("masks"), dir=out))
     latencies_ms, coverage = [], []
     report = {"input": source.describe(), "segmenter": args.segmenter, "rectified": rectifier is not None,
-              "depth": depth is not None}
+              "depth": stage.depth is not None}
     try:
         with StagedOutputs(out) as staged:
             with AtomicVideoWriter(staged.path("overlay.mp4"), fps=source.fps, size_wh=source.size_wh,
                                    crf=REVIEW_H264_CRF, preset=REVIEW_H264_PRESET) as video:
-                frames = progress(zip(source.frame_indices, source), total=source.n_frames, desc="segment",
-                                  quiet=args.quiet)
-                for i, (index, item) in enumerate(frames):
-                    left, right = item if source.is_stereo else (item, None)
-                    start = time.perf_counter()
-                    depth_mm = None
-                    if depth is not None:
-                        result = depth.compute(left, right, to_input_view=False)
-                        left, depth_mm = result.left_r, result.depth_mm
-                    if i == 0:
-                        prompts = prompt_points
-                        if prompts is None and depth_mm is not None:
-                            prompts = depth_prompts(depth_mm, config=prompt_config)
-                            report["prompt_threshold_mm"] = None if prompts.empty else prompts.threshold_mm
-                        mask = segmenter.init(left, prompts=prompts, depth_mm=depth_mm)
-                    else:
-                        mask = segmenter.segment(left, depth_mm=depth_mm)
-                    latencies_ms.append((time.perf_counter() - start) * 1000.0)
-                    mask = np.asarray(mask, bool)
-                    coverage.append(float(mask.mean()))
-                    write_png(staging / f"{int(index):06d}.png", mask.astype(np.uint8) * 255)
-                    video.write(overlay_mask(left, mask))
+                # the one per-frame loop, without a tracker: rectify -> segment
+                results = run_pipeline(source, None, None, start_frame=source.start_frame, segment=stage,
+                                       rectify=None if rectifier is None else rectifier.rectify)
+                with contextlib.closing(results):
+                    for r in progress(results, total=source.n_frames, desc="segment", quiet=args.quiet):
+                        if r.index == source.start_frame and stage.depth_prompted:
+                            report["prompt_threshold_mm"] = None if stage.prompts.empty else stage.prompts.threshold_mm
+                        latencies_ms.append(r.segment_s * 1000.0)
+                        coverage.append(float(r.mask.mean()))
+                        write_png(staging / f"{int(r.index):06d}.png", r.mask.astype(np.uint8) * 255)
+                        video.write(overlay_mask(r.frame, r.mask))
             lat = np.asarray(latencies_ms)
             report.update({"n_frames": len(latencies_ms), "latency_ms": {
                 "median": float(np.median(lat)), "mean": float(lat.mean()), "p95": float(np.percentile(lat, 95))},
                 "mask_coverage_mean": float(np.mean(coverage)),
-                "segmenter_config": getattr(getattr(segmenter, "config", None), "to_dict", dict)()})
+                "segmenter_config": getattr(getattr(stage.segmenter, "config", None), "to_dict", dict)()})
             staged.path("segment.json").write_text(json.dumps(report, indent=2, default=str) + "\n", encoding="utf-8")
             staged.commit()
         final = out / "masks"

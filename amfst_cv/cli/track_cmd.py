@@ -71,8 +71,8 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import json
 import datetime
+import itertools
 import logging
 import time
 from typing import Any
@@ -84,7 +84,7 @@ from ..errors import InputError
 from ..io.annotate import AnnotationStyle
 from ..io.points import FeaturesConfig, FieldOfViewConfig, feature_points, grid_points, load_points
 from ..io.report_html import REPORT_NAME, DecisionRecorder, build_track_report
-from ..io.run_report import build_run_report, write_run_report
+from ..io.run_report import build_run_report, software_versions, write_run_report
 from ..io.video import open_frames
 from ..flow import FLOW_BACKENDS
 from ..onnx import SessionConfig
@@ -321,31 +321,6 @@ def _check_session_flags(opts: dict, flow_config, segmenter) -> None:
                          f"{opts['segmenter']}")
 
 
-class _SegmentationStage:
-    """Instrument mask per tracked frame; with calibrated stereo, depth (and frame-0 depth prompts) too."""
-
-    def __init__(self, segmenter, depth, prompt_config) -> None:
-        self.segmenter = segmenter
-        self.depth = depth                  # StereoDepth on rectified views, or None
-        self.prompt_config = prompt_config
-        self.prompts = None
-
-    def mask(self, left: np.ndarray, right: np.ndarray | None, *, first: bool) -> np.ndarray:
-        """(H, W) bool instrument mask of the tracked (left) view."""
-        depth_mm = None
-        if self.depth is not None and right is not None:
-            depth_mm = self.depth.compute(left, right, to_input_view=False).depth_mm
-        if first:
-            from ..segmentation.prompts import depth_prompts
-
-            self.segmenter.reset()
-            self.prompts = None if depth_mm is None else depth_prompts(depth_mm, config=self.prompt_config)
-            mask = self.segmenter.init(left, prompts=self.prompts, depth_mm=depth_mm)
-        else:
-            mask = self.segmenter.segment(left, depth_mm=depth_mm)
-        return np.asarray(mask) != 0
-
-
 def _check_used_options(opts: dict, segmenter, rectifier) -> None:
     """Refuse options that would be accepted and silently do nothing (issue: do the work or say no)."""
     disparity_default = TRACK_OPTIONS["disparity"].default
@@ -359,7 +334,11 @@ def _check_used_options(opts: dict, segmenter, rectifier) -> None:
                          f"depth, which needs stereo input with --calib; on mono video use --segmenter classical")
 
 
-def _segmentation_stage(segmenter, opts: dict, tables: dict, rectifier) -> _SegmentationStage | None:
+def _segmentation_stage(segmenter, opts: dict, tables: dict, rectifier):
+    """The one :class:`~amfst_cv.segmentation.stage.SegmentationStage` (None without a segmenter).
+
+    On calibrated stereo it gets each rectified pair's depth and the frame-0 depth prompts.
+    """
     _check_used_options(opts, segmenter, rectifier)
     if segmenter is None:
         return None
@@ -379,7 +358,9 @@ def _segmentation_stage(segmenter, opts: dict, tables: dict, rectifier) -> _Segm
     elif tables.get("disparity_config") or tables.get("prompt_config") or opts["depth_max_mm"] is not None:
         raise InputError("depth settings (--depth-max-mm, [disparity_config], [prompt_config]) need stereo input "
                          "with --calib")
-    return _SegmentationStage(segmenter, depth, prompt_config)
+    from ..segmentation.stage import SegmentationStage
+
+    return SegmentationStage(segmenter, depth=depth, prompt_config=prompt_config)
 
 
 def _query_points(opts: dict, first_input_left: np.ndarray, first_tracked: np.ndarray, rectifier, tables: dict,
@@ -485,73 +466,70 @@ def run(args: argparse.Namespace) -> int:
                          end_frame=opts["end_frame"])
     rectifier = _rectifier(opts, source)
     segmentation = _segmentation_stage(segmenter, opts, tables, rectifier)
-    first = source.first()
-    first_left = first[0] if source.is_stereo else first
-    if rectifier is not None:
-        first_tracked, first_right = rectifier.rectify(*first)
-    else:
-        first_tracked, first_right = first_left, (first[1] if source.is_stereo else None)
-    # the first frame's mask starts the segmenter's sequence; it is reused for frame 0 in the loop
-    first_mask = segmentation.mask(first_tracked, first_right, first=True) if segmentation is not None else None
-    query_xy, points_info = _query_points(opts, first_left, first_tracked, rectifier, tables, first_mask)
-    try:
-        tracker = make_tracker(kind, k=k, flow=flow, config=tracker_config,
-                               variant=tracker_extra.get("variant"))
-    except ValueError as exc:
-        raise InputError(flags_for_fields(" ".join(str(exc).split()), _ONNX_MODEL_FIELDS)) from None
-    k = tracker.k  # the tracker's default when --frames was not given
-    _check_memory(len(query_xy), tracker, first_tracked)
-    log.info("%r; %d points (%s); tracker %s k=%d, flow %s", source, len(query_xy), points_info["source"], kind, k,
-             flow_name)
+    # frame 0 is decoded and rectified once, here (the query points and the first mask need it); the
+    # loop goes on from the same decoder
+    frames = iter(source)
+    with contextlib.closing(frames):
+        first_input = next(frames)
+        first_view = first_input if rectifier is None else rectifier.rectify(*first_input)
+        first_left = first_input[0] if source.is_stereo else first_input
+        first_tracked, first_right = first_view if source.is_stereo else (first_view, None)
+        # the first frame's mask starts the segmenter's sequence; it is reused for frame 0 in the loop
+        first_mask = segmentation(first_tracked, first_right, 0) if segmentation is not None else None
+        query_xy, points_info = _query_points(opts, first_left, first_tracked, rectifier, tables, first_mask)
+        try:
+            tracker = make_tracker(kind, k=k, flow=flow, config=tracker_config,
+                                   variant=tracker_extra.get("variant"))
+        except ValueError as exc:
+            raise InputError(flags_for_fields(" ".join(str(exc).split()), _ONNX_MODEL_FIELDS)) from None
+        k = tracker.k  # the tracker's default when --frames was not given
+        _check_memory(len(query_xy), tracker, first_tracked)
+        log.info("%r; %d points (%s); tracker %s k=%d, flow %s", source, len(query_xy), points_info["source"],
+                 kind, k, flow_name)
 
-    parameters = dict(opts)
-    parameters.update(input=str(args.input), config=args.config, tracker_kind=kind, k=k,
-                      variant=tracker_extra.get("variant"),
-                      tracker_config=tracker.config.to_dict(),  # after the variant, as the tracker runs
-                      flow_config=flow_config.to_dict() if flow_config is not None else None,
-                      annotation=style.to_dict(), segmenter=opts["segmenter"],
-                      segmenter_config=_config_dict(segmenter))
-    input_info: dict[str, Any] = {"frames": source.describe(), "points": dict(points_info, n=int(len(query_xy))),
-                                  "coordinates": "rectified left view" if rectifier is not None else
-                                  ("left view" if source.is_stereo else "input view")}
-    if rectifier is not None:
-        input_info["rectification"] = {"calibration": str(opts["calib"]), "focal_px": rectifier.focal_px,
-                                       "baseline_mm": rectifier.baseline_mm}
+        parameters = dict(opts)
+        parameters.update(input=str(args.input), config=args.config, tracker_kind=kind, k=k,
+                          variant=tracker_extra.get("variant"),
+                          tracker_config=tracker.config.to_dict(),  # after the variant, as the tracker runs
+                          flow_config=flow_config.to_dict() if flow_config is not None else None,
+                          annotation=style.to_dict(), segmenter=opts["segmenter"],
+                          segmenter_config=_config_dict(segmenter))
+        input_info: dict[str, Any] = {"frames": source.describe(), "points": dict(points_info, n=int(len(query_xy))),
+                                      "coordinates": "rectified left view" if rectifier is not None else
+                                      ("left view" if source.is_stereo else "input view")}
+        if rectifier is not None:
+            input_info["rectification"] = {"calibration": str(opts["calib"]), "focal_px": rectifier.focal_px,
+                                           "baseline_mm": rectifier.baseline_mm}
+        # the frames the tracker sees, frame 0 first; the others are rectified in the prefetch thread
+        rest = frames if rectifier is None else (rectifier.rectify(left, right) for left, right in frames)
+        tracked_frames = itertools.chain([first_view], rest)
 
-    with tracker, StagedOutputs(out_dir) as staged:
-        want_report = not getattr(args, "no_report", False)
-        recorder = DecisionRecorder(source.n_frames, start_frame=source.start_frame) if want_report else None
-        meta = {"tracker": kind, "k": k, "flow": flow_name, "parameters": parameters,
-                "coordinates": input_info["coordinates"], "versions": None}
-        size_wh = (first_tracked.shape[1], first_tracked.shape[0])
-        result, tracks_sink = _track_loop(source, rectifier, segmentation, first_mask, tracker, query_xy, style,
-                                          staged, size_wh=size_wh, quiet=bool(args.quiet), recorder=recorder)
-        try:  # the tracks sink's spools are not staged files: a failure from here on removes them too
-            n_tracked = len(result["frame_indices"])
+        with tracker, StagedOutputs(out_dir) as staged:
+            want_report = not getattr(args, "no_report", False)
+            recorder = DecisionRecorder(source.n_frames, start_frame=source.start_frame) if want_report else None
+            meta = {"tracker": kind, "k": k, "flow": flow_name, "parameters": parameters,
+                    "coordinates": input_info["coordinates"]}
+            figures, versions = _track_and_write(
+                tracked_frames, source, rectifier, segmentation, first_mask, tracker, query_xy, style, staged,
+                meta=meta, size_wh=(first_tracked.shape[1], first_tracked.shape[0]), quiet=bool(args.quiet),
+                recorder=recorder)
+            n_tracked = len(figures["frame_indices"])
             if n_tracked != input_info["frames"]["n_frames"]:
                 # the container's count was an over-estimate (a truncated file): report what was tracked
                 input_info["frames"]["n_frames_container"] = input_info["frames"]["n_frames"]
                 input_info["frames"]["n_frames"] = int(n_tracked)
                 input_info["frames"]["end_frame"] = int(source.start_frame + n_tracked)
-            report = build_run_report(command=_equivalent_command(args.input, dict(opts, frames=k, tau_px=tracker.config.tau_px),
-                                                                 args.config),
-                                      started_utc=started, wall_seconds=time.perf_counter() - wall_start,
-                                      parameters=parameters, input_info=input_info, n_points=len(query_xy),
-                                      outputs=list(OUTPUT_NAMES) + ([REPORT_NAME] if want_report else []), **result)
-            meta["versions"] = report["versions"]
-            tracks_sink.close(meta=meta, query_xy_input=None if rectifier is None else
-                              rectifier.unrectify_points_left(query_xy))
+            command = _equivalent_command(args.input, dict(opts, frames=k, tau_px=tracker.config.tau_px), args.config)
+            report = build_run_report(command=command, started_utc=started,
+                                      wall_seconds=time.perf_counter() - wall_start, parameters=parameters,
+                                      input_info=input_info, n_points=len(query_xy), versions=versions,
+                                      outputs=list(OUTPUT_NAMES) + ([REPORT_NAME] if want_report else []), **figures)
             report["wall_seconds"] = time.perf_counter() - wall_start
-            run_json = staged.path("run.json")
-            write_run_report(run_json, report)
-            if want_report:  # from the written run.json: the page shows what the file says
-                for name, data in build_track_report(json.loads(run_json.read_text(encoding="utf-8")), recorder,
-                                                     video_name="annotated.mp4").items():
+            written = write_run_report(staged.path("run.json"), report)
+            if want_report:  # from the mapping run.json holds: the page shows what the file says
+                for name, data in build_track_report(written, recorder, video_name="annotated.mp4").items():
                     staged.path(name).write_bytes(data)
             staged.commit()
-        except BaseException:
-            tracks_sink.abort()
-            raise
     lat = report["latency"]["tracker_ms"]
     vis = np.asarray(report["per_frame"]["visible"])
     print(f"tracked {len(query_xy)} points through {n_tracked} frames with {kind}{k} ({flow_name}); "
@@ -626,15 +604,28 @@ PREFETCH_FRAMES = 3
 SINK_QUEUE_FRAMES = 4
 
 
-def _track_loop(source, rectifier, segmentation, first_mask, tracker, query_xy, style, staged, *,
-                size_wh: tuple[int, int], quiet: bool, recorder=None):
-    """Run the pipeline with streaming sinks (video, tracks, report); returns per-frame figures and the tracks sink.
+def _track_and_write(frames, source, rectifier, segmentation, first_mask, tracker, query_xy, style, staged, *,
+                     meta: dict, size_wh: tuple[int, int], quiet: bool, recorder=None) -> tuple[dict, dict]:
+    """Run the pipeline into the streaming sinks (video, tracks, report) and close them.
 
-    The tracks sink is returned open: the caller finalises it with the run's
-    description once the report is built. Only per-frame scalars are kept here.
+    Parameters
+    ----------
+    frames : iterable
+        The tracked view's frames (rectified pairs with ``--calib``), frame 0 first.
+    meta : dict
+        The tracks files' description; the software versions are added here.
+
+    Returns
+    -------
+    figures : dict
+        Per-frame scalars (the only per-frame data kept): ``frame_indices``, ``visible_counts``,
+        ``tracker_seconds``, ``flow_seconds``, ``frame_seconds``.
+    versions : dict
+        :func:`software_versions` once the loop has run (every plug-in it used is imported),
+        as written in the tracks files.
     """
     from ..pipeline import run as run_pipeline
-    from ..pipeline.sinks import CallbackSink, ThreadedSink, TracksSink, VideoSink
+    from ..pipeline.sinks import CallbackSink, ThreadedSink, TracksSink, VideoSink, aborting
     from ..stereo.sparse_depth import visible_points_xyz_mm
 
     start = source.start_frame
@@ -647,26 +638,24 @@ def _track_loop(source, rectifier, segmentation, first_mask, tracker, query_xy, 
         return points
 
     def segment(left, right, i):
-        return first_mask if i == 0 else segmentation.mask(left, right, first=False)
+        return first_mask if i == 0 else segmentation(left, right, i)
 
     xyz = points_xyz_mm if rectifier is not None else None
-
-    tracks = video = bar = None
     figures: dict[str, list] = {"frame_indices": [], "visible_counts": [], "tracker_seconds": [],
                                 "flow_seconds": [], "frame_seconds": []}
-    try:  # from the first file on, any failure (a signal included) removes what was written
-        # every output file exists before the first frame (a folder removed mid-run loses them all);
-        # the tracks writer finalises onto the staged names, which the staging commit renames
-        tracks = ThreadedSink(TracksSink(staged.out_dir, query_xy, query_frame=start, xyz=xyz,
-                                         npz_name=staged.path("tracks.npz").name,
-                                         csv_name=staged.path("tracks.csv").name), depth=SINK_QUEUE_FRAMES)
-        video = ThreadedSink(VideoSink(staged.path("annotated.mp4"), source.fps, size_wh=size_wh, style=style),
-                             depth=SINK_QUEUE_FRAMES)
+    # every output file exists before the first frame (a folder removed mid-run loses them all); the
+    # tracks writer finalises onto the staged names, which the staging commit renames; from the first
+    # file on, any failure (a signal included) aborts the sinks, which removes what they wrote
+    with aborting(ThreadedSink(TracksSink(staged.out_dir, query_xy, query_frame=start, xyz=xyz,
+                                          npz_name=staged.path("tracks.npz").name,
+                                          csv_name=staged.path("tracks.csv").name),
+                               depth=SINK_QUEUE_FRAMES)) as tracks, \
+            aborting(ThreadedSink(VideoSink(staged.path("annotated.mp4"), source.fps, size_wh=size_wh, style=style),
+                                  depth=SINK_QUEUE_FRAMES)) as video, \
+            progress(None, total=source.n_frames, desc="amfst track", quiet=quiet) as bar:
         sinks = [video, tracks] + ([CallbackSink(lambda r: recorder.add(r.step, r.frame))] if recorder else [])
-        bar = progress(None, total=source.n_frames, desc="amfst track", quiet=quiet)
-        results = run_pipeline(source, query_xy, tracker, start_frame=start,
-                               segment=segment if segmentation is not None else None,
-                               rectify=None if rectifier is None else rectifier.rectify, sinks=sinks,
+        results = run_pipeline(frames, query_xy, tracker, start_frame=start,
+                               segment=segment if segmentation is not None else None, sinks=sinks,
                                prefetch=PREFETCH_FRAMES)
         # closing() stops the prefetch thread here, whatever interrupts the loop (a signal in this
         # frame would otherwise leave the generator, and its decoding thread, to the garbage collector)
@@ -679,12 +668,7 @@ def _track_loop(source, rectifier, segmentation, first_mask, tracker, query_xy, 
                 figures["frame_seconds"].append(r.frame_s)
                 bar.update(1)
         video.close()
-    except BaseException:
-        for sink in (video, tracks):
-            if sink is not None:
-                sink.abort()
-        raise
-    finally:
-        if bar is not None:
-            bar.close()
-    return figures, tracks
+        versions = software_versions()
+        tracks.close(meta=dict(meta, versions=versions),
+                     query_xy_input=None if rectifier is None else rectifier.unrectify_points_left(query_xy))
+    return figures, versions

@@ -201,14 +201,6 @@ def _make_segmenter(name: str):
     return build_segmenter(name, flag="--segmenter")
 
 
-def _segment(segmenter, frame: np.ndarray, index: int) -> np.ndarray | None:
-    """Instrument mask of one frame (bool (H, W)), or None without a segmenter."""
-    if segmenter is None:
-        return None
-    mask = segmenter.segment(frame) if index > 0 else segmenter.init(frame)
-    return None if mask is None else np.asarray(mask) != 0
-
-
 def _track_points(clip, job: EvalJob, query_full_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Run one tracker over the clip from ``query_full_xy``.
 
@@ -233,8 +225,11 @@ def _track_points(clip, job: EvalJob, query_full_xy: np.ndarray) -> tuple[np.nda
                        [work_w - 1, work_h - 1]).astype(np.float32)
     from ..pipeline import run
 
+    from ..segmentation.stage import SegmentationStage
+
     positions, visible, seconds = [], [], []
-    segment = None if segmenter is None else (lambda frame, _right, index: _segment(segmenter, frame, index))
+    # the left view alone: no depth, no prompts (EvalConfig.segmenter)
+    segment = None if segmenter is None else SegmentationStage(segmenter, depth=None)
     try:
         for result in run(clip.frames(scale=scale), query_xy, tracker, segment=segment):
             seconds.append(result.segment_s + result.tracker_s)

@@ -107,7 +107,8 @@ def build_run_report(*, command: Sequence[str], started_utc: str, wall_seconds: 
                      parameters: Mapping[str, Any], input_info: Mapping[str, Any],
                      frame_indices: Sequence[int], visible_counts: Sequence[int], n_points: int,
                      tracker_seconds: Sequence[float], flow_seconds: Sequence[float],
-                     frame_seconds: Sequence[float], outputs: Sequence[str]) -> dict[str, Any]:
+                     frame_seconds: Sequence[float], outputs: Sequence[str],
+                     versions: Mapping[str, str] | None = None) -> dict[str, Any]:
     """Assemble the ``run.json`` mapping (module docstring).
 
     Parameters
@@ -120,6 +121,9 @@ def build_run_report(*, command: Sequence[str], started_utc: str, wall_seconds: 
         Points tracked.
     tracker_seconds, flow_seconds, frame_seconds : sequence of float, shape (T,), seconds
         Per-frame times; element 0 is the query frame (``init``), left out of the statistics.
+    versions : mapping, optional
+        :func:`software_versions` as taken elsewhere in the run (the tracks files' copy); default
+        taken now.
     """
     t = len(frame_indices)
     for name, seq in (("visible_counts", visible_counts), ("tracker_seconds", tracker_seconds),
@@ -150,7 +154,7 @@ def build_run_report(*, command: Sequence[str], started_utc: str, wall_seconds: 
         "wall_seconds": float(wall_seconds),
         "parameters": dict(parameters),
         "input": dict(input_info),
-        "versions": software_versions(),
+        "versions": dict(software_versions() if versions is None else versions),
         "n_frames": t,
         "n_points": int(n_points),
         "latency": latency,
@@ -185,6 +189,14 @@ def _clean(value):
     raise TypeError(f"run report value of type {type(value).__name__} is not JSON-serialisable: {value!r}")
 
 
-def write_run_report(path: str | Path, report: Mapping[str, Any]) -> None:
-    """Write ``report`` as indented JSON, atomically (NaN and inf become ``null``)."""
-    atomic_write_text(path, json.dumps(_clean(report), indent=2, allow_nan=False) + "\n")
+def write_run_report(path: str | Path, report: Mapping[str, Any]) -> dict[str, Any]:
+    """Write ``report`` as indented JSON, atomically (NaN and inf become ``null``).
+
+    Returns
+    -------
+    dict
+        The JSON-safe mapping written (what reading the file back gives), for the HTML page.
+    """
+    clean = _clean(report)
+    atomic_write_text(path, json.dumps(clean, indent=2, allow_nan=False) + "\n")
+    return clean

@@ -11,7 +11,8 @@
 :func:`run` is a generator: a command iterates it and does what it must with
 each :class:`FrameResult` (``amfst track`` hands them to streaming sinks,
 ``amfst eval`` and the benchmarks keep positions or timings, the round trip
-keeps visibility). Nothing else in the package steps a tracker through a
+keeps visibility, ``amfst segment`` runs it without a tracker to write
+the masks). Nothing else in the package steps a tracker through a
 video; :func:`amfst_cv.tracking.iter_steps` and
 :func:`~amfst_cv.tracking.track_video` are thin views of this loop.
 
@@ -73,8 +74,9 @@ class FrameResult:
         The other view of a stereo pair (rectified with it), else None.
     mask : numpy.ndarray or None, shape (H, W), bool
         The instrument mask the tracker was given (None without one).
-    step : Step
-        The tracker's output (positions, visibility, EPE, source frames, decisions).
+    step : Step or None
+        The tracker's output (positions, visibility, EPE, source frames, decisions);
+        None in a segment-only run (``tracker=None``).
     tracker_s, tracker_cpu_s, flow_s, segment_s, frame_s : float
         Seconds, as defined in the module docstring.
     """
@@ -129,9 +131,12 @@ def run(frames: Iterable, query_xy, tracker, *, start_frame: int = 0,
     frames : iterable
         Frames from the query frame on: ``(H, W, 3)`` uint8 BGR arrays, or
         ``(left, right)`` pairs for stereo.
-    query_xy : array_like, shape (N, 2), float32, pixels
-        Points in the first frame (of the tracked view).
-    tracker : ChainTracker or MFSTTracker or AMFSTTracker
+    query_xy : array_like, shape (N, 2), float32, pixels, or None
+        Points in the first frame (of the tracked view); None without a tracker.
+    tracker : ChainTracker or MFSTTracker or AMFSTTracker or None
+        None: a segment-only run (``amfst segment``): frames are rectified and
+        segmented, nothing is tracked, ``FrameResult.step`` is None and the
+        tracker's seconds are 0.
     start_frame : int, keyword-only
         Video index of the first frame.
     masks : iterable of (H, W) bool or None, keyword-only
@@ -157,14 +162,16 @@ def run(frames: Iterable, query_xy, tracker, *, start_frame: int = 0,
     InputError
         ``frames`` is empty.
     ValueError
-        Both ``masks`` and ``segment`` are given.
+        Both ``masks`` and ``segment`` are given, or ``query_xy`` without a tracker.
     """
     if masks is not None and segment is not None:
         raise ValueError("give masks or segment, not both")
+    if tracker is None and query_xy is not None:
+        raise ValueError("query_xy needs a tracker: give tracker, or query_xy=None for a segment-only run")
     if isinstance(prefetch, bool) or not isinstance(prefetch, int) or prefetch < 0:
         raise ValueError(f"prefetch must be an int >= 0, got {prefetch!r}")
     pairs: Iterable = (_split(item, rectify) for item in frames)
-    prepare = getattr(tracker, "prepare_frame", None) if prefetch else None
+    prepare = getattr(tracker, "prepare_frame", None) if prefetch and tracker is not None else None
     if prepare is not None:
         pairs = _prepared(pairs, prepare)
     else:
@@ -183,11 +190,14 @@ def run(frames: Iterable, query_xy, tracker, *, start_frame: int = 0,
             else:
                 mask = None
             c0, t0 = time.process_time(), time.perf_counter()
-            ahead = {} if prepared is None else {"prepared": prepared}
-            step = tracker.init(left, query_xy, **ahead) if i == 0 else tracker.track(left, mask=mask, **ahead)
-            t1, c1 = time.perf_counter(), time.process_time()
+            if tracker is None:
+                step, t1, c1 = None, t0, c0
+            else:
+                ahead = {} if prepared is None else {"prepared": prepared}
+                step = tracker.init(left, query_xy, **ahead) if i == 0 else tracker.track(left, mask=mask, **ahead)
+                t1, c1 = time.perf_counter(), time.process_time()
             result = FrameResult(start_frame + i, left, right, mask, step, t1 - t0, c1 - c0,
-                                 float(step.flow_seconds), t0 - s0, 0.0)
+                                 0.0 if step is None else float(step.flow_seconds), t0 - s0, 0.0)
             for sink in sinks:
                 sink.write(result)
             now = time.perf_counter()
@@ -198,4 +208,5 @@ def run(frames: Iterable, query_xy, tracker, *, start_frame: int = 0,
         if source is not None:
             source.close()
     if i < 0:
-        raise InputError("the input has no frame to track: frames is empty")
+        raise InputError("the input has no frame to " + ("segment" if tracker is None else "track")
+                         + ": frames is empty")

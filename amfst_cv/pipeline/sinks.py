@@ -18,17 +18,21 @@ not grow with the video's length:
     Runs another sink's ``write`` in its own thread behind a bounded queue,
     in order; an error there is raised in the loop at the next ``write`` or
     at ``close``.
+
+:func:`aborting` scopes a sink to a ``with`` block: the block writes and closes
+it, and the sink is aborted if the block raises.
 """
 from __future__ import annotations
 
+import contextlib
 import queue
 import threading
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Iterator
 
 import numpy as np
 
-__all__ = ["TracksSink", "VideoSink", "CallbackSink", "ThreadedSink"]
+__all__ = ["TracksSink", "VideoSink", "CallbackSink", "ThreadedSink", "aborting"]
 
 
 class TracksSink:
@@ -212,3 +216,18 @@ class ThreadedSink:
         self._join()
         self._error = None
         self.sink.abort()
+
+
+@contextlib.contextmanager
+def aborting(sink) -> Iterator[Any]:
+    """``with aborting(sink) as s:`` the block writes to and closes ``s``; ``s.abort()`` if it raises.
+
+    Any exception (a signal's ``KeyboardInterrupt`` included) aborts the sink, so nothing
+    half-written is left, and is raised again. ``abort`` after a successful ``close`` must do
+    nothing (every sink here is so), since the block may fail after closing it.
+    """
+    try:
+        yield sink
+    except BaseException:
+        sink.abort()
+        raise
