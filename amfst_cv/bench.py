@@ -39,7 +39,6 @@ from __future__ import annotations
 
 import dataclasses
 import gc
-import json
 import logging
 import os
 import resource
@@ -50,7 +49,7 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 
 import numpy as np
 
-from .config import Config
+from .config import Config, parse_key_value
 from .evaluation.latency import LatencyConfig, latency_stats
 from .errors import InputError
 
@@ -231,16 +230,10 @@ def parse_variant(text: str) -> BenchVariant:
         raise InputError(f"variant {text!r} has no name (NAME:KEY=VALUE,...)")
     tracker, flow, threads = {}, {}, None
     for item in filter(None, (i.strip() for i in body.split(","))) if sep else ():
-        key, eq, raw = item.partition("=")
-        if not eq:
-            raise InputError(f"variant {name!r}: {item!r} is not KEY=VALUE")
-        try:
-            value = json.loads(raw)
-        except json.JSONDecodeError:
-            value = raw
+        key, value = parse_key_value(item, what=f"variant {name!r}")
         if key == "cv_threads":
             if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-                raise InputError(f"variant {name!r}: cv_threads must be an int >= 0, got {raw!r}")
+                raise InputError(f"variant {name!r}: cv_threads must be an int >= 0, got {value!r}")
             threads = value
         elif key.startswith("lk."):
             flow[key[3:]] = value

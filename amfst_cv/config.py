@@ -20,11 +20,14 @@ ValueError: LKConfig: unknown key(s) 'windw_px'; known keys are ...
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import typing
-from typing import Any, Mapping, TypeVar
+from typing import Any, Iterable, Mapping, TypeVar
 
-__all__ = ["Config", "check_positive", "check_range", "check_choice"]
+from .errors import InputError
+
+__all__ = ["Config", "check_positive", "check_range", "check_choice", "parse_key_value", "parse_key_values"]
 
 C = TypeVar("C", bound="Config")
 
@@ -111,3 +114,39 @@ def check_choice(owner: str, name: str, value: Any, choices: tuple) -> None:
     """Raise ``ValueError`` unless ``value`` is one of ``choices``."""
     if value not in choices:
         raise ValueError(f"{owner}.{name} must be one of {', '.join(map(repr, choices))}, got {value!r}")
+
+
+def parse_key_value(item: str, *, what: str = "--set") -> tuple[str, Any]:
+    """One ``KEY=VALUE`` setting (``--set``, ``--lk``, a bench variant's items) as ``(key, value)``.
+
+    The one parser of these settings. VALUE is JSON (``3``, ``2.5``, ``true``, ``null``,
+    ``[1, 2]``) or, when it does not parse as JSON, the bare word itself (``chained``,
+    ``grey``); KEY is stripped of surrounding blanks.
+
+    Parameters
+    ----------
+    item : str
+        ``"KEY=VALUE"``.
+    what : str, keyword-only
+        What gave it (the flag), named in the error.
+
+    Raises
+    ------
+    InputError
+        No ``=`` or an empty KEY: ``"<what> expects KEY=VALUE, got '<item>'"``.
+    """
+    if not isinstance(item, str):
+        raise TypeError(f"item must be a str, got {type(item).__name__}")
+    key, sep, value = item.partition("=")
+    key = key.strip()
+    if not sep or not key:
+        raise InputError(f"{what} expects KEY=VALUE, got {item!r}")
+    try:
+        return key, json.loads(value)
+    except json.JSONDecodeError:
+        return key, value
+
+
+def parse_key_values(items: Iterable[str], *, what: str = "--set") -> dict[str, Any]:
+    """Repeated ``KEY=VALUE`` settings as a dict (later keys win); see :func:`parse_key_value`."""
+    return dict(parse_key_value(item, what=what) for item in items)

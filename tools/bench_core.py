@@ -33,6 +33,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from amfst_cv.config import parse_key_values  # noqa: E402
+from amfst_cv.errors import InputError  # noqa: E402
 from amfst_cv.evaluation.track_metrics import track_metrics  # noqa: E402
 from amfst_cv.pipeline import run as run_pipeline  # noqa: E402
 from amfst_cv.synth import SynthConfig, SyntheticClip  # noqa: E402
@@ -42,18 +44,12 @@ DEFAULT_TRACKERS = "chain,chain+fb,mfst4,mfst7,amfst3,amfst4,amfst5,amfst6,amfst
 SKIP_FRAMES = 15  # STIR's latency convention
 
 
-def parse_settings(items: list[str]) -> dict:
-    out = {}
-    for item in items:
-        key, _, value = item.partition("=")
-        if not _:
-            raise SystemExit(f"--set needs KEY=VALUE, got {item!r}")
-        # VALUE is JSON (3, 2.5, true, null) or, if it does not parse as JSON, a bare word (chained, grey)
-        try:
-            out[key] = json.loads(value)
-        except json.JSONDecodeError:
-            out[key] = value
-    return out
+def parse_settings(items: list[str], what: str = "--set") -> dict:
+    """KEY=VALUE settings by the package's one parser; a malformed one ends the tool with its message."""
+    try:
+        return parse_key_values(items, what=what)
+    except InputError as exc:
+        raise SystemExit(str(exc)) from None
 
 
 def render_clip(seed: int, *, frames: int, points: int, width: int, height: int, masks: bool = False,

@@ -18,6 +18,7 @@ import dataclasses
 import json
 from pathlib import Path
 
+from ..config import parse_key_values
 from ..errors import InputError
 
 DEFAULT_TRACKERS = "chain,chain+fb,mfst4,mfst7,amfst3,amfst4,amfst5,amfst6,amfst7"
@@ -51,19 +52,6 @@ def add_parser(subparsers, common) -> None:
                    help="also write the table as JSON to this file (default: none; nothing lands in the "
                         "current folder unasked)")
     p.set_defaults(run=run)
-
-
-def _parse_settings(items: list[str], flag: str) -> dict:
-    out = {}
-    for item in items:
-        key, sep, value = item.partition("=")
-        if not sep or not key.strip():
-            raise InputError(f"{flag} expects KEY=VALUE, got {item!r}")
-        try:
-            out[key.strip()] = json.loads(value)
-        except json.JSONDecodeError:
-            out[key.strip()] = value
-    return out
 
 
 def _parse_points(text: str) -> list[int]:
@@ -101,8 +89,8 @@ def run(args: argparse.Namespace) -> int:
             raise InputError(f"--cv-threads must be >= 0, got {args.cv_threads}")
         cv.setNumThreads(args.cv_threads)
     variants = [parse_variant(v) for v in args.variants]
-    tracker_set = _parse_settings(args.tracker_set, "--set")
-    lk_set = _parse_settings(args.lk_set, "--lk")
+    tracker_set = parse_key_values(args.tracker_set, what="--set")
+    lk_set = parse_key_values(args.lk_set, what="--lk")
     passes = config.repeats + (1 if config.memory_pass else 0)
     total = len(sizes) * len(points) * len(trackers) * max(1, len(variants)) * passes * (config.n_frames - 1)
     bar = progress(None, total=total, desc="bench", quiet=args.quiet)

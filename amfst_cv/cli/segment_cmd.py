@@ -86,24 +86,12 @@ def overlay_mask(frame_bgr: np.ndarray, mask: np.ndarray, *, colour_bgr=(0, 255,
     return out
 
 
-def _parse_overrides(items: list[str]) -> dict:
-    values = {}
-    for item in items:
-        key, sep, value = item.partition("=")
-        if not sep or not key.strip():
-            raise InputError(f"--set expects KEY=VALUE, got {item!r}")
-        try:
-            values[key.strip()] = json.loads(value)
-        except json.JSONDecodeError:
-            values[key.strip()] = value
-    return values
-
-
 def _make_segmenter(args):
     """The segmenter, built by the library's one segmenter factory from ``--set`` and the model flags."""
+    from ..config import parse_key_values
     from ..segmentation.base import SEGMENTERS, build_segmenter
 
-    return build_from_flags(build_segmenter, SEGMENTERS, args.segmenter, _parse_overrides(args.overrides), vars(args),
+    return build_from_flags(build_segmenter, SEGMENTERS, args.segmenter, parse_key_values(args.overrides), vars(args),
                             SAM2_MODEL_FIELDS, flag="--segmenter")
 
 

@@ -21,6 +21,7 @@ import sys
 import tempfile
 from pathlib import Path
 
+from ..config import parse_key_values
 from ..errors import InputError
 from .common import check_out_dir, progress, remove_stale_staging, staged_prefix
 
@@ -55,19 +56,6 @@ def add_parser(subparsers, common) -> None:
     p.set_defaults(run=run)
 
 
-def _parse_overrides(items: list[str]) -> dict:
-    out = {}
-    for item in items:
-        key, sep, value = item.partition("=")
-        if not sep or not key.strip():
-            raise InputError(f"--set expects KEY=VALUE, got {item!r}")
-        try:
-            out[key.strip()] = json.loads(value)
-        except json.JSONDecodeError:
-            out[key.strip()] = value
-    return out
-
-
 def _build_config(args: argparse.Namespace):
     from ..synth import SynthConfig
 
@@ -78,7 +66,7 @@ def _build_config(args: argparse.Namespace):
             raise InputError(f"{flag} must be >= {low}, got {value}")
     if args.fps is not None and not args.fps > 0:
         raise InputError(f"--fps must be > 0, got {args.fps}")
-    values = _parse_overrides(args.overrides)
+    values = parse_key_values(args.overrides)
     for key, value in (("n_frames", args.frames), ("seed", args.seed), ("width_px", args.width),
                        ("height_px", args.height), ("n_points", args.points), ("n_passes", args.passes),
                        ("fps", args.fps)):
