@@ -144,24 +144,29 @@ class Registry(Generic[T]):
         return self.get(name)(**params)
 
     def build(self, name: str, mapping: Mapping[str, Any] | None = None, *, flag: str | None = None) -> T:
-        """The backend ``name`` built from a plain configuration mapping (a TOML table, flags).
+        """The backend ``name`` from a configuration mapping: the one factory every command uses.
 
         The mapping becomes the class's configuration (:func:`config_class_of`; ``from_dict``,
         unknown keys rejected). Every command builds its backends through this, by way of the
-        stage factories (``build_flow``, ``build_disparity``, ``build_segmenter``).
+        stage factories (``build_flow``, ``build_disparity``, ``build_segmenter``), which only
+        give their registry and default flag.
 
         Parameters
         ----------
         name : str
+            Registry name (the package's backends, lazy entries, entry points).
         mapping : mapping, optional
+            Its configuration as plain values (a TOML table, folded command-line flags);
+            unknown keys are rejected.
         flag : str, keyword-only, optional
-            The command-line flag that chose the backend (``"--flow"``), named in errors.
+            The command-line flag that chose the backend (``"--flow"``), named in errors;
+            None names the registry instead (library callers).
 
         Raises
         ------
         InputError
-            Unknown name, a configuration it rejects, or a backend that takes none; the
-            message names ``flag``.
+            Unknown name, a configuration it rejects, a model file it cannot use, or a
+            backend that takes none while ``mapping`` is given.
         """
         where = f"{flag} {name}" if flag else f"{self.kind} {name!r}"
         try:

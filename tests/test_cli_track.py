@@ -356,7 +356,7 @@ def test_onnx_dense_flow_flags(clips, tmp_path, capsys):
 
 
 def test_latency_summary_skips_stir_warmup_only_on_long_clips():
-    from amfst_cv.io.run_report import latency_summary
+    from amfst_cv.evaluation.run_report import latency_summary
 
     slow_then_fast = np.r_[np.full(15, 1.0), np.full(12, 0.010)]       # seconds per tracked frame
     long = latency_summary(slow_then_fast)

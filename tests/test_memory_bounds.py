@@ -5,8 +5,9 @@ import tracemalloc
 import numpy as np
 import pytest
 
-from amfst_cv.io.stream import TracksStreamWriter
+from amfst_cv import pipeline
 from amfst_cv.io.tracks import Tracks
+from amfst_cv.pipeline.sinks import TracksSink, aborting
 from amfst_cv.tracking import make_tracker, tracker_from_spec
 from amfst_cv.tracking.video import iter_steps
 
@@ -71,14 +72,15 @@ def test_ten_thousand_frames_memory_flat_with_incremental_writer(tmp_path):
     samples = {}
     tracemalloc.start()
     try:
-        with TracksStreamWriter(tmp_path, QUERY, csv_name=None) as writer:
-            for step in iter_steps(stream_frames(n_frames), QUERY, tracker):
-                writer.append_step(step)
+        with aborting(TracksSink(tmp_path, QUERY, csv_name=None)) as sink:
+            for result in pipeline.run(stream_frames(n_frames), QUERY, tracker, sinks=[sink]):
+                step = result.step
                 if step.frame_index in (EARLY_FRAME, n_frames - 1):
                     samples[step.frame_index] = tracemalloc.get_traced_memory()[0]
                 if step.frame_index == EARLY_FRAME:
                     tracemalloc.reset_peak()
             late_peak = tracemalloc.get_traced_memory()[1]
+            sink.close()
     finally:
         tracemalloc.stop()
     growth = samples[n_frames - 1] - samples[EARLY_FRAME]

@@ -2,8 +2,10 @@
 import numpy as np
 import pytest
 
-from amfst_cv.io.stream import TracksStreamWriter, stream_tracks
+from amfst_cv import pipeline
+from amfst_cv.io.stream import TracksStreamWriter
 from amfst_cv.io.tracks import Tracks
+from amfst_cv.pipeline.sinks import TracksSink, aborting
 from amfst_cv.tracking import make_tracker, track_video
 
 
@@ -51,14 +53,17 @@ def test_round_trip_equals_save_npz_and_csv(tmp_path):
     assert sorted(p.name for p in (tmp_path / "stream").iterdir()) == ["tracks.csv", "tracks.npz"]
 
 
-def test_stream_tracks_equals_track_video(tmp_path):
+def test_pipeline_with_tracks_sink_equals_track_video(tmp_path):
+    """The real path (amfst track's): pipeline.run streaming into a TracksSink."""
     from test_trackers import ScriptedFlow, frame  # scripted backend with an occluder drag
 
     query = np.array([[30.0, 40.0], [60.0, 50.0], [100.0, 70.0]], np.float32)
     frames = [frame(t) for t in range(30)]
     expected = track_video(frames, query, make_tracker("amfst", k=4, flow=ScriptedFlow()))
-    with TracksStreamWriter(tmp_path, query, meta=expected.meta) as writer:
-        assert stream_tracks(frames, query, make_tracker("amfst", k=4, flow=ScriptedFlow()), writer) == 30
+    with aborting(TracksSink(tmp_path, query)) as sink:
+        n = sum(1 for _ in pipeline.run(frames, query, make_tracker("amfst", k=4, flow=ScriptedFlow()), sinks=[sink]))
+        sink.close(meta=expected.meta)
+    assert n == sink.n_frames == 30
     assert_same_tracks(Tracks.load_npz(tmp_path / "tracks.npz"), expected)
     assert (~expected.visible).any()  # the scripted occluder hid some points: the held rows are streamed too
 

@@ -195,7 +195,7 @@ def _write_report(out: Path, report, records, meta: dict, plotted: bool) -> None
     """``OUT/report.html``, atomically, linking each job's record file that exists."""
     from ..evaluation.runner import CLIPS_DIR, _FILE_UNSAFE, _KEY_SEPARATOR
     from ..io.atomic import atomic_write_bytes
-    from ..io.report_html import build_eval_report
+    from ..evaluation.report_html import build_eval_report
 
     links = {}
     for r in records:

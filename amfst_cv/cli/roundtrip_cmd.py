@@ -88,7 +88,7 @@ def run(args: argparse.Namespace) -> int:
                         title=f"{first}: {r['returned_pct']['4']:.1f} % of {r['points']} grid points return "
                               f"within 4 px ({REFERENCE_NAME}: {results[REFERENCE_NAME]['returned_pct']['4']:.1f} %)")
         if not getattr(args, "no_report", False):
-            from ..io.report_html import build_roundtrip_report
+            from ..evaluation.report_html import build_roundtrip_report
 
             for name, data in build_roundtrip_report(doc, results, plot_name="roundtrip.png",
                                                      reference_name=REFERENCE_NAME).items():

@@ -20,8 +20,8 @@ Memory stays flat in the video's length: only per-frame counts and latencies
 are kept.
 
 Outputs in ``DIR``: ``tracks.npz``, ``tracks.csv`` (:class:`amfst_cv.io.tracks.Tracks`),
-``annotated.mp4``, ``run.json`` (:mod:`amfst_cv.io.run_report`), and unless ``--no-report``
-``report.html`` with its PNG plots (:mod:`amfst_cv.io.report_html`; the reliable sets and a few
+``annotated.mp4``, ``run.json`` (:mod:`amfst_cv.evaluation.run_report`), and unless ``--no-report``
+``report.html`` with its PNG plots (:mod:`amfst_cv.evaluation.report_html`; the reliable sets and a few
 frames' EPE matrices are collected during the loop by a ``DecisionRecorder``).
 
 Decisions
@@ -83,8 +83,8 @@ from ..config import Config
 from ..errors import InputError
 from ..io.annotate import AnnotationStyle
 from ..io.points import FeaturesConfig, FieldOfViewConfig, feature_points, grid_points, load_points
-from ..io.report_html import REPORT_NAME, DecisionRecorder, build_track_report
-from ..io.run_report import build_run_report, software_versions, write_run_report
+from ..evaluation.report_html import REPORT_NAME, DecisionRecorder, build_track_report
+from ..evaluation.run_report import build_run_report, software_versions, write_run_report
 from ..io.video import open_frames
 from ..flow import FLOW_BACKENDS
 from ..onnx import SessionConfig

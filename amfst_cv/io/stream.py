@@ -33,14 +33,14 @@ import json
 import os
 import tempfile
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any
 
 import numpy as np
 
 from .atomic import atomic_write_path
 from .tracks import _CSV_HEADER, _json_default
 
-__all__ = ["TracksStreamWriter", "stream_tracks"]
+__all__ = ["TracksStreamWriter"]
 
 #: (name, dtype, per-frame trailing shape given N) of each spooled array.
 _FIELDS = (("positions_xy", np.float32, lambda n: (n, 2)), ("visible", np.bool_, lambda n: (n,)),
@@ -175,11 +175,6 @@ class TracksStreamWriter:
             self._csv[1].write("".join(map((_CSV_ROW_3D if self.with_xyz else _CSV_ROW).format, *columns)))
         self.n_frames += 1
 
-    def append_step(self, step, *, query_frame: int | None = None) -> None:
-        """Append a tracker :class:`~amfst_cv.tracking.Step` (row ``query_frame + step.frame_index``)."""
-        offset = self.query_frame if query_frame is None else int(query_frame)
-        self.append(offset + step.frame_index, step.positions_xy, step.visible, step.epe_px, step.source_frame)
-
     def finalize(self, *, meta: dict[str, Any] | None = None, query_xy_input: np.ndarray | None = None
                  ) -> dict[str, Path]:
         """Write the final files atomically and remove the spools.
@@ -265,31 +260,3 @@ class TracksStreamWriter:
         elif not self._closed:
             self.finalize()
 
-
-def stream_tracks(frames: Iterable[np.ndarray], query_xy, tracker, writer: TracksStreamWriter,
-                  masks: Iterable[np.ndarray | None] | None = None) -> int:
-    """Track ``query_xy`` through ``frames``, appending every step to ``writer`` (not finalised here).
-
-    Only the tracker's bounded frame memory and the current step are held, so
-    memory does not grow with the video's length.
-
-    Parameters
-    ----------
-    frames : iterable of numpy.ndarray, each (H, W, 3) uint8 BGR
-    query_xy : array_like, shape (N, 2), pixels
-    tracker : ChainTracker or MFSTTracker or AMFSTTracker
-    writer : TracksStreamWriter
-    masks : iterable of (H, W) bool/uint8 or None, optional
-
-    Returns
-    -------
-    int
-        Number of frames written.
-    """
-    from ..tracking.video import iter_steps  # tracking imports io; import here to keep io free of it
-
-    count = 0
-    for step in iter_steps(frames, query_xy, tracker, masks):
-        writer.append_step(step)
-        count += 1
-    return count

@@ -60,24 +60,7 @@ def make_segmenter(name: str, /, **params: Any) -> Segmenter:
 
 def build_segmenter(name: str, mapping: Mapping[str, Any] | None = None, *,
                     flag: str | None = "--segmenter") -> Segmenter:
-    """The segmenter ``name`` from a configuration mapping: the one factory every command uses.
-
-    Parameters
-    ----------
-    name : str
-        Registry name (``"none"``, ``"classical"``, ``"sam2-onnx"``, entry points).
-    mapping : mapping, optional
-        Its configuration as plain values (a TOML table, folded command-line flags);
-        unknown keys are rejected.
-    flag : str, keyword-only
-        The command-line flag that chose it, named in errors (default ``--segmenter``; None names
-        the registry instead, for library callers).
-
-    Raises
-    ------
-    InputError
-        Unknown name, a configuration it rejects, or a model file it cannot use.
-    """
+    """The segmenter ``name`` (``classical``, ``sam2-onnx``, ...) from a mapping: see :meth:`Registry.build`."""
     return SEGMENTERS.build(name, mapping, flag=flag)
 
 

@@ -7,9 +7,9 @@ chains them.
 """
 from .calibration import StereoCalibration, StereoRectifier, load_calibration
 from .depth import DepthResult, StereoDepth, colorize_depth, with_depth_colour_bar
-from .disparity import (DISPARITY_BACKENDS, DisparityBackend, SGBMConfig, SGBMDisparity, available_disparities,
+from .disparity import (DISPARITY_BACKENDS, DisparityBackend, SGBMConfig, SGBMDisparity,
                         build_disparity, depth_from_disparity, make_disparity)
 
 __all__ = ["StereoCalibration", "StereoRectifier", "load_calibration", "DepthResult", "StereoDepth", "colorize_depth", "with_depth_colour_bar",
-           "DISPARITY_BACKENDS", "DisparityBackend", "SGBMConfig", "SGBMDisparity", "available_disparities",
+           "DISPARITY_BACKENDS", "DisparityBackend", "SGBMConfig", "SGBMDisparity",
            "build_disparity", "depth_from_disparity", "make_disparity"]

@@ -44,7 +44,7 @@ from .._validate import check_frame
 from ..config import Config, check_choice, check_positive, check_range
 from ..errors import InputError, MissingDependencyError
 
-__all__ = ["DisparityBackend", "DISPARITY_BACKENDS", "make_disparity", "build_disparity", "available_disparities",
+__all__ = ["DisparityBackend", "DISPARITY_BACKENDS", "make_disparity", "build_disparity",
            "SGBMConfig", "SGBMDisparity", "depth_from_disparity", "check_stereo_pair", "filter_speckles"]
 
 
@@ -64,6 +64,8 @@ class DisparityBackend(Protocol):
 
 
 DISPARITY_BACKENDS: Registry[DisparityBackend] = Registry("disparity backend", entry_point_group="amfst_cv.disparity")
+# listed without importing it (it loads onnxruntime; it imports this module, which must not import it back)
+DISPARITY_BACKENDS.add_lazy("onnx", "amfst_cv.stereo.onnx_disparity:ONNXDisparity")
 
 
 def make_disparity(name: str, /, **params: Any) -> DisparityBackend:
@@ -73,30 +75,8 @@ def make_disparity(name: str, /, **params: Any) -> DisparityBackend:
 
 def build_disparity(name: str, mapping: Mapping[str, Any] | None = None, *,
                     flag: str | None = "--disparity") -> DisparityBackend:
-    """The disparity backend ``name`` from a configuration mapping: the one factory every command uses.
-
-    Parameters
-    ----------
-    name : str
-        Registry name (``"sgbm"``, ``"onnx"``, entry points).
-    mapping : mapping, optional
-        Its configuration as plain values (a TOML table, folded command-line flags);
-        unknown keys are rejected.
-    flag : str, keyword-only
-        The command-line flag that chose it, named in errors (default ``--disparity``; None names
-        the registry instead, for library callers).
-
-    Raises
-    ------
-    InputError
-        Unknown name, a configuration it rejects, or a model file it cannot use.
-    """
+    """The disparity backend ``name`` (``sgbm``, ``onnx``, ...) from a mapping: see :meth:`Registry.build`."""
     return DISPARITY_BACKENDS.build(name, mapping, flag=flag)
-
-
-def available_disparities() -> tuple[str, ...]:
-    """Names of the disparity backends."""
-    return DISPARITY_BACKENDS.names()
 
 
 #: Fixed-point scale of cv.filterSpeckles' int16 disparities (OpenCV's DISP_SCALE for StereoSGBM).
@@ -375,6 +355,3 @@ def depth_from_disparity(disparity_px: np.ndarray, *, focal_px: float, baseline_
     depth[~(shifted > 0)] = np.nan  # also catches NaN
     return depth
 
-
-# the ONNX backend registers itself in DISPARITY_BACKENDS (it imports this module's names, defined above)
-from . import onnx_disparity  # noqa: E402,F401

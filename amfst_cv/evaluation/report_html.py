@@ -428,7 +428,7 @@ def build_track_report(run: Mapping[str, Any], recorder: DecisionRecorder | None
     Parameters
     ----------
     run : mapping
-        The run report (``run.json`` content, :func:`amfst_cv.io.run_report.build_run_report`):
+        The run report (``run.json`` content, :func:`amfst_cv.evaluation.run_report.build_run_report`):
         ``per_frame`` (``frame_indices``, ``visible``, ``occluded``, ``tracker_ms``, ``frame_ms``, each (T,)),
         ``parameters``, ``versions``, ``command``, ``latency``, ``n_points``, ``n_frames``.
     recorder : DecisionRecorder, optional
@@ -617,7 +617,7 @@ def build_eval_report(report, records: Sequence[Mapping[str, Any]], *, meta: Map
     ReportFiles
         ``report.html`` only (the plot is written by the command).
     """
-    from ..evaluation.report import TABLE_COLUMNS, _cells, _dense_lines
+    from .report import TABLE_COLUMNS, _cells, _dense_lines
 
     links = record_links or {}
     table_rows = [_cells(r) for r in report.rows]

@@ -47,7 +47,8 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from .atomic import atomic_write_text
+from ..io.atomic import atomic_write_text
+from .latency import LatencyConfig, latency_stats
 
 __all__ = ["software_versions", "latency_summary", "build_run_report", "write_run_report",
            "STIR_SKIP_FRAMES", "MIN_FRAMES_AFTER_SKIP"]
@@ -92,8 +93,6 @@ def latency_summary(seconds: Sequence[float], *, skip_frames: int | None = None)
         ``skipped_frames``, ``n_frames`` and the statistics of
         :class:`amfst_cv.evaluation.latency.LatencyStats` (``None`` when no frame is left).
     """
-    from ..evaluation.latency import LatencyConfig, latency_stats
-
     arr = np.asarray(seconds, np.float64)
     if skip_frames is None:
         skip_frames = STIR_SKIP_FRAMES if arr.size >= STIR_SKIP_FRAMES + MIN_FRAMES_AFTER_SKIP else 0
