@@ -9,6 +9,7 @@ import pytest
 
 from amfst_cv import pipeline
 from amfst_cv.cli import main
+from amfst_cv.errors import InputError
 from amfst_cv.io.tracks import Tracks
 from amfst_cv.pipeline import Prefetch
 from amfst_cv.pipeline.sinks import CallbackSink, ThreadedSink, TracksSink, VideoSink
@@ -224,3 +225,21 @@ def test_prepared_frame_must_belong_to_the_frame_and_motion_ahead_needs_the_prev
     np.testing.assert_array_equal(tracker.track(frames[2], prepared=stale).positions_xy,
                                   reference.track(frames[2]).positions_xy)
     assert tracker.last_motion is not stale.motion
+
+
+def test_segment_only_run_without_a_tracker():
+    """tracker=None (amfst segment): frames are segmented, nothing is tracked."""
+    frames = [np.full((16, 24, 3), t, np.uint8) for t in range(3)]
+    calls = []
+
+    def segment(left, right, i):
+        calls.append((i, right is None))
+        return np.zeros(left.shape[:2], bool)
+
+    results = list(pipeline.run(frames, None, None, start_frame=7, segment=segment))
+    assert [r.index for r in results] == [7, 8, 9] and calls == [(0, True), (1, True), (2, True)]
+    assert all(r.step is None and r.tracker_s == 0.0 and r.flow_s == 0.0 for r in results)
+    with pytest.raises(ValueError, match="query_xy needs a tracker"):
+        list(pipeline.run(frames, np.zeros((1, 2), np.float32), None))
+    with pytest.raises(InputError, match="no frame to segment"):
+        list(pipeline.run([], None, None))

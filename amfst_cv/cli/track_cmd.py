@@ -264,7 +264,7 @@ def _tracker_choice(opts: dict) -> tuple[str, int | None, dict]:
         if frames is not None and frames != k_spec:
             raise InputError(f"--tracker {spec} fixes k = {k_spec}, but --frames is {frames}")
         k = k_spec
-    low, high = K_RANGES[name]
+    low, high = K_RANGES[name]  # TODO(lead): check_k (amfst_cv.tracking.check_k(name, k) instead of this copy)
     if k is not None and not low <= k <= high:
         raise InputError(f"--frames {k} is out of range for the {name} tracker (allowed {low}..{high})")
     return name, k, extra
