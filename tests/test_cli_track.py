@@ -237,8 +237,8 @@ def test_config_file_with_flags_over_it(clips, tmp_path, capsys):
     ("tracker", "unknown tracker 'kalman'"),
     ("flow", "unknown flow backend 'nope'"),
     ("segmenter", "unknown segmenter 'nope'"),
-    ("frames_amfst", "--frames 9 is out of range for the amfst tracker (allowed 2..8)"),
-    ("frames_chain", "--frames 2 is out of range for the chain tracker (allowed 1..1)"),
+    ("frames_amfst", "--frames 9: k for amfst must be an int in [2, 8], got 9"),
+    ("frames_chain", "--frames 2: k for chain must be an int in [1, 1], got 2"),
     ("calib_mono", "--calib rectifies a stereo pair"),
     ("end_frame", "end frame 99 is beyond"),
 ])
@@ -356,7 +356,7 @@ def test_onnx_dense_flow_flags(clips, tmp_path, capsys):
 
 
 def test_latency_summary_skips_stir_warmup_only_on_long_clips():
-    from amfst_cv.io.run_report import latency_summary
+    from amfst_cv.evaluation.run_report import latency_summary
 
     slow_then_fast = np.r_[np.full(15, 1.0), np.full(12, 0.010)]       # seconds per tracked frame
     long = latency_summary(slow_then_fast)
