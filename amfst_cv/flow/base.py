@@ -107,24 +107,7 @@ def make_flow(name: str, /, **params: Any) -> FlowBackend:
 
 
 def build_flow(name: str, mapping: Mapping[str, Any] | None = None, *, flag: str | None = "--flow") -> FlowBackend:
-    """The flow backend ``name`` from a configuration mapping: the one factory every command uses.
-
-    Parameters
-    ----------
-    name : str
-        Registry name (``"lk"``, ``"dis"``, ``"onnx-dense"``, ``"onnx-sparse"``, entry points).
-    mapping : mapping, optional
-        Its configuration as plain values (a TOML table, folded command-line flags);
-        unknown keys are rejected.
-    flag : str, keyword-only
-        The command-line flag that chose it, named in errors (default ``--flow``; None names
-        the registry instead, for library callers).
-
-    Raises
-    ------
-    InputError
-        Unknown name, a configuration it rejects, or a model file it cannot use.
-    """
+    """The flow backend ``name`` (``lk``, ``dis``, ``onnx-dense``, ``onnx-sparse``, ...) from a mapping: see :meth:`Registry.build`."""
     return FLOW_BACKENDS.build(name, mapping, flag=flag)
 
 
