@@ -91,6 +91,10 @@ class TrackerConfig(Config):
     hidden_follows_guess : bool
         A hidden point's reported position is its guess (carried by its visible
         neighbourhood, SPEC 4.5a) instead of its last visible position.
+    wide_recovery : bool
+        MFST/A-MFST: points hidden at ``t-1`` that fail the narrow search from an
+        older candidate are searched for again with the backend's wide search
+        (warped like the narrow one), kept where ``E`` is lower (SPEC 4.5a).
     """
 
     tau_px: float = 1.0
@@ -117,12 +121,14 @@ class TrackerConfig(Config):
     anchor_warp: bool = True
     warp_min_distortion: float = 0.05
     hidden_follows_guess: bool = False
+    wide_recovery: bool = False
 
     def __post_init__(self) -> None:
         owner = type(self).__name__
         check_positive(owner, "tau_px", self.tau_px)
         check_choice(owner, "score", self.score, ("epe", "chained"))
-        for name in ("anchor", "pins", "fb_check", "anchor_warp", "wide_retry", "hidden_follows_guess"):
+        for name in ("anchor", "pins", "fb_check", "anchor_warp", "wide_retry", "hidden_follows_guess",
+                     "wide_recovery"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{owner}.{name} must be a bool, got {getattr(self, name)!r}")
         check_choice(owner, "initial_guess", self.initial_guess, ("anchored", "neighbours", "latest", "none"))

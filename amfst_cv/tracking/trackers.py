@@ -325,8 +325,10 @@ class Tracker:
         """``(y, E)`` of every candidate: predictions (F, N, 2) float32 px and errors (F, N) float32 px."""
         warps = {f: self._candidate_warp(f, from_query_t) for f in candidates}
         retry = self._wide_retry(wide)
+        recover = self._wide_recovery(wide)
         results = self.calls.map(lambda f: self._forward_backward(f, features_t, guess, warps[f], wide,
-                                                                  retry=retry and f == t - 1), candidates)
+                                                                  retry=retry and f == t - 1,
+                                                                  recover=recover and f != t - 1), candidates)
         return np.stack([r[0] for r in results]), np.stack([r[1] for r in results])
 
     def _candidate_warp(self, f: int, from_query_t: np.ndarray) -> np.ndarray | None:
@@ -342,8 +344,13 @@ class Tracker:
         """Whether points failing the narrow ``t-1`` search get one wide retry this frame."""
         return self.config.wide_retry and not wide and getattr(self.flow, "supports_wide_search", False)
 
+    def _wide_recovery(self, wide: bool) -> bool:
+        """Whether hidden points failing the narrow search from an older candidate get one wide retry."""
+        return self.config.wide_recovery and not wide and getattr(self.flow, "supports_wide_search", False)
+
     def _forward_backward(self, f: int, features_t: Any, guess: np.ndarray | None, warp: np.ndarray | None = None,
-                          wide: bool = False, *, retry: bool = False) -> tuple[np.ndarray, np.ndarray]:
+                          wide: bool = False, *, retry: bool = False, recover: bool = False
+                          ) -> tuple[np.ndarray, np.ndarray]:
         """Predictions ``y_f`` (N, 2) and errors ``E[f]`` (N,) for candidate frame ``f``.
 
         With ``warp`` (the ``f -> t`` homography) the candidate's features are
@@ -374,6 +381,17 @@ class Tracker:
                 # the t-1 candidate once more with a wide search, unwarped; kept where its E is lower
                 y2, e2 = self._fb_pass(record.features, features_t, x[again], None if g is None else g[again], True,
                                        x_ref=x[again])
+                better = e2 < err[again]
+                y[again[better]] = y2[better]
+                err[again[better]] = e2[better]
+        elif recover:
+            # hidden points looked for again from this older frame with a wide search (warped as the narrow
+            # one was): their guess may have drifted while they were hidden; the cost follows the hidden count
+            again = np.flatnonzero(~(err <= self.config.tau_px) & ~self.state.visible[idx])
+            if again.size:
+                y2, e2 = self._fb_pass(src_features, features_t, x_src[again], None if g is None else g[again], True,
+                                       x_ref=x[again], inverse=inverse,
+                                       src_ok=None if src_ok is None else src_ok[again])
                 better = e2 < err[again]
                 y[again[better]] = y2[better]
                 err[again[better]] = e2[better]
@@ -481,6 +499,9 @@ class ChainTracker(Tracker):
         return 2  # t-1 and t
 
     def _wide_retry(self, wide: bool) -> bool:
+        return False
+
+    def _wide_recovery(self, wide: bool) -> bool:
         return False
 
     def _candidate_warp(self, f, from_query_t):
