@@ -25,10 +25,19 @@ With our centres at integers,
 .. math:: u = \\frac{x + 0.5}{W}, \\qquad v = \\frac{y + 0.5}{H},
           \\qquad x = u W - 0.5, \\qquad y = v H - 0.5 .
 
+Normalised coordinates cover ``[0, 1]`` inclusive (SPEC 7.5): ``u = 0`` and ``u = 1`` lie on the
+image border, half a pixel outside the outermost pixel centres (``x = -0.5`` and ``x = W - 0.5``).
+:func:`tapvid_to_tracks`, the converter the reader uses, moves such a point onto the nearest pixel
+centre: a coordinate whose ``u`` is in ``[0, 1]`` is clipped to ``[0, W - 1]`` (``v``: ``[0, H - 1]``),
+at most half a pixel, so every point on the image is a valid query. Coordinates outside ``[0, 1]``
+(TAP-Vid's out-of-frame points, which it marks occluded) are left where they are. The reader refuses
+a *visible* point outside ``[0, 1]``: such files hold pixels where normalised coordinates belong.
+
 Query points for TAP-Vid tooling are ``[t, y, x]`` rows in raster
 coordinates (:func:`xy_to_tapvid_query_tyx`).
 
-Pickles can run code when loaded: only load files from a source you trust.
+Pickles are read as data only (:mod:`amfst_cv.io.safe_pickle`): a pickle that names anything but
+numpy arrays and plain containers is refused before any of it runs.
 """
 from __future__ import annotations
 
@@ -43,6 +52,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..io.atomic import atomic_write_path
+from ..io.safe_pickle import load_data_pickle
 
 __all__ = [
     "TapVidClip",
@@ -57,6 +67,8 @@ __all__ = [
 ]
 
 _PIXEL_CENTRE_OFFSET = 0.5  # raster (corner-origin) minus our (centre-origin) coordinates
+#: Slack on [0, 1] for float rounding of normalised coordinates (float32 has about 7 digits).
+_NORMALISED_SLACK = 1e-6
 
 
 def _shape_hw(shape_hw) -> tuple[int, int]:
@@ -146,6 +158,8 @@ def tapvid_to_tracks(points, occluded, shape_hw) -> tuple[np.ndarray, np.ndarray
     Returns
     -------
     positions_xy : numpy.ndarray, shape (T, N, 2), float32, pixels
+        Coordinates normalised in ``[0, 1]`` land in the pixel-centre range ``[0, W - 1] x [0, H - 1]``
+        (the border half pixel is clipped onto the border centre, see the module docstring).
     visible : numpy.ndarray, shape (T, N), bool
     """
     pts = np.asarray(points)
@@ -154,7 +168,12 @@ def tapvid_to_tracks(points, occluded, shape_hw) -> tuple[np.ndarray, np.ndarray
         raise ValueError(f"points must have shape (N, T, 2), got {pts.shape}")
     if occ.shape != pts.shape[:2]:
         raise ValueError(f"occluded must have shape {pts.shape[:2]}, got {occ.shape}")
-    positions = tapvid_normalised_to_xy(pts, shape_hw).transpose(1, 0, 2)
+    h, w = _shape_hw(shape_hw)
+    xy = tapvid_normalised_to_xy(pts, (h, w))
+    # u in [0, 1] is on the image; its outer half pixel maps onto the border pixel centre (module docstring)
+    on_image = (pts >= -_NORMALISED_SLACK) & (pts <= 1.0 + _NORMALISED_SLACK)
+    xy = np.where(on_image, np.clip(xy, 0.0, np.array([w - 1, h - 1], np.float32)), xy).astype(np.float32)
+    positions = xy.transpose(1, 0, 2)
     return np.ascontiguousarray(positions), np.ascontiguousarray(~occ.astype(bool).T)
 
 
@@ -235,6 +254,21 @@ def _decode_video(video, where: str) -> np.ndarray:
     return np.stack(frames)
 
 
+def _check_normalised(points: np.ndarray, occluded: np.ndarray, where: str) -> None:
+    """Refuse visible points outside [0, 1]: TAP-Vid coordinates are normalised, such values are pixels."""
+    if occluded.shape != points.shape[:2] or points.dtype.kind not in "fiu":
+        return  # tapvid_to_tracks names the shape; a non-numeric array fails there too
+    coords = points[~occluded.astype(bool)]
+    outside = (coords < -_NORMALISED_SLACK) | (coords > 1.0 + _NORMALISED_SLACK)
+    if outside.any():
+        n_bad = int(outside.any(axis=1).sum())
+        high = float(coords.max())
+        hint = (f"values up to {high:g} look like pixels" if high > 1.0 + _NORMALISED_SLACK
+                else f"values down to {float(coords.min()):g}")
+        raise InputError(f"{where}: {n_bad} visible position(s) lie outside [0, 1]: TAP-Vid points are normalised "
+                         f"to [0, 1] (x / width, y / height); {hint}")
+
+
 def load_tapvid_pickle(path: str | os.PathLike) -> list[TapVidClip]:
     """Read a TAP-Vid pickle (dict of named records, or list of records).
 
@@ -255,17 +289,15 @@ def load_tapvid_pickle(path: str | os.PathLike) -> list[TapVidClip]:
     path = Path(path)
     if not path.is_file():
         raise InputError(f"TAP-Vid pickle {path} does not exist")
-    try:
-        with path.open("rb") as fh:
-            data = pickle.load(fh)
-    except Exception as exc:  # unpickling arbitrary bytes can fail in any way; all of them mean "not a pickle"
-        raise InputError(f"{path}: not a readable pickle ({type(exc).__name__}: {exc})") from None
+    data = load_data_pickle(path)
     if isinstance(data, dict):
         items: Iterable = data.items()
     elif isinstance(data, (list, tuple)):
         items = ((f"{i:03d}", rec) for i, rec in enumerate(data))
     else:
         raise InputError(f"{path}: a TAP-Vid pickle holds a dict or a list, got {type(data).__name__}")
+    if not data:
+        raise InputError(f"{path}: the TAP-Vid pickle holds no video (an empty {type(data).__name__})")
     clips = []
     for name, rec in items:
         where = f"{path} [{name}]"
@@ -279,6 +311,7 @@ def load_tapvid_pickle(path: str | os.PathLike) -> list[TapVidClip]:
         occluded = np.asarray(rec["occluded"])
         if points.ndim != 3 or points.shape[1] != video_bgr.shape[0]:
             raise InputError(f"{where}: 'points' must be (N, {video_bgr.shape[0]}, 2), got {points.shape}")
+        _check_normalised(points, occluded, where)
         try:
             positions_xy, visible = tapvid_to_tracks(points, occluded, video_bgr.shape[1:3])
         except ValueError as exc:
