@@ -107,7 +107,8 @@ def run(args: argparse.Namespace) -> int:
     if args.data.suffix.lower() in (".pkl", ".pickle"):
         return _run_tapvid(args)
     from ..evaluation.report import (build_report, format_markdown, format_table, plot_mee_over_duration,
-                                     write_results_json)
+                                     tracker_label, write_results_json)
+    from ..evaluation.stir3d import format_stir3d_table, stir3d_table
     from ..evaluation.runner import EvalConfig, run_evaluation
     from ..evaluation.stir import discover_stir_clips
 
@@ -140,10 +141,11 @@ def run(args: argparse.Namespace) -> int:
         bar.close()
     wall_s = time.perf_counter() - started
     report = build_report(records, trackers, latency=config.latency)
+    table3d = stir3d_table(records, trackers)  # one dict for results.json and the console
     meta = {"amfst_cv": __version__, "data": str(args.data), "trackers": trackers, "config": config.to_dict(),
             "workers": args.workers, "dask": args.dask, "wall_seconds": wall_s,
             "finished_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")}
-    write_results_json(args.out / "results.json", report, records, meta=meta)
+    write_results_json(args.out / "results.json", report, records, meta=meta, stir3d=table3d)
     from ..io.atomic import atomic_write_text
 
     atomic_write_text(args.out / "table.md", format_markdown(report))
@@ -162,33 +164,12 @@ def run(args: argparse.Namespace) -> int:
     for note in report.notes:
         print(f"note: {note}")
     print(f"{report.n_clips} clips x {len(trackers)} trackers in {wall_s:.1f} s; results in {args.out}")
-    _print_3d(records, trackers)
+    if table3d is not None:
+        print(format_stir3d_table(table3d, labels=tracker_label))
     for failure in report.failed:
         print(f"amfst eval: failed clip {failure['clip']} ({failure['tracker']}): {failure['error']}",
               file=sys.stderr)
     return 2 if report.failed else 0
-
-
-def _print_3d(records, trackers) -> None:
-    """STIR's 3D accuracies (2-32 mm) pooled over the clips with depth truth, when there are any."""
-    rows = []
-    for tracker in trackers:
-        recs = [r for r in records if r.get("status") == "ok" and r["tracker"] == tracker and r.get("stir3d")]
-        if not recs:
-            continue
-        n = sum(r["stir3d"]["n_points"] for r in recs)
-        pooled = {t: sum(r["stir3d"]["accuracy_mm"][t] * r["stir3d"]["n_points"] for r in recs) / n
-                  for t in recs[0]["stir3d"]["accuracy_mm"]}
-        mee = [r["stir3d"]["mee_mm"] for r in recs if r["stir3d"]["mee_mm"] is not None]
-        dz = [r["stir3d"]["depth_error_mm"]["median"] for r in recs if r["stir3d"]["depth_error_mm"]["median"]]
-        rows.append(f"{tracker:<10} {len(recs):>5} {sum(mee) / max(len(mee), 1):>8.2f} "
-                    + " ".join(f"{100 * pooled[t]:>6.1f}" for t in pooled)
-                    + f" {100 * sum(pooled.values()) / len(pooled):>7.1f} {sum(dz) / max(len(dz), 1):>8.3f}")
-    if rows:
-        print("3D (stereo clips with depth truth; mm, rectified left camera):")
-        print(f"{'tracker':<10} {'clips':>5} {'MEE mm':>8} " + " ".join(f"{'<=' + t:>6}" for t in ("2", "4", "8", "16", "32"))
-              + f" {'d_avg':>7} {'|dZ| med':>8}")
-        print("\n".join(rows))
 
 
 def _write_report(out: Path, report, records, meta: dict, plotted: bool) -> None:

@@ -325,10 +325,12 @@ def format_markdown(report: EvalReport) -> str:
 
 
 def write_results_json(path: str | os.PathLike, report: EvalReport, records: Sequence[dict], *,
-                       meta: dict | None = None) -> None:
+                       meta: dict | None = None, stir3d: dict | None = None) -> None:
     """``results.json``: the table rows, notes, failures and every per-clip figure (atomic write).
 
-    Per-frame times are left out of the per-clip entries (they are in ``clips/*.json``).
+    Per-frame times are left out of the per-clip entries (they are in ``clips/*.json``). ``stir3d``
+    (:func:`~amfst_cv.evaluation.stir3d.stir3d_table`, the dict the console's 3D table prints) is
+    stored under ``"stir3d"`` (null without depth truth).
     """
     per_clip = []
     for r in records:
@@ -338,7 +340,7 @@ def write_results_json(path: str | os.PathLike, report: EvalReport, records: Seq
         if entry.get("dense"):
             entry["dense"] = {"metrics": entry["dense"]["metrics"]}
         per_clip.append(entry)
-    data = json_safe({"meta": meta or {}, "table": report.to_dict(), "clips": per_clip})
+    data = json_safe({"meta": meta or {}, "table": report.to_dict(), "stir3d": stir3d, "clips": per_clip})
     atomic_write_text(path, json.dumps(data, indent=1, allow_nan=False) + "\n")
 
 

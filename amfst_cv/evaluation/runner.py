@@ -92,7 +92,7 @@ __all__ = ["EvalConfig", "EvalJob", "run_job", "run_evaluation", "result_path", 
 log = logging.getLogger(__name__)
 
 #: Version of the record layout (bumped when fields change meaning).
-RECORD_VERSION = 3  # 2: start_xy, end_gt_xy, end_xy (for --stir-json); 3: stir3d
+RECORD_VERSION = 4  # 2: start_xy, end_gt_xy, end_xy (for --stir-json); 3: stir3d; 4: stir3d lifts every point
 CLIPS_DIR = "clips"
 _KEY_SEPARATOR = "__"
 _FILE_UNSAFE = re.compile(r"[^A-Za-z0-9+._-]")
@@ -122,6 +122,10 @@ class EvalConfig(Config):
         How points move between the full and the tracked resolution
         (:data:`~amfst_cv.evaluation.stir.SCALE_RULES`); ``stir`` (STIR's plain
         ratio) so that numbers compare with published ones.
+    disparity : str
+        Dense disparity backend (:data:`~amfst_cv.stereo.disparity.DISPARITY_BACKENDS` name, default
+        configuration) that lifts the 3D predictions of a clip whose last frame has no sparse stereo
+        match at all (:mod:`amfst_cv.evaluation.stir3d`); ``"none"`` skips that rule.
     """
 
     scale: float = 1.0
@@ -132,13 +136,14 @@ class EvalConfig(Config):
     opencv_threads: int = 1
     latency: LatencyConfig = dataclasses.field(default_factory=LatencyConfig)
     scale_rule: str = "stir"
+    disparity: str = "sgbm"
 
     def __post_init__(self) -> None:
         owner = type(self).__name__
         check_positive(owner, "scale", self.scale)
         if self.scale > 1.0:
             raise ValueError(f"{owner}.scale must be <= 1 (downscaling only), got {self.scale!r}")
-        for name in ("flow", "segmenter"):
+        for name in ("flow", "segmenter", "disparity"):
             if not isinstance(getattr(self, name), str) or not getattr(self, name):
                 raise ValueError(f"{owner}.{name} must be a non-empty str, got {getattr(self, name)!r}")
         if self.tau_px is not None:
@@ -279,7 +284,8 @@ def run_job(job: EvalJob) -> dict[str, Any]:
         dense = None
         if job.config.dense_truth and clip.dense_truth is not None:
             dense = _score_dense(clip, job)
-        stir3d = _score_3d(clip, positions[-1]) if job.config.dense_truth and clip.dense_truth is not None else None
+        stir3d = (_score_3d(clip, positions, job.config.disparity) if job.config.dense_truth
+                  and clip.dense_truth is not None else None)
     except InputError as exc:
         record.update(status="failed", error=" ".join(str(exc).split()),
                       wall_seconds=time.perf_counter() - started)
@@ -301,9 +307,13 @@ def run_job(job: EvalJob) -> dict[str, Any]:
     return record
 
 
-def _score_3d(clip, end_xy: np.ndarray) -> dict[str, Any] | None:
-    """STIR's 3D protocol where the clip has depth truth (synthetic stereo clips), else None."""
-    from .stir3d import depth_truth, score_stir3d
+def _score_3d(clip, positions_xy: np.ndarray, disparity: str) -> dict[str, Any] | None:
+    """STIR's 3D protocol where the clip has depth truth (synthetic stereo clips), else None.
+
+    ``positions_xy`` (T, N, 2) are the full-resolution tracks: their last frame is the prediction,
+    the earlier ones feed the ``last_known`` lifting rule (:mod:`amfst_cv.evaluation.stir3d`).
+    """
+    from .stir3d import depth_truth, last_known_disparity, score_stir3d
 
     truth = depth_truth(clip.clip.dense_truth_path)
     if truth is None:
@@ -313,8 +323,17 @@ def _score_3d(clip, end_xy: np.ndarray) -> dict[str, Any] | None:
         pass
     for last_right in clip.frames(right=True):
         pass
-    return score_stir3d(clip.calibration, clip.size_wh, last_left, last_right, end_xy, clip.start_xy, clip.end_xy,
-                        truth, clip.n_frames)
+    dense = None
+    if disparity != "none":
+        from ..stereo.disparity import build_disparity
+
+        dense = build_disparity(disparity, None, flag=None)
+
+    def last_known(rectifier) -> np.ndarray:  # a second pass over the clip, only when a point needs it
+        return last_known_disparity(zip(clip.frames(), clip.frames(right=True)), rectifier, positions_xy[:-1])
+
+    return score_stir3d(clip.calibration, clip.size_wh, last_left, last_right, positions_xy[-1], clip.start_xy,
+                        clip.end_xy, truth, clip.n_frames, dense=dense, last_known=last_known)
 
 
 def _score_dense(clip, job: EvalJob) -> dict[str, Any]:
@@ -436,6 +455,10 @@ def run_evaluation(
             raise InputError(str(exc)) from exc
     if config.segmenter != "none":
         _make_segmenter(config.segmenter)  # fail now, not in every job
+    if config.disparity != "none":
+        from ..stereo.disparity import build_disparity
+
+        build_disparity(config.disparity, None, flag=None)  # fail now, not in every 3D job
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ValueError(f"workers must be an int >= 1, got {workers!r}")
     clips = discover_stir_clips(data) if isinstance(data, (str, os.PathLike)) else list(data)
