@@ -198,3 +198,14 @@ def test_format_stir3d_table_prints_n_a_for_every_missing_value():
     text = format_stir3d_table({"thresholds_mm": [2, 4, 8, 16, 32], "rows": [row], "zero_motion": None})
     last = text.splitlines()[-1].split()
     assert last[0] == "amfst4" and last[2:] == ["n/a"] * 8
+
+
+def test_write_stir_json_refuses_records_with_non_finite_3d_predictions(evaluated, tmp_path):
+    from amfst_cv.errors import InputError
+    from amfst_cv.evaluation.stir_json import write_stir_json
+
+    records, _, _, _ = evaluated
+    old = json.loads(json.dumps(records[("seq01", "amfst4")]))
+    old["stir3d"]["end_xyz_mm"][0] = [None, None, None]  # what a record of version 3 held for such a clip
+    with pytest.raises(InputError, match=r"seq01 \(amfst4\) holds non-finite 3D predictions"):
+        write_stir_json(tmp_path, "data", [old])

@@ -62,3 +62,17 @@ def test_pixel_coordinates_are_named_as_such(tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1
     assert "TAP-Vid points are normalised to [0, 1]" in err and "values up to 200 look like pixels" in err
+
+
+def test_a_metric_no_query_could_score_prints_n_a_and_is_null_in_results_json(tmp_path, capsys):
+    pts = np.full((2, 6, 2), 0.5, np.float32)
+    pkl = tmp_path / "hidden.pkl"
+    rng = np.random.default_rng(0)
+    pkl.write_bytes(pickle.dumps({"clip": {"video": rng.integers(0, 255, (6, H, W, 3), dtype=np.uint8),
+                                           "points": pts, "occluded": np.ones((2, 6), bool)}}))  # never visible
+    out = tmp_path / "out"
+    assert main(["eval", str(pkl), "--trackers", "chain", "--query-mode", "first", "--out", str(out)]) == 0
+    line = next(ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("first "))
+    assert line.split()[2:] == ["n/a"] * 3 and "nan" not in line
+    text = (out / "results.json").read_text()
+    assert "NaN" not in text and json.loads(text)["tapvid"]["first"]["chain"]["average_jaccard"] is None

@@ -58,10 +58,16 @@ def add_parser(subparsers, common) -> None:
     p.set_defaults(run=run)
 
 
+def _percent(share: float | None) -> str:
+    """A share as a percentage with one decimal, ``n/a`` when missing (never 0)."""
+    return "n/a" if share is None else f"{100 * share:.1f}"
+
+
 def _run_tapvid(args: argparse.Namespace) -> int:
     """``amfst eval DATA.pkl``: TAP-Vid's average Jaccard, occlusion accuracy and <delta^x_avg>."""
     import json
 
+    from ..evaluation.runner import json_safe
     from ..evaluation.tapvid import load_tapvid_pickle
     from ..evaluation.tapvid_eval import QUERY_MODES, evaluate_tapvid, tracker_tracks_fn
     from ..io.atomic import atomic_write_text
@@ -93,12 +99,13 @@ def _run_tapvid(args: argparse.Namespace) -> int:
            "meta": {"amfst_cv": __version__, "data": str(args.data), "trackers": trackers, "modes": list(modes),
                     "videos": len(clips), "resolution": "metrics at 256x256 (TAP-Vid)",
                     "wall_seconds": time.perf_counter() - started}}
-    atomic_write_text(args.out / "results.json", json.dumps(doc, indent=1))
+    doc = json_safe(doc)  # a metric no query could score is NaN: null in strict JSON, n/a on the console
+    atomic_write_text(args.out / "results.json", json.dumps(doc, indent=1, allow_nan=False))
     print(f"{'mode':<8} {'tracker':<10} {'AJ':>6} {'OA':>6} {'<d_avg':>7}")
     for mode in modes:
-        for name, m in summary[mode].items():
-            print(f"{mode:<8} {name:<10} {100 * m['average_jaccard']:6.1f} {100 * m['occlusion_accuracy']:6.1f} "
-                  f"{100 * m['average_pts_within_thresh']:7.1f}")
+        for name, m in doc["tapvid"][mode].items():
+            print(f"{mode:<8} {name:<10} {_percent(m['average_jaccard']):>6} {_percent(m['occlusion_accuracy']):>6} "
+                  f"{_percent(m['average_pts_within_thresh']):>7}")
     print(f"{len(clips)} videos x {len(trackers)} trackers x {len(modes)} modes; results in {args.out}")
     return 0
 

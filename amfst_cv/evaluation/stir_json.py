@@ -20,10 +20,14 @@ in both truth files.
 * With depth truth (stereo synthetic clips, :mod:`amfst_cv.evaluation.stir3d`):
   ``positions3d_<tracker>.json``, ``gt_3d_positions_start.json`` and ``gt_3d_positions_end.json``
   (``{key: [[X, Y, Z], ...]}``, mm, rectified left camera) for ``calculate_error_from_json3d.py``.
+  Every 3D prediction is finite (the scorer stops on one NaN): points without a stereo match of
+  their own are lifted by the fallbacks of :mod:`amfst_cv.evaluation.stir3d`, counted in each
+  record's ``stir3d.lifted_by``.
 """
 from __future__ import annotations
 
 import json
+import math
 import os
 from pathlib import Path
 from typing import Iterable, Mapping
@@ -81,6 +85,10 @@ def write_stir_json(out_dir: str | os.PathLike, data_root: str | os.PathLike, re
     start3d, end3d, positions3d = {}, {}, {}
     for rec in records_ok:
         if rec.get("stir3d"):
+            finite = all(v is not None and math.isfinite(v) for xyz in rec["stir3d"]["end_xyz_mm"] for v in xyz)
+            if not finite:  # records of version 3 left unmatched clips NaN (null), which stops the scorer
+                raise InputError(f"evaluation record {rec.get('clip')} ({rec.get('tracker')}) holds non-finite 3D "
+                                 f"predictions: it was written by an earlier version; run again with a new --out")
             key = stir_clip_key(data_root, rec["clip"])
             start3d[key] = rec["stir3d"]["start_gt_xyz_mm"]
             end3d[key] = rec["stir3d"]["end_gt_xyz_mm"]

@@ -141,6 +141,13 @@ def tracker_tracks_fn(spec: str, **tracker_kwargs) -> Callable:
     return run
 
 
+def _finite_mean(values) -> float:
+    """Mean over the videos that scored (NaN when none did: a video with no query has NaN metrics)."""
+    arr = np.asarray(values, np.float64)
+    arr = arr[np.isfinite(arr)]
+    return float(arr.mean()) if arr.size else float("nan")
+
+
 def evaluate_tapvid(clips: Sequence[TapVidClip], runners: dict[str, Callable], out_dir: str | os.PathLike, *,
                     modes: Sequence[str] = QUERY_MODES, query_stride: int = DEFAULT_QUERY_STRIDE,
                     on_video: Callable[[str, str, str], None] | None = None) -> dict:
@@ -181,6 +188,6 @@ def evaluate_tapvid(clips: Sequence[TapVidClip], runners: dict[str, Callable], o
     for mode in modes:
         for name in runners:
             values = [per_video[c.name][mode][name] for c in clips]
-            summary[mode][name] = {k: float(np.nanmean([v[k] for v in values])) for k in values[0]}
+            summary[mode][name] = {k: _finite_mean([v[k] for v in values]) for k in values[0]}
     summary["per_video"] = per_video
     return summary
