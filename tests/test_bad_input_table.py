@@ -7,6 +7,7 @@ tests/test_bad_input_table.py`` rewrites the README section between the markers.
 from __future__ import annotations
 
 import os
+import pickle
 import re
 from pathlib import Path
 
@@ -19,6 +20,13 @@ from test_cli_track import H, W, _frames, _write_calib, _write_video
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 START, END = "<!-- bad-input-table:start -->", "<!-- bad-input-table:end -->"
+
+
+class _SystemOnLoad:
+    """Unpickles by calling ``os.system("true")``: what a hostile pickle does (refused before it runs)."""
+
+    def __reduce__(self):
+        return os.system, ("true",)
 
 
 def _cases(d: Path):
@@ -36,6 +44,11 @@ def _cases(d: Path):
         fs.write(key, value)
     fs.release()
     small = _write_video(d / "small.mp4", [f[:, :64] for f in _frames()])
+    (d / "evil.pkl").write_bytes(pickle.dumps([_SystemOnLoad()]))
+    (d / "empty.pkl").write_bytes(pickle.dumps({}))
+    pixels = np.full((2, 4, 2), 200.0, np.float32)  # pixel coordinates where normalised ones belong
+    (d / "pixels.pkl").write_bytes(pickle.dumps({"clip": {"video": np.zeros((4, 48, 48, 3), np.uint8),
+                                                          "points": pixels, "occluded": np.zeros((2, 4), bool)}}))
     out = str(d / "out")
     return [
         ("missing video", ["track", "missing.mp4", "--out", out]),
@@ -59,6 +72,9 @@ def _cases(d: Path):
         ("bench --json into a missing folder", ["bench", "--json", str(d / "nowhere" / "b.json")]),
         ("synth into a foreign non-empty folder", ["synth", str(d)]),
         ("roundtrip with one frame", ["roundtrip", video, "--max-frames", "1", "--out", out]),
+        ("TAP-Vid pickle that would run code", ["eval", str(d / "evil.pkl"), "--trackers", "chain", "--out", out]),
+        ("empty TAP-Vid pickle", ["eval", str(d / "empty.pkl"), "--trackers", "chain", "--out", out]),
+        ("TAP-Vid points in pixels", ["eval", str(d / "pixels.pkl"), "--trackers", "chain", "--out", out]),
     ]
 
 
