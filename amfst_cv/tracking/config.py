@@ -24,7 +24,7 @@ K_RANGES: dict[str, tuple[int, int]] = {"chain": (1, 1), "mfst": (2, 7), "amfst"
 DEFAULT_K: dict[str, int] = {"chain": 1, "mfst": 4, "amfst": 4}
 TRACKER_KINDS = tuple(K_RANGES)
 #: Field values of the literal paper rule (SPEC 4.5).
-PAPER_VARIANT: dict[str, Any] = {"anchor": False, "score": "epe", "pins": False}
+PAPER_VARIANT: dict[str, Any] = {"anchor": False, "score": "epe", "pins": False, "assign_from": "chosen"}
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -95,6 +95,15 @@ class TrackerConfig(Config):
         MFST/A-MFST: points hidden at ``t-1`` that fail the narrow search from an
         older candidate are searched for again with the backend's wide search
         (warped like the narrow one), kept where ``E`` is lower (SPEC 4.5a).
+    second_guess_px : float
+        MFST/A-MFST (0 = off): where the visible neighbourhood's estimate
+        ``C_t q_p + field(q_p)`` and a point's own guess differ by more than
+        this, the older candidates also track from the neighbourhood's, kept
+        where ``E`` is lower: a point tracked consistently wrong is found again.
+    assign_from : {"chosen", "all"}
+        A-MFST: a visible point takes its best candidate among the chosen set
+        ``C*`` (the paper) or among all of ``F = R + [t-1]``, whose flow was
+        computed anyway; ``C*`` still decides which frames stay in ``R``.
     """
 
     tau_px: float = 1.0
@@ -122,6 +131,8 @@ class TrackerConfig(Config):
     warp_min_distortion: float = 0.05
     hidden_follows_guess: bool = False
     wide_recovery: bool = False
+    second_guess_px: float = 0.0
+    assign_from: str = "chosen"
 
     def __post_init__(self) -> None:
         owner = type(self).__name__
@@ -151,6 +162,8 @@ class TrackerConfig(Config):
         if not isinstance(self.motion, GlobalMotionConfig):
             raise TypeError(f"{owner}.motion must be a GlobalMotionConfig (or a mapping of its fields)")
         check_positive(owner, "warp_min_distortion", self.warp_min_distortion)
+        check_positive(owner, "second_guess_px", self.second_guess_px, allow_zero=True)
+        check_choice(owner, "assign_from", self.assign_from, ("chosen", "all"))
 
     def kalman_config(self) -> KalmanPriorConfig:
         """The :class:`~amfst_cv.tracking.prior.KalmanPriorConfig` of the ``prior_*`` fields."""

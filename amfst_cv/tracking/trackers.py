@@ -61,6 +61,7 @@ from .motion import IDENTITY, GlobalMotion, apply_motion, estimate_global_motion
     warp_distortion
 from .parts import CoherenceFilter, GuessPolicy, Scorer, check_part, parts_from_config
 from .prior import ConstantVelocityKalman
+from .propagation import MIN_MOVERS, residual_field
 from .selection import (amfst_choose_frames, amfst_objective_matrix, best_candidate, endpoint_error,
                         excluded_candidates, mfst_candidate_frames, mfst_reach_frames, occlusion_rule)
 from .state import PreparedFrame, SequenceState, Step
@@ -247,7 +248,9 @@ class Tracker:
 
         # 2. forward-backward from every candidate frame: predictions y_f and errors E[f, p]
         candidates = self._candidate_frames(t)
-        preds, epe = self._back_check(candidates, prepared.features, self._guess(motion), from_query_t, wide, t)
+        guess = self._guess(motion)
+        second = self._second_guess(guess, from_query_t, t)
+        preds, epe = self._back_check(candidates, prepared.features, guess, from_query_t, wide, t, second)
         mask_matrix = None if mask_b is None else _sample_mask(mask_b, preds)
 
         # 3. exclusion, occlusion, the choice of frames and of one candidate per point
@@ -302,6 +305,29 @@ class Tracker:
         return predict_points(motion, self.state.guess, shape_hw=self.state.shape_hw,
                               local_sigma_px=self.config.motion.local_sigma_px)
 
+    def _second_guess(self, guess: np.ndarray | None, from_query_t: np.ndarray, t: int) -> np.ndarray | None:
+        """Where the visible neighbourhood puts each point at ``t``, NaN where it agrees with ``guess``.
+
+        ``C_t q_p`` plus the Gaussian-weighted departure of the visible points from
+        ``C_{t-1}`` at ``t-1`` around ``q_p``: an estimate that does not come from the
+        point's own past, so a point that was matched wrongly and tracked
+        consistently wrong since can be found again from the older candidates.
+        """
+        if self.config.second_guess_px <= 0 or guess is None:
+            return None
+        state = self.state
+        visible = state.visible
+        if visible.sum() < MIN_MOVERS:
+            return None
+        departure = state.positions[visible] - apply_motion(state.from_query[t - 1], state.query[visible])
+        field, support = residual_field(state.query[visible], departure, state.query, shape_hw=state.shape_hw,
+                                        sigma_px=self.config.guess_sigma_px)
+        second = (apply_motion(from_query_t, state.query) + field).astype(np.float32)
+        differs = (support >= self.config.guess_min_support) & (
+            np.linalg.norm(second - guess, axis=1) > self.config.second_guess_px)
+        second[~differs] = np.nan
+        return second
+
     def _remember(self, t: int, features: Any, positions: np.ndarray, visible: np.ndarray, sigma: np.ndarray,
                   reliable: Sequence[int], from_query_t: np.ndarray) -> None:
         """Commit frame ``t`` to the state and the memory; drop the frames no candidate can reach."""
@@ -321,14 +347,17 @@ class Tracker:
 
     # -- forward-backward ------------------------------------------------------
     def _back_check(self, candidates: list[int], features_t: Any, guess: np.ndarray | None,
-                    from_query_t: np.ndarray, wide: bool, t: int) -> tuple[np.ndarray, np.ndarray]:
+                    from_query_t: np.ndarray, wide: bool, t: int, second: np.ndarray | None = None
+                    ) -> tuple[np.ndarray, np.ndarray]:
         """``(y, E)`` of every candidate: predictions (F, N, 2) float32 px and errors (F, N) float32 px."""
         warps = {f: self._candidate_warp(f, from_query_t) for f in candidates}
         retry = self._wide_retry(wide)
         recover = self._wide_recovery(wide)
         results = self.calls.map(lambda f: self._forward_backward(f, features_t, guess, warps[f], wide,
                                                                   retry=retry and f == t - 1,
-                                                                  recover=recover and f != t - 1), candidates)
+                                                                  recover=recover and f != t - 1,
+                                                                  second=None if f == t - 1 else second),
+                                 candidates)
         return np.stack([r[0] for r in results]), np.stack([r[1] for r in results])
 
     def _candidate_warp(self, f: int, from_query_t: np.ndarray) -> np.ndarray | None:
@@ -349,8 +378,8 @@ class Tracker:
         return self.config.wide_recovery and not wide and getattr(self.flow, "supports_wide_search", False)
 
     def _forward_backward(self, f: int, features_t: Any, guess: np.ndarray | None, warp: np.ndarray | None = None,
-                          wide: bool = False, *, retry: bool = False, recover: bool = False
-                          ) -> tuple[np.ndarray, np.ndarray]:
+                          wide: bool = False, *, retry: bool = False, recover: bool = False,
+                          second: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Predictions ``y_f`` (N, 2) and errors ``E[f]`` (N,) for candidate frame ``f``.
 
         With ``warp`` (the ``f -> t`` homography) the candidate's features are
@@ -375,6 +404,16 @@ class Tracker:
             x_src = np.where(src_ok[:, None], x_src, x).astype(np.float32)
         inverse = None if warp is None else np.linalg.inv(warp)
         y, err = self._fb_pass(src_features, features_t, x_src, g, wide, x_ref=x, inverse=inverse, src_ok=src_ok)
+        if second is not None:
+            # the neighbourhood's hypothesis where it disagrees with the point's own: kept where its E is lower
+            s_idx = second[idx]
+            again = np.flatnonzero(np.isfinite(s_idx[:, 0]))
+            if again.size:
+                y2, e2 = self._fb_pass(src_features, features_t, x_src[again], s_idx[again], wide, x_ref=x[again],
+                                       inverse=inverse, src_ok=None if src_ok is None else src_ok[again])
+                better = e2 < err[again]
+                y[again[better]] = y2[better]
+                err[again[better]] = e2[better]
         if retry:
             again = np.flatnonzero(~(err <= self.config.tau_px))
             if again.size:
@@ -577,7 +616,8 @@ class AMFSTTracker(Tracker):
         objective = amfst_objective_matrix(score, excluded, occluded, self.config.penalty_px)
         required = self._required_rows(candidates, occluded, n_frames)
         chosen_rows = amfst_choose_frames(objective, n_frames, required_rows=required)
-        rows, _ = best_candidate(score, excluded, chosen_rows)
+        # "all": every computed candidate answers (C* only decides which frames stay); "chosen": the paper's rule
+        rows, _ = best_candidate(score, excluded, None if self.config.assign_from == "all" else chosen_rows)
         self._reliable = [candidates[r] for r in chosen_rows]
         return rows, tuple(self._reliable)
 
