@@ -5,7 +5,7 @@
     amfst track INPUT [--right VIDEO | --sbs] [--calib FILE] [--start-frame S] [--end-frame E]
                 [--points FILE | --grid PX | --features N] [--tracker {chain,mfst,amfst}] [--frames K]
                 [--tau-px T] [--flow NAME] [--segmenter NAME] [--disparity NAME] [--depth-max-mm Z]
-                [--config FILE] --out DIR
+                [--config FILE] [--export cvat] --out DIR
                 [--flow-model FILE] [--encoder-model FILE] [--points-model FILE]
                 [--sam2-encoder FILE] [--sam2-decoder FILE] [--providers P] [--threads N]
 
@@ -22,7 +22,8 @@ are kept.
 Outputs in ``DIR``: ``tracks.npz``, ``tracks.csv`` (:class:`amfst_cv.io.tracks.Tracks`),
 ``annotated.mp4``, ``run.json`` (:mod:`amfst_cv.evaluation.run_report`), and unless ``--no-report``
 ``report.html`` with its PNG plots (:mod:`amfst_cv.evaluation.report_html`; the reliable sets and a few
-frames' EPE matrices are collected during the loop by a ``DecisionRecorder``).
+frames' EPE matrices are collected during the loop by a ``DecisionRecorder``), and with ``--export cvat``
+``annotations.xml`` (CVAT for video 1.1, :mod:`amfst_cv.io.cvat`, streamed by a sink like the others).
 
 Decisions
 ---------
@@ -102,6 +103,8 @@ log = logging.getLogger(__name__)
 DEFAULT_GRID_PX = 32
 #: Files written in the output folder.
 OUTPUT_NAMES = ("tracks.npz", "tracks.csv", "annotated.mp4", "run.json")
+#: ``--export`` formats and the file each adds to the output folder.
+EXPORTS = {"cvat": "annotations.xml"}
 #: Model-file flags and the ONNX flow backend config fields they fill
 #: (:class:`~amfst_cv.flow.OnnxDenseConfig`, :class:`~amfst_cv.flow.OnnxSparseConfig`).
 _ONNX_MODEL_FIELDS = {"flow_model": "model_path", "encoder_model": "encoder_path", "points_model": "points_path"}
@@ -152,6 +155,7 @@ TRACK_OPTIONS: dict[str, Option] = {
     "disparity": Option("sgbm", _as_str),
     "depth_max_mm": Option(None, _as_float),
     "out": Option(None, _as_str),
+    "export": Option(None, _as_str),
     "flow_model": Option(None, _as_str),
     "encoder_model": Option(None, _as_str),
     "points_model": Option(None, _as_str),
@@ -186,7 +190,8 @@ def add_parser(subparsers, common: argparse.ArgumentParser) -> argparse.Argument
                    help="one past the last frame (exclusive; default: to the end)")
     pts = p.add_mutually_exclusive_group()
     pts.add_argument("--points", metavar="FILE", default=None,
-                     help="query points: CSV with header x,y, or .npy (N, 2), in the view --points-view names")
+                     help="query points: CSV with header x,y, .npy (N, 2), or CVAT XML (.xml: frame 0's points "
+                          "shapes, e.g. an --export cvat file), in the view --points-view names")
     pts.add_argument("--grid", type=int, metavar="PX", default=None,
                      help=f"grid of points PX apart inside the field of view (default {DEFAULT_GRID_PX})")
     pts.add_argument("--features", type=int, metavar="N", default=None,
@@ -215,6 +220,9 @@ def add_parser(subparsers, common: argparse.ArgumentParser) -> argparse.Argument
                    help="near threshold of the depth prompts, mm (default: automatic from the depth histogram)")
     p.add_argument("--config", default=None, metavar="FILE", help="TOML or JSON settings; flags override them")
     p.add_argument("--out", default=None, metavar="DIR", help="output folder (required here or in --config)")
+    p.add_argument("--export", default=None, metavar="FORMAT",
+                   help=f"also write the tracks for an annotation tool: {', '.join(EXPORTS)} (CVAT for video 1.1, "
+                        f"{EXPORTS['cvat']}: one points track per query point, label tissue)")
     p.add_argument("--no-report", action="store_true", default=False,
                    help="do not write report.html (and its PNG plots) into --out")
     onnx = p.add_argument_group("ONNX plug-ins (model files; the bundled models where the backend has one)")
@@ -434,8 +442,12 @@ def _rectifier(opts: dict, source):
 # the command
 # ----------------------------------------------------------------------------------------------------------
 
-def run(args: argparse.Namespace) -> int:
-    """Run ``amfst track`` (see the module docstring); returns the exit code."""
+def run(args: argparse.Namespace, *, on_frame=None) -> int:
+    """Run ``amfst track`` (see the module docstring); returns the exit code.
+
+    ``on_frame(result, n_frames)``, when given, is called after every tracked frame with the
+    :class:`~amfst_cv.pipeline.FrameResult` and the expected frame count (``amfst app``'s progress).
+    """
     wall_start = time.perf_counter()
     started = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
     file_values = load_config_file(args.config) if args.config else {}
@@ -448,6 +460,9 @@ def run(args: argparse.Namespace) -> int:
         raise InputError("give either --right VIDEO or --sbs, not both")
     if sum(opts[k] is not None for k in ("points", "grid", "features")) > 1:
         raise InputError("give at most one of --points, --grid, --features")
+    if opts["export"] is not None and opts["export"] not in EXPORTS:
+        raise InputError(f"--export: unknown format {opts['export']!r}; use {', '.join(EXPORTS)}")
+    exports = [EXPORTS[opts["export"]]] if opts["export"] is not None else []
 
     # --- validate everything before touching the output folder ---
     out_dir = check_out_dir(opts["out"])
@@ -514,7 +529,7 @@ def run(args: argparse.Namespace) -> int:
             figures, versions = _track_and_write(
                 tracked_frames, source, rectifier, segmentation, first_mask, tracker, query_xy, style, staged,
                 meta=meta, size_wh=(first_tracked.shape[1], first_tracked.shape[0]), quiet=bool(args.quiet),
-                recorder=recorder)
+                recorder=recorder, cvat_name=EXPORTS["cvat"] if exports else None, on_frame=on_frame)
             n_tracked = len(figures["frame_indices"])
             if n_tracked != input_info["frames"]["n_frames"]:
                 # the container's count was an over-estimate (a truncated file): report what was tracked
@@ -525,7 +540,8 @@ def run(args: argparse.Namespace) -> int:
             report = build_run_report(command=command, started_utc=started,
                                       wall_seconds=time.perf_counter() - wall_start, parameters=parameters,
                                       input_info=input_info, n_points=len(query_xy), versions=versions,
-                                      outputs=list(OUTPUT_NAMES) + ([REPORT_NAME] if want_report else []), **figures)
+                                      outputs=list(OUTPUT_NAMES) + exports + ([REPORT_NAME] if want_report else []),
+                                      **figures)
             report["wall_seconds"] = time.perf_counter() - wall_start
             written = write_run_report(staged.path("run.json"), report)
             if want_report:  # from the mapping run.json holds: the page shows what the file says
@@ -607,7 +623,8 @@ SINK_QUEUE_FRAMES = 4
 
 
 def _track_and_write(frames, source, rectifier, segmentation, first_mask, tracker, query_xy, style, staged, *,
-                     meta: dict, size_wh: tuple[int, int], quiet: bool, recorder=None) -> tuple[dict, dict]:
+                     meta: dict, size_wh: tuple[int, int], quiet: bool, recorder=None, cvat_name: str | None = None,
+                     on_frame=None) -> tuple[dict, dict]:
     """Run the pipeline into the streaming sinks (video, tracks, report) and close them.
 
     Parameters
@@ -616,6 +633,10 @@ def _track_and_write(frames, source, rectifier, segmentation, first_mask, tracke
         The tracked view's frames (rectified pairs with ``--calib``), frame 0 first.
     meta : dict
         The tracks files' description; the software versions are added here.
+    cvat_name : str or None
+        Also stream the tracks into this CVAT XML file (``--export cvat``).
+    on_frame : callable or None
+        ``on_frame(result, n_frames)`` after each frame.
 
     Returns
     -------
@@ -627,6 +648,7 @@ def _track_and_write(frames, source, rectifier, segmentation, first_mask, tracke
         as written in the tracks files.
     """
     from ..pipeline import run as run_pipeline
+    from ..io.cvat import CvatSink
     from ..pipeline.sinks import CallbackSink, ThreadedSink, TracksSink, VideoSink, aborting
     from ..stereo.sparse_depth import visible_points_xyz_mm
 
@@ -654,8 +676,10 @@ def _track_and_write(frames, source, rectifier, segmentation, first_mask, tracke
                                depth=SINK_QUEUE_FRAMES)) as tracks, \
             aborting(ThreadedSink(VideoSink(staged.path("annotated.mp4"), source.fps, size_wh=size_wh, style=style),
                                   depth=SINK_QUEUE_FRAMES)) as video, \
+            aborting(CvatSink(staged.path(cvat_name), len(query_xy), size_wh, start_frame=start)
+                     if cvat_name else CallbackSink(lambda r: None)) as cvat, \
             progress(None, total=source.n_frames, desc="amfst track", quiet=quiet) as bar:
-        sinks = [video, tracks] + ([CallbackSink(lambda r: recorder.add(r.step, r.frame))] if recorder else [])
+        sinks = [video, tracks, cvat] + ([CallbackSink(lambda r: recorder.add(r.step, r.frame))] if recorder else [])
         results = run_pipeline(frames, query_xy, tracker, start_frame=start,
                                segment=segment if segmentation is not None else None, sinks=sinks,
                                prefetch=PREFETCH_FRAMES)
@@ -669,7 +693,10 @@ def _track_and_write(frames, source, rectifier, segmentation, first_mask, tracke
                 figures["flow_seconds"].append(r.flow_s)
                 figures["frame_seconds"].append(r.frame_s)
                 bar.update(1)
+                if on_frame is not None:
+                    on_frame(r, source.n_frames)
         video.close()
+        cvat.close()
         versions = software_versions()
         tracks.close(meta=dict(meta, versions=versions),
                      query_xy_input=None if rectifier is None else rectifier.unrectify_points_left(query_xy))

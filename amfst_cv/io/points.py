@@ -4,7 +4,8 @@ Three ways to choose the points to track on the first frame:
 
 :func:`load_points`
     A CSV file whose header is exactly ``x,y`` (one point per row, pixels, pixel
-    centres at integers), or a ``.npy`` array of shape ``(N, 2)``. No rows, bad
+    centres at integers), a ``.npy`` array of shape ``(N, 2)``, or a CVAT XML file
+    (``.xml``; the ``points`` shapes of frame 0, :func:`~amfst_cv.io.cvat.read_cvat_points`). No rows, bad
     columns, non-numbers or points outside the frame are an
     :class:`~amfst_cv.errors.InputError` naming the file and the row.
 
@@ -251,12 +252,15 @@ def feature_points(frame: np.ndarray, n_points: int, *, config: FeaturesConfig |
 
 
 def load_points(path: str | os.PathLike, *, shape_hw: tuple[int, int] | None = None) -> np.ndarray:
-    """Read query points from a CSV (header ``x,y``) or ``.npy`` ``(N, 2)`` file.
+    """Read query points from a CSV (header ``x,y``), ``.npy`` ``(N, 2)`` or CVAT XML file.
 
     Parameters
     ----------
     path : path-like
-        ``.csv`` (any other suffix than ``.npy`` is read as CSV) or ``.npy``.
+        ``.csv`` (any suffix other than ``.npy`` and ``.xml`` is read as CSV), ``.npy``, or
+        ``.xml``: CVAT for video 1.1 (or for images), whose frame-0 ``points`` shapes that are
+        not ``outside`` are the points (an ``amfst track --export cvat`` file reads back as its
+        query points).
     shape_hw : (int, int), optional
         Frame height and width; when given, every point must lie inside
         ``[0, W-1] x [0, H-1]``.
@@ -274,6 +278,10 @@ def load_points(path: str | os.PathLike, *, shape_hw: tuple[int, int] | None = N
     path = Path(path)
     if not path.is_file():
         raise InputError(f"points file {path} does not exist")
+    if path.suffix.lower() == ".xml":
+        from .cvat import read_cvat_points
+
+        return read_cvat_points(path, shape_hw=shape_hw)
     if path.suffix.lower() == ".npy":
         arr = _read_npy(path)
     else:
