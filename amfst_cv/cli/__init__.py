@@ -23,11 +23,14 @@ from typing import Sequence
 from .. import __version__
 from ..errors import InputError, MissingDependencyError
 
-__all__ = ["main", "build_parser", "COMMAND_MODULES"]
+__all__ = ["main", "build_parser", "COMMAND_MODULES", "BAD_INPUT_ERRORS", "error_line"]
 
 #: Sub-command modules, in the order ``amfst --help`` lists them.
 COMMAND_MODULES: tuple[str, ...] = ("track", "roundtrip", "model", "eval", "synth", "bench", "segment", "depth",
-                                     "prompts")
+                                     "prompts", "app")
+
+#: Exceptions the command line reports as bad input (exit code 2, one line).
+BAD_INPUT_ERRORS = (InputError, MissingDependencyError, FileNotFoundError, NotADirectoryError, IsADirectoryError)
 
 log = logging.getLogger("amfst_cv.cli")
 
@@ -170,10 +173,10 @@ def _main(argv: Sequence[str] | None, start_raising) -> int:
         print(f"amfst {args.command}: terminated by {exc} (outputs not written; earlier results untouched)",
               file=sys.stderr)
         return 128 + exc.signum
-    except (InputError, MissingDependencyError, FileNotFoundError, NotADirectoryError, IsADirectoryError) as exc:
+    except BAD_INPUT_ERRORS as exc:
         if args.verbose:
             log.exception("bad input")
-        print(f"amfst {args.command}: error: {_one_line(exc)}", file=sys.stderr)
+        print(error_line(args.command, exc)[0], file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"amfst {args.command}: interrupted", file=sys.stderr)
@@ -181,8 +184,7 @@ def _main(argv: Sequence[str] | None, start_raising) -> int:
     except Exception as exc:  # the CLI's last resort: report, never hide
         if args.verbose:
             log.exception("runtime error")
-        print(f"amfst {args.command}: runtime error: {type(exc).__name__}: {_one_line(exc)} "
-              f"(run with -v for the traceback)", file=sys.stderr)
+        print(error_line(args.command, exc)[0], file=sys.stderr)
         return 1
 
 
@@ -195,6 +197,19 @@ def _signal_behind(exc: BaseException) -> BaseException | None:
             return exc
         exc = exc.__cause__ or exc.__context__
     return None
+
+
+def error_line(command: str, exc: Exception) -> tuple[str, int]:
+    """The one line and exit code the command line gives for ``exc`` raised by ``amfst COMMAND``.
+
+    Bad input (:data:`BAD_INPUT_ERRORS`): ``amfst COMMAND: error: ...``, 2; anything else:
+    ``amfst COMMAND: runtime error: Type: ... (run with -v for the traceback)``, 1. ``amfst app``
+    shows the same line on its page.
+    """
+    if isinstance(exc, BAD_INPUT_ERRORS):
+        return f"amfst {command}: error: {_one_line(exc)}", 2
+    return (f"amfst {command}: runtime error: {type(exc).__name__}: {_one_line(exc)} "
+            f"(run with -v for the traceback)", 1)
 
 
 def _one_line(exc: BaseException) -> str:
