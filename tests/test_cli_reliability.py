@@ -10,6 +10,7 @@ import pytest
 
 from amfst_cv.cli import main
 
+from run_folders import earlier_run, visible
 from test_cli_track import H, W, _frames, _write_calib, _write_video
 
 
@@ -154,15 +155,14 @@ def test_signal_mid_run_leaves_no_staged_or_partial_file(tmp_path, signame):
 
     video = _long_clip(tmp_path)
     out = tmp_path / "out"
-    out.mkdir()
-    (out / "tracks.csv").write_text("earlier result\n")
+    earlier_run(out, {"tracks.csv": "earlier result\n"})
     proc = _run_until_staging(out, *_TRACK, video)
     time.sleep(0.3)
     proc.send_signal(getattr(signal, signame))
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == (130 if signame == "SIGINT" else 128 + getattr(signal, signame)), err
     assert len(err.strip().splitlines()) == 1, err
-    assert sorted(p.name for p in out.iterdir()) == ["tracks.csv"]
+    assert visible(out) == {"tracks.csv"}
     assert (out / "tracks.csv").read_text() == "earlier result\n"
 
 
@@ -176,23 +176,27 @@ def test_leftovers_of_a_killed_run_are_removed_by_the_next(tmp_path, video):
     assert not any(".staged-" in p.name for p in out.iterdir())
 
 
-def test_synth_replaces_an_earlier_synth_whole_and_refuses_foreign_folders(tmp_path, capsys):
+def test_synth_replaces_an_earlier_synth_and_keeps_the_users_files(tmp_path, capsys):
     out = tmp_path / "d"
     small = ["--preset", "small", "--frames", "4", "--points", "8", "-q"]
     assert main(["synth", str(out), "--stir-layout", "--clips", "3", *small]) == 0
     assert len(list((out / "synth" / "left").iterdir())) == 3
+    (out / "notes.txt").write_text("mine")              # issue 25, item 2: what the user adds stays
+    (out / "results").mkdir()
+    (out / "results" / "tracks.csv").write_text("mine too")
     assert main(["synth", str(out), "--stereo", *small]) == 0
-    names = sorted(p.name for p in out.iterdir())
-    assert names == [".amfst-synth.json", "gt.npz", "right.mp4", "video.mp4"]  # no seq01/seq02 of the old run
+    assert visible(out) == {".amfst-synth.json", "gt.npz", "right.mp4", "video.mp4", "notes.txt", "results"}
+    assert (out / "notes.txt").read_text() == "mine" and (out / "results" / "tracks.csv").read_text() == "mine too"
     assert main(["synth", str(out), *small]) == 0
     assert not (out / "right.mp4").exists()  # no stale right view of the stereo run
-    assert not any(".staged-" in p.name for p in tmp_path.iterdir())
+    assert not any(".staged-" in p.name for p in tmp_path.rglob("*"))
     foreign = tmp_path / "mine"
     foreign.mkdir()
-    (foreign / "notes.txt").write_text("keep me")
+    (foreign / "video.mp4").write_text("my own video")  # a name synth writes, not written by amfst
     assert main(["synth", str(foreign), *small]) == 2
-    assert "not empty" in capsys.readouterr().err
-    assert sorted(p.name for p in foreign.iterdir()) == ["notes.txt"]
+    assert "holds video.mp4, which no amfst run recorded writing there" in capsys.readouterr().err
+    assert sorted(p.name for p in foreign.iterdir()) == ["video.mp4"]
+    assert (foreign / "video.mp4").read_text() == "my own video"
 
 
 def test_disparity_option_without_depth_is_refused(tmp_path, video, capsys):

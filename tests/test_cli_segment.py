@@ -56,7 +56,7 @@ def test_segment_stereo_writes_masks_and_overlay(stereo_folders, tmp_path):
     assert (out / "overlay.mp4").stat().st_size > 0
     report = json.loads((out / "segment.json").read_text())
     assert report["n_frames"] == 4 and report["depth"] is True
-    assert not [p for p in out.iterdir() if p.name.startswith(".")]  # no staging left behind
+    assert [p.name for p in out.iterdir() if p.name.startswith(".")] == [".amfst-run.json"]  # no staging left
 
 
 def test_segment_mono_and_rerun_replaces_masks(stereo_folders, tmp_path):

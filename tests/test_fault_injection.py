@@ -15,6 +15,7 @@ from pathlib import Path
 
 import pytest
 
+from run_folders import earlier_run, visible
 from test_cli_track import _frames, _write_video
 
 EARLIER = "earlier result\n"
@@ -32,12 +33,11 @@ def _command(clip, out):
 
 
 def _prepare(out: Path) -> None:
-    out.mkdir()
-    (out / "tracks.csv").write_text(EARLIER)
+    earlier_run(out, {"tracks.csv": EARLIER})
 
 
 def _check_outcome(out: Path, rc: int, err: str) -> None:
-    names = {p.name for p in out.iterdir()} if out.exists() else set()
+    names = visible(out)
     assert not any(".staged-" in n for n in names), names
     if rc == 0:  # finished before the fault: a complete new result
         assert FINAL_NAMES <= names and (out / "tracks.csv").read_text() != EARLIER

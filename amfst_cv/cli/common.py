@@ -16,28 +16,25 @@ Progress
 
 Output folders
     :func:`check_out_dir` validates an output folder *before* anything is written
-    (not a file, creatable, writable); :class:`StagedOutputs` writes a run's
-    files under temporary names in that folder and renames them all onto their
-    final names only when the whole run succeeded, so a run that fails midway
-    leaves no partial output under a final name, and files already in the folder
-    are only replaced by a complete new set.
+    (not a file, creatable, writable); :class:`StagedOutputs` (the
+    :class:`~amfst_cv.io.run_folder.RunFolder` of every command) refuses inputs
+    inside the folder and a folder another run holds, stages the run's files and
+    commits them as one set that replaces the earlier run's (and nothing else).
 """
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import json
 import os
 import re
-import shutil
 import sys
-import tempfile
 from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping
 
 from ..errors import InputError
+from ..io.run_folder import RunFolder, check_folder, remove_stale_staging, staged_prefix
 
-__all__ = ["Option", "load_config_file", "resolve_options", "progress", "check_out_dir", "StagedOutputs",
+__all__ = ["Option", "load_config_file", "resolve_options", "progress", "check_out_dir", "StagedOutputs", "RunFolder",
            "fold_model_flags", "flags_for_fields", "backend_fields", "SAM2_MODEL_FIELDS",
            "DISPARITY_MODEL_FIELDS", "names_help", "build_from_flags"]
 
@@ -160,10 +157,7 @@ def progress(iterable: Iterable, *, total: int | None = None, desc: str = "", qu
 
 
 def check_out_dir(path: str | os.PathLike) -> Path:
-    """Validate an output folder without creating anything.
-
-    The folder may exist (it must be a writable folder) or not (its nearest existing
-    ancestor must be a writable folder).
+    """Validate an output folder without creating anything (:func:`amfst_cv.io.run_folder.check_folder`).
 
     Returns
     -------
@@ -174,21 +168,7 @@ def check_out_dir(path: str | os.PathLike) -> Path:
     InputError
         The path or an ancestor is a file, or the folder cannot be written.
     """
-    if not str(path).strip():
-        raise InputError("the output folder is empty (''): give a folder with --out DIR")
-    out = Path(path)
-    if out.exists() and not out.is_dir():
-        raise InputError(f"output folder {out} is a file")
-    probe = out
-    while not probe.exists():
-        if probe.parent == probe:
-            break
-        probe = probe.parent
-    if not probe.is_dir():
-        raise InputError(f"cannot create output folder {out}: {probe} is a file")
-    if not os.access(probe, os.W_OK | os.X_OK):
-        raise InputError(f"output folder {probe} is not writable")
-    return out
+    return check_folder(path)
 
 
 def check_output_file(path: str | os.PathLike, flag: str) -> Path:
@@ -213,126 +193,9 @@ def check_output_file(path: str | os.PathLike, flag: str) -> Path:
     return p
 
 
-#: Staged names carry the writing process's id: ``.<name>.staged-<pid>-<random>``.
-_STAGED_RE = re.compile(r"\.staged-(\d+)-")
-
-
-def staged_prefix(name: str) -> str:
-    """Prefix of a staged temporary for ``name`` in this process (see :func:`remove_stale_staging`)."""
-    return f".{name}.staged-{os.getpid()}-"
-
-
-def _process_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:  # alive, owned by someone else
-        return True
-    return True
-
-
-def remove_stale_staging(out_dir: str | os.PathLike) -> list[Path]:
-    """Remove staged leftovers of killed runs (SIGKILL, power loss) from ``out_dir``.
-
-    A staged file or folder names the process that wrote it; those whose process no longer
-    exists are removed. Staging of live processes (a concurrent run) is left alone.
-
-    Returns
-    -------
-    list of pathlib.Path
-        What was removed.
-    """
-    removed = []
-    folder = Path(out_dir)
-    if not folder.is_dir():
-        return removed
-    for entry in folder.iterdir():
-        match = _STAGED_RE.search(entry.name)
-        if not entry.name.startswith(".") or match is None or _process_alive(int(match.group(1))):
-            continue
-        if entry.is_dir() and not entry.is_symlink():
-            shutil.rmtree(entry, ignore_errors=True)
-        else:
-            with contextlib.suppress(FileNotFoundError):
-                entry.unlink()
-        removed.append(entry)
-    return removed
-
-
-class StagedOutputs:
-    """Write a run's files under temporary names; rename them all at :meth:`commit`.
-
-    Parameters
-    ----------
-    out_dir : path-like
-        Output folder; created (with parents) when the staging starts.
-
-    Examples
-    --------
-    >>> with StagedOutputs("out") as staged:                      # doctest: +SKIP
-    ...     tracks.save_npz(staged.path("tracks.npz"))
-    ...     staged.commit()      # without commit (or on an exception) the temporaries are removed
-    """
-
-    def __init__(self, out_dir: str | os.PathLike) -> None:
-        self.out_dir = Path(out_dir)
-        self._staged: dict[str, Path] = {}
-        self._committed = False
-
-    def __enter__(self) -> "StagedOutputs":
-        self._created = not self.out_dir.exists()
-        self.out_dir.mkdir(parents=True, exist_ok=True)
-        remove_stale_staging(self.out_dir)
-        return self
-
-    def path(self, name: str) -> Path:
-        """A temporary path in the output folder that becomes ``out_dir / name`` at commit.
-
-        The temporary name keeps the final suffix, for writers that choose the
-        format by extension.
-        """
-        if self._committed:
-            raise RuntimeError("outputs were already committed")
-        if name in self._staged:
-            raise ValueError(f"output {name!r} is already staged")
-        if Path(name).name != name:
-            raise ValueError(f"output name must be a plain file name, got {name!r}")
-        fd, tmp = tempfile.mkstemp(prefix=staged_prefix(name), suffix=Path(name).suffix, dir=self.out_dir)
-        os.close(fd)
-        self._staged[name] = Path(tmp)
-        return Path(tmp)
-
-    def commit(self) -> list[Path]:
-        """Rename every staged file onto its final name; returns the final paths."""
-        missing = [name for name, tmp in self._staged.items() if not tmp.is_file() or tmp.stat().st_size == 0]
-        if missing:
-            raise RuntimeError(f"staged output(s) {', '.join(missing)} were not written")
-        finals = []
-        # mkstemp creates files readable by their owner only; outputs get the usual umask-based mode
-        umask = os.umask(0)
-        os.umask(umask)
-        for name, tmp in self._staged.items():
-            final = self.out_dir / name
-            os.chmod(tmp, 0o666 & ~umask)
-            os.replace(tmp, final)
-            finals.append(final)
-        self._committed = True
-        return finals
-
-    def abort(self) -> None:
-        """Remove every staged file that was not committed."""
-        for tmp in self._staged.values():
-            with contextlib.suppress(FileNotFoundError):
-                tmp.unlink()
-        if getattr(self, "_created", False):
-            # a folder this run created and left empty goes too; one with anything in it stays
-            with contextlib.suppress(OSError):
-                self.out_dir.rmdir()
-
-    def __exit__(self, exc_type, exc, tb) -> None:
-        if not self._committed:
-            self.abort()
+#: Every command writes its output folder through this one class (SPEC 5's output-folder rules: one
+#: run per folder, a manifest of its files, a lock, inputs outside, nothing left by a failed run).
+StagedOutputs = RunFolder
 
 
 #: Model-file flags (argparse destinations) and the config fields they fill: the SAM2 segmenter

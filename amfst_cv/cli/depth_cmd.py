@@ -29,7 +29,8 @@ import numpy as np
 from ..errors import InputError
 from .common import DISPARITY_MODEL_FIELDS, StagedOutputs, build_from_flags, check_out_dir, names_help
 
-__all__ = ["add_parser", "run", "add_stereo_arguments", "open_stereo_depth", "first_pair", "write_png"]
+__all__ = ["add_parser", "run", "add_stereo_arguments", "open_stereo_depth", "first_pair", "write_png",
+           "stereo_inputs"]
 
 
 def add_stereo_arguments(p: argparse.ArgumentParser, *, required: bool) -> None:
@@ -51,6 +52,12 @@ def add_stereo_arguments(p: argparse.ArgumentParser, *, required: bool) -> None:
                    help=f"disparity backend: {names_help(DISPARITY_BACKENDS, 'sgbm')}")
     p.add_argument("--disparity-model", metavar="FILE", default=None,
                    help="ONNX stereo/flow model for --disparity onnx (default: the bundled tiny_stereo.onnx)")
+
+
+def stereo_inputs(args) -> list:
+    """The files and folders a stereo command reads (none may lie inside ``--out``)."""
+    return [getattr(args, name, None) for name in ("input", "right", "calib", "disparity_model", "prompt_points",
+                                                   "sam2_encoder", "sam2_decoder")]
 
 
 def _stereo_geometry_given(args) -> bool:
@@ -139,7 +146,7 @@ def run(args: argparse.Namespace) -> int:
     report = {"input": source.describe(), "frame": args.frame, "rectified": rectifier is not None,
               "disparity": args.disparity, "focal_px": depth.focal_px, "baseline_mm": depth.baseline_mm,
               "doffs_px": depth.doffs_px, "colour_range_mm": [lo, hi], **depth_summary(result.depth_mm)}
-    with StagedOutputs(out) as staged:
+    with StagedOutputs(out, command="depth", inputs=stereo_inputs(args), manifest="depth.json") as staged:
         np.save(staged.path("depth_mm.npy"), result.depth_mm)
         np.save(staged.path("disparity_px.npy"), result.disparity_px)
         write_png(staged.path("depth.png"), with_depth_colour_bar(image, (lo, hi)))

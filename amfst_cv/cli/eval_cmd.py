@@ -16,7 +16,7 @@ from pathlib import Path
 
 from .. import __version__
 from ..errors import InputError
-from .common import check_out_dir, names_help, progress
+from .common import StagedOutputs, check_out_dir, names_help, progress
 
 DEFAULT_TRACKERS = "chain,mfst4,mfst7,amfst3,amfst4,amfst5,amfst6,amfst7"
 HALF_RESOLUTION_SCALE = 0.5
@@ -70,9 +70,8 @@ def _run_tapvid(args: argparse.Namespace) -> int:
     from ..evaluation.runner import json_safe
     from ..evaluation.tapvid import load_tapvid_pickle
     from ..evaluation.tapvid_eval import QUERY_MODES, evaluate_tapvid, tracker_tracks_fn
-    from ..io.atomic import atomic_write_text
 
-    trackers = [t.strip() for t in args.trackers.split(",") if t.strip()]
+    trackers = _tracker_list(args.trackers)
     check_out_dir(args.out)
     for flag, given in (("--stir-json", args.stir_json is not None), ("--half-resolution", args.half_resolution),
                         ("--segmenter", args.segmenter != "none"), ("--dask", args.dask is not None)):
@@ -87,20 +86,22 @@ def _run_tapvid(args: argparse.Namespace) -> int:
             raise InputError(f"--trackers {spec}: {exc}") from exc
     clips = load_tapvid_pickle(args.data)
     modes = QUERY_MODES if args.query_mode == "both" else (args.query_mode,)
-    args.out.mkdir(parents=True, exist_ok=True)
     bar = progress(None, total=len(clips) * len(modes) * len(trackers), desc="eval", quiet=args.quiet, unit="job")
     started = time.perf_counter()
-    try:
-        summary = evaluate_tapvid(clips, runners, args.out, modes=modes, on_video=lambda *a: bar.update(1))
-    finally:
-        bar.close()
-    per_video = summary.pop("per_video")
-    doc = {"tapvid": summary, "per_video": per_video,
-           "meta": {"amfst_cv": __version__, "data": str(args.data), "trackers": trackers, "modes": list(modes),
-                    "videos": len(clips), "resolution": "metrics at 256x256 (TAP-Vid)",
-                    "wall_seconds": time.perf_counter() - started}}
-    doc = json_safe(doc)  # a metric no query could score is NaN: null in strict JSON, n/a on the console
-    atomic_write_text(args.out / "results.json", json.dumps(doc, indent=1, allow_nan=False))
+    with StagedOutputs(args.out, command="eval", inputs=[args.data], manifest="results.json",
+                       expected=("results.json",)) as staged:
+        try:
+            summary = evaluate_tapvid(clips, runners, staged.root, modes=modes, on_video=lambda *a: bar.update(1))
+        finally:
+            bar.close()
+        per_video = summary.pop("per_video")
+        doc = {"tapvid": summary, "per_video": per_video,
+               "meta": {"amfst_cv": __version__, "data": str(args.data), "trackers": trackers, "modes": list(modes),
+                        "videos": len(clips), "resolution": "metrics at 256x256 (TAP-Vid)",
+                        "wall_seconds": time.perf_counter() - started}}
+        doc = json_safe(doc)  # a metric no query could score is NaN: null in strict JSON, n/a on the console
+        staged.path("results.json").write_text(json.dumps(doc, indent=1, allow_nan=False), encoding="utf-8")
+        staged.commit()
     print(f"{'mode':<8} {'tracker':<10} {'AJ':>6} {'OA':>6} {'<d_avg':>7}")
     for mode in modes:
         for name, m in doc["tapvid"][mode].items():
@@ -119,7 +120,7 @@ def run(args: argparse.Namespace) -> int:
     from ..evaluation.runner import EvalConfig, run_evaluation
     from ..evaluation.stir import discover_stir_clips
 
-    trackers = [t.strip() for t in args.trackers.split(",") if t.strip()]
+    trackers = _tracker_list(args.trackers)
     if args.workers < 1:
         raise InputError(f"--workers must be >= 1, got {args.workers}")
     try:
@@ -132,35 +133,39 @@ def run(args: argparse.Namespace) -> int:
     if args.stir_json is not None:
         check_out_dir(args.stir_json)
     clips = discover_stir_clips(args.data)
-    args.out.mkdir(parents=True, exist_ok=True)
     bar = progress(None, total=len(clips) * len(trackers), desc="eval", quiet=args.quiet, unit="job")
 
     def on_record(record: dict, reused: bool) -> None:
         bar.update(1)
-        if record["status"] != "ok":
-            bar.write(f"failed: {record['clip']} ({record['tracker']}): {record['error']}", file=sys.stderr)
+        if record["status"] != "ok":  # said once, as it happens (a long run shows it at once)
+            bar.write(f"amfst eval: failed clip {record['clip']} ({record['tracker']}): {record['error']}",
+                      file=sys.stderr)
 
     started = time.perf_counter()
-    try:
-        records = run_evaluation(clips, trackers, args.out, config=config, workers=args.workers,
-                                 dask_address=args.dask, on_record=on_record)
-    finally:
-        bar.close()
-    wall_s = time.perf_counter() - started
-    report = build_report(records, trackers, latency=config.latency)
-    table3d = stir3d_table(records, trackers)  # one dict for results.json and the console
-    meta = {"amfst_cv": __version__, "data": str(args.data), "trackers": trackers, "config": config.to_dict(),
-            "workers": args.workers, "dask": args.dask, "wall_seconds": wall_s,
-            "finished_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")}
-    write_results_json(args.out / "results.json", report, records, meta=meta, stir3d=table3d)
-    from ..io.atomic import atomic_write_text
-
-    atomic_write_text(args.out / "table.md", format_markdown(report))
-    plotted = any(r["status"] == "ok" for r in records)
-    if plotted:
-        plot_mee_over_duration(args.out / "mee_over_duration.png", records, trackers)
-    if not getattr(args, "no_report", False):
-        _write_report(args.out, report, records, meta, plotted)
+    with StagedOutputs(args.out, command="eval", inputs=[args.data, args.stir_json], manifest="results.json",
+                       expected=("results.json", "table.md")) as staged:
+        out = staged.root
+        try:
+            # the run is staged in a new folder; finished jobs of the run it replaces (or of a killed one) are reused
+            records = run_evaluation(clips, trackers, out, config=config, workers=args.workers,
+                                     dask_address=args.dask, on_record=on_record,
+                                     resume_from=[args.out, *staged.stale_roots])
+        finally:
+            bar.close()
+        wall_s = time.perf_counter() - started
+        report = build_report(records, trackers, latency=config.latency)
+        if not any(r["status"] == "ok" for r in records):
+            raise InputError(f"every one of the {len(records)} job(s) failed (listed above); no results written")
+        table3d = stir3d_table(records, trackers)  # one dict for results.json and the console
+        meta = {"amfst_cv": __version__, "data": str(args.data), "trackers": trackers, "config": config.to_dict(),
+                "workers": args.workers, "dask": args.dask, "wall_seconds": wall_s,
+                "finished_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")}
+        write_results_json(staged.path("results.json"), report, records, meta=meta, stir3d=table3d)
+        staged.path("table.md").write_text(format_markdown(report), encoding="utf-8")
+        plot_mee_over_duration(staged.path("mee_over_duration.png"), records, trackers)
+        if not getattr(args, "no_report", False):
+            _write_report(out, report, records, meta, True)
+        staged.commit()
     if args.stir_json is not None:
         from ..evaluation.stir_json import write_stir_json
 
@@ -173,10 +178,30 @@ def run(args: argparse.Namespace) -> int:
     print(f"{report.n_clips} clips x {len(trackers)} trackers in {wall_s:.1f} s; results in {args.out}")
     if table3d is not None:
         print(format_stir3d_table(table3d, labels=tracker_label))
-    for failure in report.failed:
-        print(f"amfst eval: failed clip {failure['clip']} ({failure['tracker']}): {failure['error']}",
-              file=sys.stderr)
+    if report.failed:
+        print(f"amfst eval: {len(report.failed)} of {len(records)} job(s) failed (listed above); the table holds "
+              f"the others", file=sys.stderr)
     return 2 if report.failed else 0
+
+
+def _tracker_list(text: str) -> list[str]:
+    """``--trackers`` as a list: at least one name, none twice, every name known (checked before any work)."""
+    from ..tracking import parse_tracker_spec
+
+    names = [t.strip() for t in text.split(",")]
+    if not any(names):
+        raise InputError("--trackers: no tracker given")
+    if "" in names:
+        raise InputError(f"--trackers {text!r}: an empty name (two commas in a row, or a comma at an end)")
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise InputError(f"--trackers names {', '.join(twice)} twice")
+    for spec in names:
+        try:
+            parse_tracker_spec(spec)
+        except ValueError as exc:
+            raise InputError(f"--trackers {spec}: {' '.join(str(exc).split())}") from None
+    return names
 
 
 def _write_report(out: Path, report, records, meta: dict, plotted: bool) -> None:

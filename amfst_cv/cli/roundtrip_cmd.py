@@ -81,7 +81,8 @@ def run(args: argparse.Namespace) -> int:
            "trackers": {name: {k: v for k, v in r.items() if k != "return_error_px"}
                         for name, r in results.items() if name != REFERENCE_NAME},
            REFERENCE_NAME: {k: v for k, v in results[REFERENCE_NAME].items() if k != "return_error_px"}}
-    with StagedOutputs(out) as staged:
+    with StagedOutputs(out, command="roundtrip", inputs=[args.input, args.points], manifest="roundtrip.json",
+                       expected=("roundtrip.json", "roundtrip.png")) as staged:
         staged.path("roundtrip.json").write_text(json.dumps(doc, indent=1))
         r = results[first]
         plot_round_trip(frames[0], query, r["return_error_px"], staged.path("roundtrip.png"),

@@ -37,16 +37,12 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
-import shutil
-import tempfile
-from pathlib import Path
 
 import numpy as np
 
 from ..errors import InputError
-from .common import (SAM2_MODEL_FIELDS, StagedOutputs, build_from_flags, check_out_dir, names_help, progress,
-                     remove_stale_staging, staged_prefix)
-from .depth_cmd import add_stereo_arguments, open_stereo_depth, write_png
+from .common import SAM2_MODEL_FIELDS, StagedOutputs, build_from_flags, check_out_dir, names_help, progress
+from .depth_cmd import add_stereo_arguments, open_stereo_depth, stereo_inputs, write_png
 
 __all__ = ["add_parser", "run", "overlay_mask"]
 
@@ -134,45 +130,33 @@ def run(args: argparse.Namespace) -> int:
                          end_frame=args.end_frame)
     rectifier, stage = _segmentation_stage(args, source)
 
-    out.mkdir(parents=True, exist_ok=True)
-    remove_stale_staging(out)
-    staging = Path(tempfile.mkdtemp(prefix=staged_prefix("masks"), dir=out))
     latencies_ms, coverage = [], []
     report = {"input": source.describe(), "segmenter": args.segmenter, "rectified": rectifier is not None,
               "depth": stage.depth is not None}
-    try:
-        with StagedOutputs(out) as staged:
-            with AtomicVideoWriter(staged.path("overlay.mp4"), fps=source.fps, size_wh=source.size_wh,
-                                   crf=REVIEW_H264_CRF, preset=REVIEW_H264_PRESET) as video:
-                # the one per-frame loop, without a tracker: rectify -> segment
-                results = run_pipeline(source, None, None, start_frame=source.start_frame, segment=stage,
-                                       rectify=None if rectifier is None else rectifier.rectify)
-                with contextlib.closing(results):
-                    for r in progress(results, total=source.n_frames, desc="segment", quiet=args.quiet):
-                        if r.index == source.start_frame and stage.depth_prompted:
-                            report["prompt_threshold_mm"] = None if stage.prompts.empty else stage.prompts.threshold_mm
-                        latencies_ms.append(r.segment_s * 1000.0)
-                        coverage.append(float(r.mask.mean()))
-                        write_png(staging / f"{int(r.index):06d}.png", r.mask.astype(np.uint8) * 255)
-                        video.write(overlay_mask(r.frame, r.mask))
-            lat = np.asarray(latencies_ms)
-            report.update({"n_frames": len(latencies_ms), "latency_ms": {
-                "median": float(np.median(lat)), "mean": float(lat.mean()), "p95": float(np.percentile(lat, 95))},
-                "mask_coverage_mean": float(np.mean(coverage)),
-                "segmenter_config": getattr(getattr(stage.segmenter, "config", None), "to_dict", dict)()})
-            staged.path("segment.json").write_text(json.dumps(report, indent=2, default=str) + "\n", encoding="utf-8")
-            staged.commit()
-        final = out / "masks"
-        old = None
-        if final.exists():
-            old = Path(tempfile.mkdtemp(prefix=staged_prefix("masks.old"), dir=out))
-            final.rename(old / "masks")
-        staging.rename(final)
-        if old is not None:
-            shutil.rmtree(old)
-    finally:
-        if staging.exists():
-            shutil.rmtree(staging)
+    with StagedOutputs(out, command="segment", inputs=stereo_inputs(args), manifest="segment.json",
+                       expected=("masks", "overlay.mp4", "segment.json")) as staged:
+        masks = staged.path("masks")
+        masks.mkdir()
+        with AtomicVideoWriter(staged.path("overlay.mp4"), fps=source.fps, size_wh=source.size_wh,
+                               crf=REVIEW_H264_CRF, preset=REVIEW_H264_PRESET) as video:
+            # the one per-frame loop, without a tracker: rectify -> segment
+            results = run_pipeline(source, None, None, start_frame=source.start_frame, segment=stage,
+                                   rectify=None if rectifier is None else rectifier.rectify)
+            with contextlib.closing(results):
+                for r in progress(results, total=source.n_frames, desc="segment", quiet=args.quiet):
+                    if r.index == source.start_frame and stage.depth_prompted:
+                        report["prompt_threshold_mm"] = None if stage.prompts.empty else stage.prompts.threshold_mm
+                    latencies_ms.append(r.segment_s * 1000.0)
+                    coverage.append(float(r.mask.mean()))
+                    write_png(masks / f"{int(r.index):06d}.png", r.mask.astype(np.uint8) * 255)
+                    video.write(overlay_mask(r.frame, r.mask))
+        lat = np.asarray(latencies_ms)
+        report.update({"n_frames": len(latencies_ms), "latency_ms": {
+            "median": float(np.median(lat)), "mean": float(lat.mean()), "p95": float(np.percentile(lat, 95))},
+            "mask_coverage_mean": float(np.mean(coverage)),
+            "segmenter_config": getattr(getattr(stage.segmenter, "config", None), "to_dict", dict)()})
+        staged.path("segment.json").write_text(json.dumps(report, indent=2, default=str) + "\n", encoding="utf-8")
+        staged.commit()
     print(f"{len(latencies_ms)} masks ({args.segmenter}), median {np.median(latencies_ms):.1f} ms/frame, "
           f"mean coverage {np.mean(coverage):.2%} -> {out}")
     return 0

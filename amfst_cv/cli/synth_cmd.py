@@ -15,15 +15,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import shutil
 import sys
-import tempfile
-from pathlib import Path
 
 from ..config import parse_key_values
 from ..errors import InputError
-from .common import check_out_dir, progress, remove_stale_staging, staged_prefix
+from .common import StagedOutputs, check_out_dir, progress
 
 #: ``SynthConfig.PRESETS``, spelt out so that building the parser does not import amfst_cv.synth (about 0.2 s)
 _PRESETS = ("default", "small", "hard")
@@ -78,24 +74,8 @@ def _build_config(args: argparse.Namespace):
         raise InputError(str(exc)) from exc
 
 
-#: File that marks a folder as written by ``amfst synth`` (such a folder may be replaced by a new run).
+#: The synth run's own manifest (config, layout; ``outputs`` is added at commit).
 SYNTH_MARKER = ".amfst-synth.json"
-
-
-def _swap_in(stage: Path, out: Path) -> None:
-    """Replace ``out`` (absent, empty or an earlier synth) by the finished ``stage`` folder."""
-    if not out.exists():
-        os.replace(stage, out)
-        return
-    old = Path(tempfile.mkdtemp(prefix=staged_prefix(out.name + ".old"), dir=out.parent))
-    os.replace(out, old / "previous")
-    try:
-        os.replace(stage, out)
-    except BaseException:
-        os.replace(old / "previous", out)  # put the earlier output back
-        raise
-    finally:
-        shutil.rmtree(old, ignore_errors=True)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -110,31 +90,27 @@ def run(args: argparse.Namespace) -> int:
     n_clips = args.clips if args.stir_layout else 1
     if not args.stir_layout and args.clips != 1:
         raise InputError("--clips needs --stir-layout (a single clip is written without it)")
-    if out.exists() and any(out.iterdir()) and not (out / SYNTH_MARKER).is_file():
-        raise InputError(f"output folder {out} is not empty and holds no earlier amfst synth output; give a new or "
-                         f"empty folder (an earlier synth folder is replaced whole)")
-    # the whole output is written into a staged sibling folder and swapped in at the end, so an
-    # earlier synth's files never mix with this one's and a failed run leaves the old one intact
-    out.parent.mkdir(parents=True, exist_ok=True)
-    remove_stale_staging(out.parent)
-    stage = Path(tempfile.mkdtemp(prefix=staged_prefix(out.name), dir=out.parent))
+    # written into the run folder's staging and committed as one set: an earlier synth's files never
+    # mix with this one's, a failed run leaves the old one intact, and the user's own files stay
     bar = progress(None, total=n_clips * cfg.n_frames, desc="synth", quiet=args.quiet)
     try:
-        if args.stir_layout:
-            seqs = write_stir_layout(stage, [cfg.seed + i for i in range(n_clips)], base_config=cfg,
-                                     write_config=wc, on_frame=bar.update)
-            where = f"{len(seqs)} clip(s) under {out / wc.dir_name}"
-        else:
-            write_clip(stage, cfg, write_config=wc, on_frame=bar.update)
-            truth = load_truth(stage / "gt.npz")
-            where = (f"{out / 'video.mp4'}{' + right.mp4' if wc.stereo else ''} and {out / 'gt.npz'}; "
-                     f"{100 * truth.occluded.any(0).mean():.1f} % of the points are occluded at least once")
-        (stage / SYNTH_MARKER).write_text(json.dumps({"config": cfg.to_dict(), "stir_layout": bool(args.stir_layout),
-                                                      "clips": n_clips}, indent=1) + "\n")
-        _swap_in(stage, out)
-    except BaseException:
-        shutil.rmtree(stage, ignore_errors=True)
-        raise
+        expected = [SYNTH_MARKER] + ([wc.dir_name] if args.stir_layout else
+                                     ["video.mp4", "gt.npz"] + (["right.mp4"] if wc.stereo else []))
+        with StagedOutputs(out, command="synth", manifest=SYNTH_MARKER, expected=expected) as staged:
+            stage = staged.root
+            if args.stir_layout:
+                seqs = write_stir_layout(stage, [cfg.seed + i for i in range(n_clips)], base_config=cfg,
+                                         write_config=wc, on_frame=bar.update)
+                where = f"{len(seqs)} clip(s) under {out / wc.dir_name}"
+            else:
+                write_clip(stage, cfg, write_config=wc, on_frame=bar.update)
+                truth = load_truth(stage / "gt.npz")
+                where = (f"{out / 'video.mp4'}{' + right.mp4' if wc.stereo else ''} and {out / 'gt.npz'}; "
+                         f"{100 * truth.occluded.any(0).mean():.1f} % of the points are occluded at least once")
+            staged.path(SYNTH_MARKER).write_text(json.dumps({"config": cfg.to_dict(),
+                                                             "stir_layout": bool(args.stir_layout),
+                                                             "clips": n_clips}, indent=1) + "\n")
+            staged.commit()
     finally:
         bar.close()
     print(f"amfst synth: wrote {where} ({cfg.n_frames} frames of {cfg.width_px}x{cfg.height_px}, "

@@ -506,7 +506,8 @@ def run(args: argparse.Namespace) -> int:
         rest = frames if rectifier is None else (rectifier.rectify(left, right) for left, right in frames)
         tracked_frames = itertools.chain([first_view], rest)
 
-        with tracker, StagedOutputs(out_dir) as staged:
+        with tracker, StagedOutputs(out_dir, command="track", inputs=_input_paths(args, opts), manifest="run.json",
+                                    expected=OUTPUT_NAMES) as staged:
             want_report = not getattr(args, "no_report", False)
             recorder = DecisionRecorder(source.n_frames, start_frame=source.start_frame) if want_report else None
             meta = {"tracker": kind, "k": k, "flow": flow_name, "parameters": parameters,
@@ -538,6 +539,12 @@ def run(args: argparse.Namespace) -> int:
           f"visible at the end: {int(vis[-1])}; tracker latency median {_fmt_ms(lat['median_ms'])}, "
           f"P95 {_fmt_ms(lat['p95_ms'])}; wrote {', '.join(report['outputs'])} to {out_dir}")
     return 0
+
+
+def _input_paths(args, opts: dict) -> list:
+    """Every file or folder the run reads (none may lie inside --out)."""
+    return [args.input, args.config] + [opts[k] for k in ("right", "calib", "points", *_ONNX_MODEL_FIELDS,
+                                                         "disparity_model", *SAM2_MODEL_FIELDS)]
 
 
 def available_memory_bytes() -> int | None:
@@ -648,7 +655,7 @@ def _track_and_write(frames, source, rectifier, segmentation, first_mask, tracke
     # every output file exists before the first frame (a folder removed mid-run loses them all); the
     # tracks writer finalises onto the staged names, which the staging commit renames; from the first
     # file on, any failure (a signal included) aborts the sinks, which removes what they wrote
-    with aborting(ThreadedSink(TracksSink(staged.out_dir, query_xy, query_frame=start, xyz=xyz,
+    with aborting(ThreadedSink(TracksSink(staged.root, query_xy, query_frame=start, xyz=xyz,
                                           npz_name=staged.path("tracks.npz").name,
                                           csv_name=staged.path("tracks.csv").name),
                                depth=SINK_QUEUE_FRAMES)) as tracks, \

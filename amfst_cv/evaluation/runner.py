@@ -386,12 +386,17 @@ def _write_record(out_dir: Path, job: EvalJob, record: dict[str, Any]) -> None:
     atomic_write_text(result_path(out_dir, job), json.dumps(json_safe(record), indent=1, allow_nan=False) + "\n")
 
 
-def _finished(out_dir: Path, job: EvalJob) -> dict[str, Any] | None:
-    """The stored record of ``job`` if it finished ``ok`` with the same settings, else None."""
+def _finished(out_dir: Path, job: EvalJob, *, other_settings_ok: bool = False) -> dict[str, Any] | None:
+    """The stored record of ``job`` if it finished ``ok`` with the same settings, else None.
+
+    A record made with other settings is an error unless ``other_settings_ok`` (then it is not reused).
+    """
     path = result_path(out_dir, job)
     if not path.is_file():
         return None
     record = _read_record(path)
+    if other_settings_ok and record.get("fingerprint") != job.config.fingerprint(job.tracker):
+        return None
     if record.get("fingerprint") != job.config.fingerprint(job.tracker):
         raise InputError(f"{path} was made with other settings than this run (tracker {job.tracker}); "
                          f"use another --out folder or delete it")
@@ -408,6 +413,7 @@ def run_evaluation(
     dask_address: str | None = None,
     client: Any = None,
     on_record: Callable[[dict[str, Any], bool], None] | None = None,
+    resume_from: Sequence[str | os.PathLike] = (),
 ) -> list[dict[str, Any]]:
     """Run every tracker on every clip, resuming finished jobs, and return all records.
 
@@ -429,6 +435,10 @@ def run_evaluation(
     on_record : callable, optional
         ``on_record(record, reused)`` after each job (progress bars; ``reused``
         is True for a record loaded from a previous run).
+    resume_from : sequence of path-like
+        Earlier runs' folders (holding ``clips/``) whose ``ok`` records made with the same settings
+        are reused and copied into ``OUT/clips/``; records made with other settings there are not
+        reused (the command line stages a run in a new folder and resumes from the one it replaces).
 
     Returns
     -------
@@ -465,6 +475,12 @@ def run_evaluation(
     todo = []
     for job in jobs:
         done = _finished(out, job)
+        for earlier in resume_from:
+            if done is not None:
+                break
+            done = _finished(Path(earlier), job, other_settings_ok=True)
+            if done is not None:
+                _write_record(out, job, done)
         if done is not None:
             records[job.key] = done
             if on_record:
