@@ -16,7 +16,10 @@ import pytest
 from amfst_cv.cli import main
 from amfst_cv.config import Config
 from amfst_cv.flow import FLOW_BACKENDS, PyrLKFlow
+from amfst_cv.io.run_folder import MANIFEST_NAME
 from amfst_cv.io.tracks import Tracks
+
+from run_folders import earlier_run, visible
 
 W, H, N_FRAMES = 96, 80, 6
 SHIFT_XY = (1.0, 0.5)       # true motion, pixels per frame
@@ -121,7 +124,8 @@ def test_mono_outputs_exist_agree_and_follow_the_motion(clips, tmp_path, capsys)
                     "--out", out], capsys)
     assert rc == 0, cap.err
     # no temporaries left; report.html and its PNGs (tests/test_report_html.py) beside the outputs
-    assert sorted(n for n in os.listdir(out) if n != "report.html" and not n.endswith(".png")) == sorted(OUTPUTS)
+    assert sorted(n for n in os.listdir(out) if n not in ("report.html", MANIFEST_NAME) and not n.endswith(".png")
+                  ) == sorted(OUTPUTS)
     npz = Tracks.load_npz(out / "tracks.npz")
     csv_ = Tracks.load_csv(out / "tracks.csv")
     assert npz.positions_xy.shape == (N_FRAMES, npz.n_points, 2) and npz.n_points > 4
@@ -292,11 +296,10 @@ def test_bad_input_exit_2_and_nothing_written(clips, tmp_path, capsys, case, mat
 def test_failure_midway_leaves_no_partial_outputs(clips, tmp_path, capsys):
     """A folder whose 4th image has another size fails while tracking: exit 2, no outputs, old files kept."""
     out = tmp_path / "out"
-    out.mkdir()
-    (out / "run.json").write_text("{}")
+    earlier_run(out, {"run.json": "{}"})
     rc, cap = _run([clips["mixed"], "--grid", GRID_PX, "--out", out], capsys)
     assert rc == 2 and "mixed sizes: 0003.png is 90x80" in cap.err
-    assert sorted(os.listdir(out)) == ["run.json"] and (out / "run.json").read_text() == "{}"
+    assert visible(out) == {"run.json"} and (out / "run.json").read_text() == "{}"
     # a new output folder that stays empty is removed again
     rc, cap = _run([clips["mixed"], "--grid", GRID_PX, "--out", tmp_path / "new"], capsys)
     assert rc == 2 and not (tmp_path / "new").exists()
@@ -465,17 +468,17 @@ def test_staged_outputs_and_out_dir_checks(tmp_path):
         staged.path("y.txt").write_text("new y")
         assert sorted(p.name for p in out.iterdir() if not p.name.startswith(".")) == []   # nothing final yet
         staged.commit()
-    assert (out / "x.txt").read_text() == "new x" and sorted(os.listdir(out)) == ["x.txt", "y.txt"]
+    assert (out / "x.txt").read_text() == "new x" and visible(out) == {"x.txt", "y.txt"}
     with pytest.raises(KeyError):
         with StagedOutputs(out) as staged:
             staged.path("x.txt").write_text("half")
             raise KeyError("crash before commit")
-    assert (out / "x.txt").read_text() == "new x" and sorted(os.listdir(out)) == ["x.txt", "y.txt"]
+    assert (out / "x.txt").read_text() == "new x" and visible(out) == {"x.txt", "y.txt"}
     with pytest.raises(RuntimeError, match="were not written"):
         with StagedOutputs(out) as staged:
             staged.path("z.txt")            # staged but never written
             staged.commit()
-    assert sorted(os.listdir(out)) == ["x.txt", "y.txt"]
+    assert visible(out) == {"x.txt", "y.txt"}
     (tmp_path / "file").write_text("")
     with pytest.raises(InputError, match="is a file"):
         check_out_dir(tmp_path / "file")

@@ -22,6 +22,7 @@ import pytest
 from amfst_cv.cli import main
 
 from browser import chromium, needs_chromium
+from run_folders import visible
 from test_cli_track import _frames, _write_video
 
 N_FRAMES, FPS = 12, 10.0
@@ -95,11 +96,11 @@ def test_track_page_is_written_and_refers_only_to_files_beside_it(runs):
 def test_no_report_writes_no_page(runs, tmp_path):
     out = tmp_path / "plain"
     assert main(["track", runs["clip"], "--grid", str(GRID_PX), "--out", str(out), "--no-report", "-q"]) == 0
-    assert sorted(os.listdir(out)) == ["annotated.mp4", "run.json", "tracks.csv", "tracks.npz"]
+    assert visible(out) == {"annotated.mp4", "run.json", "tracks.csv", "tracks.npz"}
     rt = tmp_path / "rt"
     assert main(["roundtrip", runs["clip"], "--grid", "24", "--max-frames", "4", "--out", str(rt), "--no-report",
                  "-q"]) == 0
-    assert sorted(os.listdir(rt)) == ["roundtrip.json", "roundtrip.png"]
+    assert visible(rt) == {"roundtrip.json", "roundtrip.png"}
 
 
 def test_a_failing_page_leaves_no_partial_output(runs, tmp_path, monkeypatch):
