@@ -6,6 +6,7 @@ tests/test_bad_input_table.py`` rewrites the README section between the markers.
 """
 from __future__ import annotations
 
+import contextlib
 import os
 import pickle
 import re
@@ -49,6 +50,33 @@ def _cases(d: Path):
     pixels = np.full((2, 4, 2), 200.0, np.float32)  # pixel coordinates where normalised ones belong
     (d / "pixels.pkl").write_bytes(pickle.dumps({"clip": {"video": np.zeros((4, 48, 48, 3), np.uint8),
                                                           "points": pixels, "occluded": np.zeros((2, 4), bool)}}))
+    def calib_with(key, value, name):
+        path = d / name
+        fs = cv.FileStorage(str(path), cv.FILE_STORAGE_WRITE)
+        kk = np.array([[100.0, 0, W / 2], [0, 100.0, H / 2], [0, 0, 1]])
+        values = {"M1": kk, "D1": np.zeros((1, 5)), "M2": kk, "D2": np.zeros((1, 5)), "R": np.eye(3),
+                  "T": np.array([[-5.0, 0.0, 0.0]])}
+        values[key] = value
+        for kname, kvalue in values.items():
+            fs.write(kname, kvalue)
+        fs.release()
+        return str(path)
+
+    nan_k = np.array([[100.0, 0, W / 2], [0, np.nan, H / 2], [0, 0, 1]])
+    calib_nan = calib_with("M1", nan_k, "calib_nan.yaml")
+    calib_zero = calib_with("T", np.zeros((1, 3)), "calib_zero_t.yaml")
+    runs = d / "runs"  # earlier outputs a user points a new run at
+    runs.mkdir()
+    inside = _write_video(runs / "annotated.mp4", _frames())
+    frames_dir = d / "frames"
+    frames_dir.mkdir()
+    for i, frame in enumerate(_frames()):
+        cv.imwrite(str(frames_dir / f"{i:04d}.png"), frame)
+    mine = d / "mine"
+    mine.mkdir()
+    (mine / "video.mp4").write_text("a video of mine")
+    (d / "cfg_dir").mkdir()
+    held = d / "held"
     out = str(d / "out")
     return [
         ("missing video", ["track", "missing.mp4", "--out", out]),
@@ -70,7 +98,20 @@ def _cases(d: Path):
         ("--points-view rectified without --calib", ["track", video, "--points", str(d / "pts_out.csv"),
                                                      "--points-view", "rectified", "--out", out]),
         ("bench --json into a missing folder", ["bench", "--json", str(d / "nowhere" / "b.json")]),
-        ("synth into a foreign non-empty folder", ["synth", str(d)]),
+        ("synth over a file amfst did not write", ["synth", str(mine)]),
+        ("input inside --out", ["track", inside, "--out", str(runs)]),
+        ("--out is the input image folder", ["segment", str(frames_dir), "--segmenter", "classical", "--out",
+                                             str(frames_dir)]),
+        ("--out held by a running amfst", ["track", video, "--out", str(held)], lambda: _held(held)),
+        ("--points names a folder", ["track", video, "--points", str(d / "cfg_dir"), "--out", out]),
+        ("--config names a folder", ["track", video, "--config", str(d / "cfg_dir"), "--out", out]),
+        ("calibration matrix with a NaN", ["track", video, "--right", video, "--calib", calib_nan, "--out", out]),
+        ("calibration with a zero baseline", ["track", video, "--right", video, "--calib", calib_zero,
+                                              "--out", out]),
+        ("eval with a tracker named twice", ["eval", str(d / "empty.pkl"), "--trackers", "chain,chain",
+                                             "--out", out]),
+        ("eval with an empty --trackers", ["eval", str(d), "--trackers", "", "--out", out]),
+        ("eval with an unknown tracker", ["eval", str(d), "--trackers", "chain,bogus", "--out", out]),
         ("roundtrip with one frame", ["roundtrip", video, "--max-frames", "1", "--out", out]),
         ("TAP-Vid pickle that would run code", ["eval", str(d / "evil.pkl"), "--trackers", "chain", "--out", out]),
         ("empty TAP-Vid pickle", ["eval", str(d / "empty.pkl"), "--trackers", "chain", "--out", out]),
@@ -78,13 +119,24 @@ def _cases(d: Path):
     ]
 
 
+@contextlib.contextmanager
+def _held(folder: Path):
+    """``folder`` held as a running amfst run holds it (its lock taken)."""
+    from amfst_cv.io.run_folder import RunFolder
+
+    with RunFolder(folder, command="track"):
+        yield
+
+
 def _table(tmp_path, capsys) -> str:
     rows = ["| input | message | exit code |", "|---|---|---|"]
-    for what, argv in _cases(tmp_path):
-        code = main(argv)
+    for what, argv, *holder in _cases(tmp_path):
+        with (holder[0]() if holder else contextlib.nullcontext()):
+            code = main(argv)
         err = capsys.readouterr().err.strip().splitlines()
         message = err[-1] if err else ""
         message = message.replace(str(tmp_path) + os.sep, "").replace(str(tmp_path), ".")
+        message = re.sub(r"\(pid \d+\)", "(pid 4242)", message)  # the holder is this test's process
         message = re.sub(r"\s+", " ", message).replace("|", "\\|")
         rows.append(f"| {what} | `{message}` | {code} |")
         assert code == 2, (what, message)

@@ -96,7 +96,7 @@ def test_load_points_csv_and_npy(tmp_path):
     ("x,y,z\n1,2,3\n", "must have the header 'x,y'"),
     ("x,y\n1,2\n3\n", "line 3: expected 2 columns"),
     ("x,y\n1,two\n", "line 2: not a number"),
-    ("x,y\n1,2\n50,3\n", "1 point\\(s\\) outside the 40x30 image, first at row 1"),
+    ("x,y\n1,2\n50,3\n", "1 point\\(s\\) outside the 40x30 image, first at line 3"),
     ("x,y\nnan,2\n", "non-finite"),
 ])
 def test_load_points_csv_errors(tmp_path, text, match):

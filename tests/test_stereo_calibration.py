@@ -136,7 +136,7 @@ def test_stir_json_wrong_shape_is_named(tmp_path):
 def test_wrong_translation_unit_is_caught(tmp_path):
     path = tmp_path / "calib.json"
     path.write_text(json.dumps(_stir_dict()))
-    with pytest.raises(InputError, match="translation unit"):
+    with pytest.raises(InputError, match="translation T in the file.s unit"):
         load_calibration(path, translation_unit="mm")  # 0.004 mm baseline
 
 

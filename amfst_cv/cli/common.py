@@ -70,6 +70,8 @@ def load_config_file(path: str | os.PathLike) -> dict[str, Any]:
         Missing file, unknown suffix, syntax error, or a top level that is not a table.
     """
     p = Path(path)
+    if p.is_dir():
+        raise InputError(f"config file {p} is a folder, not a file (.toml or .json)")
     if not p.is_file():
         raise InputError(f"config file {p} does not exist")
     suffix = p.suffix.lower()

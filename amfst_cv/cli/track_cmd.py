@@ -82,7 +82,7 @@ import numpy as np
 from ..config import Config
 from ..errors import InputError
 from ..io.annotate import AnnotationStyle
-from ..io.points import FeaturesConfig, FieldOfViewConfig, feature_points, grid_points, load_points
+from ..io.points import FeaturesConfig, FieldOfViewConfig, feature_points, grid_points, load_points, point_location
 from ..evaluation.report_html import REPORT_NAME, DecisionRecorder, build_track_report
 from ..evaluation.run_report import build_run_report, software_versions, write_run_report
 from ..io.video import open_frames
@@ -403,7 +403,8 @@ def _candidate_points(opts: dict, first_input_left: np.ndarray, first_tracked: n
         if not inside.all():
             bad = int(np.flatnonzero(~inside)[0])
             raise InputError(f"points file {opts['points']}: {int((~inside).sum())} point(s) fall outside the "
-                             f"rectified left view, first at row {bad}: ({pts_in[bad, 0]:.1f}, {pts_in[bad, 1]:.1f})")
+                             f"rectified left view, first at {point_location(opts['points'], bad)}: "
+                             f"({pts_in[bad, 0]:.1f}, {pts_in[bad, 1]:.1f})")
         return pts, {"source": "file", "file": str(opts["points"]), "view": "input"}
     if opts["features"] is not None:
         if opts["features"] < 1:

@@ -51,6 +51,7 @@ import csv
 import dataclasses
 import logging
 import os
+import re
 from pathlib import Path
 
 import cv2 as cv
@@ -60,7 +61,7 @@ from .._validate import as_points_xy, check_frame
 from ..config import Config, check_positive, check_range
 from ..errors import InputError
 
-__all__ = ["FieldOfViewConfig", "FeaturesConfig", "field_of_view_mask", "grid_points", "feature_points",
+__all__ = ["point_location", "FieldOfViewConfig", "FeaturesConfig", "field_of_view_mask", "grid_points", "feature_points",
            "load_points"]
 
 log = logging.getLogger(__name__)
@@ -272,16 +273,32 @@ def load_points(path: str | os.PathLike, *, shape_hw: tuple[int, int] | None = N
         values, points outside the frame.
     """
     path = Path(path)
+    if path.is_dir():
+        raise InputError(f"points file {path} is a folder, not a file (CSV with header x,y, or .npy)")
     if not path.is_file():
         raise InputError(f"points file {path} does not exist")
     if path.suffix.lower() == ".npy":
-        arr = _read_npy(path)
+        arr, lines = _read_npy(path), None
     else:
-        arr = _read_csv(path)
+        arr, lines = _read_csv(path)
     try:
         return as_points_xy(arr, name=f"points file {path}", shape_hw=shape_hw)
     except (ValueError, TypeError) as exc:
-        raise InputError(str(exc)) from None
+        message = " ".join(str(exc).split())
+        if lines is not None:  # a CSV's problems are counted in file lines (the header is line 1), like its others
+            message = re.sub(r"at row (\d+)", lambda m: f"at line {lines[int(m.group(1))]}", message)
+        raise InputError(message) from None
+
+
+def point_location(path: str | os.PathLike, index: int) -> str:
+    """Where point ``index`` (0-based) is in its points file: ``line L`` of a CSV (header = line 1), ``row i`` of a .npy.
+
+    The words every message about a points file uses, so that a CSV's problems are counted one way.
+    """
+    path = Path(path)
+    if path.suffix.lower() == ".npy":
+        return f"row {index}"
+    return f"line {_read_csv(path)[1][index]}"
 
 
 def _read_npy(path: Path) -> np.ndarray:
@@ -298,7 +315,7 @@ def _read_npy(path: Path) -> np.ndarray:
     return arr
 
 
-def _read_csv(path: Path) -> np.ndarray:
+def _read_csv(path: Path) -> tuple[np.ndarray, list[int]]:
     try:
         text = path.read_text(encoding="utf-8-sig")  # tolerate a spreadsheet's byte-order mark
     except (OSError, UnicodeDecodeError) as exc:
@@ -321,4 +338,4 @@ def _read_csv(path: Path) -> np.ndarray:
             values[i] = [float(cell) for cell in row]
         except ValueError:
             raise InputError(f"points file {path}, line {line}: not a number in {','.join(row)!r}") from None
-    return values
+    return values, [line for line, _ in rows[1:]]

@@ -107,8 +107,12 @@ class StereoCalibration:
         where = self.source or "StereoCalibration"
         for name in ("camera_matrix_left", "camera_matrix_right", "rotation"):
             value = np.asarray(getattr(self, name), dtype=np.float64)
-            if value.shape != (3, 3) or not np.all(np.isfinite(value)):
-                raise InputError(f"{where}: {name} must be a finite 3x3 matrix, got shape {value.shape}")
+            if value.shape != (3, 3):
+                raise InputError(f"{where}: {name} must be a 3x3 matrix, got shape {value.shape}")
+            if not np.all(np.isfinite(value)):
+                row, col = (int(i) for i in np.argwhere(~np.isfinite(value))[0])
+                raise InputError(f"{where}: {name} holds a non-finite value ({value[row, col]}) at row {row}, "
+                                 f"column {col}")
             object.__setattr__(self, name, value)
         for name in ("dist_left", "dist_right"):
             value = np.asarray(getattr(self, name), dtype=np.float64).reshape(-1)
@@ -130,7 +134,8 @@ class StereoCalibration:
         if not MIN_BASELINE_MM <= b <= MAX_BASELINE_MM:
             raise InputError(
                 f"{where}: baseline {b:.4g} mm is outside [{MIN_BASELINE_MM}, {MAX_BASELINE_MM}] mm; "
-                f"is the translation unit right? (pass translation_unit='mm', 'cm' or 'm')")
+                f"is the translation T in the file's unit? (OpenCV YAML files give T in mm, STIR calib.json "
+                f"in m; a zero T means the two cameras are one)")
 
     @property
     def baseline_mm(self) -> float:
