@@ -16,5 +16,6 @@ def earlier_run(out: Path, files: dict[str, str]) -> None:
 
 
 def visible(out: Path) -> set[str]:
-    """The folder's entries without amfst's own bookkeeping (the manifest; the lock of a killed run)."""
-    return {p.name for p in out.iterdir() if p.name not in (MANIFEST_NAME, LOCK_NAME)} if out.exists() else set()
+    """The folder's entries without amfst's own bookkeeping (the manifest; a killed run's lock and staging)."""
+    return ({p.name for p in out.iterdir() if p.name not in (MANIFEST_NAME, LOCK_NAME) and ".staged-" not in p.name}
+            if out.exists() else set())
