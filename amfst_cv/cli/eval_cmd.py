@@ -1,10 +1,11 @@
 """``amfst eval DATA --trackers ... --out DIR``: the paper's ablation table on STIR-layout clips.
 
-Writes ``DIR/clips/<clip>__<tracker>.json`` (one record per job, as each
-finishes; a rerun with the same ``--out`` resumes), ``DIR/results.json``,
+Writes ``DIR/clips/<clip>__<tracker>.json`` (one record per job; a rerun with the same
+``--out`` reuses the earlier run's records, and a killed run's, made with the same settings), ``DIR/results.json``,
 ``DIR/table.md``, ``DIR/mee_over_duration.png`` and ``DIR/report.html`` (the tables, the plot, the
 clips linking their records, the failures; ``--no-report`` skips it), and prints the table.
-Exit code 2 (bad input) when any clip failed; the table of the other clips is still written.
+Exit code 2 (bad input) when any clip failed; the table of the other clips is still written, and
+nothing when every clip failed. The run is staged and committed as one set (:class:`amfst_cv.io.run_folder.RunFolder`).
 """
 from __future__ import annotations
 

@@ -28,9 +28,9 @@ Decisions
   :class:`~amfst_cv.segmentation.sam2_onnx.SAM2Config`); VALUE is parsed as
   JSON, else taken as a string. ``--sam2-encoder``/``--sam2-decoder`` fill
   the SAM2 model paths.
-- Writes are atomic: masks go to a temporary folder beside ``DIR/masks`` that
-  replaces it only when every frame succeeded; the video and the report are
-  staged and renamed at the end.
+- Writes follow the output-folder rules (:class:`amfst_cv.io.run_folder.RunFolder`):
+  ``masks/``, the video and the report are staged and replace the earlier run's
+  outputs together, only when every frame succeeded.
 """
 from __future__ import annotations
 

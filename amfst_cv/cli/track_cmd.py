@@ -43,8 +43,9 @@ Decisions
 - Everything is validated (input, calibration, points, names, ``k``, output
   folder, config file) before the output folder is touched; outputs are written
   under temporary names and renamed together at the end
-  (:class:`amfst_cv.cli.common.StagedOutputs`), so a failed run leaves no output
-  under a final name and earlier outputs in ``DIR`` survive it.
+  (:class:`amfst_cv.io.run_folder.RunFolder`), so a failed run leaves no output
+  under a final name and earlier outputs in ``DIR`` survive it; a run replaces
+  the earlier run's files (``run.json`` lists them), never the user's.
 
 Config file (``--config``, TOML or JSON): the options above by their long
 name with underscores (``tau_px = 3.0``, ``tracker = "amfst"``, ``grid = 48``,
