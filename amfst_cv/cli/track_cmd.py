@@ -44,8 +44,9 @@ Decisions
 - Everything is validated (input, calibration, points, names, ``k``, output
   folder, config file) before the output folder is touched; outputs are written
   under temporary names and renamed together at the end
-  (:class:`amfst_cv.cli.common.StagedOutputs`), so a failed run leaves no output
-  under a final name and earlier outputs in ``DIR`` survive it.
+  (:class:`amfst_cv.io.run_folder.RunFolder`), so a failed run leaves no output
+  under a final name and earlier outputs in ``DIR`` survive it; a run replaces
+  the earlier run's files (``run.json`` lists them), never the user's.
 
 Config file (``--config``, TOML or JSON): the options above by their long
 name with underscores (``tau_px = 3.0``, ``tracker = "amfst"``, ``grid = 48``,
@@ -83,7 +84,7 @@ import numpy as np
 from ..config import Config
 from ..errors import InputError
 from ..io.annotate import AnnotationStyle
-from ..io.points import FeaturesConfig, FieldOfViewConfig, feature_points, grid_points, load_points
+from ..io.points import FeaturesConfig, FieldOfViewConfig, feature_points, grid_points, load_points, point_location
 from ..evaluation.report_html import REPORT_NAME, DecisionRecorder, build_track_report
 from ..evaluation.run_report import build_run_report, software_versions, write_run_report
 from ..io.video import open_frames
@@ -411,7 +412,8 @@ def _candidate_points(opts: dict, first_input_left: np.ndarray, first_tracked: n
         if not inside.all():
             bad = int(np.flatnonzero(~inside)[0])
             raise InputError(f"points file {opts['points']}: {int((~inside).sum())} point(s) fall outside the "
-                             f"rectified left view, first at row {bad}: ({pts_in[bad, 0]:.1f}, {pts_in[bad, 1]:.1f})")
+                             f"rectified left view, first at {point_location(opts['points'], bad)}: "
+                             f"({pts_in[bad, 0]:.1f}, {pts_in[bad, 1]:.1f})")
         return pts, {"source": "file", "file": str(opts["points"]), "view": "input"}
     if opts["features"] is not None:
         if opts["features"] < 1:
@@ -521,7 +523,8 @@ def run(args: argparse.Namespace, *, on_frame=None) -> int:
         rest = frames if rectifier is None else (rectifier.rectify(left, right) for left, right in frames)
         tracked_frames = itertools.chain([first_view], rest)
 
-        with tracker, StagedOutputs(out_dir) as staged:
+        with tracker, StagedOutputs(out_dir, command="track", inputs=_input_paths(args, opts), manifest="run.json",
+                                    expected=OUTPUT_NAMES) as staged:
             want_report = not getattr(args, "no_report", False)
             recorder = DecisionRecorder(source.n_frames, start_frame=source.start_frame) if want_report else None
             meta = {"tracker": kind, "k": k, "flow": flow_name, "parameters": parameters,
@@ -554,6 +557,12 @@ def run(args: argparse.Namespace, *, on_frame=None) -> int:
           f"visible at the end: {int(vis[-1])}; tracker latency median {_fmt_ms(lat['median_ms'])}, "
           f"P95 {_fmt_ms(lat['p95_ms'])}; wrote {', '.join(report['outputs'])} to {out_dir}")
     return 0
+
+
+def _input_paths(args, opts: dict) -> list:
+    """Every file or folder the run reads (none may lie inside --out)."""
+    return [args.input, args.config] + [opts[k] for k in ("right", "calib", "points", *_ONNX_MODEL_FIELDS,
+                                                         "disparity_model", *SAM2_MODEL_FIELDS)]
 
 
 def available_memory_bytes() -> int | None:
@@ -670,7 +679,7 @@ def _track_and_write(frames, source, rectifier, segmentation, first_mask, tracke
     # every output file exists before the first frame (a folder removed mid-run loses them all); the
     # tracks writer finalises onto the staged names, which the staging commit renames; from the first
     # file on, any failure (a signal included) aborts the sinks, which removes what they wrote
-    with aborting(ThreadedSink(TracksSink(staged.out_dir, query_xy, query_frame=start, xyz=xyz,
+    with aborting(ThreadedSink(TracksSink(staged.root, query_xy, query_frame=start, xyz=xyz,
                                           npz_name=staged.path("tracks.npz").name,
                                           csv_name=staged.path("tracks.csv").name),
                                depth=SINK_QUEUE_FRAMES)) as tracks, \
