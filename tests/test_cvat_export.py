@@ -49,7 +49,8 @@ def test_export_is_listed_and_complete(run_dir):
     run = json.loads((out / "run.json").read_text())
     assert "annotations.xml" in run["outputs"]
     assert run["parameters"]["export"] == "cvat"
-    assert not [p.name for p in out.iterdir() if p.name.startswith(".")]   # no spool or staged file left
+    # no spool or staged file left: only the run folder's manifest is hidden
+    assert [p.name for p in out.iterdir() if p.name.startswith(".")] == [".amfst-run.json"]
     root = ET.parse(out / "annotations.xml").getroot()
     assert root.findtext("version") == "1.1"
     assert root.findtext("meta/task/mode") == "interpolation"

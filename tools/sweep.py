@@ -44,12 +44,12 @@ from bench_core import parse_settings  # noqa: E402
 CONDITIONS: dict[str, tuple[str, tuple, str]] = {
     "zoom": ("zoom_max", (1.0, 1.15, 1.3, 1.45, 1.6, 1.7), "x"),
     "roll": ("roll_max_deg", (0.0, 6.0, 12.0, 18.0, 25.0, 30.0), "deg"),
-    "dwell": ("rest_duration_frac", (0.0, 0.15, 0.3, 0.45, 0.6, 0.75), "clip share (0.75 of 120 = 90 frames)"),
+    "dwell": ("rest_duration_frac", (0.0, 0.1, 0.2, 0.3, 0.4, 0.5), "clip share (0.5 of 80 = 40 frames)"),
     "smoke": ("smoke_alpha_max", (0.0, 0.15, 0.3, 0.45, 0.6, 0.7), "alpha"),
     "jolt": ("shake_amp_frac", (0.0, 0.01, 0.02, 0.03, 0.04, 0.047), "image share (0.047 of 640 = 30 px)"),
     "specular": ("n_light_speculars", (0, 2, 4, 6, 8, 10), "spots"),
     "exposure": ("gain_change", (0.0, 0.2, 0.4, 0.6, 0.8, 0.95), "gain change (smooth, not a jump)"),
-    "push": ("push_amp_over_sigma", (0.0, 0.3, 0.6, 0.9, 1.2, 1.5), "push amplitude / its radius"),
+    "push": ("push_amp_over_sigma", (0.0, 0.4, 0.8, 1.2, 1.6, 2.0), "push amplitude / its radius"),
     "drop": ("drop", (0, 1, 2, 3), "frames dropped between tracked frames"),
 }
 
