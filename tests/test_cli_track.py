@@ -594,3 +594,19 @@ def test_track_builds_the_disparity_through_the_library_factory(clips, tmp_path,
     rc, cap = _run([clips["sbs"], "--sbs", "--calib", clips["calib"], "--segmenter", "test-box", "--disparity-model",
                     str(bundled_model("tiny-stereo")), "--out", tmp_path / "s"], capsys)
     assert rc == 2 and "--disparity-model does not apply to --disparity sgbm" in cap.err
+
+
+def test_glob_picks_the_frames_of_a_mixed_image_folder(tmp_path, capsys):
+    # the hint the image reader gives (choose with --glob) must name a flag track has
+    folder = tmp_path / "frames"
+    folder.mkdir()
+    for i, frame in enumerate(_frames()):
+        cv.imwrite(str(folder / f"f{i:03d}_endo.png"), frame)
+        cv.imwrite(str(folder / f"f{i:03d}_mask.png"), np.zeros(frame.shape[:2], np.uint8))
+    out = tmp_path / "out"
+    assert main(["-q", "track", str(folder), "--glob", "*_endo.png", "--grid", "16", "--no-report",
+                 "--out", str(out)]) == 0
+    tracks = np.load(out / "tracks.npz")
+    assert tracks["positions_xy"].shape[0] == len(_frames())
+    assert main(["-q", "track", str(folder), "--glob", "*_none.png", "--out", str(tmp_path / "o2")]) == 2
+    assert "no image file matches --glob '*_none.png'" in capsys.readouterr().err

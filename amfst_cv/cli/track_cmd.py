@@ -144,6 +144,7 @@ TRACK_OPTIONS: dict[str, Option] = {
     "calib": Option(None, _as_str),
     "start_frame": Option(0, _as_int),
     "end_frame": Option(None, _as_int),
+    "glob": Option(None, _as_str),
     "points": Option(None, _as_str),
     "points_view": Option("input", _as_str),
     "grid": Option(None, _as_int),
@@ -189,6 +190,8 @@ def add_parser(subparsers, common: argparse.ArgumentParser) -> argparse.Argument
                    help=f"first frame (default {TRACK_OPTIONS['start_frame'].default})")
     p.add_argument("--end-frame", type=int, default=None, metavar="E",
                    help="one past the last frame (exclusive; default: to the end)")
+    p.add_argument("--glob", default=None, metavar="PATTERN",
+                   help="image folders: file-name pattern of the frames (e.g. '*_endo.png')")
     pts = p.add_mutually_exclusive_group()
     pts.add_argument("--points", metavar="FILE", default=None,
                      help="query points: CSV with header x,y, .npy (N, 2), or CVAT XML (.xml: frame 0's points "
@@ -482,7 +485,7 @@ def run(args: argparse.Namespace, *, on_frame=None) -> int:
     segmenter = _segmenter_choice(opts, tables)
     _check_session_flags(opts, flow_config, segmenter)
     source = open_frames(args.input, right=opts["right"], sbs=bool(opts["sbs"]), start_frame=opts["start_frame"],
-                         end_frame=opts["end_frame"])
+                         end_frame=opts["end_frame"], glob=opts["glob"])
     rectifier = _rectifier(opts, source)
     segmentation = _segmentation_stage(segmenter, opts, tables, rectifier)
     # frame 0 is decoded and rectified once, here (the query points and the first mask need it); the
