@@ -54,9 +54,10 @@ def test_lk_concurrent_equals_sequential(clip, spec, options, with_masks):
     # the run is not trivial: the bar hides points and they come back
     hidden = np.array([(~s.visible).sum() for s in sequential])
     assert hidden.max() > 10 and (~sequential[-1].visible).sum() < hidden.max()
-    # forward and backward per candidate, plus at most one wide retry pair for the t-1 candidate
+    # forward and backward per candidate, at most one wide retry pair for the t-1 candidate, and per older
+    # candidate at most one wide recovery pair and one second-guess pair
     n_candidates = len(sequential[-1].candidate_frames)
-    assert 2 * n_candidates <= sequential[-1].flow_calls <= 2 * n_candidates + 2
+    assert 2 * n_candidates <= sequential[-1].flow_calls <= 2 * n_candidates + 2 + 4 * (n_candidates - 1)
 
 
 def test_concurrent_flow_seconds_is_wall_time_within_the_step(clip):

@@ -169,7 +169,8 @@ def run_recording(config):
 
 @pytest.mark.parametrize("initial_guess", ["latest", "neighbours"])
 def test_kalman_prior_seeds_the_guess_of_hidden_points(initial_guess):
-    base = dict(tau_px=1.0, coherence_px=0.0, initial_guess=initial_guess)
+    # hidden_follows_guess off: the outputs of hidden points are held, so the guesses show alone what the prior does
+    base = dict(tau_px=1.0, coherence_px=0.0, initial_guess=initial_guess, hidden_follows_guess=False)
     kalman_flow, kalman_steps = run_recording(TrackerConfig(prior="kalman", **base))
     plain_flow, plain_steps = run_recording(TrackerConfig(**base))
     for steps in (kalman_steps, plain_steps):

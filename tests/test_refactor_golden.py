@@ -1,7 +1,9 @@
 """The issue-10 refactor (one pipeline, SequenceState, hooks instead of kind branches) changed no track.
 
-The digests were recorded with the code before the refactor (commit 3b60333) and match after it,
-bit for bit. Floating-point results depend on the OpenCV and numpy builds, so the test runs only with
+The digests were recorded with the code before the refactor (commit 3b60333) and matched after it,
+bit for bit, and after the issue-23 split of the tracking package. The recovery defaults of issue 24
+(``hidden_follows_guess``, ``wide_recovery``, ``second_guess_px``, ``assign_from="all"``) change MFST's and
+A-MFST's tracks on purpose; their digests were recorded again then (chain's did not change). Floating-point results depend on the OpenCV and numpy builds, so the test runs only with
 the versions the digests were recorded with and says so otherwise.
 """
 from __future__ import annotations
@@ -19,8 +21,8 @@ from amfst_cv.tracking import make_tracker
 RECORDED_WITH = ("5.1.0", "2.4.6")  # cv2.__version__, numpy.__version__
 DIGESTS = {
     ("chain", None): "5a4f2f954f7bf452427875ec242a9d341197e4721686f29ad3381ef327725610",
-    ("mfst", 4): "cb344f50fd003f7f7cf3e5b75dfe3f2157cd134018c9d3a7657fe04f9e0aaed9",
-    ("amfst", 4): "762b1e691346babb2f3c3c3f2a16d91de1fea64b19627b8fbe19d7af4801e031",
+    ("mfst", 4): "c187c080890422cd9586cc32dfa29e1d2a8393c3ae028d3a1685ca2977de7b03",
+    ("amfst", 4): "8ac896f361a067cb684990a67a534ced43cb56accb53347f2931ebd8bebca430",
 }
 
 

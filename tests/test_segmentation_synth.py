@@ -88,7 +88,8 @@ def _occluded_mee(scene, name, k, config, masks, flow_config=None):
 # A-MFST4, forward-backward only, 11.6 -> 2.7 px
 @pytest.mark.parametrize("name,k,config,margin", [
     ("chain", 1, None, 0.7),
-    ("amfst", 4, {"initial_guess": "latest", "coherence_px": 0.0}, 0.5)])
+    ("amfst", 4, {"initial_guess": "latest", "coherence_px": 0.0, "wide_recovery": False, "second_guess_px": 0.0,
+                  "hidden_follows_guess": False, "assign_from": "chosen"}, 0.5)])
 def test_mask_lowers_once_occluded_error(scene, name, k, config, margin):
     fb_only = {"max_residual": None}
     without = _occluded_mee(scene, name, k, config, None, fb_only)

@@ -314,10 +314,15 @@ def test_lk_occluder_with_mask_flags_every_covered_point():
     tracks = track_video(frames, query, tracker_from_spec("amfst4"), masks=masks)
     for t in range(1, len(frames)):
         p = np.rint(query + shift[t]).astype(int)
-        under = masks[t][p[:, 1], p[:, 0]]
+        # a point whose true position is under the mask (by more than a pixel: at the edge a correct
+        # prediction rounds either way) is occluded, its predictions land in the mask
+        inner = cv.erode(masks[t].astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+        under = inner[p[:, 1], p[:, 0]]
         if under.any():
-            # a point whose true position is under the mask is occluded (its predictions land in the mask)
             assert (~tracks.visible[t][under]).mean() > 0.95
+        # and no visible point is placed in the mask
+        at = np.rint(tracks.positions_xy[t]).astype(int)
+        assert not masks[t][at[:, 1], at[:, 0]][tracks.visible[t]].any()
     end_err = np.linalg.norm(tracks.positions_xy[-1] - (query + shift[-1]), axis=1)
     assert np.mean(end_err < 2.0) > 0.95
 

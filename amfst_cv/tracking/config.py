@@ -129,10 +129,10 @@ class TrackerConfig(Config):
     wide_retry: bool = True
     anchor_warp: bool = True
     warp_min_distortion: float = 0.05
-    hidden_follows_guess: bool = False
-    wide_recovery: bool = False
-    second_guess_px: float = 0.0
-    assign_from: str = "chosen"
+    hidden_follows_guess: bool = True
+    wide_recovery: bool = True
+    second_guess_px: float = 3.0
+    assign_from: str = "all"
 
     def __post_init__(self) -> None:
         owner = type(self).__name__
