@@ -48,7 +48,7 @@ CONDITIONS: dict[str, tuple[str, tuple, str]] = {
     "smoke": ("smoke_alpha_max", (0.0, 0.15, 0.3, 0.45, 0.6, 0.7), "alpha"),
     "jolt": ("shake_amp_frac", (0.0, 0.01, 0.02, 0.03, 0.04, 0.047), "image share (0.047 of 640 = 30 px)"),
     "specular": ("n_light_speculars", (0, 2, 4, 6, 8, 10), "spots"),
-    "exposure": ("gain_change", (0.0, 0.2, 0.4, 0.6, 0.8, 0.95), "gain change (smooth, not a jump)"),
+    "exposure": ("gain_change", (0.0, 0.2, 0.4, 0.6, 0.8, 0.9), "gain change (smooth, not a jump)"),
     "push": ("push_amp_over_sigma", (0.0, 0.4, 0.8, 1.2, 1.6, 2.0), "push amplitude / its radius"),
     "drop": ("drop", (0, 1, 2, 3), "frames dropped between tracked frames"),
 }
