@@ -3,7 +3,10 @@
 
 Clips: the hand-held apple video, the CholecSeg8k laparoscopic frames (the
 ``*_endo.png`` frames only), the Sintel frames and the SurgT stereo sample's
-left view; with ``--extra`` also any video or image folder given. Each clip is
+left view; with ``--extra`` also any video or image folder given; with
+``--corpus DIR`` also the real public clips that ``tools/corpus/fetch_corpus.py DIR``
+wrote (read from ``DIR/corpus.json``; each row names the clip's split, ``tune`` or
+``report``, and the mean ratios are given per split too). Each clip is
 scored as ``amfst roundtrip`` scores it: a grid (``--grid`` px, the field of
 view of frame 0), forward through the clip, back through the reversed clip,
 the share of all grid points returned within 2/4/8 px, next to OpenCV's
@@ -11,7 +14,8 @@ lk_track recipe computed in the same run.
 
 Usage::
 
-    python tools/roundtrip_corpus.py [--trackers chain amfst4 mfst4] [--grid 32] [--max-frames 60]
+    python tools/roundtrip_corpus.py [--trackers chain mfst4 mfst7 amfst4 amfst7] [--grid 32] [--max-frames 60]
+        [--corpus /tmp/amfst_corpus] [--corpus-split tune|report|all]
         [--set KEY=VALUE ...] [--lk KEY=VALUE ...] [--sparse KEY=VALUE ...] [--json out.json] [--clips apple cholec]
 
 ``--set`` sets a ``TrackerConfig`` field, ``--lk`` an ``LKConfig`` field, ``--sparse`` an ``OnnxSparseConfig``
@@ -50,10 +54,13 @@ REAL_CLIPS = {
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--trackers", nargs="+", default=["chain", "amfst4"],
+    p.add_argument("--trackers", nargs="+", default=["chain", "mfst4", "mfst7", "amfst4", "amfst7"],
                    help="tracker specs; NAME@FLOW picks the flow backend (amfst4@onnx-sparse)")
     p.add_argument("--clips", nargs="+", default=list(REAL_CLIPS))
     p.add_argument("--extra", nargs="*", default=[], help="more videos / image folders (name=path)")
+    p.add_argument("--corpus", default=None, help="folder written by tools/corpus/fetch_corpus.py (its corpus.json)")
+    p.add_argument("--corpus-split", choices=["tune", "report", "all"], default="all",
+                   help="which of the corpus clips to run")
     p.add_argument("--grid", type=int, default=32)
     p.add_argument("--max-frames", type=int, default=None)
     p.add_argument("--set", dest="config", action="append", default=[])
@@ -65,6 +72,15 @@ def main(argv=None) -> int:
     for item in args.extra:
         name, _, path = item.partition("=")
         clips[name] = (Path(path), {})
+    split_of = {}
+    if args.corpus:
+        corpus = Path(args.corpus)
+        manifest = json.loads((corpus / "corpus.json").read_text())
+        for clip in manifest["clips"]:
+            if args.corpus_split != "all" and clip["split"] != args.corpus_split:
+                continue
+            clips[clip["name"]] = (corpus / clip.get("path", f"{clip['name']}/frames"), {})
+            split_of[clip["name"]] = clip["split"]
     config, lk, sparse = parse_settings(args.config), parse_settings(args.lk), parse_settings(args.sparse)
     runners = {}
     for spec in args.trackers:  # "amfst4@onnx-sparse": the flow backend after the tracker
@@ -88,7 +104,8 @@ def main(argv=None) -> int:
         for tracker, r in res.items():
             ratio = r["returned_pct"]["4"] / ref4 if ref4 > 0 else float("nan")
             med = "-" if r["median_return_px"] is None else f"{r['median_return_px']:.2f}"
-            rows.append(f"| {name} ({len(frames)} fr, {r['points']} pts) | {tracker} | {r['far_visible_pct']:.1f} | "
+            label = f"{name} [{split_of[name]}]" if name in split_of else name
+            rows.append(f"| {label} ({len(frames)} fr, {r['points']} pts) | {tracker} | {r['far_visible_pct']:.1f} | "
                         f"{r['returned_pct']['2']:.1f} | {r['returned_pct']['4']:.1f} | {r['returned_pct']['8']:.1f} | "
                         f"{med} | {ratio:.2f} |")
         print(f"{name}: {seconds:.1f} s", file=sys.stderr)
@@ -101,8 +118,19 @@ def main(argv=None) -> int:
                   for c in results if results[c][REFERENCE_NAME]["returned_pct"]["4"] > 0]
         means[tracker] = float(np.mean(ratios)) if ratios else float("nan")
     print("\nmean ratio (≤4 px returned / reference): " + ", ".join(f"{k} {v:.2f}" for k, v in means.items()))
+    split_means = {}
+    for split in ("tune", "report"):
+        names = [c for c in results if split_of.get(c) == split and results[c][REFERENCE_NAME]["returned_pct"]["4"] > 0]
+        if not names:
+            continue
+        split_means[split] = {t: float(np.mean([results[c][t]["returned_pct"]["4"] / results[c][REFERENCE_NAME]
+                                                ["returned_pct"]["4"] for c in names]))
+                              for t in list(runners) + [REFERENCE_NAME]}
+        print(f"mean ratio, corpus {split} clips ({len(names)}): "
+              + ", ".join(f"{k} {v:.2f}" for k, v in split_means[split].items()))
     if args.json:
-        Path(args.json).write_text(json.dumps({"clips": results, "mean_ratio": means}, indent=1))
+        Path(args.json).write_text(json.dumps({"clips": results, "mean_ratio": means, "split": split_of,
+                                                "mean_ratio_by_split": split_means}, indent=1))
     return 0
 
 
