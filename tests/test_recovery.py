@@ -72,3 +72,68 @@ def test_wide_recovery_searches_again_for_hidden_points_only(bar_scene):
     extra = counts[True] - counts[False]
     assert extra > 0
     assert extra <= 2 * 3 * hidden_before
+
+
+class _StickyFlow:
+    """Fake backend of a translating scene whose search sticks to a guess more than 4 px off (no texture there).
+
+    The frame index is in pixel (0, 0); the scene moves ``VELOCITY_XY`` px a frame. A search that starts
+    within 4 px of the true destination finds it; one that starts further stays at its start, 0.5 px
+    off: a near miss the forward-backward test accepts, as LK stuck on a false minimum both ways.
+    """
+
+    VELOCITY_XY = np.array([1.0, 0.5], np.float32)
+    name = "sticky"
+
+    def prepare(self, frame):
+        return int(frame[0, 0, 0])
+
+    def track(self, src, dst, pts_xy, init_xy=None):
+        truth = pts_xy + self.VELOCITY_XY * (dst - src)
+        out = truth.copy()
+        if init_xy is not None:
+            stuck = np.linalg.norm(init_xy - truth, axis=1) > 4.0
+            out[stuck] = init_xy[stuck] + np.float32(0.5)
+        return out.astype(np.float32), np.ones(len(pts_xy), bool)
+
+
+def _corrupted_run(config, wrong_px=15.0, at=5, n_frames=20):
+    """Track 60 points, moving six visible ones ``wrong_px`` off at frame ``at`` (a wrong match)."""
+    g = np.arange(20, 180, 20, dtype=np.float32)
+    query = np.stack(np.meshgrid(g, np.arange(20, 100, 20, dtype=np.float32)), -1).reshape(-1, 2)
+    frames = []
+    for t in range(n_frames):
+        f = np.zeros((120, 240, 3), np.uint8)
+        f[0, 0, 0] = t
+        frames.append(f)
+    tracker = make_tracker("amfst", k=4, flow=_StickyFlow(),
+                           config={"motion": {"model": "none"}, "coherence_px": 0.0, **config})
+    tracker.init(frames[0], query)
+    moved = np.arange(0, 30, 5)
+    for t in range(1, n_frames):
+        step = tracker.track(frames[t])
+        if t == at:
+            arrays = {id(a): a for a in (tracker.state.positions, tracker.memory[t].positions_xy, tracker.state.guess)}
+            for arr in arrays.values():  # the state and the frame record may share one array
+                arr[moved] += np.float32(wrong_px)
+    truth = query + _StickyFlow.VELOCITY_XY * (n_frames - 1)
+    return np.linalg.norm(step.positions_xy[moved] - truth[moved], axis=1), step.visible[moved]
+
+
+def test_second_guess_finds_points_tracked_consistently_wrong():
+    # without the neighbourhood's hypothesis the wrong position guides every later search, frame 0's too
+    stuck, stuck_visible = _corrupted_run({"second_guess_px": 0.0})
+    found, found_visible = _corrupted_run({"second_guess_px": 3.0})
+    assert np.all(stuck > 10.0) and stuck_visible.all()  # wrong, and passing the forward-backward test
+    assert np.all(found < 0.1) and found_visible.all()
+
+
+def test_assign_from_all_lets_a_point_answer_from_the_frame_left_out_of_the_chosen_set(bar_scene):
+    frames, masks, query, _ = bar_scene
+    outside = {}
+    for rule in ("chosen", "all"):
+        tracker = make_tracker("amfst", k=3, config={"assign_from": rule})
+        steps = [r.step for r in pipeline.run(frames, query, tracker, masks=masks)]
+        outside[rule] = sum(int(np.sum(s.visible & ~np.isin(s.source_frame, s.reliable_frames))) for s in steps[1:])
+    assert outside["chosen"] == 0  # the paper: every visible point answers from C*
+    assert outside["all"] > 0
