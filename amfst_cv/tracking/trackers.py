@@ -403,17 +403,24 @@ class Tracker:
             src_ok = points_inside(x_src, self.state.shape_hw)
             x_src = np.where(src_ok[:, None], x_src, x).astype(np.float32)
         inverse = None if warp is None else np.linalg.inv(warp)
-        y, err = self._fb_pass(src_features, features_t, x_src, g, wide, x_ref=x, inverse=inverse, src_ok=src_ok)
-        if second is not None:
-            # the neighbourhood's hypothesis where it disagrees with the point's own: kept where its E is lower
+        # the neighbourhood's hypothesis, where it disagrees with the point's own, rides in the same calls
+        # (LK tracks each point alone, so one call on both sets gives the answers of two)
+        again = np.zeros(0, np.intp)
+        if second is not None and g is not None:
             s_idx = second[idx]
             again = np.flatnonzero(np.isfinite(s_idx[:, 0]))
-            if again.size:
-                y2, e2 = self._fb_pass(src_features, features_t, x_src[again], s_idx[again], wide, x_ref=x[again],
-                                       inverse=inverse, src_ok=None if src_ok is None else src_ok[again])
-                better = e2 < err[again]
-                y[again[better]] = y2[better]
-                err[again[better]] = e2[better]
+        if again.size:
+            y_all, e_all = self._fb_pass(
+                src_features, features_t, np.concatenate([x_src, x_src[again]]),
+                np.concatenate([g, s_idx[again]]), wide, x_ref=np.concatenate([x, x[again]]), inverse=inverse,
+                src_ok=None if src_ok is None else np.concatenate([src_ok, src_ok[again]]))
+            y, err = y_all[:len(x)], e_all[:len(x)]
+            y2, e2 = y_all[len(x):], e_all[len(x):]
+            better = e2 < err[again]  # kept where its E is lower
+            y[again[better]] = y2[better]
+            err[again[better]] = e2[better]
+        else:
+            y, err = self._fb_pass(src_features, features_t, x_src, g, wide, x_ref=x, inverse=inverse, src_ok=src_ok)
         if retry:
             again = np.flatnonzero(~(err <= self.config.tau_px))
             if again.size:
