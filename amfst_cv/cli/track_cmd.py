@@ -2,12 +2,13 @@
 
 ::
 
-    amfst track INPUT [--right VIDEO | --sbs] [--calib FILE] [--start-frame S] [--end-frame E]
+    amfst track INPUT [INPUT ...] [--right VIDEO | --sbs] [--calib FILE] [--start-frame S] [--end-frame E]
                 [--points FILE | --grid PX | --features N] [--tracker {chain,mfst,amfst}] [--frames K]
                 [--tau-px T] [--flow NAME] [--segmenter NAME] [--disparity NAME] [--depth-max-mm Z]
                 [--config FILE] [--export cvat] --out DIR
                 [--flow-model FILE] [--encoder-model FILE] [--points-model FILE]
                 [--sam2-encoder FILE] [--sam2-decoder FILE] [--providers P] [--threads N]
+                [--workers N | --dask ADDRESS]
 
 The per-frame loop is :func:`amfst_cv.pipeline.run`: decode
 (:func:`amfst_cv.io.video.open_frames`, streaming) and rectify the stereo pair
@@ -24,6 +25,10 @@ Outputs in ``DIR``: ``tracks.npz``, ``tracks.csv`` (:class:`amfst_cv.io.tracks.T
 ``report.html`` with its PNG plots (:mod:`amfst_cv.evaluation.report_html`; the reliable sets and a few
 frames' EPE matrices are collected during the loop by a ``DecisionRecorder``), and with ``--export cvat``
 ``annotations.xml`` (CVAT for video 1.1, :mod:`amfst_cv.io.cvat`, streamed by a sink like the others).
+
+Several inputs (``amfst track A.mp4 B.mp4 --out DIR``): each is tracked by this same code into
+``DIR/<stem>/`` (a run folder of its own), over local processes (``--workers``) or a Dask cluster
+(``--dask``), and ``DIR`` gets ``summary.json`` and ``summary.md``: :mod:`amfst_cv.cli.batch`.
 
 Decisions
 ---------
@@ -179,7 +184,9 @@ def add_parser(subparsers, common: argparse.ArgumentParser) -> argparse.Argument
         "track", parents=[common], help="track points through a video; write tracks, annotated video, report",
         description="Track tissue points through a mono or stereo video (A-MFST, MFST or chain) and write "
                     "tracks.npz, tracks.csv, annotated.mp4 and run.json into --out.")
-    p.add_argument("input", metavar="INPUT", help="video file or folder of images (left view for stereo)")
+    p.add_argument("input", metavar="INPUT", nargs="+",
+                   help="video file or folder of images (left view for stereo); several: each is tracked into "
+                        "DIR/<stem>/ with the same options, plus DIR/summary.json and DIR/summary.md")
     stereo = p.add_mutually_exclusive_group()
     stereo.add_argument("--right", metavar="VIDEO", default=None, help="right view (video file or image folder)")
     stereo.add_argument("--sbs", action="store_true", default=None,
@@ -243,6 +250,12 @@ def add_parser(subparsers, common: argparse.ArgumentParser) -> argparse.Argument
                            f"{','.join(SessionConfig().providers)})")
     onnx.add_argument("--threads", type=int, default=None, metavar="N",
                       help="onnxruntime intra-op threads of every ONNX plug-in (0 = all cores)")
+    many = p.add_argument_group("many inputs (amfst track A B C --out DIR)")
+    many.add_argument("--workers", type=int, default=1, metavar="N",
+                      help="track up to N inputs side by side in local processes (default: %(default)s)")
+    many.add_argument("--dask", metavar="ADDRESS", default=None,
+                      help="track the inputs on a Dask distributed scheduler, e.g. tcp://host:8786 (the workers "
+                           "must see the inputs and DIR at the same paths)")
     p.set_defaults(run=run)
     return p
 
@@ -452,9 +465,28 @@ def run(args: argparse.Namespace, *, on_frame=None) -> int:
 
     ``on_frame(result, n_frames)``, when given, is called after every tracked frame with the
     :class:`~amfst_cv.pipeline.FrameResult` and the expected frame count (``amfst app``'s progress).
+    Several inputs go to :func:`amfst_cv.cli.batch.run_batch` (``DIR/<stem>/`` each and a summary);
+    one input is tracked here into ``DIR`` itself.
     """
-    wall_start = time.perf_counter()
-    started = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
+    inputs = list(args.input) if isinstance(args.input, (list, tuple)) else [args.input]
+    if len(inputs) > 1:
+        from .batch import run_batch
+
+        return run_batch(args, inputs)
+    if getattr(args, "dask", None) is not None:
+        raise InputError("--dask spreads several inputs over a cluster; with one INPUT the run is in this process "
+                         "(drop --dask, or give more inputs)")
+    one = argparse.Namespace(**vars(args))
+    one.input = inputs[0]
+    return _run_one(one, on_frame=on_frame)
+
+
+def _settings(args: argparse.Namespace) -> tuple[dict, dict, list[str]]:
+    """The options (command line over ``--config`` over defaults), the config tables and the export files.
+
+    Raises :class:`InputError` on what can be told without any input: a missing ``--out``, options that
+    exclude each other, an unknown export format.
+    """
     file_values = load_config_file(args.config) if args.config else {}
     opts = resolve_options(args, TRACK_OPTIONS, file_values, tables=_TABLES,
                            source=f"config file {args.config}" if args.config else "config")
@@ -468,22 +500,49 @@ def run(args: argparse.Namespace, *, on_frame=None) -> int:
     if opts["export"] is not None and opts["export"] not in EXPORTS:
         raise InputError(f"--export: unknown format {opts['export']!r}; use {', '.join(EXPORTS)}")
     exports = [EXPORTS[opts["export"]]] if opts["export"] is not None else []
+    return opts, tables, exports
 
-    # --- validate everything before touching the output folder ---
-    out_dir = check_out_dir(opts["out"])
+
+def _choices(opts: dict, tables: dict) -> dict[str, Any]:
+    """Tracker, flow backend, configurations and segmenter from the options, validated (no input read)."""
     kind, k, tracker_extra = _tracker_choice(opts)
     flow = _flow_choice(opts, tables)
-    flow_name, flow_config = opts["flow"], getattr(flow, "config", None)
     tracker_values = dict(tables.get("tracker_config") or {})
     tracker_values.update(tracker_extra.get("config", {}))
     if opts["tau_px"] is not None:
         tracker_values["tau_px"] = opts["tau_px"]
-    from ..tracking import make_tracker
-
     tracker_config = _config_from(TrackerConfig, tracker_values, "tracker configuration")
     style = _config_from(AnnotationStyle, tables.get("annotation"), "[annotation]")
     segmenter = _segmenter_choice(opts, tables)
-    _check_session_flags(opts, flow_config, segmenter)
+    _check_session_flags(opts, getattr(flow, "config", None), segmenter)
+    return {"kind": kind, "k": k, "tracker_extra": tracker_extra, "flow": flow, "tracker_config": tracker_config,
+            "style": style, "segmenter": segmenter}
+
+
+def check_shared_options(args: argparse.Namespace) -> dict:
+    """Validate everything that does not depend on the input, as one run would (for many inputs).
+
+    Returns the resolved options (``out`` included).
+    """
+    opts, tables, _exports = _settings(args)
+    _choices(opts, tables)
+    return opts
+
+
+def _run_one(args: argparse.Namespace, *, on_frame=None) -> int:
+    """Track the one input ``args.input`` into ``--out``."""
+    wall_start = time.perf_counter()
+    started = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
+    opts, tables, exports = _settings(args)
+
+    # --- validate everything before touching the output folder ---
+    out_dir = check_out_dir(opts["out"])
+    chosen = _choices(opts, tables)
+    kind, k, tracker_extra, flow = chosen["kind"], chosen["k"], chosen["tracker_extra"], chosen["flow"]
+    flow_name, flow_config = opts["flow"], getattr(flow, "config", None)
+    tracker_config, style, segmenter = chosen["tracker_config"], chosen["style"], chosen["segmenter"]
+    from ..tracking import make_tracker
+
     source = open_frames(args.input, right=opts["right"], sbs=bool(opts["sbs"]), start_frame=opts["start_frame"],
                          end_frame=opts["end_frame"], glob=opts["glob"])
     rectifier = _rectifier(opts, source)

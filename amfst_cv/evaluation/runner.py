@@ -55,6 +55,9 @@ Jobs are independent, so they are mapped over a pool; no scheduler of our own:
 - ``dask_address``/``client``: Dask distributed (``client.submit`` +
   ``distributed.as_completed``), for a cluster or a ``LocalCluster``.
 
+:func:`map_jobs` is that choice for any picklable job function; ``amfst track A B C`` maps its
+inputs through it too (:mod:`amfst_cv.cli.batch`).
+
 Every job sets ``cv.setNumThreads(config.opencv_threads)`` (default 1) first:
 parallelism comes from running clips side by side, and OpenCV's own thread
 pool in every worker would oversubscribe the cores. The numbers do not depend
@@ -86,8 +89,8 @@ from .stir import SCALE_RULES, STIRClip, discover_stir_clips, load_stir_clip
 from .stir_metrics import score_stir_clip, zero_motion_control
 from .track_metrics import endpoint_errors, once_occluded, track_metrics
 
-__all__ = ["EvalConfig", "EvalJob", "run_job", "run_evaluation", "result_path", "load_records", "json_safe", "RECORD_VERSION",
-           "CLIPS_DIR"]
+__all__ = ["EvalConfig", "EvalJob", "run_job", "run_evaluation", "map_jobs", "result_path", "load_records", "json_safe",
+           "RECORD_VERSION", "CLIPS_DIR"]
 
 log = logging.getLogger(__name__)
 
@@ -497,21 +500,38 @@ def run_evaluation(
             on_record(record, False)
 
     if todo:
-        if client is not None or dask_address is not None:
-            _run_dask(todo, finish, client=client, address=dask_address)
-        elif workers == 1:
-            for job in todo:
-                finish(job, run_job(job))
-        else:
-            _run_pool(todo, finish, workers=workers, opencv_threads=config.opencv_threads)
+        map_jobs(run_job, todo, finish, workers=workers, dask_address=dask_address, client=client,
+                 opencv_threads=config.opencv_threads,
+                 key=lambda job: f"amfst-eval-{job.key}-{job.config.fingerprint(job.tracker)}")
     return [records[job.key] for job in jobs]
 
 
-def _run_pool(jobs: list[EvalJob], finish, *, workers: int, opencv_threads: int) -> None:
+def map_jobs(fn: Callable[[Any], Any], jobs: Sequence[Any], finish: Callable[[Any, Any], None], *, workers: int = 1,
+             dask_address: str | None = None, client: Any = None, opencv_threads: int = 1,
+             key: Callable[[Any], str] | None = None) -> None:
+    """Call ``finish(job, fn(job))`` for every job, in the order jobs finish (the one pool of ``amfst``).
+
+    ``fn`` (a module-level function) and the jobs must pickle. ``client``/``dask_address``: on Dask
+    (``key(job)`` names a task; pure=False); else ``workers == 1`` runs in this process, one job after
+    the other, and ``workers > 1`` in a ``spawn`` process pool whose workers call
+    ``cv.setNumThreads(opencv_threads)`` first. An exception ``fn`` raises stops the run (pending jobs
+    are cancelled): a job that may fail returns its failure instead.
+    """
+    jobs = list(jobs)
+    if client is not None or dask_address is not None:
+        _run_dask(jobs, finish, client=client, address=dask_address, fn=fn, key=key)
+    elif workers == 1:
+        for job in jobs:
+            finish(job, fn(job))
+    else:
+        _run_pool(jobs, finish, workers=workers, opencv_threads=opencv_threads, fn=fn)
+
+
+def _run_pool(jobs: list, finish, *, workers: int, opencv_threads: int, fn=run_job) -> None:
     context = multiprocessing.get_context("spawn")
     with concurrent.futures.ProcessPoolExecutor(max_workers=workers, mp_context=context,
                                                 initializer=_init_worker, initargs=(opencv_threads,)) as pool:
-        futures = {pool.submit(run_job, job): job for job in jobs}
+        futures = {pool.submit(fn, job): job for job in jobs}
         try:
             for future in concurrent.futures.as_completed(futures):
                 finish(futures[future], future.result())
@@ -521,7 +541,7 @@ def _run_pool(jobs: list[EvalJob], finish, *, workers: int, opencv_threads: int)
             raise
 
 
-def _run_dask(jobs: list[EvalJob], finish, *, client=None, address: str | None = None) -> None:
+def _run_dask(jobs: list, finish, *, client=None, address: str | None = None, fn=run_job, key=None) -> None:
     try:
         import distributed
     except ImportError as exc:
@@ -534,8 +554,7 @@ def _run_dask(jobs: list[EvalJob], finish, *, client=None, address: str | None =
         except OSError as exc:
             raise InputError(f"cannot connect to the Dask scheduler at {address}: {exc}") from exc
     try:
-        futures = {client.submit(run_job, job, key=f"amfst-eval-{job.key}-{job.config.fingerprint(job.tracker)}",
-                                 pure=False): job for job in jobs}
+        futures = {client.submit(fn, job, key=None if key is None else key(job), pure=False): job for job in jobs}
         try:
             for future in distributed.as_completed(list(futures)):
                 finish(futures[future], future.result())
