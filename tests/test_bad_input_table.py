@@ -77,6 +77,8 @@ def _cases(d: Path):
     (mine / "video.mp4").write_text("a video of mine")
     (d / "cfg_dir").mkdir()
     held = d / "held"
+    (d / "more").mkdir()
+    twin = _write_video(d / "more" / "clip.mp4", _frames())
     out = str(d / "out")
     return [
         ("missing video", ["track", "missing.mp4", "--out", out]),
@@ -91,6 +93,7 @@ def _cases(d: Path):
         ("points file without an x,y header", ["track", video, "--points", str(d / "pts_header.csv"),
                                                "--out", out]),
         ("unknown tracker", ["track", video, "--tracker", "foo", "--out", out]),
+        ("two inputs with the same name", ["track", video, twin, "--out", out]),
         ("unknown config key", ["track", video, "--config", str(d / "cfg.toml"), "--out", out]),
         ("ONNX sparse flow with one of its two models", ["track", video, "--flow", "onnx-sparse",
                                                           "--encoder-model", str(d / "cfg.toml"), "--out", out]),

@@ -103,7 +103,7 @@ def test_all_inputs_ok_exit_0(clips, tmp_path, capsys):
 
 
 @pytest.mark.parametrize("case, match", [
-    ("same_stem", "would all write DIR/a/"),
+    ("same_stem", "the same name without suffix"),
     ("right", "--right VIDEO is the right view of one INPUT"),
     ("workers_and_dask", "not both"),
     ("one_input_dask", "--dask spreads several inputs"),

@@ -133,15 +133,15 @@ def track_job(job: TrackJob) -> dict[str, Any]:
     return row
 
 
-def _check_stems(inputs: Sequence[str], stems: Sequence[str]) -> None:
+def _check_stems(inputs: Sequence[str], stems: Sequence[str], out: Path) -> None:
     by_stem = collections.defaultdict(list)
     for inp, stem in zip(inputs, stems):
         by_stem[stem].append(inp)
     same = {stem: paths for stem, paths in by_stem.items() if len(paths) > 1}
     if same:
         stem, paths = next(iter(same.items()))
-        raise InputError(f"inputs {', '.join(paths)} would all write DIR/{stem}/ (the same name without suffix); "
-                         f"rename or link one of them")
+        raise InputError(f"inputs {', '.join(paths)} have the same name without suffix and would be tracked into "
+                         f"the same folder {out / stem}; rename or link one of them")
     for inp, stem in zip(inputs, stems):
         if not stem or stem in (".", "..") or stem in SUMMARY_NAMES or stem.startswith("."):
             raise InputError(f"input {inp}: its name {stem!r} cannot be an output folder beside the summary; "
@@ -184,7 +184,7 @@ def run_batch(args: argparse.Namespace, inputs: Sequence[str]) -> int:
     out = check_out_dir(opts["out"])
     inputs = [str(p) for p in inputs]
     stems = [stem_of(p) for p in inputs]
-    _check_stems(inputs, stems)
+    _check_stems(inputs, stems, out)
 
     shared = {k: v for k, v in vars(args).items() if k not in _NOT_PASSED}
     for name in _PATH_OPTIONS:
