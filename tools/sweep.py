@@ -49,7 +49,7 @@ CONDITIONS: dict[str, tuple[str, tuple, str]] = {
     "jolt": ("shake_amp_frac", (0.0, 0.01, 0.02, 0.03, 0.04, 0.047), "image share (0.047 of 640 = 30 px)"),
     "specular": ("n_light_speculars", (0, 2, 4, 6, 8, 10), "spots"),
     "exposure": ("gain_change", (0.0, 0.2, 0.4, 0.6, 0.8, 0.9), "gain change (smooth, not a jump)"),
-    "push": ("push_amp_over_sigma", (0.0, 0.4, 0.8, 1.2, 1.6, 2.0), "push amplitude / its radius"),
+    "push": ("push_amp_over_sigma", (0.0, 0.2, 0.4, 0.6, 0.8, 1.0), "push amplitude / its radius"),
     "drop": ("drop", (0, 1, 2, 3), "frames dropped between tracked frames"),
 }
 
@@ -63,8 +63,8 @@ def base_config(seed: int, n_frames: int) -> dict:
             "zoom_max": 1.1, "roll_max_deg": 3.0, "n_passes": 2}
 
 
-def make_clip(condition: str, severity, seed: int, n_frames: int):
-    """Frames, truth tracks (T, N, 2), truth occlusion (T, N) and the query (N, 2) of one sweep point."""
+def _clip_config(condition: str, severity, seed: int, n_frames: int) -> SynthConfig:
+    """The validated clip configuration of one sweep point."""
     field = CONDITIONS[condition][0]
     values = base_config(seed, n_frames * (1 + (severity if field == "drop" else 0)))
     if field == "shake_amp_frac" and severity > 0:
@@ -72,7 +72,13 @@ def make_clip(condition: str, severity, seed: int, n_frames: int):
     if field != "drop":
         values[field] = severity
     values["zoom_end"] = min(1.08, values["zoom_max"])  # the zoom's end value may not pass its peak
-    clip = SyntheticClip(SynthConfig.from_dict(values))
+    return SynthConfig.from_dict(values)
+
+
+def make_clip(condition: str, severity, seed: int, n_frames: int):
+    """Frames, truth tracks (T, N, 2), truth occlusion (T, N) and the query (N, 2) of one sweep point."""
+    field = CONDITIONS[condition][0]
+    clip = SyntheticClip(_clip_config(condition, severity, seed, n_frames))
     step = 1 + (severity if field == "drop" else 0)
     keep = np.arange(0, clip.n_frames, step)
     frames = [clip.frame(int(t)) for t in keep]
@@ -87,9 +93,14 @@ def main(argv=None) -> int:
     p.add_argument("--trackers", nargs="+", default=["chain", "mfst4", "mfst7", "amfst4", "amfst7"])
     p.add_argument("--set", dest="config", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--frames", type=int, default=80, help="tracked frames per clip")
+    p.add_argument("--include", nargs="*", type=Path, default=[],
+                   help="earlier sweep.json files whose runs join the table and the plot")
     args = p.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     config = parse_settings(args.config)
+    for condition in args.conditions:  # every severity must make a valid clip before hours are spent
+        for severity in CONDITIONS[condition][1]:
+            _clip_config(condition, severity, 0, args.frames)
     runs = []
     t0 = time.perf_counter()
     for condition in args.conditions:
@@ -106,9 +117,17 @@ def main(argv=None) -> int:
                     runs.append({"condition": condition, "severity": severity, "seed": 1000 + s, "tracker": spec,
                                  "d_avg": m.end_delta_avg, "false_hidden_pct": m.false_hidden_pct,
                                  "occ_mee_px": m.occluded_end_mee_px})
+            _save(args.out / "sweep.partial.json", config, args, runs)  # a stopped sweep keeps what it measured
             print(f"{condition} {severity}: " + "  ".join(
                 f"{spec} {np.mean([r['d_avg'] for r in runs if r['condition'] == condition and r['severity'] == severity and r['tracker'] == spec]):5.1f}"
                 for spec in args.trackers) + f"   ({time.perf_counter() - t0:.0f} s)", flush=True)
+    conditions = list(args.conditions)
+    for earlier in args.include:
+        doc = json.loads(earlier.read_text())
+        kept = [c for c in doc["conditions"] if c not in conditions]
+        runs += [r for r in doc["runs"] if r["condition"] in kept]
+        conditions = kept + conditions
+    args.conditions = [c for c in CONDITIONS if c in conditions]
     (args.out / "sweep.json").write_text(json.dumps({"config": config, "frames": args.frames, "seeds": args.seeds,
                                                      "conditions": {c: CONDITIONS[c] for c in args.conditions},
                                                      "runs": runs}, indent=1))
@@ -125,6 +144,11 @@ def main(argv=None) -> int:
             print(f"| {condition} | {spec} | {' / '.join(f'{m:.1f}' for m in means)} | "
                   f"{drops[worst]:+.1f} at {sev[worst]} -> {sev[worst + 1]} |")
     return 0
+
+
+def _save(path: Path, config: dict, args, runs: list) -> None:
+    path.write_text(json.dumps({"config": config, "frames": args.frames, "seeds": args.seeds,
+                                "conditions": {c: CONDITIONS[c] for c in args.conditions}, "runs": runs}, indent=1))
 
 
 def _plot(runs, conditions, trackers, path: Path) -> None:
