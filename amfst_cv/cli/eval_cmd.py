@@ -6,10 +6,22 @@ Writes ``DIR/clips/<clip>__<tracker>.json`` (one record per job; a rerun with th
 clips linking their records, the failures; ``--no-report`` skips it), and prints the table.
 Exit code 2 (bad input) when any clip failed; the table of the other clips is still written, and
 nothing when every clip failed. The run is staged and committed as one set (:class:`amfst_cv.io.run_folder.RunFolder`).
+
+``--stir-json DIR`` (the files STIR's official scorer reads) is a second run folder with the same
+rules: its own manifest (``DIR/.amfst-run.json``) and lock, an earlier run's scorer files replaced
+and no more (a tracker dropped from ``--trackers`` leaves no ``positions_<old>.json``), the user's
+files untouched, DATA inside it refused. ``DIR`` must be apart from ``--out`` (the same folder, or
+one inside the other, is exit 2). Both folders are staged during the run; when everything is
+written, both are checked (no user's file in the way), ``OUT`` is committed and ``DIR`` right
+after. A failure before the commits (a bad input, every clip failed, a user's file in ``DIR``)
+leaves both folders as they were. Only a process killed between the two commits leaves ``OUT``
+new and ``DIR`` the earlier run's complete set; running the same command again reuses ``OUT``'s
+records and brings ``DIR`` up to date.
 """
 from __future__ import annotations
 
 import argparse
+import contextlib
 import datetime
 import sys
 import time
@@ -48,7 +60,8 @@ def add_parser(subparsers, common) -> None:
     p.add_argument("--stir-json", type=Path, default=None, metavar="DIR",
                    help="also write what STIR's official scorer reads into DIR: positions_<tracker>.json, "
                         "gt_positions_start.json, gt_positions_end.json, latency_<tracker>.json (keys "
-                        "str(DATA/<dir>/left/seqNN))")
+                        "str(DATA/<dir>/left/seqNN)); a run folder of its own, apart from --out: a new run replaces "
+                        "the earlier run's scorer files there and leaves other files alone")
     p.add_argument("--no-dense-truth", action="store_true",
                    help="ignore gt.npz dense truth (skips the occluded-point columns and their second run)")
     p.add_argument("--workers", type=int, default=1, help="parallel processes over clips (default: %(default)s)")
@@ -132,7 +145,7 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(str(exc)) from exc
     check_out_dir(args.out)
     if args.stir_json is not None:
-        check_out_dir(args.stir_json)
+        _check_stir_json_dir(args.stir_json, args.out)
     clips = discover_stir_clips(args.data)
     bar = progress(None, total=len(clips) * len(trackers), desc="eval", quiet=args.quiet, unit="job")
 
@@ -143,8 +156,16 @@ def run(args: argparse.Namespace) -> int:
                       file=sys.stderr)
 
     started = time.perf_counter()
-    with StagedOutputs(args.out, command="eval", inputs=[args.data, args.stir_json], manifest="results.json",
-                       expected=("results.json", "table.md")) as staged:
+    with contextlib.ExitStack() as folders:
+        staged = folders.enter_context(StagedOutputs(args.out, command="eval", inputs=[args.data],
+                                                     manifest="results.json", expected=("results.json", "table.md")))
+        scorer = None
+        if args.stir_json is not None:  # a run folder of its own (SPEC 5), staged beside OUT's run
+            from ..evaluation.stir_json import stir_json_names
+
+            scorer = folders.enter_context(StagedOutputs(args.stir_json, command="eval --stir-json",
+                                                         inputs=[args.data], expected=stir_json_names(trackers),
+                                                         flag="--stir-json"))
         out = staged.root
         try:
             # the run is staged in a new folder; finished jobs of the run it replaces (or of a killed one) are reused
@@ -166,12 +187,16 @@ def run(args: argparse.Namespace) -> int:
         plot_mee_over_duration(staged.path("mee_over_duration.png"), records, trackers)
         if not getattr(args, "no_report", False):
             _write_report(out, report, records, meta, True)
-        staged.commit()
-    if args.stir_json is not None:
-        from ..evaluation.stir_json import write_stir_json
+        written = []
+        if scorer is not None:
+            from ..evaluation.stir_json import write_stir_json
 
-        args.stir_json.mkdir(parents=True, exist_ok=True)
-        written = write_stir_json(args.stir_json, args.data, records)
+            written = write_stir_json(scorer.root, args.data, records, path_for=scorer.path)
+            scorer.check_commit()  # a user's file in the way refuses the run before OUT changes
+        staged.commit()
+        if scorer is not None:
+            scorer.commit()
+    if args.stir_json is not None:
         print(f"STIR scorer files in {args.stir_json}: {', '.join(p.name for p in written)}")
     print(format_table(report))
     for note in report.notes:
@@ -183,6 +208,18 @@ def run(args: argparse.Namespace) -> int:
         print(f"amfst eval: {len(report.failed)} of {len(records)} job(s) failed (listed above); the table holds "
               f"the others", file=sys.stderr)
     return 2 if report.failed else 0
+
+
+def _check_stir_json_dir(stir_json: Path, out: Path) -> None:
+    """``--stir-json DIR``: a writable folder apart from ``--out`` (neither the same nor one inside the other)."""
+    from ..io.run_folder import check_folder
+
+    check_folder(stir_json, "--stir-json")
+    a, b = stir_json.resolve(), out.resolve()
+    if a == b or a in b.parents or b in a.parents:
+        how = "is" if a == b else ("holds" if a in b.parents else "lies inside")
+        raise InputError(f"--stir-json {stir_json} {how} the --out folder {out}: each is a run folder of its own "
+                         f"(SPEC 5); give two separate folders")
 
 
 def _tracker_list(text: str) -> list[str]:

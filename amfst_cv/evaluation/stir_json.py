@@ -30,12 +30,20 @@ import json
 import math
 import os
 from pathlib import Path
-from typing import Iterable, Mapping
+from typing import Callable, Iterable, Mapping
 
 from ..errors import InputError
 from ..io.atomic import atomic_write_text
 
-__all__ = ["stir_clip_key", "write_stir_json"]
+__all__ = ["stir_clip_key", "write_stir_json", "stir_json_names"]
+
+#: The 2D truth files (always written).
+TRUTH_NAMES = ("gt_positions_start.json", "gt_positions_end.json")
+
+
+def stir_json_names(trackers: Iterable[str]) -> list[str]:
+    """The files :func:`write_stir_json` always writes for ``trackers`` (the 3D ones only come with depth truth)."""
+    return [*TRUTH_NAMES, *(f"{prefix}_{t}.json" for t in trackers for prefix in ("positions", "latency"))]
 
 
 def stir_clip_key(data_root: str | os.PathLike, clip_name: str) -> str:
@@ -43,14 +51,18 @@ def stir_clip_key(data_root: str | os.PathLike, clip_name: str) -> str:
     return str(Path(data_root) / clip_name)
 
 
-def write_stir_json(out_dir: str | os.PathLike, data_root: str | os.PathLike, records: Iterable[Mapping]
-                    ) -> list[Path]:
+def write_stir_json(out_dir: str | os.PathLike, data_root: str | os.PathLike, records: Iterable[Mapping], *,
+                    path_for: Callable[[str], Path] | None = None) -> list[Path]:
     """Write the scorer's files from evaluation records (:func:`~amfst_cv.evaluation.run_job`).
 
     Parameters
     ----------
     out_dir : path-like
-        Folder to write into (must exist).
+        Folder to write into (must exist); each file is written atomically.
+    path_for : callable, optional
+        Where to write the file of a name instead of ``out_dir / name``: ``amfst eval`` passes the
+        staging of its ``--stir-json`` run folder (:meth:`amfst_cv.io.run_folder.RunFolder.path`), so
+        that the files replace an earlier run's as one set, and nothing changes when the run fails.
     data_root : path-like
         The STIR root as the scorer's ``config.json`` ``datadir`` names it.
     records : iterable of mapping
@@ -68,6 +80,7 @@ def write_stir_json(out_dir: str | os.PathLike, data_root: str | os.PathLike, re
         A record from an earlier version lacks the predictions (re-run without resuming).
     """
     out = Path(out_dir)
+    where = path_for if path_for is not None else (lambda name: out / name)
     start, end = {}, {}
     positions: dict[str, dict[str, list]] = {}
     latency: dict[str, dict[str, list]] = {}
@@ -94,20 +107,20 @@ def write_stir_json(out_dir: str | os.PathLike, data_root: str | os.PathLike, re
             end3d[key] = rec["stir3d"]["end_gt_xyz_mm"]
             positions3d.setdefault(rec["tracker"], {})[key] = rec["stir3d"]["end_xyz_mm"]
     written = []
+
+    def write(name: str, text: str) -> None:
+        path = where(name)
+        atomic_write_text(path, text)
+        written.append(path)
+
     if start3d:
         for name, doc in (("gt_3d_positions_start.json", start3d), ("gt_3d_positions_end.json", end3d)):
-            atomic_write_text(out / name, json.dumps(doc))
-            written.append(out / name)
+            write(name, json.dumps(doc))
         for tracker in sorted(positions3d):
-            path = out / f"positions3d_{tracker}.json"
-            atomic_write_text(path, json.dumps(positions3d[tracker]))
-            written.append(path)
-    for name, doc in (("gt_positions_start.json", start), ("gt_positions_end.json", end)):
-        atomic_write_text(out / name, json.dumps(doc))
-        written.append(out / name)
+            write(f"positions3d_{tracker}.json", json.dumps(positions3d[tracker]))
+    for name, doc in zip(TRUTH_NAMES, (start, end)):
+        write(name, json.dumps(doc))
     for tracker in sorted(positions):
         for prefix, doc in (("positions", positions[tracker]), ("latency", latency[tracker])):
-            path = out / f"{prefix}_{tracker}.json"
-            atomic_write_text(path, json.dumps(doc, indent=1 if prefix == "latency" else None))
-            written.append(path)
+            write(f"{prefix}_{tracker}.json", json.dumps(doc, indent=1 if prefix == "latency" else None))
     return written

@@ -48,7 +48,8 @@ except ImportError:  # pragma: no cover - not on Linux
     fcntl = None
 
 __all__ = ["RunFolder", "recover", "MANIFEST_NAME", "LOCK_NAME", "JOURNAL_NAME", "staged_prefix",
-           "remove_stale_staging", "process_alive", "read_outputs", "check_folder"]
+           "remove_stale_staging", "process_alive", "read_outputs", "check_folder", "check_file_outside_runs",
+           "folder_holder"]
 
 #: The machine-readable record of the folder's run: ``{"command", "outputs", "amfst_cv", "finished_utc"}``.
 MANIFEST_NAME = ".amfst-run.json"
@@ -151,7 +152,7 @@ def _utc_now() -> str:
     return datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
 
 
-def check_folder(path: str | os.PathLike) -> Path:
+def check_folder(path: str | os.PathLike, flag: str = "--out") -> Path:
     """Validate an output folder without creating anything.
 
     The folder may exist (it must be a writable folder) or not (its nearest existing ancestor must
@@ -160,10 +161,11 @@ def check_folder(path: str | os.PathLike) -> Path:
     Raises
     ------
     InputError
-        An empty path, the path or an ancestor is a file, or the folder cannot be written.
+        An empty path, the path or an ancestor is a file, or the folder cannot be written
+        (``flag`` names the option that gave the folder).
     """
     if not str(path).strip():
-        raise InputError("the output folder is empty (''): give a folder with --out DIR")
+        raise InputError(f"the output folder is empty (''): give a folder with {flag} DIR")
     out = Path(path)
     if out.exists() and not out.is_dir():
         raise InputError(f"output folder {out} is a file")
@@ -177,11 +179,68 @@ def check_folder(path: str | os.PathLike) -> Path:
     return out
 
 
+def folder_holder(folder: str | os.PathLike) -> int | None:
+    """The pid of the live amfst run that holds ``folder`` (its lock), or None; creates nothing.
+
+    0 when the lock is held but names no pid (it is being written).
+    """
+    path = Path(folder) / LOCK_NAME
+    if fcntl is None:  # pragma: no cover - not on Linux
+        pid = _Lock(Path(folder))._holder()
+        return pid if pid is not None and process_alive(pid) else None
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:  # no lock file (or not a folder): nobody holds it
+        return None
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+        except OSError as exc:
+            if exc.errno not in (errno.EAGAIN, errno.EACCES, errno.EWOULDBLOCK):
+                raise
+            pid = _Lock(Path(folder))._holder()
+            return pid if pid is not None else 0
+        return None  # a dead run's lock: free (the next run takes it over)
+    finally:
+        os.close(fd)  # closing drops the shared lock we took
+
+
+def check_file_outside_runs(path: str | os.PathLike, flag: str) -> Path:
+    """Refuse a single output file (``amfst bench --json FILE``) that an amfst run folder owns.
+
+    The file, or the folder it lies in, must not be an output an amfst run recorded in a folder
+    above it (a later run there removes its outputs), nor amfst's bookkeeping or staging, and no
+    folder above it may be held by a running amfst (that run's commit may replace what holds it).
+    Only reads: nothing is created.
+
+    Raises
+    ------
+    InputError
+        Naming ``flag`` and the run folder.
+    """
+    p = Path(path)
+    target = p.parent.resolve() / p.name
+    for folder in target.parents:
+        name = target.relative_to(folder).parts[0]
+        holder = folder_holder(folder)
+        if holder is not None:
+            who = f"another amfst run (pid {holder})" if holder else "another amfst run"
+            raise InputError(f"{flag} {p}: folder {folder} is in use by {who}; wait for it to finish or choose "
+                             f"another file")
+        if name in _OWN_NAMES or _staged_pid(folder / name) is not None:
+            raise InputError(f"{flag} {p}: {folder / name} is amfst's own bookkeeping; choose another file")
+        if name in read_outputs(folder):
+            raise InputError(f"{flag} {p}: {folder / name} is an output of the amfst run in {folder} (a later run "
+                             f"there replaces it); choose another file")
+    return p
+
+
 class _Lock:
     """An exclusive lock on ``folder/LOCK_NAME`` holding this process's id."""
 
-    def __init__(self, folder: Path) -> None:
+    def __init__(self, folder: Path, flag: str = "--out") -> None:
         self.path = folder / LOCK_NAME
+        self.flag = flag
         self._fd: int | None = None
 
     def acquire(self) -> None:
@@ -238,7 +297,7 @@ class _Lock:
         pid = self._holder()
         who = f"another amfst run (pid {pid})" if pid is not None else "another amfst run"
         return (f"output folder {self.path.parent} is in use by {who}; wait for it to finish or choose "
-                f"another --out")
+                f"another {self.flag}")
 
     def release(self) -> None:
         if self._fd is None:
@@ -269,6 +328,8 @@ class RunFolder:
     expected : iterable of str
         Output names known before the run (checked against the user's files when the run starts,
         so that a collision costs no work; the commit checks every name again).
+    flag : str
+        The option that named the folder, for messages ("choose another --out").
 
     Attributes
     ----------
@@ -287,8 +348,9 @@ class RunFolder:
     """
 
     def __init__(self, out_dir: str | os.PathLike, *, command: str | None = None, inputs: Iterable = (),
-                 manifest: str | None = None, expected: Iterable[str] = ()) -> None:
-        self.out_dir = check_folder(out_dir)
+                 manifest: str | None = None, expected: Iterable[str] = (), flag: str = "--out") -> None:
+        self.flag = flag
+        self.out_dir = check_folder(out_dir, flag)
         self.command = command
         self.inputs = [Path(p) for p in inputs if p is not None and str(p).strip()]
         self.manifest = manifest
@@ -304,20 +366,20 @@ class RunFolder:
     # -- start ---------------------------------------------------------------------------------------
     def check(self) -> None:
         """Validate the folder and the inputs without creating anything (``__enter__`` calls it)."""
-        out = check_folder(self.out_dir)
+        out = check_folder(self.out_dir, self.flag)
         out_r = out.resolve()
         for inp in self.inputs:
             inp_r = inp.resolve()
             if _inside(inp_r, out_r):
                 what = "is the output folder" if inp_r == out_r else f"lies inside the output folder {out}"
                 raise InputError(f"input {inp} {what}: the run would overwrite or mix with its own input; "
-                                 f"choose another --out")
+                                 f"choose another {self.flag}")
 
     def __enter__(self) -> "RunFolder":
         self.check()
         self._make_folder()
         try:
-            self._lock = _Lock(self.out_dir)
+            self._lock = _Lock(self.out_dir, self.flag)
             self._lock.acquire()
             _roll_forward(self.out_dir)
             self.previous = read_outputs(self.out_dir)
@@ -350,7 +412,7 @@ class RunFolder:
         taken = [n for n in names if os.path.lexists(self.out_dir / n) and n not in self.previous]
         if taken:
             raise InputError(f"output folder {self.out_dir} holds {', '.join(sorted(taken))}, which no amfst run "
-                             f"recorded writing there (a file of yours?); move it or choose another --out")
+                             f"recorded writing there (a file of yours?); move it or choose another {self.flag}")
 
     # -- writing -------------------------------------------------------------------------------------
     def path(self, name: str) -> Path:
@@ -366,6 +428,28 @@ class RunFolder:
         self._requested.add(name)
         return self.root / name
 
+    def check_commit(self) -> list[str]:
+        """What :meth:`commit` checks before it moves anything; returns the staged output names.
+
+        A command with two output folders checks both before it commits the first, so that a
+        refusal (a user's file in the way) leaves both as they were.
+
+        Raises
+        ------
+        RuntimeError
+            Nothing is staged, or an output asked for with :meth:`path` was not written (or is empty).
+        InputError
+            An output's name is taken by a file no amfst run recorded writing.
+        """
+        if self.root is None or self._committed:
+            raise RuntimeError("nothing to commit")
+        missing = sorted(n for n in self._requested if not self._written(self.root / n))
+        if missing:
+            raise RuntimeError(f"staged output(s) {', '.join(missing)} were not written")
+        names = sorted(e.name for e in self.root.iterdir() if not e.name.startswith(_TRASH_PREFIX))
+        self._check_collisions(names)
+        return names
+
     def commit(self) -> list[Path]:
         """Make the staged outputs the folder's run; returns their final paths.
 
@@ -376,13 +460,7 @@ class RunFolder:
         InputError
             An output's name is taken by a file no amfst run recorded writing (nothing was moved).
         """
-        if self.root is None or self._committed:
-            raise RuntimeError("nothing to commit")
-        missing = sorted(n for n in self._requested if not self._written(self.root / n))
-        if missing:
-            raise RuntimeError(f"staged output(s) {', '.join(missing)} were not written")
-        names = sorted(e.name for e in self.root.iterdir() if not e.name.startswith(_TRASH_PREFIX))
-        self._check_collisions(names)
+        names = self.check_commit()
         if self.manifest is not None and self.manifest in names:
             self._record_outputs(self.root / self.manifest, names)
         # mkdtemp/mkstemp make owner-only entries; outputs get the usual umask-based modes
