@@ -1,7 +1,10 @@
 """``amfst bench``: latency and memory table of the trackers on synthetic clips (SPEC 9).
 
 Prints a Markdown table (one row per image size, point count and tracker) and
-writes the rows, the settings and the machine description as JSON. What each
+writes the rows, the settings and the machine description as JSON (``--json FILE``, one file written
+atomically; bench reads no input files. FILE is refused, exit 2, when it lies in a folder a running
+amfst holds or is an output an amfst run recorded in a folder above it, which a later run there
+would remove: :func:`amfst_cv.io.run_folder.check_file_outside_runs`). What each
 column measures is in :mod:`amfst_cv.bench`. Timings depend on the machine and
 its load (the JSON records the load average before and after each clip's
 passes); compare rows from one run, where the trackers are interleaved.
@@ -70,6 +73,7 @@ def run(args: argparse.Namespace) -> int:
 
     from ..bench import BenchConfig, environment, format_table, parse_sizes, parse_variant, run_bench
     from ..io.atomic import atomic_write_text
+    from ..io.run_folder import check_file_outside_runs
     from .common import check_output_file, progress
 
     trackers = [s.strip() for s in args.trackers.split(",") if s.strip()]
@@ -84,6 +88,7 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(str(exc)) from exc
     if args.json is not None:
         check_output_file(args.json, "--json")
+        check_file_outside_runs(args.json, "--json")  # not in a folder a running amfst holds, nor a run's output
     if args.cv_threads is not None:
         if args.cv_threads < 0:
             raise InputError(f"--cv-threads must be >= 0, got {args.cv_threads}")
@@ -105,6 +110,7 @@ def run(args: argparse.Namespace) -> int:
                            "variants": [dataclasses.asdict(v) for v in variants]},
               "environment": env, "rows": rows}
     if args.json is not None:
+        check_file_outside_runs(args.json, "--json")  # again: a run may have taken the folder during the bench
         atomic_write_text(args.json, json.dumps(record, indent=2, allow_nan=False) + "\n")
     print(f"# amfst bench: {config.n_frames} frames per clip (first {config.skip_frames} tracked frames not "
           f"timed), {config.repeats} timed pass(es), seed {config.seed}; {env['cpu_count']} CPUs, OpenCV "
