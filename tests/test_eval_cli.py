@@ -175,9 +175,12 @@ def test_stir_json_for_the_official_scorer(two_clips, tmp_path, capsys):
     out, sj = tmp_path / "out", tmp_path / "stirjson"
     assert main(["eval", str(two_clips), "--trackers", "chain,amfst4", "--no-dense-truth", "--no-report",
                  "--stir-json", str(sj), "--out", str(out)]) == 0
-    names = sorted(p.name for p in sj.iterdir())
-    assert names == ["gt_positions_end.json", "gt_positions_start.json", "latency_amfst4.json", "latency_chain.json",
-                     "positions_amfst4.json", "positions_chain.json"]
+    from amfst_cv.io.run_folder import MANIFEST_NAME, read_outputs
+
+    names = sorted(p.name for p in sj.iterdir() if p.name != MANIFEST_NAME)  # a run folder: its manifest lists them
+    assert sorted(read_outputs(sj)) == names == ["gt_positions_end.json", "gt_positions_start.json",
+                                                 "latency_amfst4.json", "latency_chain.json",
+                                                 "positions_amfst4.json", "positions_chain.json"]
     start = json.loads((sj / "gt_positions_start.json").read_text())
     end = json.loads((sj / "gt_positions_end.json").read_text())
     pred = json.loads((sj / "positions_amfst4.json").read_text())

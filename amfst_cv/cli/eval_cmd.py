@@ -14,9 +14,10 @@ files untouched, DATA inside it refused. ``DIR`` must be apart from ``--out`` (t
 one inside the other, is exit 2). Both folders are staged during the run; when everything is
 written, both are checked (no user's file in the way), ``OUT`` is committed and ``DIR`` right
 after. A failure before the commits (a bad input, every clip failed, a user's file in ``DIR``)
-leaves both folders as they were. Only a process killed between the two commits leaves ``OUT``
-new and ``DIR`` the earlier run's complete set; running the same command again reuses ``OUT``'s
-records and brings ``DIR`` up to date.
+leaves both folders as they were. Only a kill (or an I/O error) between the two commits leaves
+``OUT`` new and ``DIR`` the earlier run's complete set (a kill during ``DIR``'s own commit is
+finished by the next run there, as in any run folder); running the same command again reuses
+``OUT``'s records and brings ``DIR`` up to date.
 """
 from __future__ import annotations
 
