@@ -443,7 +443,8 @@ class SyntheticClip:
         if not clean:
             self._apply_smoke(lit, t, right=right)
         if cfg.noise_sigma > 0:
-            rng = np.random.default_rng([cfg.seed, _STREAM_NOISE, t, int(right)])
+            noise_seed = cfg.seed if cfg.noise_seed is None else cfg.noise_seed  # the same scene, other noise
+            rng = np.random.default_rng([noise_seed, _STREAM_NOISE, t, int(right)])
             noise_bytes = np.frombuffer(rng.bytes(h * w * 3), np.uint8).reshape(h, w, 3)
             return cv.add(lit, cv.LUT(noise_bytes, self._noise_lut, dst=bufs["noise"]), dtype=cv.CV_8U)  # saturates
         return cv.convertScaleAbs(lit)  # lit >= 0: rounds and saturates to uint8

@@ -93,6 +93,9 @@ class SynthConfig(Config):
         Largest per-channel colour gain change at the end of the clip.
     noise_sigma : float
         Sensor noise standard deviation, grey levels (0 = off).
+    noise_seed : int or None
+        Seed of the sensor noise alone (None: ``seed``): the same clip with other noise,
+        for the stability check (SPEC 9: five noise seeds of one clip).
     n_passes : int
         Instrument passes per clip (0 = no instrument).
     pass_start_frac, pass_end_frac : float
@@ -247,6 +250,7 @@ class SynthConfig(Config):
     gain_change: float = 0.25
     tint_change: float = 0.15
     noise_sigma: float = 2.5
+    noise_seed: int | None = None
     n_passes: int = 2
     pass_start_frac: float = 0.08
     pass_end_frac: float = 0.9
@@ -329,6 +333,9 @@ class SynthConfig(Config):
         check_range(o, "gain_change", self.gain_change, 0.0, 0.9)
         check_range(o, "tint_change", self.tint_change, 0.0, 0.9)
         check_range(o, "noise_sigma", self.noise_sigma, 0.0, 50.0)
+        if self.noise_seed is not None and (isinstance(self.noise_seed, bool) or not isinstance(self.noise_seed, int)
+                                            or self.noise_seed < 0):
+            raise ValueError(f"{o}.noise_seed must be None or an int >= 0, got {self.noise_seed!r}")
         _check_int(o, "n_passes", self.n_passes, 0, 20)
         check_range(o, "pass_start_frac", self.pass_start_frac, 0.0, 1.0)
         check_range(o, "pass_end_frac", self.pass_end_frac, self.pass_start_frac, 1.0)
