@@ -344,3 +344,15 @@ def test_default_two_passes_and_chain_lk_is_dragged_by_the_instrument():
     assert 5 <= once.sum() <= len(once) - 5
     assert np.median(err[~once]) < 1.0
     assert np.median(err[once]) > 5.0
+
+
+def test_noise_seed_changes_the_noise_alone():
+    base = SyntheticClip(SynthConfig.small(seed=4, n_frames=3))
+    same = SyntheticClip(SynthConfig.small(seed=4, n_frames=3, noise_seed=4))
+    other = SyntheticClip(SynthConfig.small(seed=4, n_frames=3, noise_seed=9))
+    np.testing.assert_array_equal(base.frame(2), same.frame(2))  # None means the clip's seed
+    np.testing.assert_array_equal(base.texture_map(2), other.texture_map(2))  # the same scene and motion
+    diff = base.frame(2).astype(int) - other.frame(2).astype(int)
+    assert 0.5 < np.abs(diff).mean() < 5.0  # only sensor noise (sigma 2.5) differs
+    with pytest.raises(ValueError, match="noise_seed must be None or an int >= 0"):
+        SynthConfig.small(noise_seed=-1)

@@ -94,8 +94,9 @@ class SynthConfig(Config):
     noise_sigma : float
         Sensor noise standard deviation, grey levels (0 = off).
     noise_seed : int or None
-        Seed of the sensor noise alone (None: ``seed``): the same clip with other noise,
-        for the stability check (SPEC 9: five noise seeds of one clip).
+        Seed of the sensor noise alone (None: ``seed``): the same scene and motion with
+        other noise, for the stability check (SPEC 9: five noise seeds of one clip). The
+        query points are picked on the noisy first frame, so some may differ.
     n_passes : int
         Instrument passes per clip (0 = no instrument).
     pass_start_frac, pass_end_frac : float
