@@ -1,7 +1,8 @@
 """Trackers (chain, MFST-k, A-MFST-k), their frame memory and the pure selection maths.
 
 Layout: ``config`` (TrackerConfig, kinds, k ranges), ``state`` (Step,
-SequenceState, PreparedFrame), ``trackers`` (the method), ``factory``
+SequenceState, PreparedFrame), ``trackers`` (the method), ``back_check`` (one
+candidate's forward-backward check and its searches), ``factory``
 (make_tracker and the short-name parser), ``selection`` (pure maths),
 ``parts`` (scorer, coherence filter, guess policy), ``motion``,
 ``propagation``, ``prior``, ``memory``, ``timed_flow`` (the flow calls and their clock).

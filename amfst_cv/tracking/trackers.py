@@ -37,8 +37,9 @@ A point is visible when its best non-excluded candidate *in the chosen set*
 passes ``tau_px``. The open choices of SPEC 4.5 (``anchor``, ``score``,
 ``pins``) are fields of :class:`~amfst_cv.tracking.config.TrackerConfig`;
 ``variant="paper"`` gives the literal rule. The maths are pure functions in
-:mod:`~amfst_cv.tracking.selection`; the flow calls and their clock go through
-:class:`~amfst_cv.tracking.timed_flow.TimedFlow`.
+:mod:`~amfst_cv.tracking.selection`; one candidate's forward-backward check is
+:class:`~amfst_cv.tracking.back_check.ForwardBackward`; the flow calls and their clock go
+through :class:`~amfst_cv.tracking.timed_flow.TimedFlow`.
 
 References
 ----------
@@ -55,6 +56,7 @@ import numpy as np
 
 from .._validate import as_points_xy, check_frame, check_mask, points_inside
 from ..flow.base import FlowBackend, preferred_workers
+from .back_check import CandidatePlan, ForwardBackward
 from .config import TrackerConfig
 from .memory import FrameMemory, FrameRecord
 from .motion import IDENTITY, GlobalMotion, apply_motion, estimate_global_motion, motion_image, predict_points, \
@@ -62,7 +64,7 @@ from .motion import IDENTITY, GlobalMotion, apply_motion, estimate_global_motion
 from .parts import CoherenceFilter, GuessPolicy, Scorer, check_part, parts_from_config
 from .prior import ConstantVelocityKalman
 from .propagation import MIN_MOVERS, residual_field
-from .selection import (amfst_choose_frames, amfst_objective_matrix, best_candidate, endpoint_error,
+from .selection import (amfst_choose_frames, amfst_objective_matrix, best_candidate,
                         excluded_candidates, mfst_candidate_frames, mfst_reach_frames, occlusion_rule)
 from .state import PreparedFrame, SequenceState, Step
 from .timed_flow import TimedFlow
@@ -118,6 +120,8 @@ class Tracker:
             raise TypeError(f"memory must be a FrameMemory, got {type(memory).__name__}")
         self.memory = FrameMemory() if memory is None else memory
         self.calls = TimedFlow(flow, workers=config.workers)
+        self.back_check = ForwardBackward(self.calls, tau_px=config.tau_px, backward=self._uses_fb(),
+                                          require_visible=self.require_visible)
         self._t = -1
         self.state: SequenceState | None = None
 
@@ -349,15 +353,21 @@ class Tracker:
     def _back_check(self, candidates: list[int], features_t: Any, guess: np.ndarray | None,
                     from_query_t: np.ndarray, wide: bool, t: int, second: np.ndarray | None = None
                     ) -> tuple[np.ndarray, np.ndarray]:
-        """``(y, E)`` of every candidate: predictions (F, N, 2) float32 px and errors (F, N) float32 px."""
-        warps = {f: self._candidate_warp(f, from_query_t) for f in candidates}
+        """``(y, E)`` of every candidate: predictions (F, N, 2) float32 px and errors (F, N) float32 px.
+
+        Each candidate gets a :class:`~amfst_cv.tracking.back_check.CandidatePlan`: its warp, the
+        wide retry (``t-1``) or the wide recovery of hidden points and the neighbourhood's second
+        hypothesis (older frames); :class:`~amfst_cv.tracking.back_check.ForwardBackward` runs them.
+        """
         retry = self._wide_retry(wide)
         recover = self._wide_recovery(wide)
-        results = self.calls.map(lambda f: self._forward_backward(f, features_t, guess, warps[f], wide,
-                                                                  retry=retry and f == t - 1,
-                                                                  recover=recover and f != t - 1,
-                                                                  second=None if f == t - 1 else second),
-                                 candidates)
+        plans = {f: CandidatePlan(warp=self._candidate_warp(f, from_query_t), wide=wide, retry=retry and f == t - 1,
+                                  recover=recover and f != t - 1, second=None if f == t - 1 else second)
+                 for f in candidates}
+        hidden_before = ~self.state.visible
+        results = self.calls.map(lambda f: self.back_check.check(self.memory[f], features_t, guess, plans[f],
+                                                                 hidden_before=hidden_before,
+                                                                 shape_hw=self.state.shape_hw), candidates)
         return np.stack([r[0] for r in results]), np.stack([r[1] for r in results])
 
     def _candidate_warp(self, f: int, from_query_t: np.ndarray) -> np.ndarray | None:
@@ -376,104 +386,6 @@ class Tracker:
     def _wide_recovery(self, wide: bool) -> bool:
         """Whether hidden points failing the narrow search from an older candidate get one wide retry."""
         return self.config.wide_recovery and not wide and getattr(self.flow, "supports_wide_search", False)
-
-    def _forward_backward(self, f: int, features_t: Any, guess: np.ndarray | None, warp: np.ndarray | None = None,
-                          wide: bool = False, *, retry: bool = False, recover: bool = False,
-                          second: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """Predictions ``y_f`` (N, 2) and errors ``E[f]`` (N,) for candidate frame ``f``.
-
-        With ``warp`` (the ``f -> t`` homography) the candidate's features are
-        warped by it first and the points start at ``warp(x_f)``; the backward
-        result is mapped back through ``warp^-1``, so ``E`` is measured in
-        frame ``f`` as without warping.
-        """
-        record = self.memory[f]
-        n = record.positions_xy.shape[0]
-        preds = np.full((n, 2), np.nan, np.float32)
-        epe = np.full(n, np.inf, np.float32)
-        idx = np.flatnonzero(record.visible) if self.require_visible else np.arange(n)
-        if idx.size == 0:
-            return preds, epe
-        x = record.positions_xy[idx]
-        g = None if guess is None else guess[idx]
-        src_features, x_src, src_ok = record.features, x, None
-        if warp is not None:
-            src_features = self.calls.warp_features(record.features, warp)  # may run in a worker thread
-            x_src = apply_motion(warp, x)
-            src_ok = points_inside(x_src, self.state.shape_hw)
-            x_src = np.where(src_ok[:, None], x_src, x).astype(np.float32)
-        inverse = None if warp is None else np.linalg.inv(warp)
-        # the neighbourhood's hypothesis, where it disagrees with the point's own, rides in the same calls
-        # (LK tracks each point alone, so one call on both sets gives the answers of two)
-        again = np.zeros(0, np.intp)
-        if second is not None and g is not None:
-            s_idx = second[idx]
-            again = np.flatnonzero(np.isfinite(s_idx[:, 0]))
-        if again.size:
-            y_all, e_all = self._fb_pass(
-                src_features, features_t, np.concatenate([x_src, x_src[again]]),
-                np.concatenate([g, s_idx[again]]), wide, x_ref=np.concatenate([x, x[again]]), inverse=inverse,
-                src_ok=None if src_ok is None else np.concatenate([src_ok, src_ok[again]]))
-            y, err = y_all[:len(x)], e_all[:len(x)]
-            y2, e2 = y_all[len(x):], e_all[len(x):]
-            better = e2 < err[again]  # kept where its E is lower
-            y[again[better]] = y2[better]
-            err[again[better]] = e2[better]
-        else:
-            y, err = self._fb_pass(src_features, features_t, x_src, g, wide, x_ref=x, inverse=inverse, src_ok=src_ok)
-        if retry:
-            again = np.flatnonzero(~(err <= self.config.tau_px))
-            if again.size:
-                # the t-1 candidate once more with a wide search, unwarped; kept where its E is lower
-                y2, e2 = self._fb_pass(record.features, features_t, x[again], None if g is None else g[again], True,
-                                       x_ref=x[again])
-                better = e2 < err[again]
-                y[again[better]] = y2[better]
-                err[again[better]] = e2[better]
-        elif recover:
-            # hidden points looked for again from this older frame with a wide search (warped as the narrow
-            # one was): their guess may have drifted while they were hidden; the cost follows the hidden count
-            again = np.flatnonzero(~(err <= self.config.tau_px) & ~self.state.visible[idx])
-            if again.size:
-                y2, e2 = self._fb_pass(src_features, features_t, x_src[again], None if g is None else g[again], True,
-                                       x_ref=x[again], inverse=inverse,
-                                       src_ok=None if src_ok is None else src_ok[again])
-                better = e2 < err[again]
-                y[again[better]] = y2[better]
-                err[again[better]] = e2[better]
-        preds[idx] = y
-        epe[idx] = err
-        return preds, epe
-
-    def _fb_pass(self, src_features, features_t, x_src: np.ndarray, g: np.ndarray | None, wide: bool, *,
-                 x_ref: np.ndarray, inverse: np.ndarray | None = None, src_ok: np.ndarray | None = None
-                 ) -> tuple[np.ndarray, np.ndarray]:
-        """One forward (``src -> t``) and backward pass; ``(y, E)`` with ``E = ||inverse(z) - x_ref||``.
-
-        ``x_src`` are the points in the source features (``x_ref`` mapped by the
-        warp, if any); ``src_ok`` marks those that landed inside the warped image.
-        """
-        y, valid_fwd = self.calls.track(src_features, features_t, x_src, g, wide)
-        if src_ok is not None:
-            valid_fwd = valid_fwd & src_ok
-        if not self._uses_fb():
-            return y, np.where(valid_fwd, 0.0, np.inf).astype(np.float32)
-        # Only points whose forward track is valid go back: the others have
-        # E = inf whatever the backward track says, and LK tracks each point
-        # independently, so the result is the same as tracking all of them.
-        ok = np.flatnonzero(valid_fwd)
-        err = np.full(x_src.shape[0], np.inf, np.float32)
-        if ok.size:
-            x_ok, y_ok = x_src[ok], y[ok]
-            # The backward track starts where the forward one would land if the
-            # guess had been exact, shifted by the forward's departure from the
-            # guess: neither direction is handed the answer.
-            back_init = None if g is None else (x_ok + (y_ok - g[ok])).astype(np.float32)
-            z, valid_bwd = self.calls.track(features_t, src_features, y_ok, back_init, wide)
-            if inverse is not None:
-                z = apply_motion(inverse, z)
-            err[ok] = endpoint_error(x_ref[ok], z, valid_bwd)
-        return y, err
 
     # -- per-kind hooks ----------------------------------------------------------
     @classmethod
