@@ -277,6 +277,46 @@ def apply_motion(matrix: np.ndarray, pts_xy: np.ndarray) -> np.ndarray:
     return (h / w[:, None]).astype(np.float32)
 
 
+def anchored_estimate(query_xy: np.ndarray, positions_xy: np.ndarray, visible: np.ndarray, at: np.ndarray, *,
+                      measured_map: np.ndarray, target_map: np.ndarray | None = None, shape_hw: tuple[int, int],
+                      sigma_px: float) -> tuple[np.ndarray, np.ndarray]:
+    """Where the visible neighbourhood puts the points ``at``: ``C' q_p + field(q_p)``.
+
+    ``field`` is the Gaussian-weighted mean, around ``q_p`` in the query frame, of the
+    visible points' departures ``x_j - C q_j`` from the global map ``C`` of the frame
+    they were measured in (:func:`~amfst_cv.tracking.propagation.residual_field`);
+    ``C'`` is the map of the frame estimated (``C`` itself by default). Nothing of the
+    point's own past enters, so the estimate does not drift while the point is hidden.
+
+    Parameters
+    ----------
+    query_xy : numpy.ndarray, shape (N, 2), float32, pixels
+        Query positions (frame 0).
+    positions_xy : numpy.ndarray, shape (N, 2), float32, pixels
+        Positions in the measured frame.
+    visible : numpy.ndarray, shape (N,), bool
+        Which positions are measurements.
+    at : numpy.ndarray, shape (K,), int
+        The points to estimate.
+    measured_map, target_map : numpy.ndarray, shape (3, 3)
+        ``C`` and ``C'``, query frame to the measured and the estimated frame.
+    shape_hw : (int, int), keyword-only
+    sigma_px : float, keyword-only
+        Gaussian scale of the neighbourhood, pixels.
+
+    Returns
+    -------
+    estimate_xy : numpy.ndarray, shape (K, 2), float32, pixels
+    support : numpy.ndarray, shape (K,), float32
+        Gaussian weight of the visible points near each (about how many lie within ``sigma_px``).
+    """
+    base = apply_motion(measured_map, query_xy)
+    field, support = residual_field(query_xy[visible], positions_xy[visible] - base[visible], query_xy[at],
+                                    shape_hw=shape_hw, sigma_px=sigma_px)
+    target = base if target_map is None else apply_motion(target_map, query_xy)
+    return target[at] + field, support
+
+
 def _jacobian(matrix: np.ndarray, at_xy: np.ndarray) -> np.ndarray:
     """2x2 Jacobian of the homography ``matrix`` at the point ``at_xy``."""
     x = np.append(np.asarray(at_xy, np.float64), 1.0)

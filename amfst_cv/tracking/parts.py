@@ -39,9 +39,9 @@ from typing import TYPE_CHECKING, Protocol, Sequence, runtime_checkable
 
 import numpy as np
 
-from .motion import IDENTITY, apply_motion
+from .motion import IDENTITY, anchored_estimate
 from .propagation import (MIN_MOVERS, departs_from_affine, departs_from_local_motion, fit_scene_affine,
-                          propagate_hidden, residual_field)
+                          propagate_hidden)
 from .selection import chained_score
 
 if TYPE_CHECKING:  # annotations only
@@ -197,13 +197,12 @@ class NeighbourGuess:
         if hidden.any() and self.anchored and visible.sum() >= MIN_MOVERS:
             # C_t q_p plus the local departure of the visible points from that map, around q_p in the
             # query frame: a fresh guess each frame, so nothing accumulates while the point is hidden
-            c_t = IDENTITY if from_query_t is None else from_query_t
-            base = apply_motion(c_t, state.query)
             hid = np.flatnonzero(hidden)
-            field, support = residual_field(state.query[visible], positions[visible] - base[visible],
-                                            state.query[hid], shape_hw=state.shape_hw, sigma_px=self.sigma_px)
+            estimate, support = anchored_estimate(
+                state.query, positions, visible, hid, measured_map=IDENTITY if from_query_t is None else from_query_t,
+                shape_hw=state.shape_hw, sigma_px=self.sigma_px)
             ok = support >= self.min_support
-            guess[hid[ok]] = base[hid[ok]] + field[ok]
+            guess[hid[ok]] = estimate[ok]
             hidden = hidden.copy()
             hidden[hid[ok]] = False  # the rest (no visible point near) are carried frame by frame
         if hidden.any():

@@ -59,11 +59,11 @@ from ..flow.base import FlowBackend, preferred_workers
 from .back_check import CandidatePlan, ForwardBackward
 from .config import TrackerConfig
 from .memory import FrameMemory, FrameRecord
-from .motion import IDENTITY, GlobalMotion, apply_motion, estimate_global_motion, motion_image, predict_points, \
+from .motion import IDENTITY, GlobalMotion, anchored_estimate, estimate_global_motion, motion_image, predict_points, \
     warp_distortion
 from .parts import CoherenceFilter, GuessPolicy, Scorer, check_part, parts_from_config
 from .prior import ConstantVelocityKalman
-from .propagation import MIN_MOVERS, residual_field
+from .propagation import MIN_MOVERS
 from .selection import (amfst_choose_frames, amfst_objective_matrix, best_candidate,
                         excluded_candidates, mfst_candidate_frames, mfst_reach_frames, occlusion_rule)
 from .state import PreparedFrame, SequenceState, Step
@@ -323,10 +323,9 @@ class Tracker:
         visible = state.visible
         if visible.sum() < MIN_MOVERS:
             return None
-        departure = state.positions[visible] - apply_motion(state.from_query[t - 1], state.query[visible])
-        field, support = residual_field(state.query[visible], departure, state.query, shape_hw=state.shape_hw,
-                                        sigma_px=self.config.guess_sigma_px)
-        second = (apply_motion(from_query_t, state.query) + field).astype(np.float32)
+        second, support = anchored_estimate(state.query, state.positions, visible, np.arange(len(visible)),
+                                            measured_map=state.from_query[t - 1], target_map=from_query_t,
+                                            shape_hw=state.shape_hw, sigma_px=self.config.guess_sigma_px)
         differs = (support >= self.config.guess_min_support) & (
             np.linalg.norm(second - guess, axis=1) > self.config.second_guess_px)
         second[~differs] = np.nan
