@@ -459,23 +459,23 @@ def test_segmenter_on_calibrated_stereo_gets_depth_and_prompts(clips, tmp_path, 
 
 
 def test_staged_outputs_and_out_dir_checks(tmp_path):
-    from amfst_cv.cli.common import StagedOutputs, check_out_dir
+    from amfst_cv.cli.common import RunFolder, check_out_dir
     from amfst_cv.errors import InputError
 
     out = tmp_path / "a" / "b"
-    with StagedOutputs(check_out_dir(out)) as staged:
+    with RunFolder(check_out_dir(out)) as staged:
         staged.path("x.txt").write_text("new x")
         staged.path("y.txt").write_text("new y")
         assert sorted(p.name for p in out.iterdir() if not p.name.startswith(".")) == []   # nothing final yet
         staged.commit()
     assert (out / "x.txt").read_text() == "new x" and visible(out) == {"x.txt", "y.txt"}
     with pytest.raises(KeyError):
-        with StagedOutputs(out) as staged:
+        with RunFolder(out) as staged:
             staged.path("x.txt").write_text("half")
             raise KeyError("crash before commit")
     assert (out / "x.txt").read_text() == "new x" and visible(out) == {"x.txt", "y.txt"}
     with pytest.raises(RuntimeError, match="were not written"):
-        with StagedOutputs(out) as staged:
+        with RunFolder(out) as staged:
             staged.path("z.txt")            # staged but never written
             staged.commit()
     assert visible(out) == {"x.txt", "y.txt"}

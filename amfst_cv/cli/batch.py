@@ -168,7 +168,7 @@ def run_batch(args: argparse.Namespace, inputs: Sequence[str]) -> int:
     """``amfst track A B C --out DIR`` (module docstring); returns the exit code (2 when an input failed)."""
     from .. import __version__
     from ..evaluation.runner import json_safe, map_jobs
-    from .common import StagedOutputs, check_out_dir, progress
+    from .common import RunFolder, check_out_dir, progress
     from .track_cmd import _input_paths, check_shared_options
 
     workers = getattr(args, "workers", 1)
@@ -207,7 +207,7 @@ def run_batch(args: argparse.Namespace, inputs: Sequence[str]) -> int:
     started = time.perf_counter()
     started_utc = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
     batch_inputs = [*inputs, *_input_paths(argparse.Namespace(input=None, config=args.config), opts)]
-    with StagedOutputs(out, command="track", inputs=batch_inputs, manifest=SUMMARY_NAMES[0],
+    with RunFolder(out, command="track", inputs=batch_inputs, manifest=SUMMARY_NAMES[0],
                        expected=SUMMARY_NAMES) as staged:
         try:
             map_jobs(track_job, jobs, finish, workers=min(workers, len(jobs)), dask_address=dask,

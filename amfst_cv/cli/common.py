@@ -16,8 +16,8 @@ Progress
 
 Output folders
     :func:`check_out_dir` validates an output folder *before* anything is written
-    (not a file, creatable, writable); :class:`StagedOutputs` (the
-    :class:`~amfst_cv.io.run_folder.RunFolder` of every command) refuses inputs
+    (not a file, creatable, writable); :class:`~amfst_cv.io.run_folder.RunFolder`
+    (every command writes through it) refuses inputs
     inside the folder and a folder another run holds, stages the run's files and
     commits them as one set that replaces the earlier run's (and nothing else).
 """
@@ -32,9 +32,9 @@ from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping
 
 from ..errors import InputError
-from ..io.run_folder import RunFolder, check_folder, remove_stale_staging, staged_prefix
+from ..io.run_folder import RunFolder, check_folder
 
-__all__ = ["Option", "load_config_file", "resolve_options", "progress", "check_out_dir", "StagedOutputs", "RunFolder",
+__all__ = ["Option", "load_config_file", "resolve_options", "progress", "check_out_dir", "RunFolder",
            "fold_model_flags", "flags_for_fields", "backend_fields", "SAM2_MODEL_FIELDS",
            "DISPARITY_MODEL_FIELDS", "names_help", "build_from_flags"]
 
@@ -194,10 +194,6 @@ def check_output_file(path: str | os.PathLike, flag: str) -> Path:
         raise InputError(f"{flag}: folder {folder} is not writable")
     return p
 
-
-#: Every command writes its output folder through this one class (SPEC 5's output-folder rules: one
-#: run per folder, a manifest of its files, a lock, inputs outside, nothing left by a failed run).
-StagedOutputs = RunFolder
 
 
 #: Model-file flags (argparse destinations) and the config fields they fill: the SAM2 segmenter

@@ -27,7 +27,7 @@ import cv2 as cv
 import numpy as np
 
 from ..errors import InputError
-from .common import DISPARITY_MODEL_FIELDS, StagedOutputs, build_from_flags, check_out_dir, names_help
+from .common import DISPARITY_MODEL_FIELDS, RunFolder, build_from_flags, check_out_dir, names_help
 
 __all__ = ["add_parser", "run", "add_stereo_arguments", "open_stereo_depth", "first_pair", "write_png",
            "stereo_inputs"]
@@ -146,7 +146,7 @@ def run(args: argparse.Namespace) -> int:
     report = {"input": source.describe(), "frame": args.frame, "rectified": rectifier is not None,
               "disparity": args.disparity, "focal_px": depth.focal_px, "baseline_mm": depth.baseline_mm,
               "doffs_px": depth.doffs_px, "colour_range_mm": [lo, hi], **depth_summary(result.depth_mm)}
-    with StagedOutputs(out, command="depth", inputs=stereo_inputs(args), manifest="depth.json") as staged:
+    with RunFolder(out, command="depth", inputs=stereo_inputs(args), manifest="depth.json") as staged:
         np.save(staged.path("depth_mm.npy"), result.depth_mm)
         np.save(staged.path("disparity_px.npy"), result.disparity_px)
         write_png(staged.path("depth.png"), with_depth_colour_bar(image, (lo, hi)))

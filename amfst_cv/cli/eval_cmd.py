@@ -30,7 +30,7 @@ from pathlib import Path
 
 from .. import __version__
 from ..errors import InputError
-from .common import StagedOutputs, check_out_dir, names_help, progress
+from .common import RunFolder, check_out_dir, names_help, progress
 
 DEFAULT_TRACKERS = "chain,mfst4,mfst7,amfst3,amfst4,amfst5,amfst6,amfst7"
 HALF_RESOLUTION_SCALE = 0.5
@@ -103,7 +103,7 @@ def _run_tapvid(args: argparse.Namespace) -> int:
     modes = QUERY_MODES if args.query_mode == "both" else (args.query_mode,)
     bar = progress(None, total=len(clips) * len(modes) * len(trackers), desc="eval", quiet=args.quiet, unit="job")
     started = time.perf_counter()
-    with StagedOutputs(args.out, command="eval", inputs=[args.data], manifest="results.json",
+    with RunFolder(args.out, command="eval", inputs=[args.data], manifest="results.json",
                        expected=("results.json",)) as staged:
         try:
             summary = evaluate_tapvid(clips, runners, staged.root, modes=modes, on_video=lambda *a: bar.update(1))
@@ -158,13 +158,13 @@ def run(args: argparse.Namespace) -> int:
 
     started = time.perf_counter()
     with contextlib.ExitStack() as folders:
-        staged = folders.enter_context(StagedOutputs(args.out, command="eval", inputs=[args.data],
+        staged = folders.enter_context(RunFolder(args.out, command="eval", inputs=[args.data],
                                                      manifest="results.json", expected=("results.json", "table.md")))
         scorer = None
         if args.stir_json is not None:  # a run folder of its own (SPEC 5), staged beside OUT's run
             from ..evaluation.stir_json import stir_json_names
 
-            scorer = folders.enter_context(StagedOutputs(args.stir_json, command="eval --stir-json",
+            scorer = folders.enter_context(RunFolder(args.stir_json, command="eval --stir-json",
                                                          inputs=[args.data], expected=stir_json_names(trackers),
                                                          flag="--stir-json"))
         out = staged.root

@@ -25,7 +25,7 @@ import json
 import numpy as np
 
 from ..errors import InputError
-from .common import StagedOutputs, check_out_dir
+from .common import RunFolder, check_out_dir
 from .depth_cmd import add_stereo_arguments, first_pair, open_stereo_depth, stereo_inputs, write_png
 
 __all__ = ["add_parser", "run"]
@@ -85,7 +85,7 @@ def run(args: argparse.Namespace) -> int:
               "positive_xy": prompts.positive_xy.tolist(), "negative_xy": prompts.negative_xy.tolist(),
               "colour_range_mm": [lo, hi], "prompt_config": config.to_dict()}
     csv_lines = ["x,y,label"] + [f"{x:.1f},{y:.1f},{int(lab)}" for (x, y), lab in zip(points, labels)]
-    with StagedOutputs(out, command="prompts", inputs=stereo_inputs(args), manifest="prompts.json") as staged:
+    with RunFolder(out, command="prompts", inputs=stereo_inputs(args), manifest="prompts.json") as staged:
         write_png(staged.path("depth.png"), depth_image)
         write_png(staged.path("near_mask.png"), prompts.near_mask.astype(np.uint8) * 255)
         write_png(staged.path("prompts.png"), draw_prompts(result.left_r, prompts))

@@ -18,7 +18,7 @@ import sys
 
 from .. import __version__
 from ..errors import InputError
-from .common import StagedOutputs, check_out_dir
+from .common import RunFolder, check_out_dir
 
 DEFAULT_TRACKERS = "amfst4"
 DEFAULT_GRID_PX = 32
@@ -81,7 +81,7 @@ def run(args: argparse.Namespace) -> int:
            "trackers": {name: {k: v for k, v in r.items() if k != "return_error_px"}
                         for name, r in results.items() if name != REFERENCE_NAME},
            REFERENCE_NAME: {k: v for k, v in results[REFERENCE_NAME].items() if k != "return_error_px"}}
-    with StagedOutputs(out, command="roundtrip", inputs=[args.input, args.points], manifest="roundtrip.json",
+    with RunFolder(out, command="roundtrip", inputs=[args.input, args.points], manifest="roundtrip.json",
                        expected=("roundtrip.json", "roundtrip.png")) as staged:
         staged.path("roundtrip.json").write_text(json.dumps(doc, indent=1))
         r = results[first]

@@ -41,7 +41,7 @@ import json
 import numpy as np
 
 from ..errors import InputError
-from .common import SAM2_MODEL_FIELDS, StagedOutputs, build_from_flags, check_out_dir, names_help, progress
+from .common import SAM2_MODEL_FIELDS, RunFolder, build_from_flags, check_out_dir, names_help, progress
 from .depth_cmd import add_stereo_arguments, open_stereo_depth, stereo_inputs, write_png
 
 __all__ = ["add_parser", "run", "overlay_mask"]
@@ -133,7 +133,7 @@ def run(args: argparse.Namespace) -> int:
     latencies_ms, coverage = [], []
     report = {"input": source.describe(), "segmenter": args.segmenter, "rectified": rectifier is not None,
               "depth": stage.depth is not None}
-    with StagedOutputs(out, command="segment", inputs=stereo_inputs(args), manifest="segment.json",
+    with RunFolder(out, command="segment", inputs=stereo_inputs(args), manifest="segment.json",
                        expected=("masks", "overlay.mp4", "segment.json")) as staged:
         masks = staged.path("masks")
         masks.mkdir()

@@ -19,7 +19,7 @@ import sys
 
 from ..config import parse_key_values
 from ..errors import InputError
-from .common import StagedOutputs, check_out_dir, progress
+from .common import RunFolder, check_out_dir, progress
 
 #: ``SynthConfig.PRESETS``, spelt out so that building the parser does not import amfst_cv.synth (about 0.2 s)
 _PRESETS = ("default", "small", "hard")
@@ -96,7 +96,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         expected = [SYNTH_MARKER] + ([wc.dir_name] if args.stir_layout else
                                      ["video.mp4", "gt.npz"] + (["right.mp4"] if wc.stereo else []))
-        with StagedOutputs(out, command="synth", manifest=SYNTH_MARKER, expected=expected) as staged:
+        with RunFolder(out, command="synth", manifest=SYNTH_MARKER, expected=expected) as staged:
             stage = staged.root
             if args.stir_layout:
                 seqs = write_stir_layout(stage, [cfg.seed + i for i in range(n_clips)], base_config=cfg,

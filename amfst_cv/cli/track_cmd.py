@@ -98,7 +98,7 @@ from ..onnx import SessionConfig
 from ..segmentation.base import SEGMENTERS
 from ..stereo.disparity import DISPARITY_BACKENDS
 from ..tracking import DEFAULT_K, K_RANGES, TRACKER_KINDS, TrackerConfig, check_k
-from .common import (DISPARITY_MODEL_FIELDS, SAM2_MODEL_FIELDS, Option, StagedOutputs, backend_fields, build_from_flags,
+from .common import (DISPARITY_MODEL_FIELDS, SAM2_MODEL_FIELDS, Option, RunFolder, backend_fields, build_from_flags,
                      check_out_dir, flags_for_fields, load_config_file, names_help, progress, resolve_options)
 
 __all__ = ["add_parser", "run", "TRACK_OPTIONS", "DEFAULT_GRID_PX", "OUTPUT_NAMES"]
@@ -585,7 +585,7 @@ def _run_one(args: argparse.Namespace, *, on_frame=None) -> int:
         rest = frames if rectifier is None else (rectifier.rectify(left, right) for left, right in frames)
         tracked_frames = itertools.chain([first_view], rest)
 
-        with tracker, StagedOutputs(out_dir, command="track", inputs=_input_paths(args, opts), manifest="run.json",
+        with tracker, RunFolder(out_dir, command="track", inputs=_input_paths(args, opts), manifest="run.json",
                                     expected=OUTPUT_NAMES) as staged:
             want_report = not getattr(args, "no_report", False)
             recorder = DecisionRecorder(source.n_frames, start_frame=source.start_frame) if want_report else None
