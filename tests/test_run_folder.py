@@ -20,7 +20,7 @@ import pytest
 from amfst_cv.cli import main
 from amfst_cv.errors import InputError
 from amfst_cv.io import run_folder
-from amfst_cv.io.run_folder import JOURNAL_NAME, LOCK_NAME, MANIFEST_NAME, RunFolder, read_outputs, recover
+from amfst_cv.io.run_folder import JOURNAL_NAME, LOCK_NAME, RunFolder, read_outputs, recover
 
 from run_folders import earlier_run, visible
 from test_cli_track import _frames, _write_video

@@ -15,8 +15,7 @@ import pytest
 from amfst_cv.cli import main
 from amfst_cv.evaluation.report import tracker_label
 from amfst_cv.evaluation.runner import EvalConfig, load_records, run_evaluation
-from amfst_cv.evaluation.stir3d import (FAR_LIMIT_DISPARITY_PX, LIFT_METHODS, format_stir3d_table, lift_disparity,
-                                        stir3d_table)
+from amfst_cv.evaluation.stir3d import FAR_LIMIT_DISPARITY_PX, LIFT_METHODS, format_stir3d_table, lift_disparity
 from amfst_cv.io.video import AtomicVideoWriter, open_frames
 
 N_FRAMES = 16

@@ -5,7 +5,6 @@ import json
 import pickle
 
 import numpy as np
-import pytest
 
 from amfst_cv.cli import main
 from amfst_cv.evaluation.tapvid import tapvid_to_tracks
