@@ -78,23 +78,24 @@ def main(argv=None) -> int:
             pos, vis, ms = track_clip(clip, spec, config, args.max_frames)
             t = pos.shape[0]
             s = score(pos.astype(np.float64), vis, gt["tracks_xy"][:t], gt["occluded"][:t])
-            # false-hidden: points visible in the truth at the end that the tracker flags hidden
+            # end false-hidden: points visible in the truth at the last frame that the tracker flags hidden
+            # there (track_metrics' false_hidden_pct pools every frame instead)
             truth_vis = ~gt["occluded"][t - 1]
             false_hidden = float((~vis[-1] & truth_vis).sum() / max(1, truth_vis.sum()) * 100)
             row = {"clip": clip.name, "tracker": spec, "d_avg": s["end_all"]["d_avg"],
                    "mee_px": s["end_all"]["mee"], "occ_mee_px": s["end_once_occluded"]["mee"],
-                   "occ_d_avg": s["end_once_occluded"]["d_avg"], "false_hidden_pct": false_hidden,
+                   "occ_d_avg": s["end_once_occluded"]["d_avg"], "end_false_hidden_pct": false_hidden,
                    "tracker_ms": ms, "wall_s": time.perf_counter() - t0}
             rows.append(row)
             print(f"{row['clip']:>10} {spec:>14}  d_avg {row['d_avg']:6.1f}  MEE {row['mee_px']:7.2f}  "
-                  f"occ MEE {row['occ_mee_px']:7.2f}  false-hidden {false_hidden:5.1f} %  {ms:6.1f} ms",
+                  f"occ MEE {row['occ_mee_px']:7.2f}  end false-hidden {false_hidden:5.1f} %  {ms:6.1f} ms",
                   flush=True)
-    print("\n| tracker | mean d_avg | mean end MEE px | mean once-occ MEE px | mean false-hidden % |")
+    print("\n| tracker | mean d_avg | mean end MEE px | mean once-occ MEE px | mean end false-hidden % |")
     print("|---|---|---|---|---|")
     for spec in args.trackers:
         mine = [r for r in rows if r["tracker"] == spec]
         print(f"| {spec} | {np.mean([r['d_avg'] for r in mine]):.1f} | {np.mean([r['mee_px'] for r in mine]):.2f} | "
-              f"{np.mean([r['occ_mee_px'] for r in mine]):.2f} | {np.mean([r['false_hidden_pct'] for r in mine]):.1f} |")
+              f"{np.mean([r['occ_mee_px'] for r in mine]):.2f} | {np.mean([r['end_false_hidden_pct'] for r in mine]):.1f} |")
     for k in (4, 7):
         a, m = f"amfst{k}", f"mfst{k}"
         if a in args.trackers and m in args.trackers:

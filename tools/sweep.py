@@ -128,9 +128,8 @@ def main(argv=None) -> int:
         runs += [r for r in doc["runs"] if r["condition"] in kept]
         conditions = kept + conditions
     args.conditions = [c for c in CONDITIONS if c in conditions]
-    (args.out / "sweep.json").write_text(json.dumps({"config": config, "frames": args.frames, "seeds": args.seeds,
-                                                     "conditions": {c: CONDITIONS[c] for c in args.conditions},
-                                                     "runs": runs}, indent=1))
+    _save(args.out / "sweep.json", config, args, runs)
+    (args.out / "sweep.partial.json").unlink(missing_ok=True)  # complete: the partial copy is the same runs
     _plot(runs, args.conditions, args.trackers, args.out / "sweep.png")
     print("\n| condition | tracker | mean d_avg per severity | worst step |")
     print("|---|---|---|---|")
