@@ -32,6 +32,7 @@ REPO = Path(__file__).resolve().parents[1]
 _CHILD = """
 import json, sys, time
 import numpy as np
+import amfst_cv
 from amfst_cv.tracking import make_tracker
 frames = np.load(sys.argv[1], mmap_mode="r")
 query = np.load(sys.argv[2])
@@ -43,15 +44,19 @@ for i in range(1, len(frames)):
     t0 = time.perf_counter()
     tracker.track(frame)
     ms.append((time.perf_counter() - t0) * 1e3)
-print(json.dumps({"median_ms": float(np.median(ms[15:] or ms))}))
+print(json.dumps({"median_ms": float(np.median(ms[15:] or ms)), "code": amfst_cv.__file__}))
 """
 
 
 def _time(code: Path, frames: Path, query: Path, kind: str, k: int) -> float:
     env = dict(os.environ, PYTHONPATH=str(code))
+    # run from the frames' folder: ``python -c`` puts its working folder first on sys.path
     out = subprocess.run([sys.executable, "-c", _CHILD, str(frames), str(query), kind, str(k)], env=env,
-                         check=True, capture_output=True, text=True)
-    return json.loads(out.stdout.strip().splitlines()[-1])["median_ms"]
+                         cwd=frames.parent, check=True, capture_output=True, text=True)
+    result = json.loads(out.stdout.strip().splitlines()[-1])
+    if Path(result["code"]).resolve().parents[1] != code.resolve():
+        raise SystemExit(f"the run meant for {code} imported {result['code']}")
+    return result["median_ms"]
 
 
 def main(argv=None) -> int:
@@ -75,7 +80,7 @@ def main(argv=None) -> int:
         np.save(query, clip.query_xy.astype(np.float32))
         rows = []
         for r in range(args.repeats):
-            base = _time(args.baseline, frames, query, args.tracker, args.k)
+            base = _time(args.baseline.resolve(), frames, query, args.tracker, args.k)
             this = _time(REPO, frames, query, args.tracker, args.k)
             rows.append((base, this))
             print(f"run {r + 1}: baseline {base:.1f} ms, this {this:.1f} ms, ratio {this / base:.2f}", flush=True)
