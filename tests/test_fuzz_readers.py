@@ -38,8 +38,25 @@ def _loads_or_input_error(fn, *args, **kwargs):
         pass
 
 
+_SCRATCH: list[Path] = []
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _scratch_root():
+    # hypothesis refuses function-scoped fixtures, so every example gets a folder inside one
+    # module-wide temporary folder that is removed when the module ends
+    with tempfile.TemporaryDirectory(prefix="amfst-fuzz-") as root:
+        _SCRATCH.append(Path(root))
+        yield
+        _SCRATCH.pop()
+
+
+def _folder(prefix: str) -> Path:
+    return Path(tempfile.mkdtemp(prefix=prefix, dir=_SCRATCH[-1]))
+
+
 def _tmp(name: str, data: bytes) -> Path:
-    folder = Path(tempfile.mkdtemp(prefix="amfst-fuzz-"))
+    folder = _folder("file-")
     path = folder / name
     path.write_bytes(data)
     return path
@@ -161,7 +178,7 @@ def test_tapvid_pickles(kind, n, t, video_kind, raw, use_raw):
        seg=st.sampled_from(["none", "garbage", "empty"]), calib=st.sampled_from(["none", "garbage", "{}"]),
        video=st.binary(max_size=64))
 def test_stir_trees(names, seg, calib, video):
-    root = Path(tempfile.mkdtemp(prefix="amfst-fuzz-stir-"))
+    root = _folder("stir-")
     seq = root / "d" / "left" / "seq00"
     (seq / "frames").mkdir(parents=True)
     for name in names:
@@ -184,7 +201,7 @@ def test_stir_trees(names, seg, calib, video):
 @given(files=st.lists(st.tuples(st.sampled_from(["a.png", "b.png", "c.jpg", "0001.png", "m_mask.png"]),
                                 st.binary(max_size=64)), max_size=3, unique_by=lambda f: f[0]))
 def test_image_folders(files):
-    folder = Path(tempfile.mkdtemp(prefix="amfst-fuzz-imgs-"))
+    folder = _folder("imgs-")
     for name, data in files:
         (folder / name).write_bytes(data)
 
