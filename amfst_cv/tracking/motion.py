@@ -22,6 +22,11 @@ How (:func:`estimate_global_motion`)
 3. A homography (or an affine map) is fitted to them robustly
    (``cv.findHomography`` / ``cv.estimateAffine2D`` with RANSAC,
    ``ransac_px`` at full resolution): ``x_t ~ G_t x_{t-1}``.
+   Corners whose nearest tracked point at ``t-1`` is hidden and within
+   ``hidden_corner_px`` are left out of the fit first (the tracker passes
+   its points, :func:`tissue_corners`): when the tissue is blurred or hazy
+   an instrument's sharp edges give most of the corners, and a consensus on
+   them is the instrument's motion, not the scene's.
 4. The estimate is *reliable* when at least ``min_inliers`` corners and a
    share ``min_inlier_fraction`` of the tracked ones agree with it and its
    scale stays within ``max_scale_change``. An unreliable frame (blur, a
@@ -55,7 +60,8 @@ import numpy as np
 from ..config import Config, check_choice, check_int_range, check_positive, check_range
 from .propagation import residual_field
 
-__all__ = ["GlobalMotionConfig", "GlobalMotion", "estimate_global_motion", "motion_image", "apply_motion",
+__all__ = ["GlobalMotionConfig", "GlobalMotion", "CornerTracks", "estimate_global_motion", "track_corners",
+           "fit_global_motion", "tissue_corners", "motion_image", "apply_motion",
            "predict_points",
            "warp_distortion", "IDENTITY"]
 
@@ -104,6 +110,11 @@ class GlobalMotionConfig(Config):
         local mean of this scale (:func:`~amfst_cv.tracking.propagation.residual_field`),
         so that parallax and objects moving on their own are predicted too;
         0 = global map only, pixels.
+    hidden_corner_px : float
+        A corner whose nearest tracked point at ``t-1`` lies within this
+        distance and is hidden is left out of the tracker's fit (it is likely
+        on the instrument that hides the point, :func:`tissue_corners`);
+        0 = every corner, full-resolution pixels.
     """
 
     model: str = "homography"
@@ -120,6 +131,7 @@ class GlobalMotionConfig(Config):
     min_inlier_fraction: float = 0.3
     max_scale_change: float = 1.25
     local_sigma_px: float = 0.0
+    hidden_corner_px: float = 30.0
 
     def __post_init__(self) -> None:
         owner = type(self).__name__
@@ -138,6 +150,7 @@ class GlobalMotionConfig(Config):
         if not (isinstance(self.max_scale_change, (int, float)) and self.max_scale_change > 1.0):
             raise ValueError(f"{owner}.max_scale_change must be a number > 1, got {self.max_scale_change!r}")
         check_positive(owner, "local_sigma_px", self.local_sigma_px, allow_zero=True)
+        check_positive(owner, "hidden_corner_px", self.hidden_corner_px, allow_zero=True)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -158,6 +171,9 @@ class GlobalMotion:
         Those corners at ``t-1`` (full resolution), when reliable.
     residual_xy : numpy.ndarray, shape (M, 2), float32, pixels, or None
         Their motion not explained by ``matrix``: ``x_t - G x_{t-1}``.
+    tracks : CornerTracks or None
+        Every corner that passed the forward-backward check, whatever the fit
+        kept (the tracker fits again on a subset, :func:`fit_global_motion`).
     """
 
     matrix: np.ndarray
@@ -166,6 +182,26 @@ class GlobalMotion:
     tracked: int
     corners_xy: np.ndarray | None = None
     residual_xy: np.ndarray | None = None
+    tracks: "CornerTracks | None" = None
+
+
+@dataclasses.dataclass(frozen=True)
+class CornerTracks:
+    """Corners of frame ``t-1`` tracked to ``t`` that passed the forward-backward check.
+
+    Attributes
+    ----------
+    src_xy : numpy.ndarray, shape (M, 2), float32
+        At ``t-1``, full-resolution pixels.
+    dst_xy : numpy.ndarray, shape (M, 2), float32
+        At ``t``, full-resolution pixels.
+    centre_xy : numpy.ndarray, shape (2,), float64
+        The image centre, full-resolution pixels (where the fit's scale is tested).
+    """
+
+    src_xy: np.ndarray
+    dst_xy: np.ndarray
+    centre_xy: np.ndarray
 
 
 def motion_image(frame: np.ndarray, config: GlobalMotionConfig) -> np.ndarray:
@@ -189,7 +225,7 @@ def _unreliable(inliers: int = 0, tracked: int = 0) -> GlobalMotion:
 
 
 def estimate_global_motion(prev: np.ndarray, curr: np.ndarray, config: GlobalMotionConfig) -> GlobalMotion:
-    """The global motion from ``prev`` to ``curr`` (see the module docstring).
+    """The global motion from ``prev`` to ``curr`` (see the module docstring), from every corner.
 
     Parameters
     ----------
@@ -203,9 +239,26 @@ def estimate_global_motion(prev: np.ndarray, curr: np.ndarray, config: GlobalMot
     """
     if config.model == "none":
         return _unreliable()
+    return fit_global_motion(track_corners(prev, curr, config), config)
+
+
+def track_corners(prev: np.ndarray, curr: np.ndarray, config: GlobalMotionConfig) -> CornerTracks | None:
+    """Steps 1 and 2 of the module docstring: strong corners of ``prev`` tracked to ``curr``.
+
+    Parameters
+    ----------
+    prev, curr : numpy.ndarray, shape (H', W'), uint8
+        :func:`motion_image` of the two frames.
+    config : GlobalMotionConfig
+
+    Returns
+    -------
+    CornerTracks or None
+        None when ``prev`` has fewer than ``min_inliers`` corners.
+    """
     corners = cv.goodFeaturesToTrack(prev, config.max_corners, config.corner_quality, config.corner_distance_px)
     if corners is None or len(corners) < config.min_inliers:
-        return _unreliable()
+        return None
     corners = corners.astype(np.float32)
     params = dict(winSize=(config.window_px, config.window_px), maxLevel=config.levels,
                   criteria=(cv.TERM_CRITERIA_COUNT | cv.TERM_CRITERIA_EPS, config.max_iterations, 0.03))
@@ -213,30 +266,87 @@ def estimate_global_motion(prev: np.ndarray, curr: np.ndarray, config: GlobalMot
     back, st0, _ = cv.calcOpticalFlowPyrLK(curr, prev, fwd, None, **params)
     fb = np.linalg.norm((back - corners).reshape(-1, 2), axis=1)
     ok = st1.reshape(-1).astype(bool) & st0.reshape(-1).astype(bool) & (fb <= config.fb_px)
-    tracked = int(ok.sum())
-    if tracked < config.min_inliers:
-        return _unreliable(0, tracked)
     # to full-resolution pixel centres: x_full = s * x_small + (s - 1) / 2 (area-averaged reduction)
     s = float(config.downsample)
     src = corners.reshape(-1, 2)[ok] * s + (s - 1.0) / 2.0
     dst = fwd.reshape(-1, 2)[ok] * s + (s - 1.0) / 2.0
+    centre = np.array([prev.shape[1], prev.shape[0]], np.float64) * s / 2.0
+    return CornerTracks(src.astype(np.float32), dst.astype(np.float32), centre)
+
+
+def fit_global_motion(tracks: CornerTracks | None, config: GlobalMotionConfig, *,
+                      keep: np.ndarray | None = None) -> GlobalMotion:
+    """Steps 3 and 4 of the module docstring: the robust fit to the tracked corners and its reliability.
+
+    Parameters
+    ----------
+    tracks : CornerTracks or None
+        :func:`track_corners`; None gives an unreliable identity.
+    config : GlobalMotionConfig
+    keep : numpy.ndarray, shape (M,), bool, keyword-only, optional
+        The corners the fit may use (default all).
+
+    Returns
+    -------
+    GlobalMotion
+    """
+    if config.model == "none" or tracks is None:
+        return _unreliable()
+    src, dst = tracks.src_xy, tracks.dst_xy
+    if keep is not None:
+        src, dst = src[keep], dst[keep]
+    tracked = len(src)
+    if tracked < config.min_inliers:
+        return GlobalMotion(IDENTITY.copy(), False, 0, tracked, tracks=tracks)
     if config.model == "homography":
         matrix, mask = cv.findHomography(src, dst, cv.RANSAC, config.ransac_px)
     else:
         affine, mask = cv.estimateAffine2D(src, dst, method=cv.RANSAC, ransacReprojThreshold=config.ransac_px)
         matrix = None if affine is None else np.vstack([affine, [0.0, 0.0, 1.0]])
     if matrix is None or mask is None or not np.all(np.isfinite(matrix)):
-        return _unreliable(0, tracked)
+        return GlobalMotion(IDENTITY.copy(), False, 0, tracked, tracks=tracks)
     inliers = int(mask.sum())
-    centre = np.array([prev.shape[1], prev.shape[0]], np.float64) * s / 2.0
-    scale = float(np.sqrt(abs(np.linalg.det(_jacobian(matrix, centre)))))
+    scale = float(np.sqrt(abs(np.linalg.det(_jacobian(matrix, tracks.centre_xy)))))
     reliable = (inliers >= config.min_inliers and inliers >= config.min_inlier_fraction * tracked
                 and 1.0 / config.max_scale_change <= scale <= config.max_scale_change)
     if not reliable:
-        return _unreliable(inliers, tracked)
+        return GlobalMotion(IDENTITY.copy(), False, inliers, tracked, tracks=tracks)
     matrix = np.asarray(matrix, np.float64)
     residual = dst - apply_motion(matrix, src)
-    return GlobalMotion(matrix, True, inliers, tracked, src.astype(np.float32), residual.astype(np.float32))
+    return GlobalMotion(matrix, True, inliers, tracked, src.astype(np.float32), residual.astype(np.float32),
+                        tracks=tracks)
+
+
+def tissue_corners(corners_xy: np.ndarray, points_xy: np.ndarray, visible: np.ndarray, *,
+                   radius_px: float) -> np.ndarray:
+    """Which corners are on tissue: those whose nearest tracked point is visible or farther than ``radius_px``.
+
+    A tracked point is hidden where an instrument covers it (or it left the
+    view), so a corner next to a hidden point is likely on the instrument.
+
+    Parameters
+    ----------
+    corners_xy : numpy.ndarray, shape (M, 2), pixels
+        Corners at ``t-1``.
+    points_xy : numpy.ndarray, shape (N, 2), pixels
+        The tracked points at ``t-1``.
+    visible : numpy.ndarray, shape (N,), bool
+        Their visibility at ``t-1``.
+    radius_px : float, keyword-only
+        0 or no points keeps every corner.
+
+    Returns
+    -------
+    numpy.ndarray, shape (M,), bool
+    """
+    corners_xy = np.asarray(corners_xy, np.float32).reshape(-1, 2)
+    points_xy = np.asarray(points_xy, np.float32).reshape(-1, 2)
+    if radius_px <= 0 or len(points_xy) == 0 or len(corners_xy) == 0:
+        return np.ones(len(corners_xy), bool)
+    d2 = ((corners_xy[:, None, :] - points_xy[None, :, :]) ** 2).sum(axis=2)
+    nearest = d2.argmin(axis=1)
+    near = d2[np.arange(len(corners_xy)), nearest] <= radius_px ** 2
+    return ~(near & ~np.asarray(visible, bool)[nearest])
 
 
 def predict_points(motion: GlobalMotion, pts_xy: np.ndarray, *, shape_hw: tuple[int, int],

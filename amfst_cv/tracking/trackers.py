@@ -59,8 +59,8 @@ from ..flow.base import FlowBackend, preferred_workers
 from .back_check import CandidatePlan, ForwardBackward
 from .config import TrackerConfig
 from .memory import FrameMemory, FrameRecord
-from .motion import IDENTITY, GlobalMotion, anchored_estimate, estimate_global_motion, motion_image, predict_points, \
-    warp_distortion
+from .motion import IDENTITY, GlobalMotion, anchored_estimate, estimate_global_motion, fit_global_motion, \
+    motion_image, predict_points, tissue_corners, warp_distortion
 from .parts import CoherenceFilter, GuessPolicy, Scorer, check_part, parts_from_config
 from .prior import ConstantVelocityKalman
 from .propagation import MIN_MOVERS
@@ -289,6 +289,8 @@ class Tracker:
 
         The estimate made ahead is used when it was measured from the image of
         frame ``t-1`` as this tracker saw it (the same object), else it is made now.
+        Where points are hidden, the fit is made again without the corners next
+        to them (:func:`~amfst_cv.tracking.motion.tissue_corners`).
         """
         if self.state.motion_image is None:
             return None
@@ -298,6 +300,11 @@ class Tracker:
             motion = estimate_global_motion(self.state.motion_image, prepared.motion_image, self.config.motion)
             self.calls.add_seconds(time.perf_counter() - t0)
         self.state.motion_image = prepared.motion_image
+        radius = self.config.motion.hidden_corner_px
+        if motion.tracks is not None and radius > 0 and not self.state.visible.all():
+            keep = tissue_corners(motion.tracks.src_xy, self.state.positions, self.state.visible, radius_px=radius)
+            if not keep.all():
+                motion = fit_global_motion(motion.tracks, self.config.motion, keep=keep)
         return motion
 
     def _guess(self, motion: GlobalMotion | None) -> np.ndarray | None:
