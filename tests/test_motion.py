@@ -5,8 +5,9 @@ import pytest
 
 from amfst_cv.flow.lk import PyrLKFlow
 from amfst_cv.tracking import tracker_from_spec
-from amfst_cv.tracking.motion import (GlobalMotionConfig, apply_motion, estimate_global_motion, motion_image,
-                                      predict_points, warp_distortion)
+from amfst_cv.tracking.motion import (CornerTracks, GlobalMotionConfig, apply_motion, estimate_global_motion,
+                                      fit_global_motion, motion_image, predict_points, tissue_corners,
+                                      track_corners, warp_distortion)
 from amfst_cv.tracking.propagation import departs_from_affine, departs_from_local_motion, residual_field
 
 from scenes import apply_affine, texture, textured_points, warp_affine
@@ -234,3 +235,81 @@ def test_wide_retry_finds_an_object_moving_on_its_own():
         vis[retry] = ok.mean()
     assert vis[True] > 0.6  # windows at the patch's edge straddle two motions and may fail
     assert vis[False] < 0.2
+
+
+def test_tissue_corners_drops_corners_next_to_hidden_points_only():
+    points = np.float32([[100, 100], [200, 100]])
+    visible = np.array([True, False])
+    corners = np.float32([[105, 100], [195, 100], [400, 400], [225, 100]])
+    keep = tissue_corners(corners, points, visible, radius_px=30.0)
+    # next to the visible point, next to the hidden one, far from both, 25 px from the hidden one
+    assert keep.tolist() == [True, False, True, False]
+    assert tissue_corners(corners, points, visible, radius_px=0.0).all()
+
+
+def _two_motions(n_tissue, n_tool, seed=0):
+    """Corner tracks: tissue shifted by (2, 0), a rigid tool by (-9, 4); returns (tracks, is_tool)."""
+    rng = np.random.default_rng(seed)
+    tissue = rng.uniform(0, 640, (n_tissue, 2)).astype(np.float32)
+    tool = rng.uniform([300, 100], [500, 300], (n_tool, 2)).astype(np.float32)
+    src = np.vstack([tissue, tool])
+    dst = np.vstack([tissue + np.float32([2, 0]), tool + np.float32([-9, 4])])
+    dst += rng.normal(0, 0.2, dst.shape).astype(np.float32)
+    return CornerTracks(src, dst, np.array([320.0, 256.0])), np.r_[np.zeros(n_tissue, bool), np.ones(n_tool, bool)]
+
+
+def test_fit_without_the_corners_next_to_hidden_points_is_the_tissue_motion_within_0_5_px():
+    """Where the tool has most corners the consensus is the tool's; leaving out its corners gives the tissue's."""
+    tracks, is_tool = _two_motions(60, 140)
+    cfg = GlobalMotionConfig()
+    probe = np.float32([[100, 400], [600, 50]])
+    everything = fit_global_motion(tracks, cfg)
+    assert np.linalg.norm(apply_motion(everything.matrix, probe) - (probe + np.float32([2, 0])), axis=1).min() > 5
+    g = np.arange(300, 501, 20, dtype=np.float32)
+    hidden_points = np.stack(np.meshgrid(g, g - 200), -1).reshape(-1, 2)  # tracked points under the tool, hidden
+    keep = tissue_corners(tracks.src_xy, hidden_points, np.zeros(len(hidden_points), bool), radius_px=30.0)
+    assert keep[~is_tool].mean() > 0.7 and not keep[is_tool].any()
+    tissue = fit_global_motion(tracks, cfg, keep=keep)
+    assert tissue.reliable
+    assert np.linalg.norm(apply_motion(tissue.matrix, probe) - (probe + np.float32([2, 0])), axis=1).max() < 0.5
+
+
+def test_estimate_is_the_fit_of_the_tracked_corners():
+    frames, _ = _shifted_clip((6.0, -3.0), 2)
+    cfg = GlobalMotionConfig()
+    a, b = motion_image(frames[0], cfg), motion_image(frames[1], cfg)
+    tracks = track_corners(a, b, cfg)
+    np.testing.assert_array_equal(estimate_global_motion(a, b, cfg).matrix, fit_global_motion(tracks, cfg).matrix)
+    assert fit_global_motion(tracks, cfg, keep=np.zeros(len(tracks.src_xy), bool)).reliable is False
+
+
+def _blurred_scene_with_a_sharp_tool(n_frames):
+    """Blurred tissue shifting (2, 0) px a frame under a sharp noise bar entering from the right at -14 px a
+    frame; (frames, shift_x)."""
+    tissue = cv.GaussianBlur(_base(), (0, 0), 6.0)
+    bar = np.random.default_rng(3).integers(0, 255, (SIZE_WH[1], 110, 3), dtype=np.uint8)
+    frames = []
+    for t in range(n_frames):
+        frame = warp_affine(tissue, np.float32([[1, 0, -150 + 2.0 * t], [0, 1, -100]]), SIZE_WH)
+        x0 = 306 - 14 * t
+        frame[:, x0:x0 + 110] = bar[:, :min(110, SIZE_WH[0] - x0)]
+        frames.append(frame)
+    return frames, 2.0 * np.arange(n_frames)
+
+
+def test_hidden_points_follow_the_tissue_not_the_sharp_tool_that_covers_them():
+    """Most corners are on the tool; the fit without those next to hidden points carries them with the tissue."""
+    frames, shift_x = _blurred_scene_with_a_sharp_tool(10)
+    query = np.stack(np.meshgrid(np.arange(20, 300, 14, dtype=np.float32),
+                                 np.arange(30, 230, 14, dtype=np.float32)), -1).reshape(-1, 2)
+    errors = {}
+    for radius in (30.0, 0.0):
+        tracker = tracker_from_spec("amfst4", config={"motion": {"hidden_corner_px": radius}})
+        tracker.init(frames[0], query)
+        for frame in frames[1:]:
+            step = tracker.track(frame)
+        truth = query + np.float32([shift_x[-1], 0])
+        hidden = ~step.visible
+        assert hidden.sum() > 20
+        errors[radius] = float(np.median(np.linalg.norm(step.positions_xy[hidden] - truth[hidden], axis=1)))
+    assert errors[30.0] < 8.0 and errors[0.0] > 20.0  # the tool carries them about 30 px away
