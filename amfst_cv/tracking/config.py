@@ -104,6 +104,11 @@ class TrackerConfig(Config):
         A-MFST: a visible point takes its best candidate among the chosen set
         ``C*`` (the paper) or among all of ``F = R + [t-1]``, whose flow was
         computed anyway; ``C*`` still decides which frames stay in ``R``.
+    measured_map : bool
+        MFST/A-MFST: after each frame the map ``C_t`` from the query frame is
+        fitted to the visible points (:func:`~amfst_cv.tracking.motion.fit_query_map`)
+        where that fit is reliable, instead of the chained ``G_t C_{t-1}``, whose
+        errors add up; warps, guesses and recovery all start from it.
     """
 
     tau_px: float = 1.0
@@ -133,12 +138,13 @@ class TrackerConfig(Config):
     wide_recovery: bool = True
     second_guess_px: float = 3.0
     assign_from: str = "all"
+    measured_map: bool = True
 
     def __post_init__(self) -> None:
         owner = type(self).__name__
         check_positive(owner, "tau_px", self.tau_px)
         check_choice(owner, "score", self.score, ("epe", "chained"))
-        for name in ("anchor", "pins", "fb_check", "anchor_warp", "wide_retry", "hidden_follows_guess",
+        for name in ("anchor", "pins", "fb_check", "anchor_warp", "wide_retry", "hidden_follows_guess", "measured_map",
                      "wide_recovery"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{owner}.{name} must be a bool, got {getattr(self, name)!r}")

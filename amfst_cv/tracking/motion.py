@@ -36,7 +36,8 @@ How (:func:`estimate_global_motion`)
 Anchor warping (:func:`warp_distortion`)
 ----------------------------------------
 Chaining ``C_t = G_t C_{t-1}`` gives the map from the query frame to frame
-``t``; ``A_{f \to t} = C_t C_f^{-1}`` maps any stored frame to the current
+``t`` (the trackers then measure it again, :func:`fit_query_map`: a product
+of a few hundred estimates drifts by tens of pixels); ``A_{f \to t} = C_t C_f^{-1}`` maps any stored frame to the current
 one. When its linear part departs from a pure translation (a 40 % zoom, a
 20 degree roll), square LK windows in ``f`` and ``t`` no longer hold the same
 tissue, so the tracker warps the candidate frame's features by ``A_{f\to t}``
@@ -61,7 +62,7 @@ from ..config import Config, check_choice, check_int_range, check_positive, chec
 from .propagation import residual_field
 
 __all__ = ["GlobalMotionConfig", "GlobalMotion", "CornerTracks", "estimate_global_motion", "track_corners",
-           "fit_global_motion", "tissue_corners", "motion_image", "apply_motion",
+           "fit_global_motion", "tissue_corners", "fit_query_map", "motion_image", "apply_motion",
            "predict_points",
            "warp_distortion", "IDENTITY"]
 
@@ -371,6 +372,46 @@ def predict_points(motion: GlobalMotion, pts_xy: np.ndarray, *, shape_hw: tuple[
     field, _ = residual_field(motion.corners_xy, motion.residual_xy, np.asarray(pts_xy, np.float32),
                               shape_hw=shape_hw, sigma_px=local_sigma_px)
     return (moved + field).astype(np.float32)
+
+
+def fit_query_map(query_xy: np.ndarray, positions_xy: np.ndarray, visible: np.ndarray,
+                  config: GlobalMotionConfig) -> np.ndarray | None:
+    """``C_t`` measured: the map from the query frame to frame ``t`` fitted to the visible points.
+
+    ``x_p ~ C q_p`` over the visible points ``p`` (RANSAC, ``config.model``,
+    ``config.ransac_px``); None where fewer than ``min_inliers`` points, or a
+    share below ``min_inlier_fraction`` of the visible ones, agree.
+
+    Parameters
+    ----------
+    query_xy : numpy.ndarray, shape (N, 2), float32, pixels
+        Query positions (frame 0).
+    positions_xy : numpy.ndarray, shape (N, 2), float32, pixels
+        Positions at ``t``.
+    visible : numpy.ndarray, shape (N,), bool
+    config : GlobalMotionConfig
+
+    Returns
+    -------
+    numpy.ndarray, shape (3, 3), float64, or None
+    """
+    visible = np.asarray(visible, bool)
+    n = int(visible.sum())
+    if config.model == "none" or n < config.min_inliers:
+        return None
+    src = np.asarray(query_xy, np.float32)[visible]
+    dst = np.asarray(positions_xy, np.float32)[visible]
+    if config.model == "homography":
+        matrix, mask = cv.findHomography(src, dst, cv.RANSAC, config.ransac_px)
+    else:
+        affine, mask = cv.estimateAffine2D(src, dst, method=cv.RANSAC, ransacReprojThreshold=config.ransac_px)
+        matrix = None if affine is None else np.vstack([affine, [0.0, 0.0, 1.0]])
+    if matrix is None or mask is None or not np.all(np.isfinite(matrix)):
+        return None
+    inliers = int(mask.sum())
+    if inliers < config.min_inliers or inliers < config.min_inlier_fraction * n:
+        return None
+    return np.asarray(matrix, np.float64)
 
 
 def apply_motion(matrix: np.ndarray, pts_xy: np.ndarray) -> np.ndarray:

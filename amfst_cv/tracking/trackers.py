@@ -60,7 +60,7 @@ from .back_check import CandidatePlan, ForwardBackward
 from .config import TrackerConfig
 from .memory import FrameMemory, FrameRecord
 from .motion import IDENTITY, GlobalMotion, anchored_estimate, estimate_global_motion, fit_global_motion, \
-    motion_image, predict_points, tissue_corners, warp_distortion
+    fit_query_map, motion_image, predict_points, tissue_corners, warp_distortion
 from .parts import CoherenceFilter, GuessPolicy, Scorer, check_part, parts_from_config
 from .prior import ConstantVelocityKalman
 from .propagation import MIN_MOVERS
@@ -268,8 +268,9 @@ class Tracker:
         self.state.step_affine = None  # the frame's scene motion, fitted once and shared with the guess
         self.coherence.apply(self.state, visible, preds[rows, cols])
 
-        # 4. move the visible points, hold the others, remember the frame
+        # 4. move the visible points, hold the others, measure C_t, remember the frame
         positions = np.where(visible[:, None], preds[rows, cols], self.state.positions).astype(np.float32)
+        from_query_t = self._measured_map(from_query_t, positions, visible)
         cand = np.asarray(candidates, np.int64)
         source = np.where(visible, cand[rows], -1).astype(np.int32)
         best_any = np.where(excluded, np.inf, epe).min(axis=0)
@@ -337,6 +338,13 @@ class Tracker:
             np.linalg.norm(second - guess, axis=1) > self.config.second_guess_px)
         second[~differs] = np.nan
         return second
+
+    def _measured_map(self, chained: np.ndarray, positions: np.ndarray, visible: np.ndarray) -> np.ndarray:
+        """``C_t`` fitted to the visible points (``measured_map``), else the chained ``G_t C_{t-1}``."""
+        if not self.config.measured_map:
+            return chained
+        measured = fit_query_map(self.state.query, positions, visible, self.config.motion)
+        return chained if measured is None else measured
 
     def _remember(self, t: int, features: Any, positions: np.ndarray, visible: np.ndarray, sigma: np.ndarray,
                   reliable: Sequence[int], from_query_t: np.ndarray) -> None:
@@ -470,6 +478,9 @@ class ChainTracker(Tracker):
 
     def _candidate_warp(self, f, from_query_t):
         return None
+
+    def _measured_map(self, chained, positions, visible):
+        return chained  # nothing of the chain starts from C_t
 
     def _candidate_frames(self, t: int) -> list[int]:
         return [t - 1]
