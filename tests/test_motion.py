@@ -6,7 +6,7 @@ import pytest
 from amfst_cv.flow.lk import PyrLKFlow
 from amfst_cv.tracking import tracker_from_spec
 from amfst_cv.tracking.motion import (CornerTracks, GlobalMotionConfig, apply_motion, estimate_global_motion,
-                                      fit_global_motion, motion_image, predict_points, tissue_corners,
+                                      fit_global_motion, fit_query_map, motion_image, predict_points, tissue_corners,
                                       track_corners, warp_distortion)
 from amfst_cv.tracking.propagation import departs_from_affine, departs_from_local_motion, residual_field
 
@@ -304,7 +304,8 @@ def test_hidden_points_follow_the_tissue_not_the_sharp_tool_that_covers_them():
                                  np.arange(30, 230, 14, dtype=np.float32)), -1).reshape(-1, 2)
     errors = {}
     for radius in (30.0, 0.0):
-        tracker = tracker_from_spec("amfst4", config={"motion": {"hidden_corner_px": radius}})
+        # measured_map off: C_t measured on the visible points would carry the hidden ones as well
+        tracker = tracker_from_spec("amfst4", config={"motion": {"hidden_corner_px": radius}, "measured_map": False})
         tracker.init(frames[0], query)
         for frame in frames[1:]:
             step = tracker.track(frame)
@@ -313,3 +314,37 @@ def test_hidden_points_follow_the_tissue_not_the_sharp_tool_that_covers_them():
         assert hidden.sum() > 20
         errors[radius] = float(np.median(np.linalg.norm(step.positions_xy[hidden] - truth[hidden], axis=1)))
     assert errors[30.0] < 8.0 and errors[0.0] > 20.0  # the tool carries them about 30 px away
+
+
+def test_fit_query_map_recovers_a_homography_despite_a_third_of_outliers_within_0_05_px():
+    rng = np.random.default_rng(2)
+    query = rng.uniform(0, 640, (300, 2)).astype(np.float32)
+    truth = np.array([[1.3, 0.2, 15.0], [-0.15, 1.25, -30.0], [1e-4, -5e-5, 1.0]])
+    positions = apply_motion(truth, query)
+    visible = np.ones(300, bool)
+    positions[:100] += rng.uniform(-40, 40, (100, 2)).astype(np.float32)  # points dragged off by an instrument
+    visible[250:] = False
+    positions[250:] = 0.0  # hidden: held anywhere, never used
+    measured = fit_query_map(query, positions, visible, GlobalMotionConfig())
+    probe = np.float32([[0, 0], [640, 0], [320, 256], [0, 512], [640, 512]])
+    assert np.abs(apply_motion(measured, probe) - apply_motion(truth, probe)).max() < 0.05
+    few = np.zeros(300, bool)
+    few[100:110] = True
+    assert fit_query_map(query, positions, few, GlobalMotionConfig()) is None
+
+
+def test_measured_map_stays_within_0_3_px_where_the_chained_map_drifts():
+    """40 frames of a zoom to 1.5x: the product of 39 frame-to-frame estimates drifts by a pixel or two."""
+    frames, mats = _zoom_clip(40, 1.5)
+    query = textured_points(cv.cvtColor(frames[0], cv.COLOR_BGR2GRAY), 120, margin_px=60)
+    truth = np.vstack([mats[-1], [0, 0, 1]]) @ np.linalg.inv(np.vstack([mats[0], [0, 0, 1]]))
+    probe = np.float32([[40, 40], [280, 40], [160, 128], [40, 220], [280, 220]])
+    err = {}
+    for measured in (True, False):
+        tracker = tracker_from_spec("amfst4", config={"measured_map": measured})
+        tracker.init(frames[0], query)
+        for frame in frames[1:]:
+            tracker.track(frame)
+        c_t = tracker.state.from_query[len(frames) - 1]
+        err[measured] = np.linalg.norm(apply_motion(c_t, probe) - apply_motion(truth, probe), axis=1).max()
+    assert err[True] < 0.3 and err[False] > 0.8
