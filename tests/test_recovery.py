@@ -27,8 +27,10 @@ def _run(scene, config, flow="lk"):
 
 def test_hidden_points_follow_their_neighbourhood_instead_of_staying_where_they_were_lost(bar_scene):
     *_, truth = bar_scene
-    held_xy, held_vis = _run(bar_scene, {"hidden_follows_guess": False})
-    follow_xy, follow_vis = _run(bar_scene, {"hidden_follows_guess": True})
+    # hidden_corner_px = 0: the corners left out of the global fit depend on where the hidden points are
+    same = {"motion": {"hidden_corner_px": 0.0}}
+    held_xy, held_vis = _run(bar_scene, {"hidden_follows_guess": False, **same})
+    follow_xy, follow_vis = _run(bar_scene, {"hidden_follows_guess": True, **same})
     np.testing.assert_array_equal(held_vis, follow_vis)  # only what a hidden point reports changes
     np.testing.assert_array_equal(held_xy[follow_vis], follow_xy[follow_vis])
     hidden = ~follow_vis
