@@ -57,6 +57,7 @@ import dataclasses
 
 import cv2 as cv
 import numpy as np
+from scipy.spatial import cKDTree
 
 from ..config import Config, check_choice, check_int_range, check_positive, check_range
 from .propagation import residual_field
@@ -344,10 +345,10 @@ def tissue_corners(corners_xy: np.ndarray, points_xy: np.ndarray, visible: np.nd
     points_xy = np.asarray(points_xy, np.float32).reshape(-1, 2)
     if radius_px <= 0 or len(points_xy) == 0 or len(corners_xy) == 0:
         return np.ones(len(corners_xy), bool)
-    d2 = ((corners_xy[:, None, :] - points_xy[None, :, :]) ** 2).sum(axis=2)
-    nearest = d2.argmin(axis=1)
-    near = d2[np.arange(len(corners_xy)), nearest] <= radius_px ** 2
-    return ~(near & ~np.asarray(visible, bool)[nearest])
+    distance, nearest = cKDTree(points_xy).query(corners_xy, distance_upper_bound=radius_px)
+    near = np.isfinite(distance)  # no point within the radius: index N, distance inf
+    hidden = np.append(~np.asarray(visible, bool), False)
+    return ~(near & hidden[nearest])
 
 
 def predict_points(motion: GlobalMotion, pts_xy: np.ndarray, *, shape_hw: tuple[int, int],
