@@ -131,18 +131,27 @@ def main(argv=None) -> int:
     _save(args.out / "sweep.json", config, args, runs)
     (args.out / "sweep.partial.json").unlink(missing_ok=True)  # complete: the partial copy is the same runs
     _plot(runs, args.conditions, args.trackers, args.out / "sweep.png")
+    print_table(runs, args.conditions, args.trackers)
+    return 0
+
+
+def print_table(runs: list, conditions, trackers, table: dict = CONDITIONS) -> None:
+    """Print the markdown table: per condition and tracker the mean δ_avg per severity and the worst step.
+
+    ``table`` maps a condition to ``(field, severities, unit)`` (this tool's
+    :data:`CONDITIONS` unless another sweep passes its own).
+    """
     print("\n| condition | tracker | mean d_avg per severity | worst step |")
     print("|---|---|---|---|")
-    for condition in args.conditions:
-        sev = CONDITIONS[condition][1]
-        for spec in args.trackers:
+    for condition in conditions:
+        sev = table[condition][1]
+        for spec in trackers:
             means = [np.mean([r["d_avg"] for r in runs if r["condition"] == condition and r["severity"] == v
                               and r["tracker"] == spec]) for v in sev]
             drops = np.diff(means)
             worst = int(np.argmin(drops)) if len(drops) else 0
             print(f"| {condition} | {spec} | {' / '.join(f'{m:.1f}' for m in means)} | "
                   f"{drops[worst]:+.1f} at {sev[worst]} -> {sev[worst + 1]} |")
-    return 0
 
 
 def _save(path: Path, config: dict, args, runs: list) -> None:
@@ -150,21 +159,25 @@ def _save(path: Path, config: dict, args, runs: list) -> None:
                                 "conditions": {c: CONDITIONS[c] for c in args.conditions}, "runs": runs}, indent=1))
 
 
-def _plot(runs, conditions, trackers, path: Path) -> None:
+def _plot(runs, conditions, trackers, path: Path, table: dict = CONDITIONS) -> None:
+    """δ_avg (top) and false-hidden % (bottom) against severity, one column per condition, mean over seeds.
+
+    ``table`` maps a condition to ``(field, severities, unit)``; the field labels the x axis.
+    """
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(2, len(conditions), figsize=(3.0 * len(conditions), 5.2), squeeze=False)
     for j, condition in enumerate(conditions):
-        sev = CONDITIONS[condition][1]
+        sev = table[condition][1]
         for spec in trackers:
             for i, key in enumerate(("d_avg", "false_hidden_pct")):
                 y = [np.mean([r[key] for r in runs if r["condition"] == condition and r["severity"] == v
                               and r["tracker"] == spec]) for v in sev]
                 axes[i, j].plot(sev, y, marker="o", ms=3, label=spec)
         axes[0, j].set_title(condition)
-        axes[1, j].set_xlabel(CONDITIONS[condition][0])
+        axes[1, j].set_xlabel(table[condition][0])
         axes[0, j].set_ylim(0, 100)
         axes[0, j].grid(alpha=0.3)
         axes[1, j].grid(alpha=0.3)
