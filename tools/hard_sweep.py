@@ -1,33 +1,26 @@
 #!/usr/bin/env python3
 """Robustness sweeps on hard_v1-style clips: one condition at a time from none to extreme, instruments always present.
 
-The clips are made like ``../shared/bench/hard_v1/make_hard.py`` (real
-CholecSeg8k tissue, three passes of real instruments, breathing, drift, pan,
-pushes, vignette) from its own building blocks, imported from ``../shared``,
-never copied. This tool's render loop draws make_hard's parameter dict from the
-seed, call for call, and lets each condition override one entry of it: the
-base clip has zoom 1.0, roll 0 and no smoke, jolt, specular spots or exposure
-jump (the drawn dwell stays); :func:`render_clip` with no override is make_hard's
-full hard clip. Each clip is rendered once and tracked by every tracker, then
-scored by hard_v1's own ``score.py``: end δ_avg of the points visible in the
-truth at the last frame, their once-occluded end MEE and the end false-hidden %
-(truth visible at the last frame, tracker says hidden).
+The clips are drawn like ``../shared/bench/hard_v1/make_hard.py`` (its building
+blocks imported from ``../shared``, never copied): this render loop draws its
+parameter dict from the seed, call for call, and lets a condition override one
+entry. The base clip is the three instrument passes with make_hard's mild
+breathing, drift, pan, pushes and vignette (zoom 1, roll 0, no smoke, jolt,
+spots or exposure jump; the drawn dwell); no override gives make_hard's clip.
+Each clip is rendered once, tracked by every tracker and scored by hard_v1's
+``score.py`` at the last frame: δ_avg, once-occluded MEE, false-hidden %.
 
-Units: the parameter dict and the overrides are at make_hard's scale, pixels of
-its 512-px frame and frames of its 300-frame clip. A clip is rendered at
-``size_px`` (pixel values times ``size_px / 512``) over ``n_frames * (1 + drop)``
-frames, the event schedule (passes, dwell, smoke, jolt, exposure jump) scaled
-to that length. As in make_hard, camera, drift, light and speculars span the
-clip while breathing, pushes, flicker and haze keep their periods in rendered
-frames, so dropped frames speed those up per tracked frame (like ``drop`` of
-tools/sweep.py). make_hard's functions read its module globals ``T`` (frames)
-and ``SIZE`` (frame side, px): :func:`render_clip` sets them on the imported
-module for the clip and restores them after (not thread-safe).
-
-Writes ``hard_sweep.json`` (every run, rewritten after each clip) and
-``hard_sweep.png`` to ``--out`` and prints the table of tools/sweep.py;
-``--noise-seeds N`` instead renders one clip with N sensor noises and prints
-each tracker's δ_avg per noise and its spread (``hard_noise.json``).
+Units: the parameters and overrides are at make_hard's scale (px of its 512-px
+frame, frames of its 300). A clip is rendered at ``size_px`` over
+``n_frames * (1 + drop)`` frames, the schedule (passes, dwell, smoke, jolt,
+exposure jump) scaled to that length. As in make_hard, camera, drift, light and
+speculars span the clip while breathing, pushes, flicker and haze keep their
+periods in frames, so dropped frames speed those up per tracked frame (as
+tools/sweep.py's ``drop``). make_hard's functions read its globals ``T`` and
+``SIZE``: :func:`render_clip` sets them for the clip, then restores them (not
+thread-safe). Writes ``hard_sweep.json`` (after each clip) and
+``hard_sweep.png``; ``--noise-seeds N`` renders one clip with N sensor noises
+instead and prints each tracker's δ_avg per noise and its spread.
 
 Usage::
 
@@ -184,6 +177,8 @@ def apply_overrides(params: dict, overrides: dict) -> dict:
         raise ValueError(f"unknown override(s) {sorted(unknown)}; known: {', '.join(KNOBS)}")
     if any(not isinstance(v, (int, float)) or isinstance(v, bool) or v < 0 for v in overrides.values()):
         raise ValueError(f"overrides must be numbers >= 0, got {overrides}")
+    if any(not isinstance(overrides.get(k, 0), int) for k in ("spots", "drop")):
+        raise ValueError(f"spots and drop must be ints, got {overrides}")
     p = copy.deepcopy(params)
     o = overrides
     p["zoom"] = float(o.get("zoom", p["zoom"]))
@@ -374,13 +369,17 @@ def main(argv=None) -> int:
         apply_overrides(draw_params(0), knobs)
     except ValueError as exc:
         raise SystemExit(str(exc)) from None
-    score = load_scorer()
     meta = {"config": config, "frames": args.frames, "size": args.size, "trackers": args.trackers,
-            "metrics": "d_avg, occ_mee_px and false_hidden_pct at the last frame, by hard_v1's score.py"}
-    if args.noise_seeds:
-        return _noise_mode(args, config, knobs, score, meta)
+            "seed0": args.seed0, "metrics": "d_avg, occ_mee_px, false_hidden_pct: at the last frame, hard_v1's score.py"}
+    return (_noise_mode if args.noise_seeds else _sweep)(args, config, knobs, load_scorer(), meta)
+
+
+def _sweep(args, config: dict, knobs: dict, score, meta: dict) -> int:
+    """Every condition's severities on ``args.seeds`` seeds; hard_sweep.json (after each clip), .png and the table."""
     base = {**BASE, **knobs}
     runs, clips, measured = [], [], {}
+    doc = {**meta, "seeds": args.seeds, "base": base, "conditions": {c: CONDITIONS[c] for c in args.conditions},
+           "clips": clips, "runs": runs}
     t0 = time.perf_counter()
     for condition in args.conditions:
         key, severities, _ = CONDITIONS[condition]
@@ -397,14 +396,12 @@ def main(argv=None) -> int:
                                   "once_occluded": int(clip[2].any(0).sum()), "render_s": round(render_s, 2)})
                     print(f"  {condition} {severity} seed {seed}: render {render_s:.1f} s; {line}", flush=True)
                 runs += [{"condition": condition, "severity": severity, "seed": seed, **r} for r in measured[ident]]
-                _save(args.out / "hard_sweep.json", {**meta, "base": base, "complete": False, "clips": clips,
-                                                     "conditions": {c: CONDITIONS[c] for c in args.conditions},
-                                                     "runs": runs})
+                _save(args.out / "hard_sweep.json", {**doc, "complete": False})
+            mine = [r for r in runs if r["condition"] == condition and r["severity"] == severity]
             print(f"{condition} {severity}: " + "  ".join(
-                f"{spec} {np.mean([r['d_avg'] for r in runs if r['condition'] == condition and r['severity'] == severity and r['tracker'] == spec]):5.1f}"
-                for spec in args.trackers) + f"   ({time.perf_counter() - t0:.0f} s)", flush=True)
-    _save(args.out / "hard_sweep.json", {**meta, "base": base, "complete": True, "clips": clips,
-                                         "conditions": {c: CONDITIONS[c] for c in args.conditions}, "runs": runs})
+                f"{spec} {np.mean([r['d_avg'] for r in mine if r['tracker'] == spec]):5.1f}" for spec in args.trackers)
+                + f"   ({time.perf_counter() - t0:.0f} s)", flush=True)
+    _save(args.out / "hard_sweep.json", {**doc, "complete": True})
     _plot(runs, args.conditions, args.trackers, args.out / "hard_sweep.png", table=CONDITIONS)
     print_table(runs, args.conditions, args.trackers, table=CONDITIONS)
     return 0
