@@ -9,7 +9,7 @@ from hypothesis.extra.numpy import arrays
 
 from amfst_cv.tracking.selection import (amfst_choose_frames, amfst_objective_matrix, best_candidate,
                                          chained_score, endpoint_error, excluded_candidates,
-                                         mfst_candidate_frames, mfst_reach_frames, occlusion_rule)
+                                         log_spaced_pins, mfst_candidate_frames, mfst_reach_frames, occlusion_rule)
 
 
 def test_endpoint_error_values_and_invalid():
@@ -124,3 +124,33 @@ def test_chained_score():
     s = chained_score(np.array([[0.0], [3.0]], np.float32), np.array([[2.0], [4.0]], np.float32))
     np.testing.assert_allclose(s[:, 0], [2.0, 5.0])
     assert np.isinf(chained_score(np.array([[np.inf]], np.float32), np.array([[1.0]], np.float32))[0, 0])
+
+
+def test_log_spaced_pins_keep_old_pins_before_neighbours_of_new_ones():
+    """Ages 1, 2, 4, 8, 16, 32, 64 first (nearest pinned frame to each), the rest newest first."""
+    order = log_spaced_pins([99, 98, 97, 96, 95, 94, 80, 60, 30], 100)
+    assert order == [99, 98, 96, 94, 80, 60, 30, 97, 95]
+    # five slots: newest-first would keep 99..95 and drop the points hidden since frame 80 or earlier
+    assert set(order[:5]) == {99, 98, 96, 94, 80}
+    assert log_spaced_pins([], 10) == []
+    assert log_spaced_pins([3], 4) == [3]
+
+
+def test_amfst_pins_spread_over_time_keep_a_long_hidden_points_frame():
+    """A bar covers points a few a frame: A-MFST5 has 3 slots besides frame 0, fewer than the pins; spread
+    like MFST's candidates, an older pin stays where newest-first keeps only the latest three."""
+    from amfst_cv.tracking import tracker_from_spec
+    from scenes import occluder_clip, textured_points
+
+    frames, _, _ = occluder_clip(n_frames=22)
+    query = textured_points(frames[0][:, :, 1], 120, seed=3)
+    oldest = {}
+    for spacing in ("log", "newest"):
+        tracker = tracker_from_spec("amfst5", config={"pin_spacing": spacing})
+        tracker.init(frames[0], query)
+        oldest[spacing] = []
+        for t, frame in enumerate(frames[1:], 1):
+            step = tracker.track(frame)
+            oldest[spacing].append(min((f for f in step.reliable_frames if f > 0), default=t))
+    older = [a < b for a, b in zip(oldest["log"], oldest["newest"])]
+    assert sum(older) >= 3 and all(a <= b for a, b in zip(oldest["log"], oldest["newest"]))

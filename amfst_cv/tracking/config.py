@@ -44,6 +44,10 @@ class TrackerConfig(Config):
     pins : bool
         A-MFST: the frame holding a hidden point's last visible position stays
         in the reliable set (the oldest pin is released when they do not fit).
+    pin_spacing : {"log", "newest"}
+        A-MFST: which pins stay when they do not all fit: those nearest to
+        ``t-1, t-2, t-4, ...`` first (``log``,
+        :func:`~amfst_cv.tracking.selection.log_spaced_pins`), or the newest.
     fb_check : bool
         Chain only: apply the ``tau_px`` rule (``chain+fb``).
     initial_guess : {"anchored", "neighbours", "latest", "none"}
@@ -115,6 +119,7 @@ class TrackerConfig(Config):
     score: str = "chained"
     anchor: bool = True
     pins: bool = True
+    pin_spacing: str = "log"
     fb_check: bool = False
     initial_guess: str = "anchored"
     guess_sigma_px: float = 40.0
@@ -170,6 +175,7 @@ class TrackerConfig(Config):
         check_positive(owner, "warp_min_distortion", self.warp_min_distortion)
         check_positive(owner, "second_guess_px", self.second_guess_px, allow_zero=True)
         check_choice(owner, "assign_from", self.assign_from, ("chosen", "all"))
+        check_choice(owner, "pin_spacing", self.pin_spacing, ("log", "newest"))
 
     def kalman_config(self) -> KalmanPriorConfig:
         """The :class:`~amfst_cv.tracking.prior.KalmanPriorConfig` of the ``prior_*`` fields."""

@@ -297,3 +297,33 @@ def amfst_choose_frames(objective: np.ndarray, n_frames: int, *, required_rows: 
             best_rows, best_total = rows, total
     assert best_rows is not None
     return best_rows
+
+
+def log_spaced_pins(pinned: Sequence[int], t: int) -> list[int]:
+    """Pinned frames in order of preference: the nearest to ``t-1, t-2, t-4, t-8, ...`` first, then the newest.
+
+    Newest first, the pins of points covered a frame apart fill every slot and
+    a point hidden for longer loses its pin; spread like MFST's candidates,
+    the pins keep its reach.
+
+    Parameters
+    ----------
+    pinned : sequence of int
+        Frames some hidden point was last visible in (each once).
+    t : int
+        The current frame.
+
+    Returns
+    -------
+    list of int
+        ``pinned`` reordered.
+    """
+    left = sorted(set(int(f) for f in pinned), reverse=True)
+    order: list[int] = []
+    age = 1
+    while left and age <= max(1, t):
+        best = min(left, key=lambda f: (abs((t - f) - age), -f))
+        order.append(best)
+        left.remove(best)
+        age *= 2
+    return order + left
