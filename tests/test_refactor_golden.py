@@ -3,8 +3,12 @@
 The digests were recorded with the code before the refactor (commit 3b60333) and matched after it,
 bit for bit, and after the issue-23 split of the tracking package. The recovery defaults of issue 24
 (``hidden_follows_guess``, ``wide_recovery``, ``second_guess_px``, ``assign_from="all"``) change MFST's and
-A-MFST's tracks on purpose; their digests were recorded again then (chain's did not change). Floating-point results depend on the OpenCV and numpy builds, so the test runs only with
-the versions the digests were recorded with and says so otherwise.
+A-MFST's tracks on purpose; their digests were recorded again then (chain's did not change). The options of
+2026-12-22 (``motion.hidden_corner_px``, ``measured_map``, ``pin_spacing="log"``) change the tracks again,
+the chain's too (its global fit leaves out the corners next to hidden points); with the three turned off
+the tracks are bit for bit those of the day before (``BEFORE_2026_12_22``). Floating-point results depend
+on the OpenCV and numpy builds, so the test runs only with the versions the digests were recorded with and
+says so otherwise.
 """
 from __future__ import annotations
 
@@ -20,6 +24,13 @@ from amfst_cv.tracking import make_tracker
 
 RECORDED_WITH = ("5.1.0", "2.4.6")  # cv2.__version__, numpy.__version__
 DIGESTS = {
+    ("chain", None): "382d1e19c899431054f049300ebc674bbda19bc038b286c88737fa88767ba240",
+    ("mfst", 4): "d255e75499f44f657cdd173f4bdf686368c3a47b3a4a90424efae87673a70f73",
+    ("amfst", 4): "a9a44caf84b95402653c41303053293e2da88157193c2f03e054fbaf2a8e04ab",
+}
+#: the defaults of 2026-12-21, and their digests
+BEFORE_2026_12_22 = {"motion": {"hidden_corner_px": 0.0}, "measured_map": False, "pin_spacing": "newest"}
+DIGESTS_BEFORE = {
     ("chain", None): "5a4f2f954f7bf452427875ec242a9d341197e4721686f29ad3381ef327725610",
     ("mfst", 4): "c187c080890422cd9586cc32dfa29e1d2a8393c3ae028d3a1685ca2977de7b03",
     ("amfst", 4): "8ac896f361a067cb684990a67a534ced43cb56accb53347f2931ebd8bebca430",
@@ -29,13 +40,14 @@ DIGESTS = {
 @pytest.mark.skipif((cv.__version__, np.__version__) != RECORDED_WITH,
                     reason=f"digests recorded with OpenCV {RECORDED_WITH[0]} and numpy {RECORDED_WITH[1]}; "
                            f"this is OpenCV {cv.__version__}, numpy {np.__version__}")
-@pytest.mark.parametrize("name,k", list(DIGESTS))
-def test_tracks_bit_identical_to_before_the_refactor(name, k):
+@pytest.mark.parametrize("name,k,config", [(n, k, None) for n, k in DIGESTS]
+                         + [(n, k, BEFORE_2026_12_22) for n, k in DIGESTS_BEFORE])
+def test_tracks_bit_identical_to_before_the_refactor(name, k, config):
     clip = SyntheticClip(SynthConfig.hard(seed=3, n_frames=30, width_px=320, height_px=256, n_points=120))
     frames = list(clip.frames())
     masks = [clip.mask(t) if t % 2 else None for t in range(len(frames))]
     digest = hashlib.sha256()
-    for r in pipeline.run(frames, clip.query_xy, make_tracker(name, k=k), masks=masks):
+    for r in pipeline.run(frames, clip.query_xy, make_tracker(name, k=k, config=config), masks=masks):
         for a in (r.step.positions_xy, r.step.visible, r.step.epe_px, r.step.source_frame):
             digest.update(np.ascontiguousarray(a).tobytes())
-    assert digest.hexdigest() == DIGESTS[(name, k)]
+    assert digest.hexdigest() == (DIGESTS if config is None else DIGESTS_BEFORE)[(name, k)]
