@@ -75,12 +75,13 @@ SPOT_RANGES = ((80, 430), (80, 430), (6, 14), (0, 6.28))  # make_hard's spot dra
 NOISE_STREAM, SPOT_STREAM = 1, 2  # seed streams of the default sensor noise and of spots beyond make_hard's five
 
 #: condition -> (override key, severities from none to extreme, unit)
+#: severities from none to extreme; each list holds the limits the targets name (zoom 1.6, roll 25, smoke 0.6, jolt 25)
 CONDITIONS: dict[str, tuple[str, tuple, str]] = {
-    "zoom": ("zoom", (1.0, 1.15, 1.3, 1.5, 1.7), "final zoom x"),
-    "roll": ("roll_deg", (0.0, 8.0, 15.0, 22.0, 30.0), "deg (the drawn sign)"),
+    "zoom": ("zoom", (1.0, 1.2, 1.4, 1.6, 1.7), "final zoom x"),
+    "roll": ("roll_deg", (0.0, 8.0, 16.0, 25.0, 30.0), "deg (the drawn sign)"),
     "dwell": ("dwell_frames", (0, 20, 45, 65, 90), "frames of 300 the first pass rests"),
-    "smoke": ("smoke", (0.0, 0.2, 0.35, 0.5, 0.7), "peak alpha"),
-    "jolt": ("jolt_px", (0.0, 8.0, 15.0, 22.0, 30.0), "px of 512, with its motion blur"),
+    "smoke": ("smoke", (0.0, 0.2, 0.4, 0.6, 0.7), "peak alpha"),
+    "jolt": ("jolt_px", (0.0, 8.0, 16.0, 25.0, 30.0), "px of 512, with its motion blur"),
     "specular": ("spots", (0, 2, 5, 8, 10), "spots"),
     "exposure": ("exposure_jump", (0.0, 0.1, 0.2, 0.35, 0.5), "relative gain step"),
     "drop": ("drop", (0, 1, 2, 3), "frames dropped between tracked frames"),
