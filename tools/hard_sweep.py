@@ -74,8 +74,8 @@ EXPOSURE_T0, EXPOSURE_FRAMES = 125, 20  # the exposure jump: start and length, f
 SPOT_RANGES = ((80, 430), (80, 430), (6, 14), (0, 6.28))  # make_hard's spot draw: x, y, radius px, phase
 NOISE_STREAM, SPOT_STREAM = 1, 2  # seed streams of the default sensor noise and of spots beyond make_hard's five
 
-#: condition -> (override key, severities from none to extreme, unit)
-#: severities from none to extreme; each list holds the limits the targets name (zoom 1.6, roll 25, smoke 0.6, jolt 25)
+#: condition -> (override key, severities from none to extreme, unit); the lists hold the limits the targets
+#: name (zoom 1.6, roll 25 deg, smoke 0.6, jolt 25 px)
 CONDITIONS: dict[str, tuple[str, tuple, str]] = {
     "zoom": ("zoom", (1.0, 1.2, 1.4, 1.6, 1.7), "final zoom x"),
     "roll": ("roll_deg", (0.0, 8.0, 16.0, 25.0, 30.0), "deg (the drawn sign)"),
