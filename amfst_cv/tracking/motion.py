@@ -300,23 +300,29 @@ def fit_global_motion(tracks: CornerTracks | None, config: GlobalMotionConfig, *
     tracked = len(src)
     if tracked < config.min_inliers:
         return GlobalMotion(IDENTITY.copy(), False, 0, tracked, tracks=tracks)
+    matrix, inliers = _robust_fit(src, dst, config)
+    if matrix is None:
+        return GlobalMotion(IDENTITY.copy(), False, 0, tracked, tracks=tracks)
+    scale = float(np.sqrt(abs(np.linalg.det(_jacobian(matrix, tracks.centre_xy)))))
+    reliable = (inliers >= config.min_inliers and inliers >= config.min_inlier_fraction * tracked
+                and 1.0 / config.max_scale_change <= scale <= config.max_scale_change)
+    if not reliable:
+        return GlobalMotion(IDENTITY.copy(), False, inliers, tracked, tracks=tracks)
+    residual = dst - apply_motion(matrix, src)
+    return GlobalMotion(matrix, True, inliers, tracked, src.astype(np.float32), residual.astype(np.float32),
+                        tracks=tracks)
+
+
+def _robust_fit(src: np.ndarray, dst: np.ndarray, config: GlobalMotionConfig) -> tuple[np.ndarray | None, int]:
+    """RANSAC fit ``dst ~ M src`` of ``config.model`` (3x3 float64, or None) and its inlier count."""
     if config.model == "homography":
         matrix, mask = cv.findHomography(src, dst, cv.RANSAC, config.ransac_px)
     else:
         affine, mask = cv.estimateAffine2D(src, dst, method=cv.RANSAC, ransacReprojThreshold=config.ransac_px)
         matrix = None if affine is None else np.vstack([affine, [0.0, 0.0, 1.0]])
     if matrix is None or mask is None or not np.all(np.isfinite(matrix)):
-        return GlobalMotion(IDENTITY.copy(), False, 0, tracked, tracks=tracks)
-    inliers = int(mask.sum())
-    scale = float(np.sqrt(abs(np.linalg.det(_jacobian(matrix, tracks.centre_xy)))))
-    reliable = (inliers >= config.min_inliers and inliers >= config.min_inlier_fraction * tracked
-                and 1.0 / config.max_scale_change <= scale <= config.max_scale_change)
-    if not reliable:
-        return GlobalMotion(IDENTITY.copy(), False, inliers, tracked, tracks=tracks)
-    matrix = np.asarray(matrix, np.float64)
-    residual = dst - apply_motion(matrix, src)
-    return GlobalMotion(matrix, True, inliers, tracked, src.astype(np.float32), residual.astype(np.float32),
-                        tracks=tracks)
+        return None, 0
+    return np.asarray(matrix, np.float64), int(mask.sum())
 
 
 def tissue_corners(corners_xy: np.ndarray, points_xy: np.ndarray, visible: np.ndarray, *,
@@ -402,17 +408,10 @@ def fit_query_map(query_xy: np.ndarray, positions_xy: np.ndarray, visible: np.nd
         return None
     src = np.asarray(query_xy, np.float32)[visible]
     dst = np.asarray(positions_xy, np.float32)[visible]
-    if config.model == "homography":
-        matrix, mask = cv.findHomography(src, dst, cv.RANSAC, config.ransac_px)
-    else:
-        affine, mask = cv.estimateAffine2D(src, dst, method=cv.RANSAC, ransacReprojThreshold=config.ransac_px)
-        matrix = None if affine is None else np.vstack([affine, [0.0, 0.0, 1.0]])
-    if matrix is None or mask is None or not np.all(np.isfinite(matrix)):
+    matrix, inliers = _robust_fit(src, dst, config)
+    if matrix is None or inliers < config.min_inliers or inliers < config.min_inlier_fraction * n:
         return None
-    inliers = int(mask.sum())
-    if inliers < config.min_inliers or inliers < config.min_inlier_fraction * n:
-        return None
-    return np.asarray(matrix, np.float64)
+    return matrix
 
 
 def apply_motion(matrix: np.ndarray, pts_xy: np.ndarray) -> np.ndarray:
