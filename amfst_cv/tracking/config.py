@@ -43,7 +43,7 @@ class TrackerConfig(Config):
         A-MFST: frame 0 never leaves the reliable set.
     pins : bool
         A-MFST: the frame holding a hidden point's last visible position stays
-        in the reliable set (the oldest pin is released when they do not fit).
+        in the reliable set (when they do not all fit, ``pin_spacing`` says which stay).
     pin_spacing : {"log", "newest"}
         A-MFST: which pins stay when they do not all fit: those nearest to
         ``t-1, t-2, t-4, ...`` first (``log``,

@@ -533,7 +533,7 @@ class AMFSTTracker(Tracker):
         return frames
 
     def _required_rows(self, candidates: list[int], occluded: np.ndarray, n_frames: int) -> list[int]:
-        """Rows the frame set must keep: frame 0 (``anchor``), then the newest pins (``pins``)."""
+        """Rows the frame set must keep: frame 0 (``anchor``), then the pins (``pins``, ordered by ``pin_spacing``)."""
         required: list[int] = []
         if self.config.anchor and 0 in candidates:
             required.append(candidates.index(0))
