@@ -348,3 +348,19 @@ def test_measured_map_stays_within_0_3_px_where_the_chained_map_drifts():
         c_t = tracker.state.from_query[len(frames) - 1]
         err[measured] = np.linalg.norm(apply_motion(c_t, probe) - apply_motion(truth, probe), axis=1).max()
     assert err[True] < 0.3 and err[False] > 0.8
+
+
+def test_fit_query_map_refuses_a_fit_far_from_the_chained_map():
+    """One frame cannot roll the scene by 29 degrees: such a fit (points nearly on a line give ones like it) is
+    refused and the chained map kept; a fit that agrees with the chained map is taken."""
+    rng = np.random.default_rng(4)
+    shift = np.array([[1.0, 0, 5.0], [0, 1.0, 2.0], [0, 0, 1.0]])
+    spread = rng.uniform(0, 640, (80, 2)).astype(np.float32)
+    cfg = GlobalMotionConfig()
+    kept = fit_query_map(spread, apply_motion(shift, spread), np.ones(80, bool), cfg, chained=shift,
+                         shape_hw=(512, 640))
+    assert kept is not None and np.abs(kept - shift).max() < 1e-3
+    rolled = np.array([[np.cos(0.5), -np.sin(0.5), 0.0], [np.sin(0.5), np.cos(0.5), 0.0], [0, 0, 1.0]])
+    moved = apply_motion(rolled, spread)
+    assert fit_query_map(spread, moved, np.ones(80, bool), cfg) is not None  # unguarded, it is a good fit
+    assert fit_query_map(spread, moved, np.ones(80, bool), cfg, chained=shift, shape_hw=(512, 640)) is None

@@ -382,12 +382,16 @@ def predict_points(motion: GlobalMotion, pts_xy: np.ndarray, *, shape_hw: tuple[
 
 
 def fit_query_map(query_xy: np.ndarray, positions_xy: np.ndarray, visible: np.ndarray,
-                  config: GlobalMotionConfig) -> np.ndarray | None:
+                  config: GlobalMotionConfig, *, chained: np.ndarray | None = None,
+                  shape_hw: tuple[int, int] | None = None) -> np.ndarray | None:
     """``C_t`` measured: the map from the query frame to frame ``t`` fitted to the visible points.
 
     ``x_p ~ C q_p`` over the visible points ``p`` (RANSAC, ``config.model``,
     ``config.ransac_px``); None where fewer than ``min_inliers`` points, or a
-    share below ``min_inlier_fraction`` of the visible ones, agree.
+    share below ``min_inlier_fraction`` of the visible ones, agree, and where
+    the fit departs from ``chained`` (``G_t C_{t-1}``) by more than one frame's
+    allowed change (``warp_distortion(C chained^-1) > max_scale_change - 1``:
+    points nearly on a line give a degenerate homography).
 
     Parameters
     ----------
@@ -397,6 +401,10 @@ def fit_query_map(query_xy: np.ndarray, positions_xy: np.ndarray, visible: np.nd
         Positions at ``t``.
     visible : numpy.ndarray, shape (N,), bool
     config : GlobalMotionConfig
+    chained : numpy.ndarray, shape (3, 3), keyword-only, optional
+        The chained estimate to compare with (with ``shape_hw``).
+    shape_hw : (int, int), keyword-only, optional
+        Frame size, pixels (where the comparison is made: the image centre).
 
     Returns
     -------
@@ -410,6 +418,9 @@ def fit_query_map(query_xy: np.ndarray, positions_xy: np.ndarray, visible: np.nd
     dst = np.asarray(positions_xy, np.float32)[visible]
     matrix, inliers = _robust_fit(src, dst, config)
     if matrix is None or inliers < config.min_inliers or inliers < config.min_inlier_fraction * n:
+        return None
+    if chained is not None and shape_hw is not None and (
+            warp_distortion(matrix @ np.linalg.inv(chained), shape_hw) > config.max_scale_change - 1.0):
         return None
     return matrix
 

@@ -343,7 +343,8 @@ class Tracker:
         """``C_t`` fitted to the visible points (``measured_map``), else the chained ``G_t C_{t-1}``."""
         if not self.config.measured_map:
             return chained
-        measured = fit_query_map(self.state.query, positions, visible, self.config.motion)
+        measured = fit_query_map(self.state.query, positions, visible, self.config.motion, chained=chained,
+                                 shape_hw=self.state.shape_hw)
         return chained if measured is None else measured
 
     def _remember(self, t: int, features: Any, positions: np.ndarray, visible: np.ndarray, sigma: np.ndarray,
