@@ -245,6 +245,8 @@ def test_tissue_corners_drops_corners_next_to_hidden_points_only():
     # next to the visible point, next to the hidden one, far from both, 25 px from the hidden one
     assert keep.tolist() == [True, False, True, False]
     assert tissue_corners(corners, points, visible, radius_px=0.0).all()
+    unknown = np.float32([[100, 100], [np.nan, np.nan]])  # a point with no position is no one's neighbour
+    assert tissue_corners(corners, unknown, visible, radius_px=30.0).all()
 
 
 def _two_motions(n_tissue, n_tool, seed=0):

@@ -349,12 +349,13 @@ def tissue_corners(corners_xy: np.ndarray, points_xy: np.ndarray, visible: np.nd
     """
     corners_xy = np.asarray(corners_xy, np.float32).reshape(-1, 2)
     points_xy = np.asarray(points_xy, np.float32).reshape(-1, 2)
+    known = np.isfinite(points_xy).all(axis=1)  # a point with no position yet is nowhere
+    points_xy, hidden = points_xy[known], ~np.asarray(visible, bool)[known]
     if radius_px <= 0 or len(points_xy) == 0 or len(corners_xy) == 0:
         return np.ones(len(corners_xy), bool)
     distance, nearest = cKDTree(points_xy).query(corners_xy, distance_upper_bound=radius_px)
     near = np.isfinite(distance)  # no point within the radius: index N, distance inf
-    hidden = np.append(~np.asarray(visible, bool), False)
-    return ~(near & hidden[nearest])
+    return ~(near & np.append(hidden, False)[nearest])
 
 
 def predict_points(motion: GlobalMotion, pts_xy: np.ndarray, *, shape_hw: tuple[int, int],
