@@ -47,17 +47,40 @@ def load_scorer():
     return module.score
 
 
-def track_clip(clip: Path, spec: str, config: dict, max_frames: int | None):
-    """Positions (T, N, 2), visibility (T, N) and the tracker's median ms per frame on one clip."""
-    query = load_points(clip / "query.csv")
+def track_frames(frames, query_xy: np.ndarray, spec: str, config: dict):
+    """Positions (T, N, 2) float32 px, visibility (T, N) bool and each frame's tracker ms of one tracker."""
     tracker = tracker_from_spec(spec, config=config)
     positions, visible, ms = [], [], []
-    for r in pipeline.run(open_frames(clip / "frames", end_frame=max_frames), query, tracker):
-        positions.append(r.step.positions_xy)
-        visible.append(r.step.visible)
-        ms.append(r.tracker_s * 1e3)
-    tracker.close()
-    return np.stack(positions), np.stack(visible), float(np.median(ms[15:] or ms))
+    try:
+        for r in pipeline.run(frames, query_xy, tracker):
+            positions.append(r.step.positions_xy)
+            visible.append(r.step.visible)
+            ms.append(r.tracker_s * 1e3)
+    finally:
+        tracker.close()
+    return np.stack(positions), np.stack(visible), ms
+
+
+def track_clip(clip: Path, spec: str, config: dict, max_frames: int | None):
+    """Positions (T, N, 2), visibility (T, N) and the tracker's median ms per frame on one clip."""
+    pos, vis, ms = track_frames(open_frames(clip / "frames", end_frame=max_frames), load_points(clip / "query.csv"),
+                                spec, config)
+    return pos, vis, float(np.median(ms[15:] or ms))
+
+
+def end_scores(score, pos_xy: np.ndarray, visible: np.ndarray, gt_xy: np.ndarray, gt_occ: np.ndarray) -> dict:
+    """hard_v1's scores at the last frame, and the end false-hidden share.
+
+    ``d_avg``, ``mee_px``, ``occ_mee_px``, ``occ_d_avg`` (all points visible in the
+    truth at the last frame, and those of them occluded once), ``end_false_hidden_pct``:
+    points visible in the truth at the last frame that the tracker flags hidden there
+    (track_metrics' false_hidden_pct pools every frame instead).
+    """
+    s = score(pos_xy.astype(np.float64), visible, gt_xy, gt_occ)
+    truth_vis = ~gt_occ[-1]
+    return {"d_avg": s["end_all"]["d_avg"], "mee_px": s["end_all"]["mee"], "occ_mee_px": s["end_once_occluded"]["mee"],
+            "occ_d_avg": s["end_once_occluded"]["d_avg"],
+            "end_false_hidden_pct": float((~visible[-1] & truth_vis).sum() / max(1, truth_vis.sum()) * 100)}
 
 
 def main(argv=None) -> int:
@@ -77,15 +100,10 @@ def main(argv=None) -> int:
             t0 = time.perf_counter()
             pos, vis, ms = track_clip(clip, spec, config, args.max_frames)
             t = pos.shape[0]
-            s = score(pos.astype(np.float64), vis, gt["tracks_xy"][:t], gt["occluded"][:t])
-            # end false-hidden: points visible in the truth at the last frame that the tracker flags hidden
-            # there (track_metrics' false_hidden_pct pools every frame instead)
-            truth_vis = ~gt["occluded"][t - 1]
-            false_hidden = float((~vis[-1] & truth_vis).sum() / max(1, truth_vis.sum()) * 100)
-            row = {"clip": clip.name, "tracker": spec, "d_avg": s["end_all"]["d_avg"],
-                   "mee_px": s["end_all"]["mee"], "occ_mee_px": s["end_once_occluded"]["mee"],
-                   "occ_d_avg": s["end_once_occluded"]["d_avg"], "end_false_hidden_pct": false_hidden,
+            row = {"clip": clip.name, "tracker": spec,
+                   **end_scores(score, pos, vis, gt["tracks_xy"][:t], gt["occluded"][:t]),
                    "tracker_ms": ms, "wall_s": time.perf_counter() - t0}
+            false_hidden = row["end_false_hidden_pct"]
             rows.append(row)
             print(f"{row['clip']:>10} {spec:>14}  d_avg {row['d_avg']:6.1f}  MEE {row['mee_px']:7.2f}  "
                   f"occ MEE {row['occ_mee_px']:7.2f}  end false-hidden {false_hidden:5.1f} %  {ms:6.1f} ms",

@@ -48,13 +48,9 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
-
-from amfst_cv import pipeline  # noqa: E402
-from amfst_cv.tracking import tracker_from_spec  # noqa: E402
-
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_core import parse_settings  # noqa: E402
-from eval_hard_v1 import HARD_V1, load_scorer  # noqa: E402
+from eval_hard_v1 import HARD_V1, end_scores, load_scorer, track_frames  # noqa: E402
 from sweep import _plot, print_table  # noqa: E402
 
 MAKE_HARD = HARD_V1 / "make_hard.py"  # REPO.parent / "shared" / "bench" / "hard_v1" / "make_hard.py"
@@ -316,25 +312,19 @@ def render_clip(seed: int, *, overrides: dict, n_frames: int = 150, size_px: int
 
 def track(frames, query_xy, spec: str, config: dict):
     """Positions (T, N, 2) float32 px, visibility (T, N) bool and wall seconds of one tracker on in-memory frames."""
-    tracker = tracker_from_spec(spec, config=config)
     t0 = time.perf_counter()
-    try:
-        steps = [r.step for r in pipeline.run(frames, query_xy, tracker)]
-    finally:
-        tracker.close()
-    return (np.stack([st.positions_xy for st in steps]), np.stack([st.visible for st in steps]),
-            time.perf_counter() - t0)
+    pos, vis, _ = track_frames(frames, query_xy, spec, config)
+    return pos, vis, time.perf_counter() - t0
 
 
 def score_run(score, pos_xy, visible, gt_xy, gt_occ) -> dict:
     """End δ_avg, once-occluded end MEE px (None without such a point) and end false-hidden % by hard_v1's score."""
     with warnings.catch_warnings():  # no once-occluded point visible at the end: its mean is NaN
         warnings.simplefilter("ignore", RuntimeWarning)
-        s = score(pos_xy.astype(np.float64), visible, gt_xy, gt_occ)
-    truth_vis = ~gt_occ[-1]
-    occ_mee = s["end_once_occluded"]["mee"]
-    return {"d_avg": s["end_all"]["d_avg"], "occ_mee_px": occ_mee if math.isfinite(occ_mee) else None,
-            "false_hidden_pct": float((~visible[-1] & truth_vis).sum() / max(1, truth_vis.sum()) * 100)}
+        s = end_scores(score, pos_xy, visible, gt_xy, gt_occ)
+    occ_mee = s["occ_mee_px"]
+    return {"d_avg": s["d_avg"], "occ_mee_px": occ_mee if math.isfinite(occ_mee) else None,
+            "false_hidden_pct": s["end_false_hidden_pct"]}
 
 
 def _measure(score, clip, trackers, config) -> tuple[list, str]:
