@@ -149,8 +149,8 @@ class TrackerConfig(Config):
         owner = type(self).__name__
         check_positive(owner, "tau_px", self.tau_px)
         check_choice(owner, "score", self.score, ("epe", "chained"))
-        for name in ("anchor", "pins", "fb_check", "anchor_warp", "wide_retry", "hidden_follows_guess", "measured_map",
-                     "wide_recovery"):
+        for name in ("anchor", "pins", "fb_check", "anchor_warp", "wide_retry", "hidden_follows_guess",
+                     "wide_recovery", "measured_map"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{owner}.{name} must be a bool, got {getattr(self, name)!r}")
         check_choice(owner, "initial_guess", self.initial_guess, ("anchored", "neighbours", "latest", "none"))

@@ -545,7 +545,7 @@ class AMFSTTracker(Tracker):
             rows = [candidates.index(f) for f in pinned]  # in order of preference
             for row in rows:
                 if len(required) >= n_frames:
-                    break  # the oldest pins are released
+                    break  # the least preferred pins are released
                 if row not in required:
                     required.append(row)
         return required
