@@ -10,7 +10,7 @@ tracker is at least its fixed counterpart at the same k.
 Usage::
 
     python tools/eval_hard_v1.py /tmp/hv1/seed7 /tmp/hv1/seed8 [--trackers chain mfst4 amfst4]
-        [--set KEY=VALUE ...] [--max-frames N] [--json out.json]
+        [--set KEY=VALUE ...] [--flow-set KEY=VALUE ...] [--max-frames N] [--json out.json]
 """
 from __future__ import annotations
 
@@ -47,9 +47,9 @@ def load_scorer():
     return module.score
 
 
-def track_frames(frames, query_xy: np.ndarray, spec: str, config: dict):
+def track_frames(frames, query_xy: np.ndarray, spec: str, config: dict, flow_config: dict | None = None):
     """Positions (T, N, 2) float32 px, visibility (T, N) bool and each frame's tracker ms of one tracker."""
-    tracker = tracker_from_spec(spec, config=config)
+    tracker = tracker_from_spec(spec, config=config, flow_config=flow_config or None)
     positions, visible, ms = [], [], []
     try:
         for r in pipeline.run(frames, query_xy, tracker):
@@ -61,10 +61,10 @@ def track_frames(frames, query_xy: np.ndarray, spec: str, config: dict):
     return np.stack(positions), np.stack(visible), ms
 
 
-def track_clip(clip: Path, spec: str, config: dict, max_frames: int | None):
+def track_clip(clip: Path, spec: str, config: dict, max_frames: int | None, flow_config: dict | None = None):
     """Positions (T, N, 2), visibility (T, N) and the tracker's median ms per frame on one clip."""
     pos, vis, ms = track_frames(open_frames(clip / "frames", end_frame=max_frames), load_points(clip / "query.csv"),
-                                spec, config)
+                                spec, config, flow_config)
     return pos, vis, float(np.median(ms[15:] or ms))
 
 
@@ -88,17 +88,20 @@ def main(argv=None) -> int:
     p.add_argument("clips", nargs="+", type=Path)
     p.add_argument("--trackers", nargs="+", default=["chain", "mfst4", "amfst4", "mfst7", "amfst7"])
     p.add_argument("--set", dest="config", action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("--flow-set", dest="flow_config", action="append", default=[], metavar="KEY=VALUE",
+                   help="a field of the LK backend's LKConfig")
     p.add_argument("--max-frames", type=int, default=None)
     p.add_argument("--json", type=Path, default=None)
     args = p.parse_args(argv)
     score = load_scorer()
     config = parse_settings(args.config)
+    flow_config = parse_settings(args.flow_config, "--flow-set")
     rows = []
     for clip in args.clips:
         gt = np.load(clip / "gt.npz")
         for spec in args.trackers:
             t0 = time.perf_counter()
-            pos, vis, ms = track_clip(clip, spec, config, args.max_frames)
+            pos, vis, ms = track_clip(clip, spec, config, args.max_frames, flow_config)
             t = pos.shape[0]
             row = {"clip": clip.name, "tracker": spec,
                    **end_scores(score, pos, vis, gt["tracks_xy"][:t], gt["occluded"][:t]),
@@ -121,7 +124,7 @@ def main(argv=None) -> int:
                     >= next(r for r in rows if r["clip"] == c.name and r["tracker"] == m)["d_avg"] for c in args.clips]
             print(f"{a} >= {m} on {sum(wins)}/{len(wins)} clips")
     if args.json:
-        args.json.write_text(json.dumps({"config": config, "rows": rows}, indent=1))
+        args.json.write_text(json.dumps({"config": config, "flow_config": flow_config, "rows": rows}, indent=1))
     return 0
 
 
