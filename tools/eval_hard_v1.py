@@ -10,7 +10,7 @@ tracker is at least its fixed counterpart at the same k.
 Usage::
 
     python tools/eval_hard_v1.py /tmp/hv1/seed7 /tmp/hv1/seed8 [--trackers chain mfst4 amfst4]
-        [--set KEY=VALUE ...] [--flow-set KEY=VALUE ...] [--max-frames N] [--json out.json]
+        [--set KEY=VALUE ...] [--lk KEY=VALUE ...] [--max-frames N] [--json out.json]
 """
 from __future__ import annotations
 
@@ -88,14 +88,14 @@ def main(argv=None) -> int:
     p.add_argument("clips", nargs="+", type=Path)
     p.add_argument("--trackers", nargs="+", default=["chain", "mfst4", "amfst4", "mfst7", "amfst7"])
     p.add_argument("--set", dest="config", action="append", default=[], metavar="KEY=VALUE")
-    p.add_argument("--flow-set", dest="flow_config", action="append", default=[], metavar="KEY=VALUE",
+    p.add_argument("--lk", dest="flow_config", action="append", default=[], metavar="KEY=VALUE",
                    help="a field of the LK backend's LKConfig")
     p.add_argument("--max-frames", type=int, default=None)
     p.add_argument("--json", type=Path, default=None)
     args = p.parse_args(argv)
     score = load_scorer()
     config = parse_settings(args.config)
-    flow_config = parse_settings(args.flow_config, "--flow-set")
+    flow_config = parse_settings(args.flow_config, "--lk")
     rows = []
     for clip in args.clips:
         gt = np.load(clip / "gt.npz")
