@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from ..config import Config, check_choice, check_positive
+from ..config import Config, check_choice, check_positive, check_range
 from .motion import GlobalMotionConfig
 from .prior import KalmanPriorConfig
 
@@ -113,6 +113,14 @@ class TrackerConfig(Config):
         fitted to the visible points (:func:`~amfst_cv.tracking.motion.fit_query_map`)
         where that fit is reliable, instead of the chained ``G_t C_{t-1}``, whose
         errors add up; warps, guesses and recovery all start from it.
+    collapse_share : float
+        MFST/A-MFST (0 = off): when more than this share of the points visible
+        at ``t-1`` has no candidate that passes ``tau_px`` although the global
+        motion was reliable, the frame is matched once more as if it were not
+        (guesses unmoved, the backend's wide search), and the pass that leaves
+        fewer points without a passing candidate is kept. A wrong "reliable"
+        global motion (a jolt that blurs the tissue, its corners on an
+        instrument) otherwise sends every guess and warp off together.
     """
 
     tau_px: float = 1.0
@@ -144,6 +152,7 @@ class TrackerConfig(Config):
     second_guess_px: float = 3.0
     assign_from: str = "all"
     measured_map: bool = True
+    collapse_share: float = 0.25
 
     def __post_init__(self) -> None:
         owner = type(self).__name__
@@ -176,6 +185,7 @@ class TrackerConfig(Config):
         check_positive(owner, "second_guess_px", self.second_guess_px, allow_zero=True)
         check_choice(owner, "assign_from", self.assign_from, ("chosen", "all"))
         check_choice(owner, "pin_spacing", self.pin_spacing, ("log", "newest"))
+        check_range(owner, "collapse_share", self.collapse_share, 0.0, 1.0)
 
     def kalman_config(self) -> KalmanPriorConfig:
         """The :class:`~amfst_cv.tracking.prior.KalmanPriorConfig` of the ``prior_*`` fields."""

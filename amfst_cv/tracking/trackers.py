@@ -49,6 +49,7 @@ Long-Term Tracking of Every Pixel", WACV 2024.
 """
 from __future__ import annotations
 
+import dataclasses
 import time
 from typing import Any, Sequence
 
@@ -245,22 +246,21 @@ class Tracker:
         self.calls.begin_step()
         prepared = self._take_prepared(frame, prepared)
 
-        # 1. the scene's global motion t-1 -> t and the map C_t from the query frame
+        # 1. the scene's global motion t-1 -> t
         motion = self._estimate_motion(prepared)
-        wide = motion is not None and not motion.reliable and getattr(self.flow, "supports_wide_search", False)
-        from_query_t = (IDENTITY if motion is None else motion.matrix) @ self.state.from_query[t - 1]
 
-        # 2. forward-backward from every candidate frame: predictions y_f and errors E[f, p]
+        # 2. forward-backward from every candidate frame: predictions y_f and errors E[f, p]; exclusion and
+        #    occlusion. A pass that loses most points under a "reliable" motion is made again without it.
         candidates = self._candidate_frames(t)
-        guess = self._guess(motion)
-        second = self._second_guess(guess, from_query_t, t)
-        preds, epe = self._back_check(candidates, prepared.features, guess, from_query_t, wide, t, second)
-        mask_matrix = None if mask_b is None else _sample_mask(mask_b, preds)
+        match = self._match(prepared.features, motion, candidates, mask_b, t)
+        if self._collapsed(match.occluded, motion):
+            again = self._match(prepared.features, _unreliable_like(motion), candidates, mask_b, t)
+            if again.occluded.sum() < match.occluded.sum():
+                match = again
+        from_query_t, preds, epe, mask_matrix = match.from_query_t, match.preds, match.epe, match.mask_matrix
+        excluded, score, occluded = match.excluded, match.score, match.occluded
 
-        # 3. exclusion, occlusion, the choice of frames and of one candidate per point
-        excluded = excluded_candidates(epe, mask_matrix)
-        score = self.scorer.score(self.memory, candidates, epe)
-        occluded = occlusion_rule(epe, excluded, self.config.tau_px)
+        # 3. the choice of frames and of one candidate per point
         rows, reliable = self._choose(t, candidates, score, excluded, occluded)
         cols = np.arange(epe.shape[1])
         chosen_epe = epe[rows, cols]
@@ -284,6 +284,30 @@ class Tracker:
                     mask_matrix=mask_matrix, predictions_xy=preds, reliable_frames=tuple(int(f) for f in reliable),
                     memory_frames=self.memory.frames, flow_calls=flow_calls, prepare_calls=prepare_calls,
                     flow_seconds=flow_seconds, seconds=time.perf_counter() - start)
+
+    def _match(self, features_t: Any, motion: GlobalMotion | None, candidates: list[int],
+               mask_b: np.ndarray | None, t: int) -> "_Match":
+        """Steps 1-2 of :meth:`track` under one global motion: ``C_t`` chained, the checks, exclusion, occlusion."""
+        wide = motion is not None and not motion.reliable and getattr(self.flow, "supports_wide_search", False)
+        from_query_t = (IDENTITY if motion is None else motion.matrix) @ self.state.from_query[t - 1]
+        guess = self._guess(motion)
+        second = self._second_guess(guess, from_query_t, t)
+        preds, epe = self._back_check(candidates, features_t, guess, from_query_t, wide, t, second)
+        mask_matrix = None if mask_b is None else _sample_mask(mask_b, preds)
+        excluded = excluded_candidates(epe, mask_matrix)
+        score = self.scorer.score(self.memory, candidates, epe)
+        occluded = occlusion_rule(epe, excluded, self.config.tau_px)
+        return _Match(from_query_t, preds, epe, mask_matrix, excluded, score, occluded)
+
+    def _collapsed(self, occluded: np.ndarray, motion: GlobalMotion | None) -> bool:
+        """Whether more than ``collapse_share`` of the points visible at ``t-1`` lost every candidate
+        under a reliable global motion (and the backend can search wide)."""
+        share = self.config.collapse_share
+        if share <= 0 or motion is None or not motion.reliable or not getattr(self.flow, "supports_wide_search",
+                                                                              False):
+            return False
+        before = self.state.visible
+        return bool((occluded & before).sum() > share * before.sum())
 
     def _estimate_motion(self, prepared: PreparedFrame) -> GlobalMotion | None:
         """The global motion ``t-1 -> t`` (None when ``motion.model`` is ``none``); keeps frame t's image.
@@ -442,6 +466,25 @@ class Tracker:
         self.close()
 
 
+@dataclasses.dataclass(frozen=True)
+class _Match:
+    """One matching pass of a frame (:meth:`Tracker._match`): ``C_t`` (3, 3), ``y`` (F, N, 2) px,
+    ``E`` (F, N) px, the mask samples (F, N) or None, exclusion (F, N), scores (F, N), occlusion (N,)."""
+
+    from_query_t: np.ndarray
+    preds: np.ndarray
+    epe: np.ndarray
+    mask_matrix: np.ndarray | None
+    excluded: np.ndarray
+    score: np.ndarray
+    occluded: np.ndarray
+
+
+def _unreliable_like(motion: GlobalMotion) -> GlobalMotion:
+    """``motion`` marked unreliable: the identity, so the pass searches wide from unmoved guesses."""
+    return dataclasses.replace(motion, matrix=IDENTITY.copy(), reliable=False)
+
+
 def _sample_mask(mask: np.ndarray, preds_xy: np.ndarray) -> np.ndarray:
     """``O_mask[f, p]``: is the prediction's nearest pixel in the mask (False where NaN or outside)."""
     h, w = mask.shape
@@ -482,6 +525,9 @@ class ChainTracker(Tracker):
 
     def _measured_map(self, chained, positions, visible):
         return chained  # nothing of the chain starts from C_t
+
+    def _collapsed(self, occluded, motion):
+        return False
 
     def _candidate_frames(self, t: int) -> list[int]:
         return [t - 1]
