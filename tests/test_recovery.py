@@ -1,6 +1,8 @@
 """Recovery of hidden points (SPEC 4.5a): held positions follow the neighbourhood; a wide search looks for them again."""
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -139,3 +141,46 @@ def test_assign_from_all_lets_a_point_answer_from_the_frame_left_out_of_the_chos
         outside[rule] = sum(int(np.sum(s.visible & ~np.isin(s.source_frame, s.reliable_frames))) for s in steps[1:])
     assert outside["chosen"] == 0  # the paper: every visible point answers from C*
     assert outside["all"] > 0
+
+
+def test_a_frame_lost_to_a_wrong_reliable_global_motion_is_matched_again_without_it(bar_scene):
+    """A "reliable" global motion 80 px off at frame 12 (a jolt's blur leaves the corners on an instrument):
+    every guess and warp goes with it and the pass loses nearly every point; ``collapse_share`` matches the
+    frame again with unmoved guesses and a wide search, and the points stay within 1 px of the truth."""
+    frames, masks, query, truth = bar_scene
+    wrong_at = 12
+
+    def run(share):
+        tracker = make_tracker("mfst", k=4, config={"collapse_share": share})
+        estimate = tracker._estimate_motion
+
+        def jolted(prepared):
+            motion = estimate(prepared)
+            if tracker.frame_index + 1 == wrong_at:
+                assert motion.reliable
+                shifted = np.array([[1.0, 0.0, 80.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]) @ motion.matrix
+                motion = dataclasses.replace(motion, matrix=shifted)
+            return motion
+
+        tracker._estimate_motion = jolted
+        steps = [r.step for r in pipeline.run(frames, query, tracker, masks=masks)]
+        assert [s.frame_index for s in steps if s.rematched] == ([wrong_at] if share else [])
+        return np.stack([s.positions_xy for s in steps]), np.stack([s.visible for s in steps])
+
+    lost_xy, lost_vis = run(0.0)
+    kept_xy, kept_vis = run(0.25)
+    mask = masks[wrong_at]
+    x, y = np.rint(truth[wrong_at]).astype(int).T
+    unmasked = ~mask[y.clip(0, mask.shape[0] - 1), x.clip(0, mask.shape[1] - 1)].astype(bool)
+    assert lost_vis[wrong_at][unmasked].mean() < 0.5  # the wrong motion loses the frame
+    assert kept_vis[wrong_at][unmasked].mean() > 0.9
+    err = np.linalg.norm(kept_xy[wrong_at] - truth[wrong_at], axis=1)[kept_vis[wrong_at]]
+    assert np.median(err) < 1.0
+
+
+@pytest.mark.parametrize("bad", [-0.1, 1.5, True])
+def test_collapse_share_is_a_share(bad):
+    from amfst_cv.tracking.config import TrackerConfig
+
+    with pytest.raises(ValueError, match=r"TrackerConfig.collapse_share must be in \[0.0, 1.0\]"):
+        TrackerConfig(collapse_share=bad)

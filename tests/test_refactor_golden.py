@@ -6,7 +6,8 @@ bit for bit, and after the issue-23 split of the tracking package. The recovery 
 A-MFST's tracks on purpose; their digests were recorded again then (chain's did not change). The options of
 2026-12-22 (``motion.hidden_corner_px``, ``measured_map``, ``pin_spacing="log"``) change the tracks again,
 the chain's too (its global fit leaves out the corners next to hidden points); with the three turned off
-the tracks are bit for bit those of the day before (``BEFORE_2026_12_22``). Floating-point results depend
+the tracks are bit for bit those of the day before (``BEFORE_2026_12_22``). ``collapse_share`` (round 3c)
+does not trigger on this clip: the digests stayed. Floating-point results depend
 on the OpenCV and numpy builds, so the test runs only with the versions the digests were recorded with and
 says so otherwise.
 """

@@ -48,24 +48,27 @@ def load_scorer():
 
 
 def track_frames(frames, query_xy: np.ndarray, spec: str, config: dict, flow_config: dict | None = None):
-    """Positions (T, N, 2) float32 px, visibility (T, N) bool and each frame's tracker ms of one tracker."""
+    """Positions (T, N, 2) float32 px, visibility (T, N) bool, each frame's tracker ms and the number of
+    frames matched twice (``TrackerConfig.collapse_share``) of one tracker."""
     tracker = tracker_from_spec(spec, config=config, flow_config=flow_config or None)
     positions, visible, ms = [], [], []
+    rematched = 0
     try:
         for r in pipeline.run(frames, query_xy, tracker):
             positions.append(r.step.positions_xy)
             visible.append(r.step.visible)
             ms.append(r.tracker_s * 1e3)
+            rematched += r.step.rematched
     finally:
         tracker.close()
-    return np.stack(positions), np.stack(visible), ms
+    return np.stack(positions), np.stack(visible), ms, rematched
 
 
 def track_clip(clip: Path, spec: str, config: dict, max_frames: int | None, flow_config: dict | None = None):
-    """Positions (T, N, 2), visibility (T, N) and the tracker's median ms per frame on one clip."""
-    pos, vis, ms = track_frames(open_frames(clip / "frames", end_frame=max_frames), load_points(clip / "query.csv"),
-                                spec, config, flow_config)
-    return pos, vis, float(np.median(ms[15:] or ms))
+    """Positions (T, N, 2), visibility (T, N), the tracker's median ms per frame and the frames matched twice."""
+    pos, vis, ms, rematched = track_frames(open_frames(clip / "frames", end_frame=max_frames),
+                                           load_points(clip / "query.csv"), spec, config, flow_config)
+    return pos, vis, float(np.median(ms[15:] or ms)), rematched
 
 
 def end_scores(score, pos_xy: np.ndarray, visible: np.ndarray, gt_xy: np.ndarray, gt_occ: np.ndarray) -> dict:
@@ -101,15 +104,16 @@ def main(argv=None) -> int:
         gt = np.load(clip / "gt.npz")
         for spec in args.trackers:
             t0 = time.perf_counter()
-            pos, vis, ms = track_clip(clip, spec, config, args.max_frames, flow_config)
+            pos, vis, ms, rematched = track_clip(clip, spec, config, args.max_frames, flow_config)
             t = pos.shape[0]
             row = {"clip": clip.name, "tracker": spec,
                    **end_scores(score, pos, vis, gt["tracks_xy"][:t], gt["occluded"][:t]),
-                   "tracker_ms": ms, "wall_s": time.perf_counter() - t0}
+                   "tracker_ms": ms, "wall_s": time.perf_counter() - t0, "rematched_frames": rematched}
             false_hidden = row["end_false_hidden_pct"]
             rows.append(row)
             print(f"{row['clip']:>10} {spec:>14}  d_avg {row['d_avg']:6.1f}  MEE {row['mee_px']:7.2f}  "
-                  f"occ MEE {row['occ_mee_px']:7.2f}  end false-hidden {false_hidden:5.1f} %  {ms:6.1f} ms",
+                  f"occ MEE {row['occ_mee_px']:7.2f}  end false-hidden {false_hidden:5.1f} %  {ms:6.1f} ms  "
+                  f"rematched {row['rematched_frames']}",
                   flush=True)
     print("\n| tracker | mean d_avg | mean end MEE px | mean once-occ MEE px | mean end false-hidden % |")
     print("|---|---|---|---|---|")

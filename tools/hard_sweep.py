@@ -313,7 +313,7 @@ def render_clip(seed: int, *, overrides: dict, n_frames: int = 150, size_px: int
 def track(frames, query_xy, spec: str, config: dict):
     """Positions (T, N, 2) float32 px, visibility (T, N) bool and wall seconds of one tracker on in-memory frames."""
     t0 = time.perf_counter()
-    pos, vis, _ = track_frames(frames, query_xy, spec, config)
+    pos, vis, _, _ = track_frames(frames, query_xy, spec, config)
     return pos, vis, time.perf_counter() - t0
 
 

@@ -61,6 +61,9 @@ class Step:
         ``seconds - flow_seconds`` is the manager's own time).
     seconds : float
         Wall time of the whole step.
+    rematched : bool
+        The frame was matched a second time, its global motion treated as
+        unreliable (``TrackerConfig.collapse_share``), whichever pass was kept.
     """
 
     frame_index: int
@@ -79,6 +82,7 @@ class Step:
     prepare_calls: int
     flow_seconds: float
     seconds: float
+    rematched: bool = False
 
     @property
     def occluded(self) -> np.ndarray:

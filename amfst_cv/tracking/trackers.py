@@ -253,7 +253,8 @@ class Tracker:
         #    occlusion. A pass that loses most points under a "reliable" motion is made again without it.
         candidates = self._candidate_frames(t)
         match = self._match(prepared.features, motion, candidates, mask_b, t)
-        if self._collapsed(match.occluded, motion):
+        rematched = self._collapsed(match.occluded, motion)
+        if rematched:
             again = self._match(prepared.features, _unreliable_like(motion), candidates, mask_b, t)
             if again.occluded.sum() < match.occluded.sum():
                 match = again
@@ -283,7 +284,7 @@ class Tracker:
                     source_frame=source, candidate_frames=cand, epe_matrix=epe, score_matrix=score,
                     mask_matrix=mask_matrix, predictions_xy=preds, reliable_frames=tuple(int(f) for f in reliable),
                     memory_frames=self.memory.frames, flow_calls=flow_calls, prepare_calls=prepare_calls,
-                    flow_seconds=flow_seconds, seconds=time.perf_counter() - start)
+                    flow_seconds=flow_seconds, seconds=time.perf_counter() - start, rematched=rematched)
 
     def _match(self, features_t: Any, motion: GlobalMotion | None, candidates: list[int],
                mask_b: np.ndarray | None, t: int) -> "_Match":
