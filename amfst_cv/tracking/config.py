@@ -115,7 +115,8 @@ class TrackerConfig(Config):
         errors add up; warps, guesses and recovery all start from it.
     collapse_share : float
         MFST/A-MFST (0 = off): when more than this share of the points visible
-        at ``t-1`` has no candidate that passes ``tau_px`` although the global
+        at ``t-1`` has no candidate that passes ``tau_px`` (and none predicted
+        inside the instrument mask, when one is given) although the global
         motion was reliable, the frame is matched once more as if it were not
         (guesses unmoved, the backend's wide search), and the pass that leaves
         fewer points without a passing candidate is kept. A wrong "reliable"

@@ -253,7 +253,7 @@ class Tracker:
         #    occlusion. A pass that loses most points under a "reliable" motion is made again without it.
         candidates = self._candidate_frames(t)
         match = self._match(prepared.features, motion, candidates, mask_b, t)
-        rematched = self._collapsed(match.occluded, motion)
+        rematched = self._collapsed(match, motion)
         if rematched:
             again = self._match(prepared.features, _unreliable_like(motion), candidates, mask_b, t)
             if again.occluded.sum() < match.occluded.sum():
@@ -300,15 +300,18 @@ class Tracker:
         occluded = occlusion_rule(epe, excluded, self.config.tau_px)
         return _Match(from_query_t, preds, epe, mask_matrix, excluded, score, occluded)
 
-    def _collapsed(self, occluded: np.ndarray, motion: GlobalMotion | None) -> bool:
-        """Whether more than ``collapse_share`` of the points visible at ``t-1`` lost every candidate
-        under a reliable global motion (and the backend can search wide)."""
+    def _collapsed(self, match: "_Match", motion: GlobalMotion | None) -> bool:
+        """Whether more than ``collapse_share`` of the points visible at ``t-1`` lost every candidate under a
+        reliable global motion (and the backend can search wide); a point the mask covers is not lost."""
         share = self.config.collapse_share
         if share <= 0 or motion is None or not motion.reliable or not getattr(self.flow, "supports_wide_search",
                                                                               False):
             return False
         before = self.state.visible
-        return bool((occluded & before).sum() > share * before.sum())
+        lost = match.occluded & before
+        if match.mask_matrix is not None:
+            lost &= ~match.mask_matrix.any(axis=0)  # the instrument hides it: no sign of a wrong motion
+        return bool(lost.sum() > share * before.sum())
 
     def _estimate_motion(self, prepared: PreparedFrame) -> GlobalMotion | None:
         """The global motion ``t-1 -> t`` (None when ``motion.model`` is ``none``); keeps frame t's image.
@@ -527,7 +530,7 @@ class ChainTracker(Tracker):
     def _measured_map(self, chained, positions, visible):
         return chained  # nothing of the chain starts from C_t
 
-    def _collapsed(self, occluded, motion):
+    def _collapsed(self, match, motion):
         return False
 
     def _candidate_frames(self, t: int) -> list[int]:
