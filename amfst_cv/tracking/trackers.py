@@ -256,7 +256,9 @@ class Tracker:
         rematched = self._collapsed(match, motion)
         if rematched:
             again = self._match(prepared.features, _unreliable_like(motion), candidates, mask_b, t)
-            if again.occluded.sum() < match.occluded.sum():
+            # kept only where it undoes the collapse: a frame that loses its points either way is just hard,
+            # and a wide search from unmoved guesses finds more look-alikes than the narrow one
+            if again.occluded.sum() < match.occluded.sum() and not self._lost_too_many(again):
                 match = again
         from_query_t, preds, epe, mask_matrix = match.from_query_t, match.preds, match.epe, match.mask_matrix
         excluded, score, occluded = match.excluded, match.score, match.occluded
@@ -301,17 +303,21 @@ class Tracker:
         return _Match(from_query_t, preds, epe, mask_matrix, excluded, score, occluded)
 
     def _collapsed(self, match: "_Match", motion: GlobalMotion | None) -> bool:
-        """Whether more than ``collapse_share`` of the points visible at ``t-1`` lost every candidate under a
-        reliable global motion (and the backend can search wide); a point the mask covers is not lost."""
-        share = self.config.collapse_share
-        if share <= 0 or motion is None or not motion.reliable or not getattr(self.flow, "supports_wide_search",
-                                                                              False):
+        """Whether the pass lost too many points (:meth:`_lost_too_many`) under a reliable global motion
+        (and the backend can search wide)."""
+        if self.config.collapse_share <= 0 or motion is None or not motion.reliable or not getattr(
+                self.flow, "supports_wide_search", False):
             return False
+        return self._lost_too_many(match)
+
+    def _lost_too_many(self, match: "_Match") -> bool:
+        """More than ``collapse_share`` of the points visible at ``t-1`` lost every candidate in ``match``
+        (a point the mask covers is not lost)."""
         before = self.state.visible
         lost = match.occluded & before
         if match.mask_matrix is not None:
             lost &= ~match.mask_matrix.any(axis=0)  # the instrument hides it: no sign of a wrong motion
-        return bool(lost.sum() > share * before.sum())
+        return bool(lost.sum() > self.config.collapse_share * before.sum())
 
     def _estimate_motion(self, prepared: PreparedFrame) -> GlobalMotion | None:
         """The global motion ``t-1 -> t`` (None when ``motion.model`` is ``none``); keeps frame t's image.
