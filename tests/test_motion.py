@@ -229,7 +229,8 @@ def test_wide_retry_finds_an_object_moving_on_its_own():
     query = np.vstack([on_patch, background])
     vis = {}
     for retry in (True, False):
-        step = _run(frames, query, {"wide_retry": retry})
+        # collapse_share = 0: with the patch's 36 of 96 points lost, the second pass would search wide as well
+        step = _run(frames, query, {"wide_retry": retry, "collapse_share": 0.0})
         truth = on_patch + np.float32([22.0 * 3, 0.0])
         ok = step.visible[:len(on_patch)] & (np.linalg.norm(step.positions_xy[:len(on_patch)] - truth, axis=1) < 1.0)
         vis[retry] = ok.mean()
