@@ -14,7 +14,9 @@ Per frame ``t`` each tracker
    to ``t`` (``y_f``) and back (``z_f``): ``E[f, p] = ||z_f - x_f||`` (SPEC 4.2);
 3. excludes candidates with ``E = inf`` or whose prediction lies in the
    instrument mask; a point is occluded when none is left or the best ``E``
-   exceeds ``tau_px``;
+   exceeds ``tau_px`` (MFST/A-MFST: when that loses more than ``collapse_share``
+   of the points visible at ``t-1`` under a reliable global motion, steps 2-3
+   run once more without the motion, and the better pass is kept);
 4. picks one candidate per visible point and moves it there; occluded points
    hold their last visible position and are marked not visible.
 
