@@ -49,7 +49,7 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 
 import numpy as np
 
-from .config import Config, parse_key_value
+from .config import Config, check_choice, parse_key_value
 from .evaluation.latency import LatencyConfig, latency_stats
 from .errors import InputError
 
@@ -83,6 +83,12 @@ class BenchConfig(Config):
         Timed passes per tracker, interleaved over the trackers.
     memory_pass : bool
         Also run each tracker once under ``tracemalloc`` for its peak memory.
+    interleave : {"pass", "frame"}
+        ``pass``: each tracker runs its whole pass over the clip in turn.
+        ``frame``: every tracker of a repeat steps through the clip together,
+        one frame each in turn (the order rotating every frame), so a load
+        that comes and goes for seconds hits all of them alike; the way to
+        compare settings whose cost differs by a few per cent.
     """
 
     n_frames: int = 60
@@ -90,6 +96,7 @@ class BenchConfig(Config):
     skip_frames: int = 15
     repeats: int = 1
     memory_pass: bool = True
+    interleave: str = "pass"
 
     def __post_init__(self) -> None:
         owner = type(self).__name__
@@ -102,6 +109,7 @@ class BenchConfig(Config):
                              f"({self.n_frames - 1} tracked frames)")
         if not isinstance(self.memory_pass, bool):
             raise ValueError(f"{owner}.memory_pass must be a bool, got {self.memory_pass!r}")
+        check_choice(owner, "interleave", self.interleave, ("pass", "frame"))
 
 
 def parse_sizes(text: str) -> list[tuple[int, int]]:
@@ -148,25 +156,35 @@ def _features_nbytes(tracker) -> int:
     return total
 
 
-def _timed_pass(make: Callable[[], Any], frames: Sequence[np.ndarray], query_xy: np.ndarray) -> dict:
+def _timed_passes(makes: Sequence[Callable[[], Any]], frames: Sequence[np.ndarray], query_xy: np.ndarray,
+                  befores: Sequence[Callable[[], None]]) -> list[dict]:
+    """One timed pass of each tracker over ``frames``, stepped together: frame by frame, each tracker in turn
+    (the order rotating every frame); ``befores[i]()`` runs before each of tracker ``i``'s steps."""
     from .pipeline import run
 
-    tracker = make()
+    trackers = [make() for make in makes]
+    streams = [run(frames, query_xy, tracker) for tracker in trackers]
+    out = [{"wall": [], "cpu": [], "flow": [], "step": None} for _ in trackers]
     try:
-        wall, cpu, flow = [], [], []
-        step = None
-        for result in run(frames, query_xy, tracker):
-            step = result.step
-            if result.index == 0:
-                continue  # the init frame has no tracking to time
-            wall.append(result.tracker_s)
-            cpu.append(result.tracker_cpu_s)
-            flow.append(result.flow_s)
-        return {"wall": wall, "cpu": cpu, "flow": flow, "held": len(step.memory_frames),
-                "peak_held": tracker.memory.peak_frames, "features_bytes": _features_nbytes(tracker),
-                "flow_calls": step.flow_calls}
+        for index in range(len(frames)):
+            shift = index % len(trackers)
+            for i in list(range(shift, len(trackers))) + list(range(shift)):
+                befores[i]()
+                result = next(streams[i])
+                out[i]["step"] = result.step
+                if result.index == 0:
+                    continue  # the init frame has no tracking to time
+                out[i]["wall"].append(result.tracker_s)
+                out[i]["cpu"].append(result.tracker_cpu_s)
+                out[i]["flow"].append(result.flow_s)
+        return [{"wall": o["wall"], "cpu": o["cpu"], "flow": o["flow"], "held": len(o["step"].memory_frames),
+                 "peak_held": tracker.memory.peak_frames, "features_bytes": _features_nbytes(tracker),
+                 "flow_calls": o["step"].flow_calls} for o, tracker in zip(out, trackers)]
     finally:
-        tracker.close()
+        for stream in streams:
+            stream.close()
+        for tracker in trackers:
+            tracker.close()
 
 
 def _memory_pass(make: Callable[[], Any], frames: Sequence[np.ndarray], query_xy: np.ndarray) -> float:
@@ -311,16 +329,22 @@ def run_bench(trackers: Sequence[str] = BENCH_TRACKERS, points: Sequence[int] = 
                 spec, config=settings[name][0], flow_config=settings[name][1])) for name, spec in jobs}
             timed: dict[tuple[str, str], list[dict]] = {job: [] for job in jobs}
             load_before = os.getloadavg()
+            def threads_of(job):
+                threads = settings[job[0]][2]
+                return lambda: cv.setNumThreads(default_threads if threads is None else threads)
+
             for _ in range(config.repeats):
-                for job in jobs:
-                    threads = settings[job[0]][2]
-                    cv.setNumThreads(default_threads if threads is None else threads)
+                groups = [[job] for job in jobs] if config.interleave == "pass" else [jobs]
+                for group in groups:
                     try:
-                        timed[job].append(_timed_pass(makers[job], frames, query))
+                        passes = _timed_passes([makers[job] for job in group], frames, query,
+                                               [threads_of(job) for job in group])
                     finally:
                         cv.setNumThreads(default_threads)
-                    if on_frames is not None:
-                        on_frames(len(frames) - 1)
+                    for job, one in zip(group, passes):
+                        timed[job].append(one)
+                        if on_frames is not None:
+                            on_frames(len(frames) - 1)
             load_after = os.getloadavg()
             for job in jobs:
                 passes = timed[job]

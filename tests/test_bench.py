@@ -59,6 +59,34 @@ def test_variants_interleaved_in_one_run(tmp_path):
     assert all(r["flow_calls"] == 6 and r["frames_held"] == 3 for r in record["rows"])
 
 
+@pytest.mark.parametrize("interleave", ["pass", "frame"])
+def test_interleave_frame_steps_every_tracker_through_each_frame_together(tmp_path, monkeypatch, interleave):
+    from amfst_cv.tracking.trackers import Tracker
+
+    order = []
+    track = Tracker.track
+
+    def logged(self, frame, *args, **kwargs):
+        step = track(self, frame, *args, **kwargs)
+        order.append((id(self), step.frame_index))
+        return step
+
+    monkeypatch.setattr(Tracker, "track", logged)
+    out = tmp_path / "v.json"
+    code = main(["bench", "--sizes", "96x64", "--points", "8", "--frames", "12", "--skip", "2", "--no-memory",
+                 "--trackers", "amfst3", "--variant", "a:", "--variant", "b:lk.window_px=9", "--interleave",
+                 interleave, "--json", str(out), "-q"])
+    assert code == 0
+    rows = json.loads(out.read_text())["rows"]
+    assert [(r["variant"], r["timed_frames"]) for r in rows] == [("a", 11 - 2), ("b", 11 - 2)]
+    frames = [t for _, t in order]
+    if interleave == "frame":
+        assert frames == [t for t in range(1, 12) for _ in range(2)]  # both trackers at t before either at t+1
+        assert order[0][0] != order[2][0]  # and the order rotates: the other tracker goes first at frame 2
+    else:
+        assert frames == list(range(1, 12)) * 2  # one whole pass, then the other
+
+
 @pytest.mark.parametrize("argv, match", [
     (["--sizes", "10x10"], "WIDTHxHEIGHT"),
     (["--sizes", "640"], "WIDTHxHEIGHT"),

@@ -40,6 +40,9 @@ def add_parser(subparsers, common) -> None:
     p.add_argument("--frames", type=int, default=60, help="frames per clip (default: %(default)s)")
     p.add_argument("--skip", type=int, default=15, help="leading frames not timed (default: %(default)s, STIR)")
     p.add_argument("--repeats", type=int, default=1, help="interleaved timed passes per tracker (default: %(default)s)")
+    p.add_argument("--interleave", choices=("pass", "frame"), default="pass",
+                   help="'pass': each tracker's whole pass in turn; 'frame': all step through the clip together, "
+                        "a frame each in turn, so a passing load hits all alike (default: %(default)s)")
     p.add_argument("--seed", type=int, default=100, help="synthetic clip seed (default: %(default)s)")
     p.add_argument("--no-memory", action="store_true", help="skip the tracemalloc pass")
     p.add_argument("--cv-threads", type=int, default=None, help="cv.setNumThreads before running (default: OpenCV's)")
@@ -83,7 +86,7 @@ def run(args: argparse.Namespace) -> int:
     sizes = parse_sizes(args.sizes)
     try:
         config = BenchConfig(n_frames=args.frames, seed=args.seed, skip_frames=args.skip, repeats=args.repeats,
-                             memory_pass=not args.no_memory)
+                             memory_pass=not args.no_memory, interleave=args.interleave)
     except ValueError as exc:
         raise InputError(str(exc)) from exc
     if args.json is not None:
