@@ -318,6 +318,10 @@ def run_bench(trackers: Sequence[str] = BENCH_TRACKERS, points: Sequence[int] = 
             raise InputError(f"point count must be an int >= 1, got {n!r}")
     default_threads = cv.getNumThreads()
     jobs = [(v.name, spec) for v in variants for spec in trackers]
+    # each job's OpenCV threads, set before each of its steps; "pass" runs one job at a time, "frame" all together
+    set_threads = {job: (lambda threads=settings[job[0]][2]: cv.setNumThreads(
+        default_threads if threads is None else threads)) for job in jobs}
+    groups = [[job] for job in jobs] if config.interleave == "pass" else [jobs]
     rows = []
     for size in sizes:
         for n_points in points:
@@ -329,16 +333,11 @@ def run_bench(trackers: Sequence[str] = BENCH_TRACKERS, points: Sequence[int] = 
                 spec, config=settings[name][0], flow_config=settings[name][1])) for name, spec in jobs}
             timed: dict[tuple[str, str], list[dict]] = {job: [] for job in jobs}
             load_before = os.getloadavg()
-            def threads_of(job):
-                threads = settings[job[0]][2]
-                return lambda: cv.setNumThreads(default_threads if threads is None else threads)
-
             for _ in range(config.repeats):
-                groups = [[job] for job in jobs] if config.interleave == "pass" else [jobs]
                 for group in groups:
                     try:
                         passes = _timed_passes([makers[job] for job in group], frames, query,
-                                               [threads_of(job) for job in group])
+                                               [set_threads[job] for job in group])
                     finally:
                         cv.setNumThreads(default_threads)
                     for job, one in zip(group, passes):
