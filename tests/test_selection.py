@@ -8,7 +8,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from amfst_cv.tracking.selection import (amfst_choose_frames, amfst_objective_matrix, best_candidate,
-                                         chained_score, endpoint_error, excluded_candidates,
+                                         chained_score, cover_pins, endpoint_error, excluded_candidates,
                                          log_spaced_pins, mfst_candidate_frames, mfst_reach_frames, occlusion_rule)
 
 
@@ -136,6 +136,23 @@ def test_log_spaced_pins_keep_old_pins_before_neighbours_of_new_ones():
     assert log_spaced_pins([3], 4) == [3]
 
 
+def test_cover_pins_take_the_frame_holding_most_hidden_points_first():
+    """An instrument sweeping right hides one point a frame: the frame before the sweep holds them all."""
+    hidden = np.array([True, True, True, True, False])
+    visible_in = np.array([[1, 1, 1, 1, 1],    # frame 10: before the sweep
+                           [0, 0, 1, 1, 1],    # frame 12
+                           [0, 0, 0, 1, 1],    # frame 13
+                           [0, 0, 0, 0, 1]],   # frame 14: holds no hidden point
+                          bool)
+    assert cover_pins([10, 12, 13, 14], visible_in, hidden) == [10]
+    # the greedy second pick is the frame adding most of the rest; ties go to the newer frame
+    visible_in = np.array([[1, 1, 0, 0, 1], [0, 0, 1, 0, 1], [0, 0, 0, 1, 1]], bool)
+    assert cover_pins([10, 12, 13], visible_in, hidden) == [10, 13, 12]
+    assert cover_pins([10, 12, 13], visible_in, np.zeros(5, bool)) == []
+    with pytest.raises(ValueError, match="visible_in must have shape"):
+        cover_pins([10, 12], visible_in, hidden)
+
+
 def test_amfst_pins_spread_over_time_keep_a_long_hidden_points_frame():
     """A bar covers points a few a frame: A-MFST5 has 3 slots besides frame 0, fewer than the pins; spread
     like MFST's candidates, an older pin stays where newest-first keeps only the latest three."""
@@ -154,3 +171,27 @@ def test_amfst_pins_spread_over_time_keep_a_long_hidden_points_frame():
             oldest[spacing].append(min((f for f in step.reliable_frames if f > 0), default=t))
     older = [a < b for a, b in zip(oldest["log"], oldest["newest"])]
     assert sum(older) >= 3 and all(a <= b for a, b in zip(oldest["log"], oldest["newest"]))
+
+
+def test_amfst_cover_pins_keep_a_frame_holding_every_hidden_point():
+    """The same bar: with ``cover`` some frame of R besides frame 0 holds each hidden point visible on more
+    frames than with the last-visible pins spread (``log``)."""
+    from amfst_cv.tracking import tracker_from_spec
+    from scenes import occluder_clip, textured_points
+
+    frames, _, _ = occluder_clip(n_frames=22)
+    query = textured_points(frames[0][:, :, 1], 120, seed=3)
+    covered = {}
+    for spacing in ("cover", "log"):
+        tracker = tracker_from_spec("amfst5", config={"pin_spacing": spacing})
+        steps = [tracker.init(frames[0], query)]
+        covered[spacing] = 0
+        for frame in frames[1:]:
+            step = tracker.track(frame)
+            steps.append(step)
+            seen = np.zeros(len(query), bool)
+            for f in step.reliable_frames:
+                if f > 0:
+                    seen |= steps[f].visible
+            covered[spacing] += bool(seen[~step.visible].all())
+    assert covered["cover"] > covered["log"], covered

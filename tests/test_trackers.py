@@ -187,7 +187,8 @@ def test_pins_keep_last_visible_frame():
     """While a point is hidden, the frame of its last visible position stays in R (pins on, not off)."""
     def pinned_everywhere(pins):
         flow = AgingFlow(band_frames=range(10, 20))
-        steps = run(make_tracker("amfst", k=4, flow=flow, config={"pins": pins, "anchor": False}), 25)
+        steps = run(make_tracker("amfst", k=4, flow=flow, config={"pins": pins, "anchor": False,
+                                                                  "pin_spacing": "log"}), 25)
         held = []
         for t in range(11, 20):
             s = steps[t]
@@ -200,6 +201,7 @@ def test_pins_keep_last_visible_frame():
     with_pins, without = pinned_everywhere(True), pinned_everywhere(False)
     assert with_pins and all(with_pins)
     assert not all(without)  # the recent frames crowd it out
+
 def test_concurrent_equals_sequential():
     a = run(make_tracker("amfst", k=5, flow=ScriptedFlow()))
     b = run(make_tracker("amfst", k=5, flow=ScriptedFlow(), config={"workers": 2}))

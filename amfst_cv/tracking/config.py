@@ -44,10 +44,12 @@ class TrackerConfig(Config):
     pins : bool
         A-MFST: the frame holding a hidden point's last visible position stays
         in the reliable set (when they do not all fit, ``pin_spacing`` says which stay).
-    pin_spacing : {"log", "newest"}
+    pin_spacing : {"log", "newest", "cover"}
         A-MFST: which pins stay when they do not all fit: those nearest to
         ``t-1, t-2, t-4, ...`` first (``log``,
-        :func:`~amfst_cv.tracking.selection.log_spaced_pins`), or the newest.
+        :func:`~amfst_cv.tracking.selection.log_spaced_pins`), the newest, or
+        (``cover``) any candidate frame, those in which most hidden points are
+        visible first (:func:`~amfst_cv.tracking.selection.cover_pins`).
     fb_check : bool
         Chain only: apply the ``tau_px`` rule (``chain+fb``).
     initial_guess : {"anchored", "neighbours", "latest", "none"}
@@ -128,7 +130,7 @@ class TrackerConfig(Config):
     score: str = "chained"
     anchor: bool = True
     pins: bool = True
-    pin_spacing: str = "log"
+    pin_spacing: str = "cover"
     fb_check: bool = False
     initial_guess: str = "anchored"
     guess_sigma_px: float = 40.0
@@ -185,7 +187,7 @@ class TrackerConfig(Config):
         check_positive(owner, "warp_min_distortion", self.warp_min_distortion)
         check_positive(owner, "second_guess_px", self.second_guess_px, allow_zero=True)
         check_choice(owner, "assign_from", self.assign_from, ("chosen", "all"))
-        check_choice(owner, "pin_spacing", self.pin_spacing, ("log", "newest"))
+        check_choice(owner, "pin_spacing", self.pin_spacing, ("log", "newest", "cover"))
         check_range(owner, "collapse_share", self.collapse_share, 0.0, 1.0)
 
     def kalman_config(self) -> KalmanPriorConfig:

@@ -54,6 +54,7 @@ from typing import Sequence
 import numpy as np
 
 __all__ = [
+    "cover_pins",
     "endpoint_error",
     "chained_score",
     "mfst_candidate_frames",
@@ -327,3 +328,44 @@ def log_spaced_pins(pinned: Sequence[int], t: int) -> list[int]:
         left.remove(best)
         age *= 2
     return order + left
+
+
+def cover_pins(frames: Sequence[int], visible_in: np.ndarray, hidden: np.ndarray) -> list[int]:
+    """Frames in order of preference as pins: greedy cover of the hidden points visible in them.
+
+    The frame in which most hidden points are visible first, then the frame that
+    adds most of the rest, and so on (ties: the newer frame); frames that add no
+    hidden point are left out. A frame from before an instrument's pass holds
+    every point the pass hides later, where the last-visible frames of those
+    points are as many as the frames of the pass.
+
+    Parameters
+    ----------
+    frames : sequence of int
+        The frames that may be pinned (each once).
+    visible_in : numpy.ndarray, shape (len(frames), N), bool
+        Whether each point was visible in each frame.
+    hidden : numpy.ndarray, shape (N,), bool
+        The points hidden now.
+
+    Returns
+    -------
+    list of int
+        A subset of ``frames``.
+    """
+    frames = [int(f) for f in frames]
+    visible_in = np.asarray(visible_in, bool)
+    if visible_in.shape != (len(frames), hidden.shape[0]):
+        raise ValueError(f"visible_in must have shape ({len(frames)}, {hidden.shape[0]}), got {visible_in.shape}")
+    left = np.asarray(hidden, bool).copy()
+    order: list[int] = []
+    rows = list(range(len(frames)))
+    while rows and left.any():
+        gains = [int((visible_in[r] & left).sum()) for r in rows]
+        best = max(range(len(rows)), key=lambda i: (gains[i], frames[rows[i]]))
+        if gains[best] == 0:
+            break
+        row = rows.pop(best)
+        order.append(frames[row])
+        left &= ~visible_in[row]
+    return order

@@ -67,7 +67,7 @@ from .motion import IDENTITY, GlobalMotion, anchored_estimate, estimate_global_m
 from .parts import CoherenceFilter, GuessPolicy, Scorer, check_part, parts_from_config
 from .prior import ConstantVelocityKalman
 from .propagation import MIN_MOVERS
-from .selection import (amfst_choose_frames, amfst_objective_matrix, best_candidate, log_spaced_pins,
+from .selection import (amfst_choose_frames, amfst_objective_matrix, best_candidate, cover_pins, log_spaced_pins,
                         excluded_candidates, mfst_candidate_frames, mfst_reach_frames, occlusion_rule)
 from .state import PreparedFrame, SequenceState, Step
 from .timed_flow import TimedFlow
@@ -597,7 +597,12 @@ class AMFSTTracker(Tracker):
         if self.config.anchor and 0 in candidates:
             required.append(candidates.index(0))
         if self.config.pins and occluded.any():
-            pinned = [int(f) for f in np.unique(self.state.last_visible_frame[occluded])[::-1] if int(f) in candidates]
+            if self.config.pin_spacing == "cover":
+                others = [f for f in candidates if f != 0 or not self.config.anchor]
+                pinned = cover_pins(others, self.memory.stack(others, "visible"), occluded) if others else []
+            else:
+                pinned = [int(f) for f in np.unique(self.state.last_visible_frame[occluded])[::-1]
+                          if int(f) in candidates]
             if self.config.pin_spacing == "log":
                 pinned = log_spaced_pins(pinned, self._t + 1)
             rows = [candidates.index(f) for f in pinned]  # in order of preference
