@@ -7,8 +7,7 @@ A-MFST's tracks on purpose; their digests were recorded again then (chain's did 
 2026-12-22 (``motion.hidden_corner_px``, ``measured_map``, ``pin_spacing="log"``) change the tracks again,
 the chain's too (its global fit leaves out the corners next to hidden points); with the three turned off
 the tracks are bit for bit those of the day before (``BEFORE_2026_12_22``). ``collapse_share`` (round 3c)
-does not trigger on this clip: the digests stayed. ``pin_spacing="cover"`` (round 3d) changes A-MFST's
-tracks; with ``pin_spacing="log"`` they are bit for bit round 3c's (``ROUND_3C``). Floating-point results depend
+does not trigger on this clip: the digests stayed. Floating-point results depend
 on the OpenCV and numpy builds, so the test runs only with the versions the digests were recorded with and
 says so otherwise.
 """
@@ -28,11 +27,8 @@ RECORDED_WITH = ("5.1.0", "2.4.6")  # cv2.__version__, numpy.__version__
 DIGESTS = {
     ("chain", None): "382d1e19c899431054f049300ebc674bbda19bc038b286c88737fa88767ba240",
     ("mfst", 4): "d255e75499f44f657cdd173f4bdf686368c3a47b3a4a90424efae87673a70f73",
-    ("amfst", 4): "fd06b3a9474a8205e4406e579106589ab5f0e5d529f69d5644141df3e9449fdf",
+    ("amfst", 4): "a9a44caf84b95402653c41303053293e2da88157193c2f03e054fbaf2a8e04ab",
 }
-#: round 3c's pins (the defaults before ``pin_spacing="cover"``), and their digest
-ROUND_3C = {"pin_spacing": "log"}
-DIGESTS_3C = {("amfst", 4): "a9a44caf84b95402653c41303053293e2da88157193c2f03e054fbaf2a8e04ab"}
 #: the defaults of 2026-12-21, and their digests
 BEFORE_2026_12_22 = {"motion": {"hidden_corner_px": 0.0}, "measured_map": False, "pin_spacing": "newest"}
 DIGESTS_BEFORE = {
@@ -46,7 +42,6 @@ DIGESTS_BEFORE = {
                     reason=f"digests recorded with OpenCV {RECORDED_WITH[0]} and numpy {RECORDED_WITH[1]}; "
                            f"this is OpenCV {cv.__version__}, numpy {np.__version__}")
 @pytest.mark.parametrize("name,k,config", [(n, k, None) for n, k in DIGESTS]
-                         + [(n, k, ROUND_3C) for n, k in DIGESTS_3C]
                          + [(n, k, BEFORE_2026_12_22) for n, k in DIGESTS_BEFORE])
 def test_tracks_bit_identical_to_before_the_refactor(name, k, config):
     clip = SyntheticClip(SynthConfig.hard(seed=3, n_frames=30, width_px=320, height_px=256, n_points=120))
@@ -56,5 +51,4 @@ def test_tracks_bit_identical_to_before_the_refactor(name, k, config):
     for r in pipeline.run(frames, clip.query_xy, make_tracker(name, k=k, config=config), masks=masks):
         for a in (r.step.positions_xy, r.step.visible, r.step.epe_px, r.step.source_frame):
             digest.update(np.ascontiguousarray(a).tobytes())
-    expected = DIGESTS if config is None else DIGESTS_3C if config is ROUND_3C else DIGESTS_BEFORE
-    assert digest.hexdigest() == expected[(name, k)]
+    assert digest.hexdigest() == (DIGESTS if config is None else DIGESTS_BEFORE)[(name, k)]

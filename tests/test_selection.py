@@ -1,6 +1,8 @@
 """The pure selection maths: FB error, MFST candidates, A-MFST exact frame-set choice."""
 import itertools
 
+import cv2 as cv
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -174,18 +176,27 @@ def test_amfst_pins_spread_over_time_keep_a_long_hidden_points_frame():
 
 
 def test_amfst_cover_pins_keep_a_frame_holding_every_hidden_point():
-    """The same bar: with ``cover`` some frame of R besides frame 0 holds each hidden point visible on more
-    frames than with the last-visible pins spread (``log``)."""
+    """A slow wide bar hides a column of points a frame for 30 frames: A-MFST4 has two pin slots besides
+    frame 0, far fewer than the hidden points' last visible frames. With ``cover`` a frame of R other than
+    frame 0 holds every hidden point visible (the frame before the bar); the spread pins (``log``) do not."""
     from amfst_cv.tracking import tracker_from_spec
-    from scenes import occluder_clip, textured_points
+    from scenes import texture, textured_points, warp_affine
 
-    frames, _, _ = occluder_clip(n_frames=22)
-    query = textured_points(frames[0][:, :, 1], 120, seed=3)
+    w, h = 320, 256
+    scene = warp_affine(texture(0.5), np.float32([[1, 0, -100], [0, 1, -100]]), (w, h))
+    bar = (np.random.default_rng(0).integers(0, 255, (h, w, 3)) // 2 + 60).astype(np.uint8)
+    frames = []
+    for t in range(36):
+        frame = scene.copy()
+        right = 0 if t < 4 else min(w - 40, 6 * (t - 3))  # a bar growing from the left edge, 6 px a frame
+        frame[:, :right] = bar[:, :right]
+        frames.append(frame)
+    query = textured_points(cv.cvtColor(scene, cv.COLOR_BGR2GRAY), 150, seed=3)
     covered = {}
     for spacing in ("cover", "log"):
-        tracker = tracker_from_spec("amfst5", config={"pin_spacing": spacing})
+        tracker = tracker_from_spec("amfst4", config={"pin_spacing": spacing})
         steps = [tracker.init(frames[0], query)]
-        covered[spacing] = 0
+        covered[spacing] = []
         for frame in frames[1:]:
             step = tracker.track(frame)
             steps.append(step)
@@ -193,5 +204,8 @@ def test_amfst_cover_pins_keep_a_frame_holding_every_hidden_point():
             for f in step.reliable_frames:
                 if f > 0:
                     seen |= steps[f].visible
-            covered[spacing] += bool(seen[~step.visible].all())
-    assert covered["cover"] > covered["log"], covered
+            hidden = ~step.visible
+            if hidden.sum() >= 10:
+                covered[spacing].append(bool(seen[hidden].all()))
+    assert covered["cover"] and all(covered["cover"]), covered
+    assert not all(covered["log"]), covered

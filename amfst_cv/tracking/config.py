@@ -130,7 +130,7 @@ class TrackerConfig(Config):
     score: str = "chained"
     anchor: bool = True
     pins: bool = True
-    pin_spacing: str = "cover"
+    pin_spacing: str = "log"
     fb_check: bool = False
     initial_guess: str = "anchored"
     guess_sigma_px: float = 40.0
