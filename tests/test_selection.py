@@ -2,7 +2,6 @@
 import itertools
 
 import cv2 as cv
-
 import numpy as np
 import pytest
 from hypothesis import given, settings
