@@ -355,9 +355,9 @@ def cover_pins(frames: Sequence[int], visible_in: np.ndarray, hidden: np.ndarray
     """
     frames = [int(f) for f in frames]
     visible_in = np.asarray(visible_in, bool)
-    if visible_in.shape != (len(frames), hidden.shape[0]):
-        raise ValueError(f"visible_in must have shape ({len(frames)}, {hidden.shape[0]}), got {visible_in.shape}")
-    left = np.asarray(hidden, bool).copy()
+    left = np.array(hidden, bool)  # a copy: the points not covered yet
+    if visible_in.shape != (len(frames), left.shape[0]):
+        raise ValueError(f"visible_in must have shape ({len(frames)}, {left.shape[0]}), got {visible_in.shape}")
     order: list[int] = []
     rows = list(range(len(frames)))
     while rows and left.any():
