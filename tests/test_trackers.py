@@ -202,6 +202,7 @@ def test_pins_keep_last_visible_frame():
     assert with_pins and all(with_pins)
     assert not all(without)  # the recent frames crowd it out
 
+
 def test_concurrent_equals_sequential():
     a = run(make_tracker("amfst", k=5, flow=ScriptedFlow()))
     b = run(make_tracker("amfst", k=5, flow=ScriptedFlow(), config={"workers": 2}))

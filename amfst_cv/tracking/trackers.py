@@ -600,11 +600,11 @@ class AMFSTTracker(Tracker):
             if self.config.pin_spacing == "cover":
                 others = [f for f in candidates if f != 0 or not self.config.anchor]
                 pinned = cover_pins(others, self.memory.stack(others, "visible"), occluded) if others else []
-            else:
+            else:  # the frames of the hidden points' last visible positions, newest first
                 pinned = [int(f) for f in np.unique(self.state.last_visible_frame[occluded])[::-1]
                           if int(f) in candidates]
-            if self.config.pin_spacing == "log":
-                pinned = log_spaced_pins(pinned, self._t + 1)
+                if self.config.pin_spacing == "log":
+                    pinned = log_spaced_pins(pinned, self._t + 1)
             rows = [candidates.index(f) for f in pinned]  # in order of preference
             for row in rows:
                 if len(required) >= n_frames:
