@@ -124,6 +124,11 @@ class TrackerConfig(Config):
         fewer points without a passing candidate is kept. A wrong "reliable"
         global motion (a jolt that blurs the tissue, its corners on an
         instrument) otherwise sends every guess and warp off together.
+    restore_gate_px : float
+        MFST/A-MFST (0 = off): for a point hidden at ``t-1``, candidates whose
+        prediction lies farther than this from its guess (where its visible
+        neighbourhood puts it) are excluded, like those in the instrument mask
+        (:func:`~amfst_cv.tracking.selection.implausible_restores`).
     """
 
     tau_px: float = 1.0
@@ -156,6 +161,7 @@ class TrackerConfig(Config):
     assign_from: str = "all"
     measured_map: bool = True
     collapse_share: float = 0.25
+    restore_gate_px: float = 0.0
 
     def __post_init__(self) -> None:
         owner = type(self).__name__
@@ -189,6 +195,7 @@ class TrackerConfig(Config):
         check_choice(owner, "assign_from", self.assign_from, ("chosen", "all"))
         check_choice(owner, "pin_spacing", self.pin_spacing, ("log", "newest", "cover"))
         check_range(owner, "collapse_share", self.collapse_share, 0.0, 1.0)
+        check_positive(owner, "restore_gate_px", self.restore_gate_px, allow_zero=True)
 
     def kalman_config(self) -> KalmanPriorConfig:
         """The :class:`~amfst_cv.tracking.prior.KalmanPriorConfig` of the ``prior_*`` fields."""

@@ -61,6 +61,7 @@ __all__ = [
     "mfst_reach_frames",
     "excluded_candidates",
     "occlusion_rule",
+    "implausible_restores",
     "best_candidate",
     "amfst_objective_matrix",
     "amfst_choose_frames",
@@ -200,6 +201,37 @@ def occlusion_rule(epe_px: np.ndarray, excluded: np.ndarray, tau_px: float) -> n
     best = masked.min(axis=0) if masked.shape[0] else np.full(masked.shape[1], np.inf, np.float32)
     return ~(best <= tau_px)
 
+
+def implausible_restores(preds_xy: np.ndarray, guess_xy: np.ndarray, hidden: np.ndarray, *,
+                         gate_px: float) -> np.ndarray:
+    """Candidates of points hidden at ``t-1`` that land more than ``gate_px`` from the point's guess.
+
+    A hidden point's guess is where its visible neighbourhood carries it, so it
+    stays within a few pixels of the truth while the point is hidden; a match
+    that passes the forward-backward check far from it has more often found a
+    look-alike than the point (a wide search from an old frame can land on
+    texture that matches both ways). Such candidates are excluded like those
+    in the instrument mask (SPEC 4.3); the coherence filter does the same for
+    points visible in both frames, against the local motion.
+
+    Parameters
+    ----------
+    preds_xy : numpy.ndarray, shape (F, N, 2), float32, pixels
+        Every candidate's prediction at ``t`` (NaN = failed).
+    guess_xy : numpy.ndarray, shape (N, 2), float32, pixels
+        Where this frame's forward tracks started.
+    hidden : numpy.ndarray, shape (N,), bool
+        Hidden at ``t-1``.
+    gate_px : float, keyword-only
+        Largest distance from the guess a restored point may land at, pixels.
+
+    Returns
+    -------
+    numpy.ndarray, shape (F, N), bool
+        True = to exclude.
+    """
+    distance = np.linalg.norm(preds_xy - guess_xy[None], axis=2)
+    return hidden[None, :] & (distance > gate_px)  # NaN compares False: a failed candidate is excluded anyway
 
 def best_candidate(score: np.ndarray, excluded: np.ndarray, rows: Sequence[int] | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Per point, the lowest-score non-excluded candidate among ``rows``.

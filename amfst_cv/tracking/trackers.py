@@ -67,7 +67,8 @@ from .motion import IDENTITY, GlobalMotion, anchored_estimate, estimate_global_m
 from .parts import CoherenceFilter, GuessPolicy, Scorer, check_part, parts_from_config
 from .prior import ConstantVelocityKalman
 from .propagation import MIN_MOVERS
-from .selection import (amfst_choose_frames, amfst_objective_matrix, best_candidate, cover_pins, log_spaced_pins,
+from .selection import (amfst_choose_frames, amfst_objective_matrix, best_candidate, cover_pins,
+                        implausible_restores, log_spaced_pins,
                         excluded_candidates, mfst_candidate_frames, mfst_reach_frames, occlusion_rule)
 from .state import PreparedFrame, SequenceState, Step
 from .timed_flow import TimedFlow
@@ -300,6 +301,9 @@ class Tracker:
         preds, epe = self._back_check(candidates, features_t, guess, from_query_t, wide, t, second)
         mask_matrix = None if mask_b is None else _sample_mask(mask_b, preds)
         excluded = excluded_candidates(epe, mask_matrix)
+        gate_px = self._restore_gate_px()
+        if gate_px > 0 and guess is not None:
+            excluded |= implausible_restores(preds, guess, ~self.state.visible, gate_px=gate_px)
         score = self.scorer.score(self.memory, candidates, epe)
         occluded = occlusion_rule(epe, excluded, self.config.tau_px)
         return _Match(from_query_t, preds, epe, mask_matrix, excluded, score, occluded)
@@ -438,6 +442,10 @@ class Tracker:
         """Whether hidden points failing the narrow search from an older candidate get one wide retry."""
         return self.config.wide_recovery and not wide and getattr(self.flow, "supports_wide_search", False)
 
+    def _restore_gate_px(self) -> float:
+        """How far from its guess a hidden point may be restored (0 = anywhere)."""
+        return self.config.restore_gate_px
+
     # -- per-kind hooks ----------------------------------------------------------
     @classmethod
     def default_parts(cls, config: TrackerConfig) -> dict[str, object]:
@@ -531,6 +539,9 @@ class ChainTracker(Tracker):
 
     def _wide_recovery(self, wide: bool) -> bool:
         return False
+
+    def _restore_gate_px(self) -> float:
+        return 0.0
 
     def _candidate_warp(self, f, from_query_t):
         return None
