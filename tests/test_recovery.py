@@ -132,6 +132,67 @@ def test_second_guess_finds_points_tracked_consistently_wrong():
     assert np.all(found < 0.1) and found_visible.all()
 
 
+class _LookAlikeFlow:
+    """Fake backend of a translating scene with a look-alike ``OFFSET_XY`` beside a patch of it.
+
+    The frame index is in pixel (0, 0); the scene moves ``VELOCITY_XY`` px a frame. Points of the
+    patch (scene ``x < 50``) fail every track into frames 5-10 (an instrument); tracked from a frame
+    before that into one after, they land on the look-alike, and the look-alike tracks back to them
+    exactly: a wrong match the forward-backward test accepts.
+    """
+
+    VELOCITY_XY = np.array([1.0, 0.5], np.float32)
+    OFFSET_XY = np.array([20.0, 10.0], np.float32)
+    name = "look-alike"
+
+    def __init__(self, patch_xy):
+        self.patch_xy = patch_xy  # scene coordinates of the patch's points
+
+    def prepare(self, frame):
+        return int(frame[0, 0, 0])
+
+    def _in_patch(self, scene_xy):
+        d = np.linalg.norm(scene_xy[:, None] - self.patch_xy[None], axis=2)
+        return d.min(axis=1) < 0.5
+
+    def track(self, src, dst, pts_xy, init_xy=None):
+        scene = pts_xy - self.VELOCITY_XY * src
+        valid = np.ones(len(pts_xy), bool)
+        if 5 <= dst <= 10:
+            valid &= ~self._in_patch(scene)
+        elif src < 5 and dst > 10:
+            scene = np.where(self._in_patch(scene)[:, None], scene + self.OFFSET_XY, scene)
+        elif src > 10 and dst < 5:
+            scene = np.where(self._in_patch(scene - self.OFFSET_XY)[:, None], scene - self.OFFSET_XY, scene)
+        return (scene + self.VELOCITY_XY * dst).astype(np.float32), valid
+
+
+@pytest.mark.parametrize("kind", ["mfst", "amfst"])
+def test_restore_gate_keeps_a_hidden_point_off_a_look_alike(kind):
+    """After the occlusion every stored frame of the patch matches the look-alike 22 px away: without the gate
+    the points come back there, wrong; with it they stay hidden and report their guess, within 1 px."""
+    g = np.arange(20, 180, 20, dtype=np.float32)
+    query = np.stack(np.meshgrid(g, np.arange(20, 100, 20, dtype=np.float32)), -1).reshape(-1, 2)
+    patch = query[:, 0] < 50
+    frames = []
+    for t in range(16):
+        f = np.zeros((120, 240, 3), np.uint8)
+        f[0, 0, 0] = t
+        frames.append(f)
+    truth = query + _LookAlikeFlow.VELOCITY_XY * (len(frames) - 1)
+    ends = {}
+    for gate in (0.0, 15.0):
+        tracker = make_tracker(kind, k=4, flow=_LookAlikeFlow(query[patch]),
+                               config={"motion": {"model": "none"}, "restore_gate_px": gate})
+        steps = [r.step for r in pipeline.run(frames, query, tracker)]
+        assert not steps[8].visible[patch].any() and steps[8].visible[~patch].all()
+        ends[gate] = steps[-1]
+    err = {gate: np.linalg.norm(s.positions_xy - truth, axis=1) for gate, s in ends.items()}
+    assert ends[0.0].visible[patch].all() and np.all(err[0.0][patch] > 20)  # restored onto the look-alike
+    assert not ends[15.0].visible[patch].any() and np.all(err[15.0][patch] < 1.0)
+    assert ends[15.0].visible[~patch].all() and np.all(err[15.0][~patch] < 1e-3)
+
+
 def test_assign_from_all_lets_a_point_answer_from_the_frame_left_out_of_the_chosen_set(bar_scene):
     frames, masks, query, _ = bar_scene
     outside = {}
@@ -184,3 +245,10 @@ def test_collapse_share_is_a_share(bad):
 
     with pytest.raises(ValueError, match=r"TrackerConfig.collapse_share must be in \[0.0, 1.0\]"):
         TrackerConfig(collapse_share=bad)
+
+
+def test_restore_gate_px_is_a_distance():
+    from amfst_cv.tracking.config import TrackerConfig
+
+    with pytest.raises(ValueError, match="TrackerConfig.restore_gate_px"):
+        TrackerConfig(restore_gate_px=-1.0)

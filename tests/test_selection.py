@@ -10,7 +10,7 @@ from hypothesis.extra.numpy import arrays
 
 from amfst_cv.tracking.selection import (amfst_choose_frames, amfst_objective_matrix, best_candidate,
                                          chained_score, cover_pins, endpoint_error, excluded_candidates,
-                                         log_spaced_pins, mfst_candidate_frames, mfst_reach_frames, occlusion_rule)
+                                         implausible_restores, log_spaced_pins, mfst_candidate_frames, mfst_reach_frames, occlusion_rule)
 
 
 def test_endpoint_error_values_and_invalid():
@@ -152,6 +152,17 @@ def test_cover_pins_take_the_frame_holding_most_hidden_points_first():
     assert cover_pins([10, 12, 13], visible_in, np.zeros(5, bool)) == []
     with pytest.raises(ValueError, match="visible_in must have shape"):
         cover_pins([10, 12], visible_in, hidden)
+
+
+def test_implausible_restores_gate_only_hidden_points_far_from_their_guess():
+    guess = np.array([[10, 10], [50, 50], [90, 90]], np.float32)
+    preds = np.array([[[10, 30], [50, 51], [90, 130]],           # 20 px, 1 px, 40 px off the guess
+                      [[10, 12], [np.nan, np.nan], [90, 90]]],   # 2 px, failed, on the guess
+                     np.float32)
+    hidden = np.array([True, True, False])  # the third point was visible at t-1: never gated
+    gated = implausible_restores(preds, guess, hidden, gate_px=15.0)
+    np.testing.assert_array_equal(gated, [[True, False, False], [False, False, False]])
+    assert not implausible_restores(preds, guess, hidden, gate_px=25.0).any()
 
 
 def test_amfst_pins_spread_over_time_keep_a_long_hidden_points_frame():
