@@ -7,7 +7,9 @@ A-MFST's tracks on purpose; their digests were recorded again then (chain's did 
 2026-12-22 (``motion.hidden_corner_px``, ``measured_map``, ``pin_spacing="log"``) change the tracks again,
 the chain's too (its global fit leaves out the corners next to hidden points); with the three turned off
 the tracks are bit for bit those of the day before (``BEFORE_2026_12_22``). ``collapse_share`` (round 3c)
-does not trigger on this clip: the digests stayed. Floating-point results depend
+does not trigger on this clip: the digests stayed. ``restore_gate_px`` (round 3e, on by default) changes
+MFST's and A-MFST's tracks again (not the chain's, which restores nothing); it is off in
+``BEFORE_2026_12_22``. Floating-point results depend
 on the OpenCV and numpy builds, so the test runs only with the versions the digests were recorded with and
 says so otherwise.
 """
@@ -26,11 +28,12 @@ from amfst_cv.tracking import make_tracker
 RECORDED_WITH = ("5.1.0", "2.4.6")  # cv2.__version__, numpy.__version__
 DIGESTS = {
     ("chain", None): "382d1e19c899431054f049300ebc674bbda19bc038b286c88737fa88767ba240",
-    ("mfst", 4): "d255e75499f44f657cdd173f4bdf686368c3a47b3a4a90424efae87673a70f73",
-    ("amfst", 4): "a9a44caf84b95402653c41303053293e2da88157193c2f03e054fbaf2a8e04ab",
+    ("mfst", 4): "a3feba919602a2ab6b27e463b0debcaade033c3253d2e4e5763455eb6c883970",
+    ("amfst", 4): "822bc8162237accf835072329333c35b592e8058d713c8cb80cf16c01830c8f5",
 }
 #: the defaults of 2026-12-21, and their digests
-BEFORE_2026_12_22 = {"motion": {"hidden_corner_px": 0.0}, "measured_map": False, "pin_spacing": "newest"}
+BEFORE_2026_12_22 = {"motion": {"hidden_corner_px": 0.0}, "measured_map": False, "pin_spacing": "newest",
+                     "restore_gate_px": 0.0}
 DIGESTS_BEFORE = {
     ("chain", None): "5a4f2f954f7bf452427875ec242a9d341197e4721686f29ad3381ef327725610",
     ("mfst", 4): "c187c080890422cd9586cc32dfa29e1d2a8393c3ae028d3a1685ca2977de7b03",

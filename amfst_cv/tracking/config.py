@@ -128,7 +128,10 @@ class TrackerConfig(Config):
         MFST/A-MFST (0 = off): for a point hidden at ``t-1``, candidates whose
         prediction lies farther than this from its guess (where its visible
         neighbourhood puts it) are excluded, like those in the instrument mask
-        (:func:`~amfst_cv.tracking.selection.implausible_restores`).
+        (:func:`~amfst_cv.tracking.selection.implausible_restores`). A
+        look-alike patch passes the forward-backward check as well as the
+        point itself, so the check alone cannot tell a right restore from a
+        wrong one; the distance from the guess can.
     """
 
     tau_px: float = 1.0
@@ -161,7 +164,7 @@ class TrackerConfig(Config):
     assign_from: str = "all"
     measured_map: bool = True
     collapse_share: float = 0.25
-    restore_gate_px: float = 0.0
+    restore_gate_px: float = 15.0
 
     def __post_init__(self) -> None:
         owner = type(self).__name__
