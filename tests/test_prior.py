@@ -155,11 +155,11 @@ QUERY_XY = np.array([[20, 60], [40, 70], [60, 50], [120, 60], [140, 80]], np.flo
 HIDDEN = np.array([0, 1, 2])
 
 
-def run_recording(config):
+def run_recording(config, query_xy=QUERY_XY):
     flow = GuessRecordingFlow()
     tracker = make_tracker("amfst", k=3, flow=flow, config=config)
     frame = np.zeros((120, 200, 3), np.uint8)
-    steps = [tracker.init(frame, QUERY_XY)]
+    steps = [tracker.init(frame, query_xy)]
     for t in range(1, 24):
         f = frame.copy()
         f[0, 0, 0] = t
@@ -193,6 +193,18 @@ def test_kalman_prior_seeds_the_guess_of_hidden_points(initial_guess):
     np.testing.assert_array_equal(kalman_steps[15].positions_xy[still], kalman_steps[9].positions_xy[still])
     # ... until they are re-found at their true positions
     np.testing.assert_allclose(kalman_steps[-1].positions_xy, QUERY_XY + 23 * GuessRecordingFlow.VELOCITY_XY, atol=1e-4)
+
+
+def test_restore_gate_is_off_where_the_guess_is_the_held_position():
+    # six visible points (enough to carry guesses) and three hidden for frames 10-17: with initial_guess
+    # "latest" a hidden point's guess stays where it was lost, 8 frames x |v| = 13.4 px behind at frame 17
+    # and further after, so a gate measured from it would refuse the true position forever
+    query_xy = np.vstack([QUERY_XY[HIDDEN], np.array([[90 + 15 * i, 40 + 8 * i] for i in range(6)], np.float32)])
+    _, steps = run_recording(TrackerConfig(tau_px=1.0, coherence_px=0.0, initial_guess="latest",
+                                           hidden_follows_guess=False, restore_gate_px=5.0), query_xy)
+    assert (~steps[12].visible[:3]).all() and steps[12].visible[3:].all()
+    assert steps[-1].visible.all()
+    np.testing.assert_allclose(steps[-1].positions_xy, query_xy + 23 * GuessRecordingFlow.VELOCITY_XY, atol=1e-4)
 
 
 def test_tracker_prior_config():

@@ -131,7 +131,9 @@ class TrackerConfig(Config):
         (:func:`~amfst_cv.tracking.selection.implausible_restores`). A
         look-alike patch passes the forward-backward check as well as the
         point itself, so the check alone cannot tell a right restore from a
-        wrong one; the distance from the guess can.
+        wrong one; the distance from the guess can. Off where the guess does
+        not move with the scene (``initial_guess = "latest"`` without the
+        prior) and in frames with fewer than ``MIN_MOVERS`` (6) visible points.
     """
 
     tau_px: float = 1.0

@@ -154,7 +154,13 @@ class LocalCoherence(AffineCoherence):
 
 @runtime_checkable
 class GuessPolicy(Protocol):
-    """Initial guesses of the next frame's forward tracks."""
+    """Initial guesses of the next frame's forward tracks.
+
+    A policy may set the class attribute ``moves_hidden = True`` when its guess
+    of a hidden point estimates where the point is now (carried by the tissue
+    or a motion model), not where it was last seen; only then does the
+    tracker's ``restore_gate_px`` measure a restore against it.
+    """
 
     def next_guess(self, state: SequenceState, positions: np.ndarray, visible: np.ndarray,
                    from_query_t: np.ndarray | None) -> np.ndarray:
@@ -164,6 +170,8 @@ class GuessPolicy(Protocol):
 
 class LatestGuess:
     """The latest (held while hidden) position of every point."""
+
+    moves_hidden = False
 
     def next_guess(self, state, positions, visible, from_query_t):
         return positions
@@ -184,6 +192,8 @@ class NeighbourGuess:
     min_support : float
         Total Gaussian weight of visible neighbours an anchored guess needs.
     """
+
+    moves_hidden = True
 
     def __init__(self, *, anchored: bool, sigma_px: float, ransac_px: float, min_support: float) -> None:
         self.anchored = anchored
@@ -219,6 +229,7 @@ class KalmanGuess:
 
     #: The tracker makes the sequence's prior only with ``TrackerConfig.prior = "kalman"``.
     needs_prior = True
+    moves_hidden = True
 
     def next_guess(self, state, positions, visible, from_query_t):
         assert state.prior is not None, "the tracker checks needs_prior against TrackerConfig.prior"

@@ -233,6 +233,7 @@ def implausible_restores(preds_xy: np.ndarray, guess_xy: np.ndarray, hidden: np.
     distance = np.linalg.norm(preds_xy - guess_xy[None], axis=2)
     return hidden[None, :] & (distance > gate_px)  # NaN compares False: a failed candidate is excluded anyway
 
+
 def best_candidate(score: np.ndarray, excluded: np.ndarray, rows: Sequence[int] | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Per point, the lowest-score non-excluded candidate among ``rows``.
 

@@ -443,7 +443,14 @@ class Tracker:
         return self.config.wide_recovery and not wide and getattr(self.flow, "supports_wide_search", False)
 
     def _restore_gate_px(self) -> float:
-        """How far from its guess a hidden point may be restored (0 = anywhere)."""
+        """How far from its guess a hidden point may be restored this frame (0 = anywhere).
+
+        Only where the guess moves with the scene: a guess held at the last
+        visible position (``LatestGuess``), or one that fewer than ``MIN_MOVERS``
+        visible points could carry, says nothing about where the point is now.
+        """
+        if not getattr(self.guess_policy, "moves_hidden", False) or self.state.visible.sum() < MIN_MOVERS:
+            return 0.0
         return self.config.restore_gate_px
 
     # -- per-kind hooks ----------------------------------------------------------
