@@ -10,7 +10,7 @@ from amfst_cv.tracking.motion import (CornerTracks, GlobalMotionConfig, apply_mo
                                       track_corners, warp_distortion)
 from amfst_cv.tracking.propagation import departs_from_affine, departs_from_local_motion, residual_field
 
-from scenes import apply_affine, texture, textured_points, warp_affine
+from scenes import texture, textured_points, warp_affine
 
 SIZE_WH = (320, 256)
 

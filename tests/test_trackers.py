@@ -4,8 +4,7 @@ import numpy as np
 import pytest
 
 from amfst_cv.pipeline import track_video
-from amfst_cv.tracking import (AMFSTTracker, ChainTracker, MFSTTracker, TrackerConfig, make_tracker,
-                               parse_tracker_spec, tracker_from_spec)
+from amfst_cv.tracking import make_tracker, parse_tracker_spec, tracker_from_spec
 from scenes import occluder_clip, textured_points
 
 H, W = 120, 200
