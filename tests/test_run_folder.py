@@ -292,12 +292,16 @@ def test_every_command_leaves_the_earlier_or_the_new_complete_set(inputs, tmp_pa
         while _holder(out) != first.pid and first.poll() is None and time.monotonic() < deadline:
             time.sleep(0.005)  # (a killed run's lock file may still be there: wait for this run's pid in it)
         first.send_signal(signal.SIGSTOP)
+        # (a fast command may have let go of the folder in the few ms before the stop: then the two do not overlap)
+        overlapping = _holder(out) == first.pid
         second = _spawn(_argv(template, out))
         second_rc = second.wait(timeout=60)
         first.send_signal(signal.SIGCONT)
         results = [(first.wait(timeout=120), first.stderr.read()), (second_rc, second.stderr.read())]
         counts["runs"] += 2
-        counts["concurrent starts"] += 1
+        counts["concurrent starts"] += overlapping
+        if overlapping:
+            assert second_rc == 2, (name, results)
         for rc, err in results:
             assert rc == 0 or (rc == 2 and "in use by another amfst run" in err), (name, rc, err)
             counts["completed"] += rc == 0
@@ -307,4 +311,5 @@ def test_every_command_leaves_the_earlier_or_the_new_complete_set(inputs, tmp_pa
         assert _check(out, earlier, complete, f"{name} concurrent") in ("earlier", "new")
     print("\nrun-folder property:", ", ".join(f"{k} {v}" for k, v in counts.items()))
     assert counts["kills"] >= 3  # the random moments did kill runs midway
+    assert counts["concurrent starts"] >= 5  # most of the seven overlapped
     assert counts["refused as busy"] == counts["concurrent starts"]
