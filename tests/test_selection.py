@@ -10,7 +10,8 @@ from hypothesis.extra.numpy import arrays
 
 from amfst_cv.tracking.selection import (amfst_choose_frames, amfst_objective_matrix, best_candidate,
                                          chained_score, cover_pins, endpoint_error, excluded_candidates,
-                                         implausible_restores, log_spaced_pins, mfst_candidate_frames, mfst_reach_frames, occlusion_rule)
+                                         implausible_restores, log_spaced_pins, mfst_candidate_frames,
+                                         mfst_reach_frames, occlusion_rule)
 
 
 def test_endpoint_error_values_and_invalid():

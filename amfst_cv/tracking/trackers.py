@@ -67,9 +67,9 @@ from .motion import IDENTITY, GlobalMotion, anchored_estimate, estimate_global_m
 from .parts import CoherenceFilter, GuessPolicy, Scorer, check_part, parts_from_config
 from .prior import ConstantVelocityKalman
 from .propagation import MIN_MOVERS
-from .selection import (amfst_choose_frames, amfst_objective_matrix, best_candidate, cover_pins,
-                        implausible_restores, log_spaced_pins,
-                        excluded_candidates, mfst_candidate_frames, mfst_reach_frames, occlusion_rule)
+from .selection import (amfst_choose_frames, amfst_objective_matrix, best_candidate, cover_pins, excluded_candidates,
+                        implausible_restores, log_spaced_pins, mfst_candidate_frames, mfst_reach_frames,
+                        occlusion_rule)
 from .state import PreparedFrame, SequenceState, Step
 from .timed_flow import TimedFlow
 
