@@ -8,10 +8,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from amfst_cv.tracking.selection import (amfst_choose_frames, amfst_objective_matrix, best_candidate,
-                                         chained_score, cover_pins, endpoint_error, excluded_candidates,
-                                         implausible_restores, log_spaced_pins, mfst_candidate_frames,
-                                         mfst_reach_frames, occlusion_rule)
+from amfst_cv.tracking.selection import (agreeing_candidates, amfst_choose_frames, amfst_objective_matrix,
+                                         best_candidate, chained_score, cover_pins, endpoint_error,
+                                         excluded_candidates, implausible_restores, log_spaced_pins,
+                                         mfst_candidate_frames, mfst_reach_frames, occlusion_rule)
 
 
 def test_endpoint_error_values_and_invalid():
@@ -164,6 +164,21 @@ def test_implausible_restores_gate_only_hidden_points_far_from_their_guess():
     gated = implausible_restores(preds, guess, hidden, gate_px=15.0)
     np.testing.assert_array_equal(gated, [[True, False, False], [False, False, False]])
     assert not implausible_restores(preds, guess, hidden, gate_px=25.0).any()
+
+
+def test_agreeing_candidates_need_another_passing_candidate_nearby():
+    preds = np.array([[[0, 0], [0, 0], [0, 0]],
+                      [[1.5, 0], [30, 0], [1, 1]],
+                      [[40, 0], [np.nan, np.nan], [0, 1]]], np.float32)
+    passing = np.array([[True, True, True],
+                        [True, True, False],   # point 2: candidate 1 lands near 0 but does not pass
+                        [True, True, True]])
+    agree = agreeing_candidates(preds, passing, agree_px=2.0)
+    np.testing.assert_array_equal(agree, [[True, False, True],     # point 1: the others are 30 px off or failed
+                                          [True, False, True],     # a candidate that fails may still be backed
+                                          [False, False, True]])
+    # a candidate alone never agrees with itself
+    assert not agreeing_candidates(preds[:1], passing[:1], agree_px=2.0).any()
 
 
 def test_amfst_pins_spread_over_time_keep_a_long_hidden_points_frame():

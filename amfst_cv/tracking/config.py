@@ -134,6 +134,13 @@ class TrackerConfig(Config):
         wrong one; the distance from the guess can. Off where the guess does
         not move with the scene (``initial_guess = "latest"`` without the
         prior) and in frames with fewer than ``MIN_MOVERS`` (6) visible points.
+    restore_agree_px : float
+        With the gate on (0 = off): a gated candidate is kept after all when
+        another candidate of the same point, itself passing (``E <= tau_px``,
+        not excluded), lands within this distance of it
+        (:func:`~amfst_cv.tracking.selection.agreeing_candidates`): two frames
+        rarely agree on a look-alike, so agreement marks a restore the guess
+        had drifted away from.
     """
 
     tau_px: float = 1.0
@@ -167,6 +174,7 @@ class TrackerConfig(Config):
     measured_map: bool = True
     collapse_share: float = 0.25
     restore_gate_px: float = 15.0
+    restore_agree_px: float = 0.0
 
     def __post_init__(self) -> None:
         owner = type(self).__name__
@@ -201,6 +209,7 @@ class TrackerConfig(Config):
         check_choice(owner, "pin_spacing", self.pin_spacing, ("log", "newest", "cover"))
         check_range(owner, "collapse_share", self.collapse_share, 0.0, 1.0)
         check_positive(owner, "restore_gate_px", self.restore_gate_px, allow_zero=True)
+        check_positive(owner, "restore_agree_px", self.restore_agree_px, allow_zero=True)
 
     def kalman_config(self) -> KalmanPriorConfig:
         """The :class:`~amfst_cv.tracking.prior.KalmanPriorConfig` of the ``prior_*`` fields."""

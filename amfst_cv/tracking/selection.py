@@ -62,6 +62,7 @@ __all__ = [
     "excluded_candidates",
     "occlusion_rule",
     "implausible_restores",
+    "agreeing_candidates",
     "best_candidate",
     "amfst_objective_matrix",
     "amfst_choose_frames",
@@ -232,6 +233,34 @@ def implausible_restores(preds_xy: np.ndarray, guess_xy: np.ndarray, hidden: np.
     """
     distance = np.linalg.norm(preds_xy - guess_xy[None], axis=2)
     return hidden[None, :] & (distance > gate_px)  # NaN compares False: a failed candidate is excluded anyway
+
+
+def agreeing_candidates(preds_xy: np.ndarray, passing: np.ndarray, *, agree_px: float) -> np.ndarray:
+    """Candidates with another passing candidate of the same point within ``agree_px``.
+
+    For candidate ``f`` of point ``p``: whether some ``g != f`` with
+    ``passing[g, p]`` has ``||y_g(p) - y_f(p)|| <= agree_px``. A look-alike
+    that passes the forward-backward check from one stored frame is seldom
+    found at the same place from another, while the point itself is.
+
+    Parameters
+    ----------
+    preds_xy : numpy.ndarray, shape (F, N, 2), float32, pixels
+        Every candidate's prediction at ``t`` (NaN = failed).
+    passing : numpy.ndarray, shape (F, N), bool
+        Candidates that count as a second opinion (not excluded, ``E <= tau``).
+    agree_px : float, keyword-only
+        Largest distance between two agreeing predictions, pixels.
+
+    Returns
+    -------
+    numpy.ndarray, shape (F, N), bool
+    """
+    gap = np.linalg.norm(preds_xy[:, None] - preds_xy[None, :], axis=3)  # (F, F, N); NaN compares False
+    near = (gap <= agree_px) & passing[None, :, :]
+    own = np.arange(preds_xy.shape[0])
+    near[own, own] = False  # a candidate is no second opinion on itself
+    return near.any(axis=1)
 
 
 def best_candidate(score: np.ndarray, excluded: np.ndarray, rows: Sequence[int] | None = None) -> tuple[np.ndarray, np.ndarray]:

@@ -67,9 +67,9 @@ from .motion import IDENTITY, GlobalMotion, anchored_estimate, estimate_global_m
 from .parts import CoherenceFilter, GuessPolicy, Scorer, check_part, parts_from_config
 from .prior import ConstantVelocityKalman
 from .propagation import MIN_MOVERS
-from .selection import (amfst_choose_frames, amfst_objective_matrix, best_candidate, cover_pins, excluded_candidates,
-                        implausible_restores, log_spaced_pins, mfst_candidate_frames, mfst_reach_frames,
-                        occlusion_rule)
+from .selection import (agreeing_candidates, amfst_choose_frames, amfst_objective_matrix, best_candidate, cover_pins,
+                        excluded_candidates, implausible_restores, log_spaced_pins, mfst_candidate_frames,
+                        mfst_reach_frames, occlusion_rule)
 from .state import PreparedFrame, SequenceState, Step
 from .timed_flow import TimedFlow
 
@@ -303,7 +303,11 @@ class Tracker:
         excluded = excluded_candidates(epe, mask_matrix)
         gate_px = self._restore_gate_px()
         if gate_px > 0 and guess is not None:
-            excluded |= implausible_restores(preds, guess, ~self.state.visible, gate_px=gate_px)
+            far = implausible_restores(preds, guess, ~self.state.visible, gate_px=gate_px)
+            if self.config.restore_agree_px > 0:
+                passing = ~excluded & (epe <= self.config.tau_px)
+                far &= ~agreeing_candidates(preds, passing, agree_px=self.config.restore_agree_px)
+            excluded |= far
         score = self.scorer.score(self.memory, candidates, epe)
         occluded = occlusion_rule(epe, excluded, self.config.tau_px)
         return _Match(from_query_t, preds, epe, mask_matrix, excluded, score, occluded)
