@@ -252,3 +252,129 @@ def test_restore_gate_px_is_a_distance():
 
     with pytest.raises(ValueError, match="TrackerConfig.restore_gate_px"):
         TrackerConfig(restore_gate_px=-1.0)
+
+
+def _pushed_patch_run(kind, config):
+    """The answers of :class:`_LookAlikeFlow`, read as a scene whose patch was pushed ``OFFSET_XY`` while it
+    was hidden (an instrument pressing on the tissue): then they are right, 22 px from where the patch's
+    neighbourhood carries its guess. The forward-backward check cannot tell the two scenes apart."""
+    g = np.arange(20, 180, 20, dtype=np.float32)
+    query = np.stack(np.meshgrid(g, np.arange(20, 100, 20, dtype=np.float32)), -1).reshape(-1, 2)
+    patch = query[:, 0] < 50
+    frames = []
+    for t in range(16):
+        f = np.zeros((120, 240, 3), np.uint8)
+        f[0, 0, 0] = t
+        frames.append(f)
+    truth = query + _LookAlikeFlow.VELOCITY_XY * (len(frames) - 1)
+    truth[patch] += _LookAlikeFlow.OFFSET_XY
+    tracker = make_tracker(kind, k=4, flow=_LookAlikeFlow(query[patch]),
+                           config={"motion": {"model": "none"}, "restore_gate_px": 15.0, **config})
+    end = [r.step for r in pipeline.run(frames, query, tracker)][-1]
+    return end, np.linalg.norm(end.positions_xy - truth, axis=1), patch
+
+
+def test_restore_agreement_lets_a_pushed_patch_back_where_two_stored_frames_find_it():
+    """A-MFST4 keeps frames in which the patch was visible (pins); both find it 22 px from its guess. The gate
+    alone keeps it hidden; with agreement it is restored where it is."""
+    gated, gated_err, patch = _pushed_patch_run("amfst", {"restore_agree_px": 0.0})
+    agreed, agreed_err, _ = _pushed_patch_run("amfst", {"restore_agree_px": 2.0})
+    assert not gated.visible[patch].any() and np.all(gated_err[patch] > 20)
+    assert agreed.visible[patch].all() and np.all(agreed_err[patch] < 1e-3)
+    assert agreed.visible[~patch].all() and np.all(agreed_err[~patch] < 1e-3)
+
+
+def test_restore_agreement_needs_a_second_frame_that_saw_the_point():
+    """MFST4's candidates at t = 15 are 0, 14, 13 and 11: frame 0 alone saw the patch, so nothing agrees."""
+    end, err, patch = _pushed_patch_run("mfst", {"restore_agree_px": 2.0})
+    assert not end.visible[patch].any() and np.all(err[patch] > 20)
+
+
+class _ChangedPatchFlow:
+    """Fake backend of a translating scene (``VELOCITY_XY`` px a frame; the frame index is in pixel (0, 0)):
+    tracks of the patch's points into frames 5-10 fail (an instrument), and so do tracks of them from a frame
+    before 5 into one after 10 (the patch looks different now: the frames that saw it no longer match)."""
+
+    VELOCITY_XY = np.array([1.0, 0.5], np.float32)
+    name = "changed-patch"
+
+    def __init__(self, patch_xy):
+        self.patch_xy = patch_xy
+
+    def prepare(self, frame):
+        return int(frame[0, 0, 0])
+
+    def track(self, src, dst, pts_xy, init_xy=None):
+        scene = pts_xy - self.VELOCITY_XY * src
+        in_patch = np.linalg.norm(scene[:, None] - self.patch_xy[None], axis=2).min(axis=1) < 0.5
+        fails = in_patch & ((5 <= dst <= 10) | ((src < 5) & (dst > 10)))
+        return (scene + self.VELOCITY_XY * dst).astype(np.float32), ~fails
+
+
+class _RestingInstrumentFlow:
+    """Fake backend of the same scene with a still instrument over image ``x < REGION_X`` from frame 5 on:
+    tissue tracked into it fails; what is tracked inside it from a frame >= 5 stays where it is (the
+    instrument's own texture, forward-backward consistent)."""
+
+    VELOCITY_XY = _ChangedPatchFlow.VELOCITY_XY
+    REGION_X = 75.0
+    name = "resting-instrument"
+
+    def prepare(self, frame):
+        return int(frame[0, 0, 0])
+
+    def track(self, src, dst, pts_xy, init_xy=None):
+        moved = (pts_xy - self.VELOCITY_XY * src + self.VELOCITY_XY * dst).astype(np.float32)
+        on_instrument = (src >= 5) & (pts_xy[:, 0] < self.REGION_X)
+        out = np.where(on_instrument[:, None], pts_xy, moved).astype(np.float32)
+        valid = on_instrument | ~((dst >= 5) & (moved[:, 0] < self.REGION_X))
+        return out, valid
+
+
+def _grid_run(flow_cls, kind, config, n_frames=24):
+    g = np.arange(20, 180, 20, dtype=np.float32)
+    query = np.stack(np.meshgrid(g, np.arange(20, 100, 20, dtype=np.float32)), -1).reshape(-1, 2)
+    patch = query[:, 0] < 50
+    flow = flow_cls(query[patch]) if flow_cls is _ChangedPatchFlow else flow_cls()
+    frames = []
+    for t in range(n_frames):
+        f = np.zeros((120, 240, 3), np.uint8)
+        f[0, 0, 0] = t
+        frames.append(f)
+    tracker = make_tracker(kind, k=4, flow=flow, config={"motion": {"model": "none"}, **config})
+    steps = [r.step for r in pipeline.run(frames, query, tracker)]
+    truth = query + flow_cls.VELOCITY_XY * (n_frames - 1)
+    return steps, np.linalg.norm(steps[-1].positions_xy - truth, axis=1), patch
+
+
+@pytest.mark.parametrize("kind", ["mfst"])
+def test_reseed_finds_a_point_again_that_no_stored_frame_matches(kind):
+    """No frame that saw the patch matches it after frame 10; tracked from its held position in a frame at
+    least 4 old in which the instrument had left but the point was still hidden (11), from where the tissue
+    around carried it, it is found again (frame 15) and tracked from there."""
+    off, off_err, patch = _grid_run(_ChangedPatchFlow, kind, {"reseed_px": 1.0, "reseed_min_frames": 100,
+                                                              "reseed_max_frames": 100})
+    on, on_err, _ = _grid_run(_ChangedPatchFlow, kind, {"reseed_px": 1.0})
+    assert not off[-1].visible[patch].any()
+    first = next(s.frame_index for s in on[11:] if s.visible[patch].all())
+    assert first >= 15 and not on[first - 1].visible[patch].any()
+    assert (on[first].source_frame[patch] <= first - 4).all()
+    assert on[-1].visible.all() and np.all(on_err < 1e-3)
+
+
+def test_reseed_keeps_hidden_what_does_not_move_with_the_tissue():
+    """Over a still instrument the held positions move with the tissue (1.1 px a frame, 4.5 px over the
+    4 frames at least between the frames compared) and what is under them does not: 1 px keeps them hidden;
+    a limit above that motion (10 px) would restore them."""
+    for limit, restored in ((1.0, False), (10.0, True)):
+        steps, _, _ = _grid_run(_RestingInstrumentFlow, "mfst", {"reseed_px": limit})
+        covered = steps[-1].positions_xy[:, 0] < _RestingInstrumentFlow.REGION_X - 10
+        assert covered.sum() >= 8
+        assert steps[-1].visible[covered].all() == restored and steps[-1].visible[covered].any() == restored
+
+
+def test_reseed_px_is_a_distance():
+    from amfst_cv.tracking.config import TrackerConfig
+
+    with pytest.raises(ValueError, match="TrackerConfig.reseed_px"):
+        TrackerConfig(reseed_px=-0.5)

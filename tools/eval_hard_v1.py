@@ -82,7 +82,9 @@ def end_scores(score, pos_xy: np.ndarray, visible: np.ndarray, gt_xy: np.ndarray
     points visible in the truth at the last frame that the tracker flags hidden there
     (track_metrics' false_hidden_pct pools every frame instead), and
     ``settled_false_hidden_pct``: the same among the points the truth has shown for
-    the last ``SETTLED_FRAMES`` frames (not those an instrument uncovered at the end).
+    the last ``SETTLED_FRAMES`` frames (not those an instrument uncovered at the end);
+    ``occluded_flagged_pct``: the share of the truth's occluded point-frames the tracker
+    flags hidden (hard_v1's scorer; what a restore rule that is too willing loses).
     """
     s = score(pos_xy.astype(np.float64), visible, gt_xy, gt_occ)
     truth_vis = ~gt_occ[-1]
@@ -90,7 +92,8 @@ def end_scores(score, pos_xy: np.ndarray, visible: np.ndarray, gt_xy: np.ndarray
     return {"d_avg": s["end_all"]["d_avg"], "mee_px": s["end_all"]["mee"], "occ_mee_px": s["end_once_occluded"]["mee"],
             "occ_d_avg": s["end_once_occluded"]["d_avg"],
             "end_false_hidden_pct": float((~visible[-1] & truth_vis).sum() / max(1, truth_vis.sum()) * 100),
-            "settled_false_hidden_pct": float((~visible[-1] & settled).sum() / max(1, settled.sum()) * 100)}
+            "settled_false_hidden_pct": float((~visible[-1] & settled).sum() / max(1, settled.sum()) * 100),
+            "occluded_flagged_pct": s["occluded_flagged_pct"]}
 
 
 def main(argv=None) -> int:
@@ -120,17 +123,19 @@ def main(argv=None) -> int:
             rows.append(row)
             print(f"{row['clip']:>10} {spec:>14}  d_avg {row['d_avg']:6.1f}  MEE {row['mee_px']:7.2f}  "
                   f"occ MEE {row['occ_mee_px']:7.2f}  end false-hidden {false_hidden:5.1f} % "
-                  f"(settled {row['settled_false_hidden_pct']:5.1f} %)  {ms:6.1f} ms  "
+                  f"(settled {row['settled_false_hidden_pct']:5.1f} %)  occluded flagged "
+                  f"{row['occluded_flagged_pct'] or 0.0:5.1f} %  {ms:6.1f} ms  "
                   f"rematched {row['rematched_frames']}",
                   flush=True)
     print("\n| tracker | mean d_avg | mean end MEE px | mean once-occ MEE px | mean end false-hidden % "
-          "| settled false-hidden % |")
-    print("|---|---|---|---|---|---|")
+          "| settled false-hidden % | occluded flagged % |")
+    print("|---|---|---|---|---|---|---|")
     for spec in args.trackers:
         mine = [r for r in rows if r["tracker"] == spec]
         print(f"| {spec} | {np.mean([r['d_avg'] for r in mine]):.1f} | {np.mean([r['mee_px'] for r in mine]):.2f} | "
               f"{np.mean([r['occ_mee_px'] for r in mine]):.2f} | {np.mean([r['end_false_hidden_pct'] for r in mine]):.1f} | "
-              f"{np.mean([r['settled_false_hidden_pct'] for r in mine]):.1f} |")
+              f"{np.mean([r['settled_false_hidden_pct'] for r in mine]):.1f} | "
+              f"{np.mean([r['occluded_flagged_pct'] or 0.0 for r in mine]):.1f} |")
     for k in (4, 7):
         a, m = f"amfst{k}", f"mfst{k}"
         if a in args.trackers and m in args.trackers:
