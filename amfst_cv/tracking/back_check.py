@@ -148,21 +148,6 @@ class ForwardBackward:
         epe[idx] = err
         return preds, epe
 
-    def track_back(self, src_features: Any, features_t: Any, x_xy: np.ndarray, guess_xy: np.ndarray
-                   ) -> tuple[np.ndarray, np.ndarray]:
-        """One narrow forward-backward pass of arbitrary points: ``(y, E)``, (M, 2) and (M,) float32 px.
-
-        Parameters
-        ----------
-        src_features, features_t : object
-            The source frame's and the current frame's features.
-        x_xy : numpy.ndarray, shape (M, 2), float32, pixels
-            Where the points are in the source frame.
-        guess_xy : numpy.ndarray, shape (M, 2), float32, pixels
-            Where the forward tracks start in the current frame.
-        """
-        return self._pass(src_features, features_t, x_xy, guess_xy, False, x_ref=x_xy)
-
     def _pass(self, src_features, features_t, x_src: np.ndarray, g: np.ndarray | None, wide: bool, *,
               x_ref: np.ndarray, inverse: np.ndarray | None = None, src_ok: np.ndarray | None = None
               ) -> tuple[np.ndarray, np.ndarray]:

@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from ..config import Config, check_choice, check_int_range, check_positive, check_range
+from ..config import Config, check_choice, check_positive, check_range
 from .motion import GlobalMotionConfig
 from .prior import KalmanPriorConfig
 
@@ -141,21 +141,6 @@ class TrackerConfig(Config):
         (:func:`~amfst_cv.tracking.selection.agreeing_candidates`): two frames
         rarely agree on a look-alike, so agreement marks a restore the guess
         had drifted away from.
-    reseed_px : float
-        MFST/A-MFST (0 = off): a point hidden at ``t-1`` that no candidate
-        restores at ``t`` is looked for at its held position in an older
-        stored frame ``f`` in which it was hidden too (the oldest with
-        ``reseed_min_frames <= t - f <= reseed_max_frames``), tracked to ``t``
-        and back; it is restored when ``E <= tau_px``, the forward track lands
-        within this distance of where the tissue around it moved from ``f``
-        to ``t``, and outside the instrument mask. The stored frames in which
-        it was visible may no longer match it (scale, light); the tissue at
-        its guess still does, and an instrument over it does not move with
-        the tissue over several frames. Same conditions as the gate. A
-        departure from SPEC 4.2, which never tracks a point from a frame in
-        which it was hidden.
-    reseed_min_frames, reseed_max_frames : int
-        The range of ages ``t - f`` of the frame a re-seed is tracked from.
     """
 
     tau_px: float = 1.0
@@ -190,9 +175,6 @@ class TrackerConfig(Config):
     collapse_share: float = 0.25
     restore_gate_px: float = 15.0
     restore_agree_px: float = 0.0
-    reseed_px: float = 0.0
-    reseed_min_frames: int = 4
-    reseed_max_frames: int = 16
 
     def __post_init__(self) -> None:
         owner = type(self).__name__
@@ -228,9 +210,6 @@ class TrackerConfig(Config):
         check_range(owner, "collapse_share", self.collapse_share, 0.0, 1.0)
         check_positive(owner, "restore_gate_px", self.restore_gate_px, allow_zero=True)
         check_positive(owner, "restore_agree_px", self.restore_agree_px, allow_zero=True)
-        check_positive(owner, "reseed_px", self.reseed_px, allow_zero=True)
-        check_int_range(owner, "reseed_min_frames", self.reseed_min_frames, 1, 10_000)
-        check_int_range(owner, "reseed_max_frames", self.reseed_max_frames, self.reseed_min_frames, 10_000)
 
     def kalman_config(self) -> KalmanPriorConfig:
         """The :class:`~amfst_cv.tracking.prior.KalmanPriorConfig` of the ``prior_*`` fields."""

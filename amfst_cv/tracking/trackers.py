@@ -66,7 +66,7 @@ from .motion import IDENTITY, GlobalMotion, anchored_estimate, estimate_global_m
     fit_query_map, motion_image, predict_points, tissue_corners, warp_distortion
 from .parts import CoherenceFilter, GuessPolicy, Scorer, check_part, parts_from_config
 from .prior import ConstantVelocityKalman
-from .propagation import MIN_MOVERS, propagate_hidden
+from .propagation import MIN_MOVERS
 from .selection import (agreeing_candidates, amfst_choose_frames, amfst_objective_matrix, best_candidate, cover_pins,
                         excluded_candidates, implausible_restores, log_spaced_pins, mfst_candidate_frames,
                         mfst_reach_frames, occlusion_rule)
@@ -271,24 +271,17 @@ class Tracker:
         cols = np.arange(epe.shape[1])
         chosen_epe = epe[rows, cols]
         visible = ~occluded & ~excluded[rows, cols] & (chosen_epe <= self.config.tau_px)
-        chosen_xy = preds[rows, cols]
-        chosen_score = score[rows, cols]
-        cand = np.asarray(candidates, np.int64)
-        source = np.where(visible, cand[rows], -1).astype(np.int32)
         self.state.step_affine = None  # the frame's scene motion, fitted once and shared with the guess
-        self.coherence.apply(self.state, visible, chosen_xy)
-        source[~visible] = -1
-        reseeded = self._reseed(prepared.features, visible, chosen_xy, mask_b, t)
-        if reseeded is not None:
-            idx, y, err, f = reseeded
-            visible[idx], chosen_xy[idx], chosen_epe[idx], chosen_score[idx], source[idx] = True, y, err, err, f
+        self.coherence.apply(self.state, visible, preds[rows, cols])
 
         # 4. move the visible points, hold the others, measure C_t, remember the frame
-        positions = np.where(visible[:, None], chosen_xy, self.state.positions).astype(np.float32)
+        positions = np.where(visible[:, None], preds[rows, cols], self.state.positions).astype(np.float32)
         from_query_t = self._measured_map(from_query_t, positions, visible)
+        cand = np.asarray(candidates, np.int64)
+        source = np.where(visible, cand[rows], -1).astype(np.int32)
         best_any = np.where(excluded, np.inf, epe).min(axis=0)
         epe_out = np.where(visible, chosen_epe, best_any).astype(np.float32)
-        sigma = np.where(visible, chosen_score, np.inf).astype(np.float32)
+        sigma = np.where(visible, score[rows, cols], np.inf).astype(np.float32)
         self._remember(t, prepared.features, positions, visible, sigma, reliable, from_query_t)
 
         flow_calls, prepare_calls, flow_seconds = self.calls.end_step()
@@ -463,62 +456,6 @@ class Tracker:
         if not getattr(self.guess_policy, "moves_hidden", False) or self.state.visible.sum() < MIN_MOVERS:
             return 0.0
         return self.config.restore_gate_px
-
-    def _reseed(self, features_t: Any, visible: np.ndarray, chosen_xy: np.ndarray, mask_b: np.ndarray | None,
-                t: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, int] | None:
-        """Points hidden at ``t-1`` and at ``t`` found again from their held position (``reseed_px``).
-
-        From the oldest stored frame ``f`` with ``reseed_min_frames <= t - f <=
-        reseed_max_frames``, for the points hidden there too: the held position
-        ``h_f`` is carried to ``t`` by the motion of the points visible in ``f`` and
-        ``t`` (:func:`~amfst_cv.tracking.propagation.propagate_hidden`, as the guess
-        is), giving ``h'``; ``h_f`` is tracked ``f -> t`` from ``h'`` and back, and the
-        point is restored at the forward result ``y`` when ``E <= tau_px`` and
-        ``||y - h'|| <= reseed_px``: what lies at ``h_f`` moved as the tissue
-        around it, which an instrument over it does not do for several frames.
-
-        Parameters
-        ----------
-        features_t : object
-            The current frame's features.
-        visible : numpy.ndarray, shape (N,), bool
-            Visibility at ``t`` so far.
-        chosen_xy : numpy.ndarray, shape (N, 2), float32, pixels
-            The chosen predictions at ``t`` (those of the visible points are used).
-        mask_b : numpy.ndarray, shape (H, W), bool, or None
-            The instrument mask at ``t``.
-        t : int
-            The frame index.
-
-        Returns
-        -------
-        (idx, y, E, f) or None
-            The restored points (M,) int, their positions at ``t`` (M, 2) float32 px,
-            errors (M,) float32 px and the frame they were tracked from; None when
-            none is restored.
-        """
-        config = self.config
-        if config.reseed_px <= 0 or not self.require_visible or not getattr(self.guess_policy, "moves_hidden", False):
-            return None
-        old = [f for f in self.memory.frames if f > 0 and config.reseed_min_frames <= t - f <= config.reseed_max_frames]
-        if not old:
-            return None
-        record = self.memory[min(old)]
-        idx = np.flatnonzero(~self.state.visible & ~visible & ~record.visible)
-        movers = record.visible & visible
-        if idx.size == 0 or movers.sum() < MIN_MOVERS:
-            return None
-        held = record.positions_xy[idx]
-        carried = propagate_hidden(record.positions_xy[movers], chosen_xy[movers], np.ones(int(movers.sum()), bool),
-                                   held, sigma_px=config.guess_sigma_px, ransac_px=config.guess_ransac_px,
-                                   shape_hw=self.state.shape_hw)
-        y, err = self.back_check.track_back(record.features, features_t, held, carried)
-        ok = (err <= config.tau_px) & (np.linalg.norm(y - carried, axis=1) <= config.reseed_px)
-        if mask_b is not None:
-            ok &= ~_sample_mask(mask_b, y[None])[0]
-        if not ok.any():
-            return None
-        return idx[ok], y[ok], err[ok], record.index
 
     # -- per-kind hooks ----------------------------------------------------------
     @classmethod
