@@ -288,3 +288,53 @@ def test_restore_agreement_needs_a_second_frame_that_saw_the_point():
     """MFST4's candidates at t = 15 are 0, 14, 13 and 11: frame 0 alone saw the patch, so nothing agrees."""
     end, err, patch = _pushed_patch_run("mfst", {"restore_agree_px": 2.0})
     assert not end.visible[patch].any() and np.all(err[patch] > 20)
+
+
+class _StuckPointFlow:
+    """Fake backend of a translating scene where whatever is tracked from ``STUCK_XY`` stays there (a weakly
+    textured point locked onto shading that does not move with the tissue): forward-backward consistent,
+    1.1 px a frame off the tissue's motion, under the coherence check's 3 px."""
+
+    VELOCITY_XY = np.array([1.0, 0.5], np.float32)
+    STUCK_XY = np.array([100.0, 60.0], np.float32)
+    name = "stuck-point"
+
+    def prepare(self, frame):
+        return int(frame[0, 0, 0])
+
+    def track(self, src, dst, pts_xy, init_xy=None):
+        moved = pts_xy + self.VELOCITY_XY * (dst - src)
+        stuck = np.linalg.norm(pts_xy - self.STUCK_XY, axis=1) < 0.5
+        return np.where(stuck[:, None], pts_xy, moved).astype(np.float32), np.ones(len(pts_xy), bool)
+
+
+@pytest.mark.parametrize("kind", ["mfst", "amfst"])
+def test_drift_gate_hides_a_point_that_drifts_off_its_neighbourhood(kind):
+    """The stuck point drifts 1.1 px a frame from the tissue around it; after 23 frames it is 26 px off and
+    still visible without the gate; with it (15 px) it is hidden and reports the guess its neighbours carry."""
+    g = np.arange(20, 200, 20, dtype=np.float32)
+    query = np.stack(np.meshgrid(g, np.arange(20, 120, 20, dtype=np.float32)), -1).reshape(-1, 2)
+    stuck = np.linalg.norm(query - _StuckPointFlow.STUCK_XY, axis=1) < 0.5
+    assert stuck.sum() == 1
+    frames = []
+    for t in range(24):
+        f = np.zeros((160, 280, 3), np.uint8)
+        f[0, 0, 0] = t
+        frames.append(f)
+    truth = query + _StuckPointFlow.VELOCITY_XY * (len(frames) - 1)
+    ends = {}
+    for gate in (0.0, 15.0):
+        tracker = make_tracker(kind, k=4, flow=_StuckPointFlow(),
+                               config={"motion": {"model": "none"}, "drift_gate_px": gate})
+        ends[gate] = [r.step for r in pipeline.run(frames, query, tracker)][-1]
+    err = {gate: np.linalg.norm(s.positions_xy - truth, axis=1) for gate, s in ends.items()}
+    assert ends[0.0].visible[stuck].all() and err[0.0][stuck][0] > 25
+    assert not ends[15.0].visible[stuck].any() and err[15.0][stuck][0] < 1.0
+    assert ends[15.0].visible[~stuck].all() and np.all(err[15.0][~stuck] < 1e-3)
+
+
+def test_drift_gate_px_is_a_distance():
+    from amfst_cv.tracking.config import TrackerConfig
+
+    with pytest.raises(ValueError, match="TrackerConfig.drift_gate_px"):
+        TrackerConfig(drift_gate_px=-1.0)

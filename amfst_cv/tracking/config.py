@@ -141,6 +141,15 @@ class TrackerConfig(Config):
         (:func:`~amfst_cv.tracking.selection.agreeing_candidates`): two frames
         rarely agree on a look-alike, so agreement marks a restore the guess
         had drifted away from.
+    drift_gate_px : float
+        MFST/A-MFST (0 = off): a point visible at ``t`` whose chosen position
+        lies farther than this from where its visible neighbourhood puts it
+        (:func:`~amfst_cv.tracking.motion.anchored_estimate`, the estimate a
+        hidden point's guess is rebuilt from) is flagged hidden. A weakly
+        textured point can lock onto shading that does not move with the
+        tissue and stay forward-backward consistent while it drifts a pixel
+        or two a frame, too little for the frame-to-frame coherence check.
+        Same conditions as the restore gate.
     """
 
     tau_px: float = 1.0
@@ -175,6 +184,7 @@ class TrackerConfig(Config):
     collapse_share: float = 0.25
     restore_gate_px: float = 15.0
     restore_agree_px: float = 0.0
+    drift_gate_px: float = 0.0
 
     def __post_init__(self) -> None:
         owner = type(self).__name__
@@ -210,6 +220,7 @@ class TrackerConfig(Config):
         check_range(owner, "collapse_share", self.collapse_share, 0.0, 1.0)
         check_positive(owner, "restore_gate_px", self.restore_gate_px, allow_zero=True)
         check_positive(owner, "restore_agree_px", self.restore_agree_px, allow_zero=True)
+        check_positive(owner, "drift_gate_px", self.drift_gate_px, allow_zero=True)
 
     def kalman_config(self) -> KalmanPriorConfig:
         """The :class:`~amfst_cv.tracking.prior.KalmanPriorConfig` of the ``prior_*`` fields."""

@@ -273,6 +273,7 @@ class Tracker:
         visible = ~occluded & ~excluded[rows, cols] & (chosen_epe <= self.config.tau_px)
         self.state.step_affine = None  # the frame's scene motion, fitted once and shared with the guess
         self.coherence.apply(self.state, visible, preds[rows, cols])
+        visible &= ~self._drifting(visible, preds[rows, cols], from_query_t)
 
         # 4. move the visible points, hold the others, measure C_t, remember the frame
         positions = np.where(visible[:, None], preds[rows, cols], self.state.positions).astype(np.float32)
@@ -456,6 +457,26 @@ class Tracker:
         if not getattr(self.guess_policy, "moves_hidden", False) or self.state.visible.sum() < MIN_MOVERS:
             return 0.0
         return self.config.restore_gate_px
+
+    def _drifting(self, visible: np.ndarray, chosen_xy: np.ndarray, from_query_t: np.ndarray) -> np.ndarray:
+        """Visible points farther than ``drift_gate_px`` from where their visible neighbourhood puts them.
+
+        ``|| x_p - (C_t q_p + field(q_p)) ||`` with the field of the points visible
+        at ``t`` (:func:`~amfst_cv.tracking.motion.anchored_estimate`); the point's own
+        departure is part of the field, with the weight of one neighbour, so an
+        isolated point is never flagged. Returns (N,) bool.
+        """
+        limit_px = self.config.drift_gate_px
+        flagged = np.zeros(len(visible), bool)
+        if (limit_px <= 0 or not self.require_visible or not getattr(self.guess_policy, "moves_hidden", False)
+                or visible.sum() < MIN_MOVERS):
+            return flagged
+        idx = np.flatnonzero(visible)
+        estimate, support = anchored_estimate(self.state.query, chosen_xy, visible, idx, measured_map=from_query_t,
+                                              shape_hw=self.state.shape_hw, sigma_px=self.config.guess_sigma_px)
+        far = np.linalg.norm(chosen_xy[idx] - estimate, axis=1) > limit_px
+        flagged[idx[far & (support >= self.config.guess_min_support)]] = True
+        return flagged
 
     # -- per-kind hooks ----------------------------------------------------------
     @classmethod
