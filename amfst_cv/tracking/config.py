@@ -142,7 +142,7 @@ class TrackerConfig(Config):
         rarely agree on a look-alike, so agreement marks a restore the guess
         had drifted away from.
     drift_gate_px : float
-        MFST/A-MFST (0 = off): a point visible at ``t`` whose chosen position
+        MFST/A-MFST (25 px; 0 = off): a point visible at ``t`` whose chosen position
         lies farther than this from where its visible neighbourhood puts it
         (:func:`~amfst_cv.tracking.motion.anchored_estimate`, the estimate a
         hidden point's guess is rebuilt from) is flagged hidden. A weakly
@@ -184,7 +184,7 @@ class TrackerConfig(Config):
     collapse_share: float = 0.25
     restore_gate_px: float = 15.0
     restore_agree_px: float = 0.0
-    drift_gate_px: float = 0.0
+    drift_gate_px: float = 25.0
 
     def __post_init__(self) -> None:
         owner = type(self).__name__
