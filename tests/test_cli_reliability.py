@@ -208,6 +208,16 @@ def test_disparity_option_without_depth_is_refused(tmp_path, video, capsys):
     assert not out.exists()
 
 
+def test_a_bad_value_in_the_config_file_is_refused_even_where_a_flag_overrides_it(tmp_path, video, capsys):
+    """``[tracker]`` for ``[tracker_config]`` gives ``tracker`` a table: the --tracker flag must not hide it."""
+    config = tmp_path / "run.toml"
+    config.write_text("[tracker]\ndrift_gate_px = 0.0\n")
+    out = tmp_path / "out"
+    assert main(["track", video, "--config", str(config), "--tracker", "amfst", "--frames", "4", "--out", str(out)]) == 2
+    assert "bad value for 'tracker': expected a string" in capsys.readouterr().err
+    assert not out.exists()
+
+
 def test_unreadable_media_gives_one_line_without_native_noise(tmp_path):
     """In a fresh process (libav reads its log level once, when the FFmpeg backend starts)."""
     import subprocess

@@ -126,16 +126,15 @@ def resolve_options(args, options: Mapping[str, Option], file_values: Mapping[st
         raise InputError(f"{source}: unknown key(s) {', '.join(map(repr, unknown))}; known keys are {known}")
     resolved: dict[str, Any] = {}
     for name, option in options.items():
-        given = getattr(args, name, None)
-        if given is not None:
-            resolved[name] = given
-        elif name in file_values:
+        from_file = option.default
+        if name in file_values:
+            # checked even where a flag overrides it: a wrong file should not pass unnoticed
             try:
-                resolved[name] = option.convert(file_values[name])
+                from_file = option.convert(file_values[name])
             except (TypeError, ValueError) as exc:
                 raise InputError(f"{source}: bad value for {name!r}: {' '.join(str(exc).split())}") from None
-        else:
-            resolved[name] = option.default
+        given = getattr(args, name, None)
+        resolved[name] = given if given is not None else from_file
     for name in tables:
         if name in file_values:
             if not isinstance(file_values[name], dict):
