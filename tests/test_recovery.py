@@ -167,18 +167,24 @@ class _LookAlikeFlow:
         return (scene + self.VELOCITY_XY * dst).astype(np.float32), valid
 
 
+def _counter_scene(n_frames, height, width, xs, ys):
+    """Query points on the grid ``xs`` x ``ys`` (float32 px) and frames carrying their index in pixel (0, 0),
+    which the fake backends read as their features."""
+    query = np.stack(np.meshgrid(np.asarray(xs, np.float32), np.asarray(ys, np.float32)), -1).reshape(-1, 2)
+    frames = []
+    for t in range(n_frames):
+        f = np.zeros((height, width, 3), np.uint8)
+        f[0, 0, 0] = t
+        frames.append(f)
+    return query, frames
+
+
 @pytest.mark.parametrize("kind", ["mfst", "amfst"])
 def test_restore_gate_keeps_a_hidden_point_off_a_look_alike(kind):
     """After the occlusion every stored frame of the patch matches the look-alike 22 px away: without the gate
     the points come back there, wrong; with it they stay hidden and report their guess, within 1 px."""
-    g = np.arange(20, 180, 20, dtype=np.float32)
-    query = np.stack(np.meshgrid(g, np.arange(20, 100, 20, dtype=np.float32)), -1).reshape(-1, 2)
+    query, frames = _counter_scene(16, 120, 240, np.arange(20, 180, 20), np.arange(20, 100, 20))
     patch = query[:, 0] < 50
-    frames = []
-    for t in range(16):
-        f = np.zeros((120, 240, 3), np.uint8)
-        f[0, 0, 0] = t
-        frames.append(f)
     truth = query + _LookAlikeFlow.VELOCITY_XY * (len(frames) - 1)
     ends = {}
     for gate in (0.0, 15.0):
@@ -258,14 +264,8 @@ def _pushed_patch_run(kind, config):
     """The answers of :class:`_LookAlikeFlow`, read as a scene whose patch was pushed ``OFFSET_XY`` while it
     was hidden (an instrument pressing on the tissue): then they are right, 22 px from where the patch's
     neighbourhood carries its guess. The forward-backward check cannot tell the two scenes apart."""
-    g = np.arange(20, 180, 20, dtype=np.float32)
-    query = np.stack(np.meshgrid(g, np.arange(20, 100, 20, dtype=np.float32)), -1).reshape(-1, 2)
+    query, frames = _counter_scene(16, 120, 240, np.arange(20, 180, 20), np.arange(20, 100, 20))
     patch = query[:, 0] < 50
-    frames = []
-    for t in range(16):
-        f = np.zeros((120, 240, 3), np.uint8)
-        f[0, 0, 0] = t
-        frames.append(f)
     truth = query + _LookAlikeFlow.VELOCITY_XY * (len(frames) - 1)
     truth[patch] += _LookAlikeFlow.OFFSET_XY
     tracker = make_tracker(kind, k=4, flow=_LookAlikeFlow(query[patch]),
@@ -312,15 +312,9 @@ class _StuckPointFlow:
 def test_drift_gate_hides_a_point_that_drifts_off_its_neighbourhood(kind):
     """The stuck point drifts 1.1 px a frame from the tissue around it; after 23 frames it is 26 px off and
     still visible without the gate; with it (15 px) it is hidden and reports the guess its neighbours carry."""
-    g = np.arange(20, 200, 20, dtype=np.float32)
-    query = np.stack(np.meshgrid(g, np.arange(20, 120, 20, dtype=np.float32)), -1).reshape(-1, 2)
+    query, frames = _counter_scene(24, 160, 280, np.arange(20, 200, 20), np.arange(20, 120, 20))
     stuck = np.linalg.norm(query - _StuckPointFlow.STUCK_XY, axis=1) < 0.5
     assert stuck.sum() == 1
-    frames = []
-    for t in range(24):
-        f = np.zeros((160, 280, 3), np.uint8)
-        f[0, 0, 0] = t
-        frames.append(f)
     truth = query + _StuckPointFlow.VELOCITY_XY * (len(frames) - 1)
     ends = {}
     for gate in (0.0, 15.0):

@@ -270,13 +270,14 @@ class Tracker:
         rows, reliable = self._choose(t, candidates, score, excluded, occluded)
         cols = np.arange(epe.shape[1])
         chosen_epe = epe[rows, cols]
+        chosen_xy = preds[rows, cols]
         visible = ~occluded & ~excluded[rows, cols] & (chosen_epe <= self.config.tau_px)
         self.state.step_affine = None  # the frame's scene motion, fitted once and shared with the guess
-        self.coherence.apply(self.state, visible, preds[rows, cols])
-        visible &= ~self._drifting(visible, preds[rows, cols], from_query_t)
+        self.coherence.apply(self.state, visible, chosen_xy)
+        visible &= ~self._drifting(visible, chosen_xy, from_query_t)
 
         # 4. move the visible points, hold the others, measure C_t, remember the frame
-        positions = np.where(visible[:, None], preds[rows, cols], self.state.positions).astype(np.float32)
+        positions = np.where(visible[:, None], chosen_xy, self.state.positions).astype(np.float32)
         from_query_t = self._measured_map(from_query_t, positions, visible)
         cand = np.asarray(candidates, np.int64)
         source = np.where(visible, cand[rows], -1).astype(np.int32)
@@ -454,9 +455,12 @@ class Tracker:
         visible position (``LatestGuess``), or one that fewer than ``MIN_MOVERS``
         visible points could carry, says nothing about where the point is now.
         """
-        if not getattr(self.guess_policy, "moves_hidden", False) or self.state.visible.sum() < MIN_MOVERS:
-            return 0.0
-        return self.config.restore_gate_px
+        return self.config.restore_gate_px if self._neighbourhood_carries(self.state.visible) else 0.0
+
+    def _neighbourhood_carries(self, visible: np.ndarray) -> bool:
+        """Whether the guess policy moves hidden points with the scene and ``visible`` (N,) has enough points
+        (``MIN_MOVERS``) to carry them: the condition of both gates."""
+        return bool(getattr(self.guess_policy, "moves_hidden", False) and visible.sum() >= MIN_MOVERS)
 
     def _drifting(self, visible: np.ndarray, chosen_xy: np.ndarray, from_query_t: np.ndarray) -> np.ndarray:
         """Visible points farther than ``drift_gate_px`` from where their visible neighbourhood puts them.
@@ -468,8 +472,7 @@ class Tracker:
         """
         limit_px = self.config.drift_gate_px
         flagged = np.zeros(len(visible), bool)
-        if (limit_px <= 0 or not self.require_visible or not getattr(self.guess_policy, "moves_hidden", False)
-                or visible.sum() < MIN_MOVERS):
+        if limit_px <= 0 or not self.require_visible or not self._neighbourhood_carries(visible):
             return flagged
         idx = np.flatnonzero(visible)
         estimate, support = anchored_estimate(self.state.query, chosen_xy, visible, idx, measured_map=from_query_t,
