@@ -1,4 +1,6 @@
 """Global motion before the guided calls, candidate warping, and the linear-cost local motion field."""
+from pathlib import Path
+
 import cv2 as cv
 import numpy as np
 import pytest
@@ -6,8 +8,8 @@ import pytest
 from amfst_cv.flow.lk import PyrLKFlow
 from amfst_cv.tracking import tracker_from_spec
 from amfst_cv.tracking.motion import (CornerTracks, GlobalMotionConfig, apply_motion, estimate_global_motion,
-                                      fit_global_motion, fit_query_map, motion_image, predict_points, tissue_corners,
-                                      track_corners, warp_distortion)
+                                      fit_global_motion, fit_query_map, motion_image, perspective_bend_px,
+                                      predict_points, tissue_corners, track_corners, warp_distortion)
 from amfst_cv.tracking.propagation import departs_from_affine, departs_from_local_motion, residual_field
 
 from scenes import texture, textured_points, warp_affine
@@ -166,6 +168,43 @@ def test_motion_config_rejects_bad_values():
         GlobalMotionConfig.from_dict({"levls": 3})
     with pytest.raises(ValueError, match="max_scale_change"):
         GlobalMotionConfig(max_scale_change=0.9)
+    with pytest.raises(ValueError, match="max_bend_px"):
+        GlobalMotionConfig(max_bend_px=-1.0)
+
+
+def _projective(g):
+    """``x -> x / (1 + g x + (2/3) g y)``: a homography with only a projective part."""
+    return np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [-g, -g * 2 / 3, 1.0]])
+
+
+def test_perspective_bend_is_zero_for_an_affine_map_and_grows_with_the_projective_part():
+    centre = np.array([192.0, 192.0])
+    zoom_roll = cv.getRotationMatrix2D((192.0, 192.0), 20.0, 1.4)
+    affine = np.vstack([zoom_roll + np.float64([[0, 0, 30], [0, 0, -12]]), [0, 0, 1]])
+    assert perspective_bend_px(affine, centre) < 1e-3
+    small, large = perspective_bend_px(_projective(1e-4), centre), perspective_bend_px(_projective(3e-4), centre)
+    assert 1.0 < small < large
+
+
+def test_a_homography_that_bends_is_replaced_by_the_affine_fit_of_the_same_corners():
+    """45 corners on a bent homography (39 px at the image corners) outvote 35 on a translation: the
+    homography fit takes them and passes every other test; the bend rule hands the frame to the affine
+    fit, the translation within 0.5 px."""
+    rng = np.random.default_rng(5)
+    centre = np.array([192.0, 192.0])
+    bent = rng.uniform([0, 100], [384, 384], (45, 2)).astype(np.float32)
+    tissue = rng.uniform([0, 100], [384, 384], (35, 2)).astype(np.float32)
+    shift = np.float32([-0.5, 0.6])
+    dst = np.vstack([apply_motion(_projective(3e-4), bent), tissue + shift])
+    dst += rng.normal(0, 0.2, dst.shape).astype(np.float32)
+    tracks = CornerTracks(np.vstack([bent, tissue]), dst, centre)
+    probe = np.float32([[0, 0], [384, 0], [192, 192], [0, 384]])
+    unguarded = fit_global_motion(tracks, GlobalMotionConfig(max_bend_px=0.0))
+    assert unguarded.reliable and perspective_bend_px(unguarded.matrix, centre) > 30.0
+    fit = fit_global_motion(tracks, GlobalMotionConfig())
+    assert fit.reliable and fit.inliers == 35
+    np.testing.assert_array_equal(fit.matrix[2], [0.0, 0.0, 1.0])
+    assert np.linalg.norm(apply_motion(fit.matrix, probe) - (probe + shift), axis=1).max() < 0.5
 
 
 def test_anchored_guess_keeps_hidden_points_on_the_tissue():
@@ -367,3 +406,22 @@ def test_fit_query_map_refuses_a_fit_far_from_the_chained_map():
     moved = apply_motion(rolled, spread)
     assert fit_query_map(spread, moved, np.ones(80, bool), cfg) is not None  # unguarded, it is a good fit
     assert fit_query_map(spread, moved, np.ones(80, bool), cfg, chained=shift, shape_hw=(512, 640)) is None
+
+
+def _split_corners():
+    """Frame 127 of the zoom-1.6 sweep clip (``tools/hard_sweep.py``, seed 501): 67 corners on tissue that
+    barely moves and on an instrument moving about (-17, -3) px a frame; CornerTracks."""
+    data = np.load(Path(__file__).parent / "data" / "split_corners.npz")
+    return CornerTracks(data["src_xy"], data["dst_xy"], data["centre_xy"])
+
+
+def test_corners_of_tissue_and_a_moving_tool_give_the_tissue_motion_within_5_px():
+    """RANSAC's homography was 56 px off at the image corner with 47 inliers (the recorded failure): it
+    bends 34 px, and the affine fit in its place holds the 58 tissue corners."""
+    tracks = _split_corners()
+    probe = np.float32([[0, 0], [384, 0], [0, 384], [384, 384], [192, 192]])
+    unguarded = fit_global_motion(tracks, GlobalMotionConfig(max_bend_px=0.0))
+    assert unguarded.reliable and np.abs(apply_motion(unguarded.matrix, probe) - probe).max() > 40.0
+    fit = fit_global_motion(tracks, GlobalMotionConfig())
+    assert fit.reliable and fit.inliers >= 58
+    assert np.abs(apply_motion(fit.matrix, probe) - probe).max() < 5.0

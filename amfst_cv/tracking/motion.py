@@ -27,6 +27,13 @@ How (:func:`estimate_global_motion`)
    its points, :func:`tissue_corners`): when the tissue is blurred or hazy
    an instrument's sharp edges give most of the corners, and a consensus on
    them is the instrument's motion, not the scene's.
+   A homography that bends more than ``max_bend_px`` away from its affine
+   part over the image (:func:`perspective_bend_px`) is replaced by the
+   affine fit to the same corners. Between two frames a camera's motion has
+   little projective part; when the corners are split between tissue and a
+   moving instrument, or smeared by a jolt, RANSAC can return a homography
+   that bends to hold part of each motion within ``ransac_px`` and is tens
+   of pixels wrong where there are no corners. An affine map cannot bend.
 4. The estimate is *reliable* when at least ``min_inliers`` corners and a
    share ``min_inlier_fraction`` of the tracked ones agree with it and its
    scale stays within ``max_scale_change``. An unreliable frame (blur, a
@@ -64,7 +71,7 @@ from .propagation import residual_field
 
 __all__ = ["GlobalMotionConfig", "GlobalMotion", "CornerTracks", "estimate_global_motion", "track_corners",
            "fit_global_motion", "tissue_corners", "fit_query_map", "motion_image", "apply_motion",
-           "predict_points",
+           "predict_points", "perspective_bend_px",
            "warp_distortion", "IDENTITY"]
 
 #: The 3x3 identity (no motion).
@@ -99,6 +106,10 @@ class GlobalMotionConfig(Config):
         of the reduced image.
     ransac_px : float
         RANSAC reprojection threshold, full-resolution pixels.
+    max_bend_px : float
+        A homography fit that bends farther than this from its own affine
+        part at the image corners (:func:`perspective_bend_px`) is replaced by
+        the affine fit to the same corners; 0 = never, full-resolution pixels.
     min_inliers : int
         Fewer inliers and the estimate is unreliable.
     min_inlier_fraction : float
@@ -129,6 +140,7 @@ class GlobalMotionConfig(Config):
     max_iterations: int = 20
     fb_px: float = 1.0
     ransac_px: float = 3.0
+    max_bend_px: float = 8.0
     min_inliers: int = 20
     min_inlier_fraction: float = 0.3
     max_scale_change: float = 1.25
@@ -148,6 +160,7 @@ class GlobalMotionConfig(Config):
         check_positive(owner, "corner_distance_px", self.corner_distance_px, allow_zero=True)
         check_positive(owner, "fb_px", self.fb_px)
         check_positive(owner, "ransac_px", self.ransac_px)
+        check_positive(owner, "max_bend_px", self.max_bend_px, allow_zero=True)
         check_range(owner, "min_inlier_fraction", self.min_inlier_fraction, 0.0, 1.0)
         if not (isinstance(self.max_scale_change, (int, float)) and self.max_scale_change > 1.0):
             raise ValueError(f"{owner}.max_scale_change must be a number > 1, got {self.max_scale_change!r}")
@@ -300,7 +313,10 @@ def fit_global_motion(tracks: CornerTracks | None, config: GlobalMotionConfig, *
     tracked = len(src)
     if tracked < config.min_inliers:
         return GlobalMotion(IDENTITY.copy(), False, 0, tracked, tracks=tracks)
-    matrix, inliers = _robust_fit(src, dst, config)
+    matrix, inliers = _robust_fit(src, dst, config.model, config.ransac_px)
+    if (matrix is not None and config.max_bend_px > 0
+            and perspective_bend_px(matrix, tracks.centre_xy) > config.max_bend_px):
+        matrix, inliers = _robust_fit(src, dst, "affine", config.ransac_px)
     if matrix is None:
         return GlobalMotion(IDENTITY.copy(), False, 0, tracked, tracks=tracks)
     scale = float(np.sqrt(abs(np.linalg.det(_jacobian(matrix, tracks.centre_xy)))))
@@ -313,12 +329,12 @@ def fit_global_motion(tracks: CornerTracks | None, config: GlobalMotionConfig, *
                         tracks=tracks)
 
 
-def _robust_fit(src: np.ndarray, dst: np.ndarray, config: GlobalMotionConfig) -> tuple[np.ndarray | None, int]:
-    """RANSAC fit ``dst ~ M src`` of ``config.model`` (3x3 float64, or None) and its inlier count."""
-    if config.model == "homography":
-        matrix, mask = cv.findHomography(src, dst, cv.RANSAC, config.ransac_px)
+def _robust_fit(src: np.ndarray, dst: np.ndarray, model: str, ransac_px: float) -> tuple[np.ndarray | None, int]:
+    """RANSAC fit ``dst ~ M src`` of ``model`` (3x3 float64, or None) and its inlier count."""
+    if model == "homography":
+        matrix, mask = cv.findHomography(src, dst, cv.RANSAC, ransac_px)
     else:
-        affine, mask = cv.estimateAffine2D(src, dst, method=cv.RANSAC, ransacReprojThreshold=config.ransac_px)
+        affine, mask = cv.estimateAffine2D(src, dst, method=cv.RANSAC, ransacReprojThreshold=ransac_px)
         matrix = None if affine is None else np.vstack([affine, [0.0, 0.0, 1.0]])
     if matrix is None or mask is None or not np.all(np.isfinite(matrix)):
         return None, 0
@@ -417,7 +433,7 @@ def fit_query_map(query_xy: np.ndarray, positions_xy: np.ndarray, visible: np.nd
         return None
     src = np.asarray(query_xy, np.float32)[visible]
     dst = np.asarray(positions_xy, np.float32)[visible]
-    matrix, inliers = _robust_fit(src, dst, config)
+    matrix, inliers = _robust_fit(src, dst, config.model, config.ransac_px)
     if matrix is None or inliers < config.min_inliers or inliers < config.min_inlier_fraction * n:
         return None
     if chained is not None and shape_hw is not None and (
@@ -486,6 +502,32 @@ def _jacobian(matrix: np.ndarray, at_xy: np.ndarray) -> np.ndarray:
     num = matrix[:2] @ x
     den = matrix[2] @ x
     return (matrix[:2, :2] * den - np.outer(num, matrix[2, :2])) / den ** 2
+
+
+def perspective_bend_px(matrix: np.ndarray, centre_xy: np.ndarray) -> float:
+    """How far a homography bends away from its affine part over the image, pixels.
+
+    ``max_c || H(c) - (H(o) + J_H(o) (c - o)) ||`` over the four image corners
+    ``c``, with ``o`` the image centre and ``J_H`` the Jacobian: ``H`` against
+    its first-order (affine) expansion at the centre; 0 for an affine map.
+    Between two frames of a moving camera the projective part is small; a
+    fit that bends by tens of pixels has joined two motions.
+
+    Parameters
+    ----------
+    matrix : numpy.ndarray, shape (3, 3)
+    centre_xy : numpy.ndarray, shape (2,), pixels
+        The image centre; the image spans ``[0, 2 centre]``.
+
+    Returns
+    -------
+    float
+    """
+    centre = np.asarray(centre_xy, np.float64).reshape(2)
+    corners = np.array([[0.0, 0.0], [2 * centre[0], 0.0], [0.0, 2 * centre[1]], 2 * centre])
+    exact = apply_motion(matrix, corners).astype(np.float64)
+    linear = apply_motion(matrix, centre[None]).astype(np.float64) + (corners - centre) @ _jacobian(matrix, centre).T
+    return float(np.linalg.norm(exact - linear, axis=1).max())
 
 
 def warp_distortion(matrix: np.ndarray, shape_hw: tuple[int, int]) -> float:
