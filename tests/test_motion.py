@@ -168,8 +168,8 @@ def test_motion_config_rejects_bad_values():
         GlobalMotionConfig.from_dict({"levls": 3})
     with pytest.raises(ValueError, match="max_scale_change"):
         GlobalMotionConfig(max_scale_change=0.9)
-    with pytest.raises(ValueError, match="max_bend_px"):
-        GlobalMotionConfig(max_bend_px=-1.0)
+    with pytest.raises(ValueError, match="max_bend_fraction"):
+        GlobalMotionConfig(max_bend_fraction=-0.1)
 
 
 def _projective(g):
@@ -199,7 +199,7 @@ def test_a_homography_that_bends_is_replaced_by_the_affine_fit_of_the_same_corne
     dst += rng.normal(0, 0.2, dst.shape).astype(np.float32)
     tracks = CornerTracks(np.vstack([bent, tissue]), dst, centre)
     probe = np.float32([[0, 0], [384, 0], [192, 192], [0, 384]])
-    unguarded = fit_global_motion(tracks, GlobalMotionConfig(max_bend_px=0.0))
+    unguarded = fit_global_motion(tracks, GlobalMotionConfig(max_bend_fraction=0.0))
     assert unguarded.reliable and perspective_bend_px(unguarded.matrix, centre) > 30.0
     fit = fit_global_motion(tracks, GlobalMotionConfig())
     assert fit.reliable and fit.inliers == 35
@@ -420,7 +420,7 @@ def test_corners_of_tissue_and_a_moving_tool_give_the_tissue_motion_within_5_px(
     bends 34 px, and the affine fit in its place holds the 58 tissue corners."""
     tracks = _split_corners()
     probe = np.float32([[0, 0], [384, 0], [0, 384], [384, 384], [192, 192]])
-    unguarded = fit_global_motion(tracks, GlobalMotionConfig(max_bend_px=0.0))
+    unguarded = fit_global_motion(tracks, GlobalMotionConfig(max_bend_fraction=0.0))
     assert unguarded.reliable and np.abs(apply_motion(unguarded.matrix, probe) - probe).max() > 40.0
     fit = fit_global_motion(tracks, GlobalMotionConfig())
     assert fit.reliable and fit.inliers >= 58

@@ -11,7 +11,7 @@ does not trigger on this clip: the digests stayed. ``restore_gate_px`` (round 3e
 MFST's and A-MFST's tracks again (not the chain's, which restores nothing); it is off in
 ``BEFORE_2026_12_22``. ``drift_gate_px`` (round 3f, on by default) does not trigger on this clip (no point
 departs 25 px from its neighbourhood in 30 frames): the digests stayed; it is off in ``BEFORE_2026_12_22``.
-``motion.max_bend_px`` (round 3g, on by default) does not trigger either (no frame's homography bends 8 px):
+``motion.max_bend_fraction`` (round 3g, on by default) does not trigger either (no frame's homography bends 2 % of the half-diagonal):
 the digests stayed; it is off in ``BEFORE_2026_12_22``. Floating-point results depend
 on the OpenCV and numpy builds, so the test runs only with the versions the digests were recorded with and
 says so otherwise.
@@ -35,7 +35,7 @@ DIGESTS = {
     ("amfst", 4): "822bc8162237accf835072329333c35b592e8058d713c8cb80cf16c01830c8f5",
 }
 #: the defaults of 2026-12-21, and their digests
-BEFORE_2026_12_22 = {"motion": {"hidden_corner_px": 0.0, "max_bend_px": 0.0}, "measured_map": False, "pin_spacing": "newest",
+BEFORE_2026_12_22 = {"motion": {"hidden_corner_px": 0.0, "max_bend_fraction": 0.0}, "measured_map": False, "pin_spacing": "newest",
                      "restore_gate_px": 0.0, "drift_gate_px": 0.0}
 DIGESTS_BEFORE = {
     ("chain", None): "5a4f2f954f7bf452427875ec242a9d341197e4721686f29ad3381ef327725610",

@@ -27,9 +27,9 @@ How (:func:`estimate_global_motion`)
    its points, :func:`tissue_corners`): when the tissue is blurred or hazy
    an instrument's sharp edges give most of the corners, and a consensus on
    them is the instrument's motion, not the scene's.
-   A homography that bends more than ``max_bend_px`` away from its affine
-   part over the image (:func:`perspective_bend_px`) is replaced by the
-   affine fit to the same corners. Between two frames a camera's motion has
+   A homography that bends away from its affine part over the image
+   (:func:`perspective_bend_px`) by more than ``max_bend_fraction`` of the
+   image's half-diagonal is replaced by the affine fit to the same corners. Between two frames a camera's motion has
    little projective part; when the corners are split between tissue and a
    moving instrument, or smeared by a jolt, RANSAC can return a homography
    that bends to hold part of each motion within ``ransac_px`` and is tens
@@ -106,10 +106,14 @@ class GlobalMotionConfig(Config):
         of the reduced image.
     ransac_px : float
         RANSAC reprojection threshold, full-resolution pixels.
-    max_bend_px : float
-        A homography fit that bends farther than this from its own affine
-        part at the image corners (:func:`perspective_bend_px`) is replaced by
-        the affine fit to the same corners; 0 = never, full-resolution pixels.
+    max_bend_fraction : float
+        A homography fit that bends farther than this share of the image's
+        half-diagonal from its own affine part at the image corners
+        (:func:`perspective_bend_px`) is replaced by the affine fit to the same
+        corners; 0 = never. A camera turning by ``theta`` radians between two
+        frames bends the image by about ``theta`` times the half-diagonal
+        (focal length about the half-diagonal), so 0.02 is about 1.1 degrees a
+        frame; 8 px at 640x512.
     min_inliers : int
         Fewer inliers and the estimate is unreliable.
     min_inlier_fraction : float
@@ -140,7 +144,7 @@ class GlobalMotionConfig(Config):
     max_iterations: int = 20
     fb_px: float = 1.0
     ransac_px: float = 3.0
-    max_bend_px: float = 8.0
+    max_bend_fraction: float = 0.02
     min_inliers: int = 20
     min_inlier_fraction: float = 0.3
     max_scale_change: float = 1.25
@@ -160,7 +164,7 @@ class GlobalMotionConfig(Config):
         check_positive(owner, "corner_distance_px", self.corner_distance_px, allow_zero=True)
         check_positive(owner, "fb_px", self.fb_px)
         check_positive(owner, "ransac_px", self.ransac_px)
-        check_positive(owner, "max_bend_px", self.max_bend_px, allow_zero=True)
+        check_range(owner, "max_bend_fraction", self.max_bend_fraction, 0.0, 1.0)
         check_range(owner, "min_inlier_fraction", self.min_inlier_fraction, 0.0, 1.0)
         if not (isinstance(self.max_scale_change, (int, float)) and self.max_scale_change > 1.0):
             raise ValueError(f"{owner}.max_scale_change must be a number > 1, got {self.max_scale_change!r}")
@@ -314,8 +318,8 @@ def fit_global_motion(tracks: CornerTracks | None, config: GlobalMotionConfig, *
     if tracked < config.min_inliers:
         return GlobalMotion(IDENTITY.copy(), False, 0, tracked, tracks=tracks)
     matrix, inliers = _robust_fit(src, dst, config.model, config.ransac_px)
-    if (matrix is not None and config.max_bend_px > 0
-            and perspective_bend_px(matrix, tracks.centre_xy) > config.max_bend_px):
+    if (matrix is not None and config.max_bend_fraction > 0 and perspective_bend_px(matrix, tracks.centre_xy)
+            > config.max_bend_fraction * float(np.hypot(*tracks.centre_xy))):
         matrix, inliers = _robust_fit(src, dst, "affine", config.ransac_px)
     if matrix is None:
         return GlobalMotion(IDENTITY.copy(), False, 0, tracked, tracks=tracks)
