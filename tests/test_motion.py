@@ -347,7 +347,8 @@ def test_hidden_points_follow_the_tissue_not_the_sharp_tool_that_covers_them():
     errors = {}
     for radius in (30.0, 0.0):
         # measured_map off: C_t measured on the visible points would carry the hidden ones as well
-        tracker = tracker_from_spec("amfst4", config={"motion": {"hidden_corner_px": radius}, "measured_map": False})
+        motion = {"hidden_corner_px": radius, "max_bend_fraction": 0.0}  # the corners alone decide
+        tracker = tracker_from_spec("amfst4", config={"motion": motion, "measured_map": False})
         tracker.init(frames[0], query)
         for frame in frames[1:]:
             step = tracker.track(frame)

@@ -11,8 +11,9 @@ does not trigger on this clip: the digests stayed. ``restore_gate_px`` (round 3e
 MFST's and A-MFST's tracks again (not the chain's, which restores nothing); it is off in
 ``BEFORE_2026_12_22``. ``drift_gate_px`` (round 3f, on by default) does not trigger on this clip (no point
 departs 25 px from its neighbourhood in 30 frames): the digests stayed; it is off in ``BEFORE_2026_12_22``.
-``motion.max_bend_fraction`` (round 3g, on by default) does not trigger either (no frame's homography bends 2 % of the half-diagonal):
-the digests stayed; it is off in ``BEFORE_2026_12_22``. Floating-point results depend
+``motion.max_bend_fraction`` (round 3g, on by default) changes all three (frames of this clip whose homography
+bends more than 2 % of the half-diagonal get the affine fit): the digests were recorded again with it; it is
+off in ``BEFORE_2026_12_22``. Floating-point results depend
 on the OpenCV and numpy builds, so the test runs only with the versions the digests were recorded with and
 says so otherwise.
 """
@@ -30,9 +31,9 @@ from amfst_cv.tracking import make_tracker
 
 RECORDED_WITH = ("5.1.0", "2.4.6")  # cv2.__version__, numpy.__version__
 DIGESTS = {
-    ("chain", None): "382d1e19c899431054f049300ebc674bbda19bc038b286c88737fa88767ba240",
-    ("mfst", 4): "a3feba919602a2ab6b27e463b0debcaade033c3253d2e4e5763455eb6c883970",
-    ("amfst", 4): "822bc8162237accf835072329333c35b592e8058d713c8cb80cf16c01830c8f5",
+    ("chain", None): "f013b82f40487e0b62e26ce70f01468fd3c639a4abebad0bcded5f0a28e71d80",
+    ("mfst", 4): "3bb1243ea8d28d7e19d34bef99b5fdb288e3df51192c99ab9ff757771557690f",
+    ("amfst", 4): "b1a4ff980e4338db932791966fdc76137900a2a7e68de8ee776c02f174001ca6",
 }
 #: the defaults of 2026-12-21, and their digests
 BEFORE_2026_12_22 = {"motion": {"hidden_corner_px": 0.0, "max_bend_fraction": 0.0}, "measured_map": False, "pin_spacing": "newest",
