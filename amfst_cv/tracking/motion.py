@@ -29,11 +29,12 @@ How (:func:`estimate_global_motion`)
    them is the instrument's motion, not the scene's.
    A homography that bends away from its affine part over the image
    (:func:`perspective_bend_px`) by more than ``max_bend_fraction`` of the
-   image's half-diagonal is replaced by the affine fit to the same corners. Between two frames a camera's motion has
-   little projective part; when the corners are split between tissue and a
-   moving instrument, or smeared by a jolt, RANSAC can return a homography
-   that bends to hold part of each motion within ``ransac_px`` and is tens
-   of pixels wrong where there are no corners. An affine map cannot bend.
+   image's half-diagonal is replaced by the affine fit to the same corners.
+   Between two frames a camera's motion has little projective part; when
+   the corners are split between tissue and a moving instrument, or smeared
+   by a jolt, RANSAC can return a homography that bends to hold part of
+   each motion within ``ransac_px`` and is tens of pixels wrong where there
+   are no corners. An affine map cannot bend.
 4. The estimate is *reliable* when at least ``min_inliers`` corners and a
    share ``min_inlier_fraction`` of the tracked ones agree with it and its
    scale stays within ``max_scale_change``. An unreliable frame (blur, a
@@ -113,7 +114,7 @@ class GlobalMotionConfig(Config):
         corners; 0 = never. A camera turning by ``theta`` radians between two
         frames bends the image by about ``theta`` times the half-diagonal
         (focal length about the half-diagonal), so 0.02 is about 1.1 degrees a
-        frame; 8 px at 640x512.
+        frame; 8.2 px at 640x512.
     min_inliers : int
         Fewer inliers and the estimate is unreliable.
     min_inlier_fraction : float
