@@ -213,7 +213,8 @@ def test_a_bad_value_in_the_config_file_is_refused_even_where_a_flag_overrides_i
     config = tmp_path / "run.toml"
     config.write_text("[tracker]\ndrift_gate_px = 0.0\n")
     out = tmp_path / "out"
-    assert main(["track", video, "--config", str(config), "--tracker", "amfst", "--frames", "4", "--out", str(out)]) == 2
+    argv = ["track", video, "--config", str(config), "--tracker", "amfst", "--frames", "4", "--out", str(out)]
+    assert main(argv) == 2
     assert "bad value for 'tracker': expected a string" in capsys.readouterr().err
     assert not out.exists()
 

@@ -36,8 +36,8 @@ DIGESTS = {
     ("amfst", 4): "b1a4ff980e4338db932791966fdc76137900a2a7e68de8ee776c02f174001ca6",
 }
 #: the defaults of 2026-12-21, and their digests
-BEFORE_2026_12_22 = {"motion": {"hidden_corner_px": 0.0, "max_bend_fraction": 0.0}, "measured_map": False, "pin_spacing": "newest",
-                     "restore_gate_px": 0.0, "drift_gate_px": 0.0}
+BEFORE_2026_12_22 = {"motion": {"hidden_corner_px": 0.0, "max_bend_fraction": 0.0}, "measured_map": False,
+                     "pin_spacing": "newest", "restore_gate_px": 0.0, "drift_gate_px": 0.0}
 DIGESTS_BEFORE = {
     ("chain", None): "5a4f2f954f7bf452427875ec242a9d341197e4721686f29ad3381ef327725610",
     ("mfst", 4): "c187c080890422cd9586cc32dfa29e1d2a8393c3ae028d3a1685ca2977de7b03",

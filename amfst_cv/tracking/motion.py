@@ -319,8 +319,8 @@ def fit_global_motion(tracks: CornerTracks | None, config: GlobalMotionConfig, *
     if tracked < config.min_inliers:
         return GlobalMotion(IDENTITY.copy(), False, 0, tracked, tracks=tracks)
     matrix, inliers = _robust_fit(src, dst, config.model, config.ransac_px)
-    if (matrix is not None and config.max_bend_fraction > 0 and perspective_bend_px(matrix, tracks.centre_xy)
-            > config.max_bend_fraction * float(np.hypot(*tracks.centre_xy))):
+    bend_limit_px = config.max_bend_fraction * float(np.hypot(*tracks.centre_xy))
+    if matrix is not None and bend_limit_px > 0 and perspective_bend_px(matrix, tracks.centre_xy) > bend_limit_px:
         matrix, inliers = _robust_fit(src, dst, "affine", config.ransac_px)
     if matrix is None:
         return GlobalMotion(IDENTITY.copy(), False, 0, tracked, tracks=tracks)
