@@ -10,8 +10,7 @@ from amfst_cv.tracking import tracker_from_spec
 from amfst_cv.tracking.motion import (CornerTracks, GlobalMotionConfig, apply_motion, estimate_global_motion,
                                       fit_global_motion, fit_query_map, motion_image, perspective_bend_px,
                                       predict_points, tissue_corners, track_corners, warp_distortion)
-from amfst_cv.tracking.propagation import (departs_from_affine, departs_from_local_motion, local_motion_test,
-                                           residual_field)
+from amfst_cv.tracking.propagation import departs_from_affine, departs_from_local_motion, residual_field
 
 from scenes import texture, textured_points, warp_affine
 
@@ -146,27 +145,6 @@ def test_local_coherence_accepts_parallax_but_flags_a_drag():
     assert local[~dragged].mean() < 0.02
     flat = departs_from_affine(prev, curr, affine, coherence_px=2.0)
     assert flat[~dragged].mean() > 0.1  # the global test alone takes parallax for drags
-
-
-def test_local_motion_test_gives_the_expectation_it_tests_against():
-    rng = np.random.default_rng(2)
-    prev = rng.uniform(20, 620, (400, 2)).astype(np.float32)
-    curr = prev + np.float32([4.0, 1.0])
-    curr[:, 0] += 6.0 * np.sin(2 * np.pi * prev[:, 1] / 512.0)
-    truth = curr.copy()
-    inner = np.flatnonzero((np.abs(prev - np.float32([320, 256])) < np.float32([200, 140])).all(axis=1))[:5]
-    curr[inner] += np.float32([0.0, 12.0])               # five points dragged, away from the border
-    affine = cv.estimateAffine2D(prev, curr, method=cv.RANSAC, ransacReprojThreshold=3.0)[0]
-    kw = dict(shape_hw=(512, 640), coherence_px=3.0, sigma_px=40.0, relative=0.5)
-    bad, expected, tolerance = local_motion_test(prev, curr, affine, **kw)
-    assert np.array_equal(bad, departs_from_local_motion(prev, curr, affine, **kw))
-    assert np.flatnonzero(bad).tolist() == inner.tolist()
-    assert np.array_equal(bad, np.linalg.norm(curr - expected, axis=1) > tolerance)
-    # the dragged points were expected where their neighbours went (a smoothed field of +-6 px parallax)
-    miss = np.linalg.norm(expected[inner] - truth[inner], axis=1)
-    assert np.median(miss) < 1.0 and miss.max() < 2.0
-    none = local_motion_test(prev, curr, None, **kw)
-    assert not none[0].any() and np.isinf(none[2]).all()
 
 
 def test_predict_points_adds_the_corners_local_motion():

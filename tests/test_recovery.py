@@ -167,37 +167,6 @@ class _LookAlikeFlow:
         return (scene + self.VELOCITY_XY * dst).astype(np.float32), valid
 
 
-class _FrameZeroLookAlikeFlow:
-    """Fake backend of a translating scene in which frame 0 matches a look-alike from frame ``START`` on.
-
-    Tracked from frame 0 into frame ``START`` or later, the points of the patch land ``OFFSET_XY``
-    away, and the look-alike tracks back to them exactly; from every other frame they land right.
-    Every ``E`` is 0, so on the chained score frame 0 (listed first) wins the tie.
-    """
-
-    VELOCITY_XY = np.array([1.0, 0.5], np.float32)
-    OFFSET_XY = np.array([-8.0, -6.0], np.float32)
-    START = 6
-    name = "frame-0-look-alike"
-
-    def __init__(self, patch_xy):
-        self.patch_xy = patch_xy
-
-    def prepare(self, frame):
-        return int(frame[0, 0, 0])
-
-    def _in_patch(self, scene_xy):
-        return np.linalg.norm(scene_xy[:, None] - self.patch_xy[None], axis=2).min(axis=1) < 0.5
-
-    def track(self, src, dst, pts_xy, init_xy=None):
-        scene = pts_xy - self.VELOCITY_XY * src
-        if src == 0 and dst >= self.START:
-            scene = np.where(self._in_patch(scene)[:, None], scene + self.OFFSET_XY, scene)
-        elif dst == 0 and src >= self.START:
-            scene = np.where(self._in_patch(scene - self.OFFSET_XY)[:, None], scene - self.OFFSET_XY, scene)
-        return (scene + self.VELOCITY_XY * dst).astype(np.float32), np.ones(len(pts_xy), bool)
-
-
 def _counter_scene(n_frames, height, width, xs, ys):
     """Query points on the grid ``xs`` x ``ys`` (float32 px) and frames carrying their index in pixel (0, 0),
     which the fake backends read as their features."""
@@ -363,25 +332,3 @@ def test_drift_gate_px_is_a_distance():
 
     with pytest.raises(ValueError, match="TrackerConfig.drift_gate_px"):
         TrackerConfig(drift_gate_px=-1.0)
-
-
-@pytest.mark.parametrize("kind", ["mfst", "amfst"])
-def test_coherence_fallback_takes_the_next_candidate_instead_of_hiding_the_point(kind):
-    """Frame 0 puts two points on a look-alike 10 px off, consistently, and wins the tie: the coherence filter
-    hides them, and they come back on the look-alike; with the fallback the next candidate answers."""
-    query, frames = _counter_scene(12, 120, 240, np.arange(20, 180, 20), np.arange(20, 100, 20))
-    patch = np.isin(np.arange(len(query)), [9, 18])
-    truth = query + _FrameZeroLookAlikeFlow.VELOCITY_XY * (len(frames) - 1)
-    steps = {}
-    for fallback in (False, True):
-        tracker = make_tracker(kind, k=4, flow=_FrameZeroLookAlikeFlow(query[patch]),
-                               config={"motion": {"model": "none"}, "coherence_fallback": fallback})
-        steps[fallback] = [r.step for r in pipeline.run(frames, query, tracker)]
-    start = _FrameZeroLookAlikeFlow.START
-    assert not steps[False][start].visible[patch].any() and steps[False][start].visible[~patch].all()
-    err_off = np.linalg.norm(steps[False][-1].positions_xy - truth, axis=1)
-    assert np.all(err_off[patch] > 9.0)                       # back on the look-alike
-    assert all(s.visible.all() for s in steps[True])
-    err_on = np.linalg.norm(steps[True][-1].positions_xy - truth, axis=1)
-    assert np.all(err_on < 1e-3)
-    assert np.all(steps[True][-1].source_frame[patch] > 0)    # answered by a recent frame, not frame 0

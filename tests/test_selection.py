@@ -11,8 +11,7 @@ from hypothesis.extra.numpy import arrays
 from amfst_cv.tracking.selection import (agreeing_candidates, amfst_choose_frames, amfst_objective_matrix,
                                          best_candidate, chained_score, cover_pins, endpoint_error,
                                          excluded_candidates, implausible_restores, log_spaced_pins,
-                                         mfst_candidate_frames, mfst_reach_frames, occlusion_rule,
-                                         ranked_candidates)
+                                         mfst_candidate_frames, mfst_reach_frames, occlusion_rule)
 
 
 def test_endpoint_error_values_and_invalid():
@@ -61,19 +60,6 @@ def test_best_candidate_ties_first_row():
     np.testing.assert_array_equal(rows, [0, 1])
     rows, best = best_candidate(score, np.array([[True, False], [False, False]]), rows=[0])
     assert rows[1] == 0 and np.isinf(best[0]) and best[1] == 2.0
-
-
-def test_ranked_candidates_order_by_score_among_the_eligible():
-    score = np.array([[0.5, 0.2, 0.1], [0.1, 0.2, 0.3], [0.3, 0.9, 0.2]], np.float32)
-    eligible = np.array([[True, True, False], [True, True, False], [True, False, False]])
-    ranked = ranked_candidates(score, eligible)
-    assert ranked[:, 0].tolist() == [1, 2, 0]            # lowest score first
-    assert ranked[:, 1].tolist() == [0, 1, -1]           # a tie goes to the first listed row, as best_candidate
-    assert ranked[:, 2].tolist() == [-1, -1, -1]         # nothing eligible: -1 throughout
-    rows, _ = best_candidate(score, ~eligible)
-    assert np.array_equal(ranked[0, :2], rows[:2])
-    with pytest.raises(ValueError, match="same shape"):
-        ranked_candidates(score, eligible[:2])
 
 
 def test_objective_zeroes_occluded_and_caps():

@@ -53,27 +53,6 @@ def test_coherence_hides_the_point_dragged_against_the_scene(make):
     assert visible.all()
 
 
-@pytest.mark.parametrize("make", [lambda: AffineCoherence(coherence_px=2.0, ransac_px=1.0),
-                                  lambda: LocalCoherence(coherence_px=2.0, ransac_px=1.0, sigma_px=40.0,
-                                                         relative=0.0)])
-def test_coherence_with_alternatives_takes_the_first_answer_that_moves_with_the_scene(make):
-    prev = _grid()
-    step = np.float32([3.0, -1.0])
-    curr = prev + step
-    curr[[7, 12]] += np.float32([12.0, 9.0])            # two picks dragged away
-    alternatives = np.full((2, len(prev), 2), np.nan, np.float32)
-    alternatives[0, 7] = prev[7] + np.float32([-10.0, 0.0])   # point 7's next answer departs too,
-    alternatives[1, 7] = prev[7] + step                       # its third moves with the scene
-    alternatives[0, 12] = prev[12] + np.float32([0.0, 15.0])  # point 12 has only a departing one
-    alternatives[:, 20] = prev[20] + step                     # a coherent point keeps its own pick
-    visible = np.ones(len(prev), bool)
-    used = make().apply(_state(prev), visible, curr, alternatives)
-    assert used[7] == 1 and visible[7]
-    assert used[12] == -1 and not visible[12]
-    assert (np.delete(used, 7) == -1).all() and np.flatnonzero(~visible).tolist() == [12]
-    assert (NoCoherence().apply(_state(prev), visible, curr, alternatives) == -1).all()
-
-
 def test_neighbour_guess_carries_hidden_points_with_the_scene():
     prev = _grid()
     curr = prev + np.float32([5.0, 2.0])

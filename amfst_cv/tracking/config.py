@@ -72,13 +72,6 @@ class TrackerConfig(Config):
         ``local`` coherence: Gaussian scale of the neighbourhood, pixels.
     coherence_relative : float
         ``local`` coherence: extra tolerance as a share of the local motion.
-    coherence_fallback : bool
-        MFST/A-MFST: a visible point whose pick departs from the neighbourhood
-        takes its next passing candidate (not excluded, ``E <= tau_px``, by
-        score) that does not depart, and is hidden only where none is left.
-        The test judges an answer, not the point: when frame 0 matches a
-        look-alike consistently while the recent frames agree on the tissue,
-        the look-alike wins on the chained score and the point was lost.
     prior : {"none", "kalman"}
         Motion prior of hidden points (SPEC 4.7, :mod:`~amfst_cv.tracking.prior`).
     prior_process_var_px2, prior_measurement_var_px2 : float
@@ -173,7 +166,6 @@ class TrackerConfig(Config):
     coherence_model: str = "local"
     coherence_sigma_px: float = 40.0
     coherence_relative: float = 0.5
-    coherence_fallback: bool = False
     prior: str = "none"
     prior_process_var_px2: float = 0.05
     prior_measurement_var_px2: float = 0.25
@@ -199,7 +191,7 @@ class TrackerConfig(Config):
         check_positive(owner, "tau_px", self.tau_px)
         check_choice(owner, "score", self.score, ("epe", "chained"))
         for name in ("anchor", "pins", "fb_check", "anchor_warp", "wide_retry", "hidden_follows_guess",
-                     "wide_recovery", "measured_map", "coherence_fallback"):
+                     "wide_recovery", "measured_map"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{owner}.{name} must be a bool, got {getattr(self, name)!r}")
         check_choice(owner, "initial_guess", self.initial_guess, ("anchored", "neighbours", "latest", "none"))

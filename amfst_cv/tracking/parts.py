@@ -14,7 +14,7 @@ Scorer -- ``score(memory, candidates, epe_px) -> (F, N)``
     ``sigma_f`` the point's score when frame ``f`` was tracked
     (:class:`ChainedScore`; Neoral et al., WACV 2024).
 
-Coherence filter -- ``apply(state, visible, chosen_xy, alternatives_xy=None) -> (N,) or None``
+Coherence filter -- ``apply(state, visible, chosen_xy) -> None``
     Hides, in place, visible points whose step ``x_{t-1} -> x_t`` departs from
     the scene's motion by more than ``coherence_px``: a point dragged by an
     instrument passes the forward-backward check (it is consistently wrong).
@@ -22,11 +22,7 @@ Coherence filter -- ``apply(state, visible, chosen_xy, alternatives_xy=None) -> 
     ``affine`` filter compares each step with ``A x``, the ``local`` one with
     ``A x`` plus the Gaussian-weighted residual of the neighbours
     (:mod:`~amfst_cv.tracking.propagation`). It stores ``A`` in
-    ``state.step_affine``; the guess policy reuses it. Given the other
-    passing candidates' answers (best first), a point whose pick departs
-    takes the first of them that does not, instead of being hidden
-    (``TrackerConfig.coherence_fallback``); the index of the one taken is
-    returned.
+    ``state.step_affine``; the guess policy reuses it.
 
 Guess policy -- ``next_guess(state, positions, visible, from_query_t) -> (N, 2)``
     Where next frame's forward tracks start. :class:`LatestGuess`: the latest
@@ -44,7 +40,8 @@ from typing import TYPE_CHECKING, Protocol, Sequence, runtime_checkable
 import numpy as np
 
 from .motion import IDENTITY, anchored_estimate
-from .propagation import MIN_MOVERS, departs_from_affine, fit_scene_affine, local_motion_test, propagate_hidden
+from .propagation import (MIN_MOVERS, departs_from_affine, departs_from_local_motion, fit_scene_affine,
+                          propagate_hidden)
 from .selection import chained_score
 
 if TYPE_CHECKING:  # annotations only
@@ -88,23 +85,16 @@ class ChainedScore:
 class CoherenceFilter(Protocol):
     """Hides visible points that move against the scene."""
 
-    def apply(self, state: SequenceState, visible: np.ndarray, chosen_xy: np.ndarray,
-              alternatives_xy: np.ndarray | None = None) -> np.ndarray | None:
-        """Clear ``visible`` ``(N,)`` bool in place; ``chosen_xy`` ``(N, 2)`` float32 px are this frame's picks.
-
-        ``alternatives_xy`` ``(A, N, 2)`` float32 px (NaN = none), when given, are
-        each point's other passing answers, best first. Returns then ``(N,)``
-        int64: the index of the alternative a departing point takes instead of
-        being hidden (it stays visible), ``-1`` where none; None without them.
-        """
+    def apply(self, state: SequenceState, visible: np.ndarray, chosen_xy: np.ndarray) -> None:
+        """Clear ``visible`` ``(N,)`` bool in place; ``chosen_xy`` ``(N, 2)`` float32 px are this frame's picks."""
         ...
 
 
 class NoCoherence:
     """No filter (the chain baseline, or ``coherence_px = 0``)."""
 
-    def apply(self, state, visible, chosen_xy, alternatives_xy=None) -> np.ndarray | None:
-        return None if alternatives_xy is None else np.full(visible.shape[0], -1, np.int64)
+    def apply(self, state, visible, chosen_xy) -> None:
+        return None
 
 
 class AffineCoherence:
@@ -128,15 +118,10 @@ class AffineCoherence:
         state.step_affine, _ = fit_scene_affine(prev_xy, curr_xy, ransac_px=self.ransac_px)
         return movers, prev_xy, curr_xy
 
-    def apply(self, state, visible, chosen_xy, alternatives_xy=None) -> np.ndarray | None:
+    def apply(self, state, visible, chosen_xy) -> None:
         movers, prev_xy, curr_xy = self._fit(state, visible, chosen_xy)
-        bad = departs_from_affine(prev_xy, curr_xy, state.step_affine, coherence_px=self.coherence_px)
-        if alternatives_xy is None:
-            visible[movers[bad]] = False
-            return None
-        expected = curr_xy if state.step_affine is None else (
-            prev_xy @ state.step_affine[:, :2].T + state.step_affine[:, 2])
-        return _hide_or_substitute(visible, movers, bad, expected, np.float32(self.coherence_px), alternatives_xy)
+        visible[movers[departs_from_affine(prev_xy, curr_xy, state.step_affine,
+                                           coherence_px=self.coherence_px)]] = False
 
 
 class LocalCoherence(AffineCoherence):
@@ -157,38 +142,12 @@ class LocalCoherence(AffineCoherence):
         self.sigma_px = sigma_px
         self.relative = relative
 
-    def apply(self, state, visible, chosen_xy, alternatives_xy=None) -> np.ndarray | None:
+    def apply(self, state, visible, chosen_xy) -> None:
         movers, prev_xy, curr_xy = self._fit(state, visible, chosen_xy)
-        bad, expected, tolerance = local_motion_test(prev_xy, curr_xy, state.step_affine, shape_hw=state.shape_hw,
-                                                     coherence_px=self.coherence_px, sigma_px=self.sigma_px,
-                                                     relative=self.relative)
-        if alternatives_xy is None:
-            visible[movers[bad]] = False
-            return None
-        return _hide_or_substitute(visible, movers, bad, expected, tolerance, alternatives_xy)
-
-
-def _hide_or_substitute(visible: np.ndarray, movers: np.ndarray, bad: np.ndarray, expected_xy: np.ndarray,
-                        tolerance_px: np.ndarray | np.floating, alternatives_xy: np.ndarray) -> np.ndarray:
-    """Each departing mover takes its first alternative within ``tolerance_px`` of ``expected_xy``, else is hidden.
-
-    ``movers`` (M,) index the points; ``bad``, ``expected_xy`` and ``tolerance_px`` are per mover;
-    ``alternatives_xy`` (A, N, 2) per point (NaN = none). Returns (N,) int64, the alternative taken or -1.
-    """
-    used = np.full(visible.shape[0], -1, np.int64)
-    rows = np.flatnonzero(bad)
-    points = movers[rows]
-    tol = np.broadcast_to(tolerance_px, bad.shape)[rows]
-    for j in range(alternatives_xy.shape[0]):
-        open_ = used[points] < 0
-        if not open_.any():
-            break
-        alt = alternatives_xy[j, points]
-        # NaN (no alternative) compares False: the point stays open
-        ok = open_ & (np.linalg.norm(alt - expected_xy[rows], axis=1) <= tol)
-        used[points[ok]] = j
-    visible[points[used[points] < 0]] = False
-    return used
+        bad = departs_from_local_motion(prev_xy, curr_xy, state.step_affine, shape_hw=state.shape_hw,
+                                        coherence_px=self.coherence_px, sigma_px=self.sigma_px,
+                                        relative=self.relative)
+        visible[movers[bad]] = False
 
 
 # ------------------------------------------------------------------------------------------------ guesses

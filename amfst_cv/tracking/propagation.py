@@ -27,7 +27,7 @@ import cv2 as cv
 import numpy as np
 
 __all__ = ["fit_scene_affine", "propagate_hidden", "departs_from_affine", "residual_field",
-           "departs_from_local_motion", "local_motion_test"]
+           "departs_from_local_motion"]
 
 #: Fewer visible movers than this and the affine fit is not trusted (the guess is held).
 MIN_MOVERS = 6
@@ -214,8 +214,7 @@ def departs_from_local_motion(prev_xy: np.ndarray, curr_xy: np.ndarray, affine: 
     (:func:`residual_field`, a Gaussian of ``sigma_px``), so parallax, a
     non-rigid scene or breathing is expected motion, while a point dragged by
     an instrument across still tissue is not. Robust in two passes: the field
-    is computed again without the points the first pass flagged
-    (:func:`local_motion_test` gives the expectation too).
+    is computed again without the points the first pass flagged.
 
     Parameters
     ----------
@@ -237,40 +236,10 @@ def departs_from_local_motion(prev_xy: np.ndarray, curr_xy: np.ndarray, affine: 
     numpy.ndarray, shape (M,), bool
         True = incoherent.
     """
-    return local_motion_test(prev_xy, curr_xy, affine, shape_hw=shape_hw, coherence_px=coherence_px,
-                             sigma_px=sigma_px, relative=relative)[0]
-
-
-def local_motion_test(prev_xy: np.ndarray, curr_xy: np.ndarray, affine: np.ndarray | None, *,
-                      shape_hw: tuple[int, int], coherence_px: float, sigma_px: float,
-                      relative: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`departs_from_local_motion`, with where each point was expected and how far it may depart.
-
-    ``expected(p) = A x_{t-1}(p) + field(p)`` and
-    ``tolerance(p) = coherence_px + relative * ||field(p)||``, the field of the
-    second pass (the movers the first pass kept); a point is incoherent when
-    ``||x_t(p) - expected(p)|| > tolerance(p)``. Another answer for a point can
-    be tested against the same two (the tracker's ``coherence_fallback``).
-
-    Parameters
-    ----------
-    prev_xy, curr_xy, affine, shape_hw, coherence_px, sigma_px, relative
-        As :func:`departs_from_local_motion`.
-
-    Returns
-    -------
-    bad : numpy.ndarray, shape (M,), bool
-        True = incoherent.
-    expected_xy : numpy.ndarray, shape (M, 2), float32, pixels
-        Where the neighbourhood puts each point at ``t`` (``curr_xy`` when ``affine`` is None).
-    tolerance_px : numpy.ndarray, shape (M,), float32, pixels
-        Allowed departure from ``expected_xy`` (inf when ``affine`` is None).
-    """
     m = prev_xy.shape[0]
     if affine is None or m < MIN_MOVERS:
-        return (np.zeros(m, bool), np.asarray(curr_xy, np.float32).copy(), np.full(m, np.inf, np.float32))
-    moved = prev_xy @ affine[:, :2].T + affine[:, 2]
-    residual = (curr_xy - moved).astype(np.float32)
+        return np.zeros(m, bool)
+    residual = (curr_xy - (prev_xy @ affine[:, :2].T + affine[:, 2])).astype(np.float32)
     keep = np.ones(m, bool)
     bad = np.zeros(m, bool)
     for _ in range(2):
@@ -280,4 +249,4 @@ def local_motion_test(prev_xy: np.ndarray, curr_xy: np.ndarray, affine: np.ndarr
         if bad.all():
             break
         keep = ~bad
-    return bad, (moved + field).astype(np.float32), tolerance.astype(np.float32)
+    return bad

@@ -64,7 +64,6 @@ __all__ = [
     "implausible_restores",
     "agreeing_candidates",
     "best_candidate",
-    "ranked_candidates",
     "amfst_objective_matrix",
     "amfst_choose_frames",
 ]
@@ -289,31 +288,6 @@ def best_candidate(score: np.ndarray, excluded: np.ndarray, rows: Sequence[int] 
     pick = np.argmin(masked, axis=0)
     best = np.take_along_axis(masked, pick[None], axis=0)[0]
     return rows[pick], best.astype(np.float32)
-
-
-def ranked_candidates(score: np.ndarray, eligible: np.ndarray) -> np.ndarray:
-    """Per point, the eligible candidate rows from the lowest score up; ``-1`` past the last eligible one.
-
-    Parameters
-    ----------
-    score : numpy.ndarray, shape (F, N), float32
-        What is compared (``E`` or the chained score).
-    eligible : numpy.ndarray, shape (F, N), bool
-        Which candidates may answer for each point.
-
-    Returns
-    -------
-    numpy.ndarray, shape (F, N), int64
-        ``ranked[j, p]``: the row with the ``j``-th lowest score among point
-        ``p``'s eligible rows (ties: the first listed row, as
-        :func:`best_candidate`), ``-1`` for ``j`` at or past their number.
-    """
-    if score.shape != eligible.shape:
-        raise ValueError(f"score {score.shape} and eligible {eligible.shape} must have the same shape")
-    order = np.argsort(np.where(eligible, score, np.inf), axis=0, kind="stable")
-    ranked = order.astype(np.int64)
-    ranked[np.arange(score.shape[0])[:, None] >= eligible.sum(axis=0)[None, :]] = -1
-    return ranked
 
 
 def amfst_objective_matrix(score: np.ndarray, excluded: np.ndarray, occluded: np.ndarray,

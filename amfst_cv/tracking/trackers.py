@@ -69,7 +69,7 @@ from .prior import ConstantVelocityKalman
 from .propagation import MIN_MOVERS
 from .selection import (agreeing_candidates, amfst_choose_frames, amfst_objective_matrix, best_candidate, cover_pins,
                         excluded_candidates, implausible_restores, log_spaced_pins, mfst_candidate_frames,
-                        mfst_reach_frames, occlusion_rule, ranked_candidates)
+                        mfst_reach_frames, occlusion_rule)
 from .state import PreparedFrame, SequenceState, Step
 from .timed_flow import TimedFlow
 
@@ -273,11 +273,7 @@ class Tracker:
         chosen_xy = preds[rows, cols]
         visible = ~occluded & ~excluded[rows, cols] & (chosen_epe <= self.config.tau_px)
         self.state.step_affine = None  # the frame's scene motion, fitted once and shared with the guess
-        if self.config.coherence_fallback and len(candidates) > 1:
-            rows = self._coherent_rows(rows, preds, epe, score, excluded, candidates, reliable, visible, chosen_xy)
-            chosen_epe, chosen_xy = epe[rows, cols], preds[rows, cols]
-        else:
-            self.coherence.apply(self.state, visible, chosen_xy)
+        self.coherence.apply(self.state, visible, chosen_xy)
         visible &= ~self._drifting(visible, chosen_xy, from_query_t)
 
         # 4. move the visible points, hold the others, measure C_t, remember the frame
@@ -388,38 +384,6 @@ class Tracker:
             np.linalg.norm(second - guess, axis=1) > self.config.second_guess_px)
         second[~differs] = np.nan
         return second
-
-    def _coherent_rows(self, rows: np.ndarray, preds: np.ndarray, epe: np.ndarray, score: np.ndarray,
-                       excluded: np.ndarray, candidates: list[int], reliable: Sequence[int], visible: np.ndarray,
-                       chosen_xy: np.ndarray) -> np.ndarray:
-        """The coherence filter with ``coherence_fallback``: a departing pick gives way to the next passing one.
-
-        The alternatives of each point are its other candidates that pass
-        (not excluded, ``E <= tau_px``) and may answer (:meth:`_answer_rows`), by
-        score; the filter takes the first that moves with the neighbourhood,
-        else hides the point (``visible`` is cleared in place). Returns the rows
-        the points answer from (N,) int64.
-        """
-        cols = np.arange(rows.shape[0])
-        eligible = ~excluded & (epe <= self.config.tau_px)
-        allowed = self._answer_rows(candidates, reliable)
-        if allowed is not None:
-            eligible &= np.isin(np.arange(len(candidates)), allowed)[:, None]
-        eligible[rows, cols] = False  # the pick itself is not its own alternative
-        alt_rows = ranked_candidates(score, eligible)[:-1]  # at most F - 1 others
-        alternatives = preds[np.maximum(alt_rows, 0), cols]
-        alternatives[alt_rows < 0] = np.nan
-        used = self.coherence.apply(self.state, visible, chosen_xy, alternatives)
-        if used is None:
-            return rows
-        took = np.flatnonzero(used >= 0)
-        rows = rows.copy()
-        rows[took] = alt_rows[used[took], took]
-        return rows
-
-    def _answer_rows(self, candidates: list[int], reliable: Sequence[int]) -> list[int] | None:
-        """Rows of ``candidates`` a visible point may answer from (None: all of them)."""
-        return None
 
     def _measured_map(self, chained: np.ndarray, positions: np.ndarray, visible: np.ndarray) -> np.ndarray:
         """``C_t`` fitted to the visible points (``measured_map``), else the chained ``G_t C_{t-1}``."""
@@ -704,9 +668,6 @@ class AMFSTTracker(Tracker):
         rows, _ = best_candidate(score, excluded, None if self.config.assign_from == "all" else chosen_rows)
         self._reliable = [candidates[r] for r in chosen_rows]
         return rows, tuple(self._reliable)
-
-    def _answer_rows(self, candidates, reliable):
-        return None if self.config.assign_from == "all" else [candidates.index(f) for f in reliable]
 
     def _keep_frames(self, t, reliable):
         return set(reliable) | {t}
