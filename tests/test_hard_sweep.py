@@ -105,3 +105,36 @@ def test_unknown_or_negative_knob_is_refused(hs):
         hs.apply_overrides(params, {"zooom": 1.2})
     with pytest.raises(ValueError, match=">= 0"):
         hs.apply_overrides(params, {"smoke": -0.1})
+
+
+def _finished_sweep(path, conditions, *, complete=True, size=384):
+    """A hard_sweep.json as a finished run writes it, with one seed and one tracker."""
+    import json
+    runs = [{"condition": c, "severity": s, "seed": SEED, "tracker": "amfst4", "d_avg": 100.0 - 5 * i,
+             "occ_mee_px": 1.0, "false_hidden_pct": float(i), "track_s": 1.0}
+            for c, (_, severities, _) in conditions.items() for i, s in enumerate(severities)]
+    doc = {"config": {}, "frames": 150, "size": size, "trackers": ["amfst4"], "seed0": SEED, "metrics": "m",
+           "seeds": 1, "base": {}, "conditions": conditions, "clips": [], "runs": runs, "complete": complete}
+    path.write_text(json.dumps(doc))
+    return path
+
+
+def test_replot_merges_two_halves_and_refuses_mismatched_ones(hs, tmp_path, capsys):
+    import json
+    names = list(hs.CONDITIONS)
+    a = _finished_sweep(tmp_path / "a.json", {c: hs.CONDITIONS[c] for c in names[:2]})
+    b = _finished_sweep(tmp_path / "b.json", {c: hs.CONDITIONS[c] for c in names[2:4]})
+    assert hs.main(["--out", str(tmp_path / "out"), "--replot", str(a), str(b)]) == 0
+    merged = json.loads((tmp_path / "out" / "hard_sweep.json").read_text())
+    assert list(merged["conditions"]) == names[:4] and merged["complete"]
+    assert len(merged["runs"]) == sum(len(hs.CONDITIONS[c][1]) for c in names[:4])
+    assert (tmp_path / "out" / "hard_sweep.png").stat().st_size > 10_000
+    assert f"| {names[3]} | amfst4 |" in capsys.readouterr().out
+    with pytest.raises(SystemExit, match="more than one file"):
+        hs.main(["--out", str(tmp_path / "out"), "--replot", str(a), str(a)])
+    c = _finished_sweep(tmp_path / "c.json", {names[4]: hs.CONDITIONS[names[4]]}, size=256)
+    with pytest.raises(SystemExit, match="size differ"):
+        hs.main(["--out", str(tmp_path / "out"), "--replot", str(a), str(c)])
+    d = _finished_sweep(tmp_path / "d.json", {names[4]: hs.CONDITIONS[names[4]]}, complete=False)
+    with pytest.raises(SystemExit, match="did not finish"):
+        hs.main(["--out", str(tmp_path / "out"), "--replot", str(a), str(d)])

@@ -28,6 +28,7 @@ Usage::
         [--trackers chain mfst4 mfst7 amfst4 amfst7] [--set KEY=VALUE ...] [--override KNOB=VALUE ...]
         [--frames 150] [--size 384]
     python tools/hard_sweep.py --out /tmp/hs --noise-seeds 5 [--seed0 500]   # stability of the full hard clip
+    python tools/hard_sweep.py --out /tmp/hs --replot /tmp/hs_a/hard_sweep.json /tmp/hs_b/hard_sweep.json
 """
 from __future__ import annotations
 
@@ -352,8 +353,13 @@ def main(argv=None) -> int:
     p.add_argument("--size", type=int, default=384, help="frame side, px")
     p.add_argument("--noise-seeds", type=int, default=0, metavar="N",
                    help="stability check instead: seed0's clip with N sensor noises")
+    p.add_argument("--replot", nargs="+", type=Path, default=[], metavar="JSON",
+                   help="render nothing: merge finished hard_sweep.json files (e.g. two halves run side by side) "
+                        "into --out's JSON, PNG and table")
     args = p.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
+    if args.replot:
+        return _replot(args.replot, args.out)
     config = parse_settings(args.config)
     knobs = parse_settings(args.override, what="--override")
     try:  # a wrong knob ends the tool before anything is rendered
@@ -415,6 +421,35 @@ def _noise_mode(args, config: dict, knobs: dict, score, meta: dict) -> int:
     for spec in args.trackers:
         d = [r["d_avg"] for r in rows if r["tracker"] == spec]
         print(f"| {spec} | " + " | ".join(f"{v:.1f}" for v in d) + f" | {max(d) - min(d):.1f} |")
+    return 0
+
+
+def _replot(paths: list, out: Path) -> int:
+    """Merge complete sweeps run with the same settings into one hard_sweep.json, .png and table."""
+    docs = []
+    for path in paths:
+        try:
+            doc = json.loads(Path(path).read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            raise SystemExit(f"--replot {path}: {exc}") from None
+        if not doc.get("complete"):
+            raise SystemExit(f"--replot {path}: the sweep did not finish (complete is not true)")
+        docs.append(doc)
+    same = ("config", "frames", "size", "trackers", "seed0", "seeds", "base")
+    for path, doc in zip(paths[1:], docs[1:]):
+        differs = [k for k in same if doc.get(k) != docs[0].get(k)]
+        if differs:
+            raise SystemExit(f"--replot {path}: not run like {paths[0]} ({', '.join(differs)} differ)")
+    conditions = [c for doc in docs for c in doc["conditions"]]
+    if len(set(conditions)) != len(conditions):
+        raise SystemExit("--replot: a condition is in more than one file")
+    merged = {**{k: docs[0][k] for k in ("config", "frames", "size", "trackers", "seed0", "metrics", "seeds", "base")},
+              "conditions": {c: doc["conditions"][c] for doc in docs for c in doc["conditions"]},
+              "clips": [c for doc in docs for c in doc["clips"]], "runs": [r for doc in docs for r in doc["runs"]],
+              "complete": True, "merged_from": [str(p) for p in paths]}
+    _save(out / "hard_sweep.json", merged)
+    _plot(merged["runs"], conditions, merged["trackers"], out / "hard_sweep.png", table=CONDITIONS)
+    print_table(merged["runs"], conditions, merged["trackers"], table=CONDITIONS)
     return 0
 
 
