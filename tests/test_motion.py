@@ -130,30 +130,6 @@ def test_residual_field_reproduces_a_constant_field_and_fades_far_away():
     np.testing.assert_allclose(field[2], [0.0, 0.0], atol=1e-6)
 
 
-def test_residual_field_plane_is_unbiased_beside_its_sources():
-    """Departures that change linearly across the view, sources on one side of the queries: the local mean is
-    pulled towards the sources' mean, the local plane is not (within 0.5 px at 5-30 px beyond the last source)."""
-    rng = np.random.default_rng(0)
-    src = rng.uniform([100, 100], [300, 400], (300, 2)).astype(np.float32)   # no source right of x = 300
-
-    def departure(p):
-        return np.stack([0.1 * (p[:, 0] - 200), 0.05 * (p[:, 1] - 250) + 3.0], axis=1)
-
-    q = np.float32([[305, 250], [330, 380], [200, 250]])
-    kw = dict(shape_hw=(512, 640), sigma_px=40.0)
-    mean, density = residual_field(src, departure(src).astype(np.float32), q, **kw)
-    plane, density1 = residual_field(src, departure(src).astype(np.float32), q, order=1, **kw)
-    miss_mean = np.linalg.norm(mean - departure(q), axis=1)
-    miss_plane = np.linalg.norm(plane - departure(q), axis=1)
-    assert miss_mean[:2].min() > 3.0 and miss_plane[:2].max() < 0.5
-    assert miss_plane[2] < 0.1 and miss_mean[2] < 1.0                 # inside the sources both hold
-    np.testing.assert_allclose(density, density1, rtol=1e-5)           # the same support
-    one, _ = residual_field(src[:1], np.float32([[2.0, -1.0]]), q[:1], order=1, **kw)
-    np.testing.assert_allclose(one, [[2.0, -1.0]], atol=1e-4)          # a single source: the ridge gives its value
-    with pytest.raises(ValueError, match="order must be 0 or 1"):
-        residual_field(src, departure(src).astype(np.float32), q, order=2, **kw)
-
-
 def test_local_coherence_accepts_parallax_but_flags_a_drag():
     """Motion that varies smoothly across the view (parallax) is not a drag; a cluster moving alone is."""
     rng = np.random.default_rng(1)

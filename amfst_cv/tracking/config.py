@@ -61,14 +61,6 @@ class TrackerConfig(Config):
         Neighbourhood Gaussian scale and RANSAC threshold of the guesses, pixels.
     guess_min_support : float
         Gaussian weight of visible neighbours an ``anchored`` guess needs.
-    guess_field : {"mean", "plane"}
-        The visible points' departures from ``C_t`` around a point, which the
-        ``anchored`` guess, the second guess and the drift gate add to
-        ``C_t q_p``: their Gaussian-weighted local mean, or a locally weighted
-        plane fit (:func:`~amfst_cv.tracking.propagation.residual_field`), which
-        is not biased where the departures change across the neighbourhood and
-        the visible neighbours lie on one side (next to an instrument, at the
-        edge of the view).
     coherence_px : float
         MFST/A-MFST (0 = off): a visible point whose step departs from the
         scene's motion by more than this is hidden, catching points dragged by
@@ -170,7 +162,6 @@ class TrackerConfig(Config):
     guess_sigma_px: float = 40.0
     guess_ransac_px: float = 3.0
     guess_min_support: float = 1.0
-    guess_field: str = "mean"
     coherence_px: float = 3.0
     coherence_model: str = "local"
     coherence_sigma_px: float = 40.0
@@ -207,7 +198,6 @@ class TrackerConfig(Config):
         check_positive(owner, "guess_sigma_px", self.guess_sigma_px)
         check_positive(owner, "guess_ransac_px", self.guess_ransac_px)
         check_positive(owner, "guess_min_support", self.guess_min_support)
-        check_choice(owner, "guess_field", self.guess_field, ("mean", "plane"))
         check_positive(owner, "coherence_px", self.coherence_px, allow_zero=True)
         check_choice(owner, "coherence_model", self.coherence_model, ("local", "affine"))
         check_positive(owner, "coherence_sigma_px", self.coherence_sigma_px)
@@ -231,11 +221,6 @@ class TrackerConfig(Config):
         check_positive(owner, "restore_gate_px", self.restore_gate_px, allow_zero=True)
         check_positive(owner, "restore_agree_px", self.restore_agree_px, allow_zero=True)
         check_positive(owner, "drift_gate_px", self.drift_gate_px, allow_zero=True)
-
-    @property
-    def field_order(self) -> int:
-        """``guess_field`` as the ``order`` of :func:`~amfst_cv.tracking.propagation.residual_field`."""
-        return 1 if self.guess_field == "plane" else 0
 
     def kalman_config(self) -> KalmanPriorConfig:
         """The :class:`~amfst_cv.tracking.prior.KalmanPriorConfig` of the ``prior_*`` fields."""

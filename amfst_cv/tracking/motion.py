@@ -463,7 +463,7 @@ def apply_motion(matrix: np.ndarray, pts_xy: np.ndarray) -> np.ndarray:
 
 def anchored_estimate(query_xy: np.ndarray, positions_xy: np.ndarray, visible: np.ndarray, at: np.ndarray, *,
                       measured_map: np.ndarray, target_map: np.ndarray | None = None, shape_hw: tuple[int, int],
-                      sigma_px: float, order: int = 0) -> tuple[np.ndarray, np.ndarray]:
+                      sigma_px: float) -> tuple[np.ndarray, np.ndarray]:
     """Where the visible neighbourhood puts the points ``at``: ``C' q_p + field(q_p)``.
 
     ``field`` is the Gaussian-weighted mean, around ``q_p`` in the query frame, of the
@@ -487,9 +487,6 @@ def anchored_estimate(query_xy: np.ndarray, positions_xy: np.ndarray, visible: n
     shape_hw : (int, int), keyword-only
     sigma_px : float, keyword-only
         Gaussian scale of the neighbourhood, pixels.
-    order : {0, 1}, keyword-only
-        The field as a local mean (0) or a local plane (1) of the departures
-        (:func:`~amfst_cv.tracking.propagation.residual_field`).
 
     Returns
     -------
@@ -499,7 +496,7 @@ def anchored_estimate(query_xy: np.ndarray, positions_xy: np.ndarray, visible: n
     """
     base = apply_motion(measured_map, query_xy)
     field, support = residual_field(query_xy[visible], positions_xy[visible] - base[visible], query_xy[at],
-                                    shape_hw=shape_hw, sigma_px=sigma_px, order=order)
+                                    shape_hw=shape_hw, sigma_px=sigma_px)
     target = base if target_map is None else apply_motion(target_map, query_xy)
     return target[at] + field, support
 

@@ -191,20 +191,15 @@ class NeighbourGuess:
         RANSAC threshold of the scene affine when the coherence filter did not fit one, pixels.
     min_support : float
         Total Gaussian weight of visible neighbours an anchored guess needs.
-    field_order : {0, 1}
-        The anchored guess's field of departures as a local mean or a local plane
-        (:func:`~amfst_cv.tracking.propagation.residual_field`).
     """
 
     moves_hidden = True
 
-    def __init__(self, *, anchored: bool, sigma_px: float, ransac_px: float, min_support: float,
-                 field_order: int = 0) -> None:
+    def __init__(self, *, anchored: bool, sigma_px: float, ransac_px: float, min_support: float) -> None:
         self.anchored = anchored
         self.sigma_px = sigma_px
         self.ransac_px = ransac_px
         self.min_support = min_support
-        self.field_order = field_order
 
     def next_guess(self, state, positions, visible, from_query_t):
         guess = np.where(visible[:, None], positions, state.guess).astype(np.float32)
@@ -215,7 +210,7 @@ class NeighbourGuess:
             hid = np.flatnonzero(hidden)
             estimate, support = anchored_estimate(
                 state.query, positions, visible, hid, measured_map=IDENTITY if from_query_t is None else from_query_t,
-                shape_hw=state.shape_hw, sigma_px=self.sigma_px, order=self.field_order)
+                shape_hw=state.shape_hw, sigma_px=self.sigma_px)
             ok = support >= self.min_support
             guess[hid[ok]] = estimate[ok]
             hidden = hidden.copy()
@@ -265,8 +260,7 @@ def parts_from_config(config: TrackerConfig, *, baseline: bool = False) -> dict[
         guess = LatestGuess()
     else:
         guess = NeighbourGuess(anchored=config.initial_guess == "anchored", sigma_px=config.guess_sigma_px,
-                               ransac_px=config.guess_ransac_px, min_support=config.guess_min_support,
-                               field_order=config.field_order)
+                               ransac_px=config.guess_ransac_px, min_support=config.guess_min_support)
     if baseline or config.coherence_px <= 0:
         coherence: object = NoCoherence()
     elif config.coherence_model == "local":

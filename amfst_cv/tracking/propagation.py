@@ -136,7 +136,7 @@ def propagate_hidden(prev_xy: np.ndarray, curr_xy: np.ndarray, movers: np.ndarra
 
 
 def residual_field(src_xy: np.ndarray, residual_xy: np.ndarray, query_xy: np.ndarray, *, shape_hw: tuple[int, int],
-                   sigma_px: float, cell_px: float | None = None, order: int = 0) -> tuple[np.ndarray, np.ndarray]:
+                   sigma_px: float, cell_px: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Gaussian-weighted local mean of residual vectors, sampled at query points, in time linear in points.
 
     Normalised convolution on a coarse grid: the residuals ``r_j`` at ``s_j``
@@ -148,16 +148,6 @@ def residual_field(src_xy: np.ndarray, residual_xy: np.ndarray, query_xy: np.nda
 
     No point-to-point distance is formed, so the cost is ``O(M + K + cells)``
     for ``M`` sources and ``K`` queries (100 000 points cost what 1000 do per point).
-
-    ``order=1`` fits a plane instead of a constant (locally weighted linear
-    regression, the same Gaussian weights): ``field(q) = a`` where
-    ``(a, b) = argmin sum_j w_j ||r_j - a - b (s_j - q)||^2``, from the blurred
-    moments of ``1, s, s s^T, r, r s^T``. The local mean is biased wherever the
-    residuals change across the neighbourhood and the sources lie on one side of
-    ``q`` (an image border, the edge of a covered region, a zoom the global map
-    misses); the plane is not, to first order (Cleveland 1979). The slope is
-    shrunk towards 0 (ridge ``FIELD_SLOPE_RIDGE`` in units of ``sigma_px``) so
-    that sources along a line, or a single one, give the local mean.
 
     Parameters
     ----------
@@ -171,8 +161,6 @@ def residual_field(src_xy: np.ndarray, residual_xy: np.ndarray, query_xy: np.nda
         Gaussian scale, pixels.
     cell_px : float, optional, keyword-only
         Grid cell side, pixels.
-    order : {0, 1}, keyword-only
-        Local mean (0) or local plane (1).
 
     Returns
     -------
@@ -182,14 +170,9 @@ def residual_field(src_xy: np.ndarray, residual_xy: np.ndarray, query_xy: np.nda
         Blurred source density at each query (about the number of sources
         within one ``sigma_px``); small means the field is a guess.
     """
-    if order not in (0, 1):
-        raise ValueError(f"order must be 0 or 1, got {order!r}")
     k = query_xy.shape[0]
     if k == 0 or src_xy.shape[0] == 0:
         return np.zeros((k, 2), np.float32), np.zeros(k, np.float32)
-    if order == 1:
-        return _local_plane_field(src_xy, residual_xy, query_xy, shape_hw=shape_hw, sigma_px=sigma_px,
-                                  cell_px=cell_px)
     cell = float(cell_px) if cell_px else max(1.0, sigma_px / 2.0)
     h, w = shape_hw
     gh, gw = int(np.ceil(h / cell)) + 1, int(np.ceil(w / cell)) + 1
@@ -218,63 +201,6 @@ def residual_field(src_xy: np.ndarray, residual_xy: np.ndarray, query_xy: np.nda
     floor = 1e-3 / (2.0 * np.pi * (sigma_px / cell) ** 2)
     field = np.where(weight[:, None] > floor, sampled[:, :2] / np.maximum(weight, floor)[:, None], 0.0)
     density = weight * (2.0 * np.pi * (sigma_px / cell) ** 2)
-    return field.astype(np.float32), density.astype(np.float32)
-
-
-#: Ridge on the local plane's slope (:func:`residual_field` ``order=1``), as a share of the Gaussian
-#: weight, in coordinates of ``sigma_px``: a full Gaussian neighbourhood has second moments of about 1.
-FIELD_SLOPE_RIDGE = 0.03
-
-
-def _local_plane_field(src_xy, residual_xy, query_xy, *, shape_hw, sigma_px, cell_px):
-    """:func:`residual_field` with ``order=1`` (same grid, blur and bilinear sampling; float64 moments)."""
-    k = query_xy.shape[0]
-    cell = float(cell_px) if cell_px else max(1.0, sigma_px / 2.0)
-    h, w = shape_hw
-    gh, gw = int(np.ceil(h / cell)) + 1, int(np.ceil(w / cell)) + 1
-    src = np.asarray(src_xy, np.float64)
-    res = np.asarray(residual_xy, np.float64)
-    # positions in units of sigma about the image centre: moments of order 2 stay near 1 per neighbour
-    origin = np.array([w / 2.0, h / 2.0])
-    u = (src - origin) / sigma_px
-    cx = np.clip(np.rint(src[:, 0] / cell), 0, gw - 1).astype(np.intp)
-    cy = np.clip(np.rint(src[:, 1] / cell), 0, gh - 1).astype(np.intp)
-    flat = cy * gw + cx
-    ux, uy, rx, ry = u[:, 0], u[:, 1], res[:, 0], res[:, 1]
-    # channels: 1, ux, uy, ux^2, ux uy, uy^2, rx, rx ux, rx uy, ry, ry ux, ry uy
-    weights = (None, ux, uy, ux * ux, ux * uy, uy * uy, rx, rx * ux, rx * uy, ry, ry * ux, ry * uy)
-    grid = np.stack([np.bincount(flat, weights=wt, minlength=gh * gw).astype(np.float64) for wt in weights], axis=1)
-    grid = cv.GaussianBlur(grid.reshape(gh, gw, len(weights)), (0, 0), sigma_px / cell, borderType=cv.BORDER_CONSTANT)
-    q = np.asarray(query_xy, np.float64)
-    gx = np.clip(q[:, 0] / cell, 0.0, gw - 1.0)
-    gy = np.clip(q[:, 1] / cell, 0.0, gh - 1.0)
-    x0 = np.minimum(gx.astype(np.intp), gw - 2) if gw > 1 else np.zeros(k, np.intp)
-    y0 = np.minimum(gy.astype(np.intp), gh - 2) if gh > 1 else np.zeros(k, np.intp)
-    fx = (gx - x0)[:, None]
-    fy = (gy - y0)[:, None]
-    x1 = np.minimum(x0 + 1, gw - 1)
-    y1 = np.minimum(y0 + 1, gh - 1)
-    m = ((grid[y0, x0] * (1 - fx) + grid[y0, x1] * fx) * (1 - fy)
-         + (grid[y1, x0] * (1 - fx) + grid[y1, x1] * fx) * fy)
-    s0, sx, sy, sxx, sxy, syy = (m[:, i] for i in range(6))
-    # the moments about the query point: sum w (u - u_q) ... (the regression's intercept is then the field at q)
-    qx, qy = ((q - origin) / sigma_px).T
-    dx, dy = sx - qx * s0, sy - qy * s0
-    dxx = sxx - 2 * qx * sx + qx * qx * s0
-    dxy = sxy - qx * sy - qy * sx + qx * qy * s0
-    dyy = syy - 2 * qy * sy + qy * qy * s0
-    normal = np.empty((k, 3, 3))
-    normal[:, 0] = np.stack([s0, dx, dy], 1)
-    normal[:, 1] = np.stack([dx, dxx + FIELD_SLOPE_RIDGE * s0, dxy], 1)
-    normal[:, 2] = np.stack([dy, dxy, dyy + FIELD_SLOPE_RIDGE * s0], 1)
-    rhs = np.stack([np.stack([m[:, c], m[:, c + 1] - qx * m[:, c], m[:, c + 2] - qy * m[:, c]], 1)
-                    for c in (6, 9)], axis=2)  # (K, 3, 2): one column per residual component
-    floor = 1e-3 / (2.0 * np.pi * (sigma_px / cell) ** 2)
-    ok = s0 > floor
-    field = np.zeros((k, 2))
-    if ok.any():
-        field[ok] = np.linalg.solve(normal[ok], rhs[ok])[:, 0, :]
-    density = s0 * (2.0 * np.pi * (sigma_px / cell) ** 2)
     return field.astype(np.float32), density.astype(np.float32)
 
 

@@ -379,8 +379,7 @@ class Tracker:
             return None
         second, support = anchored_estimate(state.query, state.positions, visible, np.arange(len(visible)),
                                             measured_map=state.from_query[t - 1], target_map=from_query_t,
-                                            shape_hw=state.shape_hw, sigma_px=self.config.guess_sigma_px,
-                                            order=self.config.field_order)
+                                            shape_hw=state.shape_hw, sigma_px=self.config.guess_sigma_px)
         differs = (support >= self.config.guess_min_support) & (
             np.linalg.norm(second - guess, axis=1) > self.config.second_guess_px)
         second[~differs] = np.nan
@@ -477,8 +476,7 @@ class Tracker:
             return flagged
         idx = np.flatnonzero(visible)
         estimate, support = anchored_estimate(self.state.query, chosen_xy, visible, idx, measured_map=from_query_t,
-                                              shape_hw=self.state.shape_hw, sigma_px=self.config.guess_sigma_px,
-                                              order=self.config.field_order)
+                                              shape_hw=self.state.shape_hw, sigma_px=self.config.guess_sigma_px)
         far = np.linalg.norm(chosen_xy[idx] - estimate, axis=1) > limit_px
         flagged[idx[far & (support >= self.config.guess_min_support)]] = True
         return flagged
