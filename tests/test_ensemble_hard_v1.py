@@ -1,21 +1,16 @@
 """tools/ensemble_hard_v1.py: per-clip means over runs and the equal-k comparison on them."""
 from __future__ import annotations
 
-import importlib.util
 import json
-from pathlib import Path
 
 import pytest
 
-REPO_ROOT = Path(__file__).resolve().parents[1]
+from tool_modules import load_tool
 
 
 @pytest.fixture(scope="module")
 def tool():
-    spec = importlib.util.spec_from_file_location("ensemble_hard_v1", REPO_ROOT / "tools" / "ensemble_hard_v1.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_tool("ensemble_hard_v1")
 
 
 def _run(path, scores):

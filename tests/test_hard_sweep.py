@@ -1,12 +1,13 @@
 """tools/hard_sweep.py: the hard_v1-style clips' severity knobs do what they claim (tiny clips, a few seconds)."""
 from __future__ import annotations
 
-import importlib.util
 import os
 from pathlib import Path
 
 import numpy as np
 import pytest
+
+from tool_modules import load_tool
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 MAKE_HARD = REPO_ROOT.parent / "shared" / "bench" / "hard_v1" / "make_hard.py"
@@ -22,10 +23,7 @@ def hs():
         pytest.skip(f"needs the third-party hard_v1 generator {MAKE_HARD} (absent in a fresh clone)")
     if not CHOLEC_FRAMES.is_dir():
         pytest.skip(f"needs the third-party CholecSeg8k frames {CHOLEC_FRAMES} (absent in a fresh clone)")
-    spec = importlib.util.spec_from_file_location("hard_sweep", REPO_ROOT / "tools" / "hard_sweep.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_tool("hard_sweep")
 
 
 @pytest.fixture(scope="module")

@@ -1,24 +1,17 @@
 """tools/trace_point.py: one point followed through a tracker on a small synthetic clip in hard_v1's layout."""
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import cv2 as cv
 import numpy as np
 import pytest
 
 from amfst_cv.synth import SynthConfig, SyntheticClip
-
-REPO_ROOT = Path(__file__).resolve().parents[1]
+from tool_modules import load_tool
 
 
 @pytest.fixture(scope="module")
 def tool():
-    spec = importlib.util.spec_from_file_location("trace_point", REPO_ROOT / "tools" / "trace_point.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_tool("trace_point")
 
 
 @pytest.fixture(scope="module")
