@@ -435,7 +435,7 @@ def _replot(paths: list, out: Path) -> int:
         if not doc.get("complete"):
             raise SystemExit(f"--replot {path}: the sweep did not finish (complete is not true)")
         docs.append(doc)
-    same = ("config", "frames", "size", "trackers", "seed0", "seeds", "base")
+    same = ("config", "frames", "size", "trackers", "seed0", "seeds", "base")  # how a sweep was run
     for path, doc in zip(paths[1:], docs[1:]):
         differs = [k for k in same if doc.get(k) != docs[0].get(k)]
         if differs:
@@ -443,7 +443,7 @@ def _replot(paths: list, out: Path) -> int:
     conditions = [c for doc in docs for c in doc["conditions"]]
     if len(set(conditions)) != len(conditions):
         raise SystemExit("--replot: a condition is in more than one file")
-    merged = {**{k: docs[0][k] for k in ("config", "frames", "size", "trackers", "seed0", "metrics", "seeds", "base")},
+    merged = {**{k: docs[0][k] for k in (*same, "metrics")},
               "conditions": {c: doc["conditions"][c] for doc in docs for c in doc["conditions"]},
               "clips": [c for doc in docs for c in doc["clips"]], "runs": [r for doc in docs for r in doc["runs"]],
               "complete": True, "merged_from": [str(p) for p in paths]}
