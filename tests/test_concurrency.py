@@ -1,10 +1,16 @@
 """Concurrent candidate flow calls (``workers > 1``) give the same steps as the sequential path, bit for bit."""
 import os
+import threading
+import time
 
 import numpy as np
 import pytest
 
+from amfst_cv.flow.base import usable_cpus
+from amfst_cv.flow.lk import PyrLKFlow
+from amfst_cv import pipeline
 from amfst_cv.tracking import TrackerConfig, tracker_from_spec
+from amfst_cv.tracking.timed_flow import TimedFlow
 from amfst_cv.pipeline import iter_steps
 from scenes import occluder_clip, textured_points
 
@@ -108,3 +114,85 @@ def test_bundled_sparse_flow_concurrent_equals_sequential():
         finally:
             tracker.close()
     assert_same_steps(steps[1], steps[2])
+
+
+def _direct_steps(spec, clip, config):
+    """Steps of ``tracker.track(frame)`` called frame by frame (the frame prepared inside the step)."""
+    frames, _masks, query = clip
+    with tracker_from_spec(spec, config=config) as tracker:
+        tracker.init(frames[0], query)
+        return [tracker.track(frame) for frame in frames[1:]]
+
+
+@pytest.mark.parametrize("spec", ["chain", "amfst4"])
+@pytest.mark.parametrize("overlap", [True, False])
+def test_track_prepares_the_frame_as_the_pipeline_does(clip, spec, overlap):
+    """``track`` without ``prepared`` (features beside the motion estimate, or after it) gives the steps of
+    the pipeline's prefetch, whose frames are prepared ahead with the previous frame by ``prepare_frame``."""
+    frames, _masks, query = clip
+    direct = _direct_steps(spec, clip, TrackerConfig(overlap_prepare=overlap))
+    with tracker_from_spec(spec) as tracker:
+        ahead = [r.step for r in pipeline.run(frames, query, tracker, prefetch=2)]
+    assert_same_steps(ahead[1:], direct)
+
+
+class _RecordingLK(PyrLKFlow):
+    """LK that records the thread each ``prepare`` ran on."""
+
+    def __init__(self):
+        super().__init__()
+        self.threads = []
+
+    def prepare(self, frame):
+        self.threads.append(threading.current_thread().name)
+        return super().prepare(frame)
+
+
+@pytest.mark.skipif(usable_cpus() < 2, reason="the overlap needs a second usable CPU")
+@pytest.mark.parametrize("overlap", [True, False])
+def test_track_prepares_beside_the_motion_estimate(clip, overlap):
+    """With ``overlap_prepare`` (and two CPUs) the features of frames 1.. are made on the second thread."""
+    frames, _masks, query = clip
+    flow = _RecordingLK()
+    with tracker_from_spec("amfst4", config=TrackerConfig(overlap_prepare=overlap), flow=flow) as tracker:
+        tracker.init(frames[0], query)
+        for frame in frames[1:4]:
+            tracker.track(frame)
+    main = threading.current_thread().name
+    assert flow.threads[0] == main  # frame 0 has no motion to estimate beside it
+    if overlap:
+        assert all(name.startswith("amfst-prepare") for name in flow.threads[1:]), flow.threads
+    else:
+        assert flow.threads[1:] == [main] * 3
+
+
+class _FailingFlow:
+    name = "failing"
+
+    def __init__(self):
+        self.done = threading.Event()
+
+    def prepare(self, frame):
+        time.sleep(0.05)
+        self.done.set()
+        raise RuntimeError("prepare failed")
+
+
+@pytest.mark.parametrize("overlap", [True, False])
+def test_prepare_beside_raises_from_either_side_after_both_finished(overlap):
+    flow = _FailingFlow()
+    calls = TimedFlow(flow, workers=1, overlap_prepare=overlap)
+    try:
+        with pytest.raises(RuntimeError, match="prepare failed"):
+            calls.prepare_beside(np.zeros((4, 4), np.uint8), lambda: 1)
+
+        def work():
+            raise ValueError("motion failed")
+
+        flow.done.clear()
+        # beside: the work's error (the prepare's follows it); in turn: the prepare's, which came first
+        with pytest.raises(ValueError if overlap else RuntimeError, match="motion failed" if overlap else "prepare"):
+            calls.prepare_beside(np.zeros((4, 4), np.uint8), work)
+        assert flow.done.is_set()  # the prepare had finished when the error came out
+    finally:
+        calls.close()

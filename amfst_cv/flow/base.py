@@ -30,7 +30,8 @@ import numpy as np
 
 from .._registry import Registry
 
-__all__ = ["FlowBackend", "FLOW_BACKENDS", "make_flow", "build_flow", "available_flows", "preferred_workers"]
+__all__ = ["FlowBackend", "FLOW_BACKENDS", "make_flow", "build_flow", "available_flows", "preferred_workers",
+           "usable_cpus"]
 
 
 @runtime_checkable
@@ -134,5 +135,11 @@ def preferred_workers(flow: Any) -> int:
     wanted = getattr(flow, "preferred_workers", 1)
     if isinstance(wanted, bool) or not isinstance(wanted, int) or wanted < 1:
         raise ValueError(f"{type(flow).__name__}.preferred_workers must be an int >= 1, got {wanted!r}")
-    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-    return max(1, min(wanted, cpus))
+    return max(1, min(wanted, usable_cpus()))
+
+
+def usable_cpus() -> int:
+    """The CPUs this process may run on (its affinity where the OS has one), at least 1."""
+    if hasattr(os, "sched_getaffinity"):
+        return max(1, len(os.sched_getaffinity(0)))
+    return os.cpu_count() or 1

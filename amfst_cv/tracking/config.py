@@ -83,6 +83,11 @@ class TrackerConfig(Config):
     workers : int or None
         Threads for the candidates' flow calls (same results); None takes the
         backend's ``preferred_workers``, at most the usable CPUs.
+    overlap_prepare : bool
+        When ``track`` prepares the frame itself (no ``prepared`` given), the
+        flow's ``prepare`` runs on a second thread while the global motion is
+        estimated, if this process may use more than one CPU (same results;
+        the pipeline prepares frames ahead in its own thread anyway).
     motion : GlobalMotionConfig
         Frame-to-frame global motion that moves every guess first
         (:mod:`~amfst_cv.tracking.motion`); ``model = "none"`` turns it off.
@@ -172,6 +177,7 @@ class TrackerConfig(Config):
     prior_velocity_decay: float = 1.0
     penalty_px: float = 1.0e4
     workers: int | None = None
+    overlap_prepare: bool = True
     motion: GlobalMotionConfig = dataclasses.field(default_factory=GlobalMotionConfig)
     wide_retry: bool = True
     anchor_warp: bool = True
@@ -191,7 +197,7 @@ class TrackerConfig(Config):
         check_positive(owner, "tau_px", self.tau_px)
         check_choice(owner, "score", self.score, ("epe", "chained"))
         for name in ("anchor", "pins", "fb_check", "anchor_warp", "wide_retry", "hidden_follows_guess",
-                     "wide_recovery", "measured_map"):
+                     "wide_recovery", "measured_map", "overlap_prepare"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{owner}.{name} must be a bool, got {getattr(self, name)!r}")
         check_choice(owner, "initial_guess", self.initial_guess, ("anchored", "neighbours", "latest", "none"))

@@ -3,7 +3,9 @@
 A tracker makes several independent flow calls per frame (one forward and one
 backward pass per candidate frame). :class:`TimedFlow` runs the candidates'
 passes concurrently when ``workers > 1`` (OpenCV and onnxruntime release the
-GIL inside their calls, so the results are the same bits) and records the wall
+GIL inside their calls, so the results are the same bits), can make a frame's
+features on a second thread while the caller estimates the global motion
+(:meth:`TimedFlow.prepare_beside`), and records the wall
 interval of every call, so that a :class:`~amfst_cv.tracking.state.Step` can
 say how much of its time was the backend's: the union of the intervals, since
 concurrent calls overlap. The method itself (:mod:`~amfst_cv.tracking.trackers`)
@@ -13,13 +15,15 @@ from __future__ import annotations
 
 import concurrent.futures
 import time
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, Sequence, TypeVar
 
 import numpy as np
 
 from ..flow.base import FlowBackend
 
 __all__ = ["TimedFlow", "union_seconds"]
+
+_T = TypeVar("_T")
 
 
 class TimedFlow:
@@ -31,6 +35,9 @@ class TimedFlow:
         The backend (SPEC 4.1) the calls go to.
     workers : int, keyword-only
         Threads for :meth:`map` (1 = in the caller's thread).
+    overlap_prepare : bool, keyword-only
+        :meth:`prepare_beside` runs ``prepare`` on a second thread (else in
+        the caller's, after the other work).
 
     Notes
     -----
@@ -39,10 +46,12 @@ class TimedFlow:
     ``prepare``, made ahead in the pipeline's prefetch thread).
     """
 
-    def __init__(self, flow: FlowBackend, *, workers: int) -> None:
+    def __init__(self, flow: FlowBackend, *, workers: int, overlap_prepare: bool = False) -> None:
         self.flow = flow
         self.workers = workers
+        self.overlap_prepare = overlap_prepare
         self._executor: concurrent.futures.ThreadPoolExecutor | None = None
+        self._beside: concurrent.futures.ThreadPoolExecutor | None = None
         # (start, end) of each call of the current step; list.append is atomic under the GIL,
         # so worker threads record without a lock
         self._track_intervals: list[tuple[float, float]] = []
@@ -77,6 +86,24 @@ class TimedFlow:
             return list(self._executor.map(fn, items))
         return [fn(f) for f in items]
 
+    def prepare_beside(self, frame: np.ndarray, work: Callable[[], _T]) -> tuple[Any, _T]:
+        """``(flow.prepare(frame), work())``, the ``prepare`` on a second thread while ``work`` runs here.
+
+        Both must depend on their inputs alone (a frame's features, a global
+        motion): then the results are the same bits in either order. An
+        exception from either is raised here, after both have finished.
+        """
+        if not self.overlap_prepare:
+            return self.flow.prepare(frame), work()
+        if self._beside is None:
+            self._beside = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="amfst-prepare")
+        features = self._beside.submit(self.flow.prepare, frame)
+        try:
+            result = work()
+        finally:
+            concurrent.futures.wait([features])
+        return features.result(), result
+
     # -- the clock ----------------------------------------------------------
     def begin_step(self) -> None:
         """Forget the previous step's call intervals."""
@@ -106,9 +133,10 @@ class TimedFlow:
 
     def close(self) -> None:
         """Release the worker threads."""
-        if self._executor is not None:
-            self._executor.shutdown(wait=True)
-            self._executor = None
+        for pool in (self._executor, self._beside):
+            if pool is not None:
+                pool.shutdown(wait=True)
+        self._executor = self._beside = None
 
 
 def union_seconds(intervals: Sequence[tuple[float, float]]) -> float:

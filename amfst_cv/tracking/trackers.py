@@ -58,7 +58,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from .._validate import as_points_xy, check_frame, check_mask, points_inside
-from ..flow.base import FlowBackend, preferred_workers
+from ..flow.base import FlowBackend, preferred_workers, usable_cpus
 from .back_check import CandidatePlan, ForwardBackward
 from .config import TrackerConfig
 from .memory import FrameMemory, FrameRecord
@@ -123,7 +123,8 @@ class Tracker:
         if memory is not None and not isinstance(memory, FrameMemory):
             raise TypeError(f"memory must be a FrameMemory, got {type(memory).__name__}")
         self.memory = FrameMemory() if memory is None else memory
-        self.calls = TimedFlow(flow, workers=config.workers)
+        self.calls = TimedFlow(flow, workers=config.workers,
+                               overlap_prepare=config.overlap_prepare and usable_cpus() > 1)
         self.back_check = ForwardBackward(self.calls, tau_px=config.tau_px, backward=self._uses_fb(),
                                           require_visible=self.require_visible)
         self._t = -1
@@ -165,10 +166,15 @@ class Tracker:
         return PreparedFrame(frame, features, image, motion, None if motion is None else previous.motion_image,
                              time.perf_counter() - t0)
 
-    def _take_prepared(self, frame: np.ndarray, prepared: PreparedFrame | None) -> PreparedFrame:
-        """``prepared`` checked against ``frame``, or the frame prepared now; counted in the step either way."""
+    def _take_prepared(self, frame: np.ndarray, prepared: PreparedFrame | None, *,
+                       previous_image: np.ndarray | None = None) -> PreparedFrame:
+        """``prepared`` checked against ``frame``, or the frame prepared now; counted in the step either way.
+
+        Prepared now, with the global motion from ``previous_image`` (the motion image of the frame
+        tracked last) when one is given.
+        """
         if prepared is None:
-            prepared = self.prepare_frame(frame)  # no previous: the step estimates the global motion itself
+            prepared = self._prepare_now(frame, previous_image)
         elif not isinstance(prepared, PreparedFrame):
             raise TypeError(f"prepared must be a PreparedFrame, got {type(prepared).__name__}")
         elif prepared.frame is not frame:
@@ -176,6 +182,17 @@ class Tracker:
                              "pass the frame given to prepare_frame")
         self.calls.add_seconds(prepared.seconds, prepare=True)  # one backend prepare per frame, now or ahead
         return prepared
+
+    def _prepare_now(self, frame: np.ndarray, previous: np.ndarray | None) -> PreparedFrame:
+        """:meth:`prepare_frame` of ``frame`` with the global motion from the motion image ``previous`` (if
+        given), the flow's ``prepare`` beside the motion estimate (``TrackerConfig.overlap_prepare``)."""
+        if previous is None or self.config.motion.model == "none":
+            return self.prepare_frame(frame)
+        t0 = time.perf_counter()
+        image = motion_image(frame, self.config.motion)
+        features, motion = self.calls.prepare_beside(
+            frame, lambda: estimate_global_motion(previous, image, self.config.motion))
+        return PreparedFrame(frame, features, image, motion, previous, time.perf_counter() - t0)
 
     # -- start ---------------------------------------------------------------
     def init(self, frame: np.ndarray, query_xy, *, prepared: PreparedFrame | None = None) -> Step:
@@ -247,7 +264,7 @@ class Tracker:
         mask_b = None if mask is None else check_mask(mask, self.state.shape_hw)
         t = self._t + 1
         self.calls.begin_step()
-        prepared = self._take_prepared(frame, prepared)
+        prepared = self._take_prepared(frame, prepared, previous_image=self.state.motion_image)
 
         # 1. the scene's global motion t-1 -> t
         motion = self._estimate_motion(prepared)
