@@ -44,11 +44,12 @@ for i in range(1, len(frames)):
     t0 = time.perf_counter()
     tracker.track(frame)
     ms.append((time.perf_counter() - t0) * 1e3)
-print(json.dumps({"median_ms": float(np.median(ms[15:] or ms)), "code": amfst_cv.__file__}))
+print(json.dumps({"ms": ms[15:] or ms, "code": amfst_cv.__file__}))
 """
 
 
-def _time(code: Path, frames: Path, query: Path, kind: str, k: int) -> float:
+def _time(code: Path, frames: Path, query: Path, kind: str, k: int) -> np.ndarray:
+    """Milliseconds of every timed frame (after the first 15) of one run of ``code``."""
     env = dict(os.environ, PYTHONPATH=str(code))
     # run from the frames' folder: ``python -c`` puts its working folder first on sys.path
     out = subprocess.run([sys.executable, "-c", _CHILD, str(frames), str(query), kind, str(k)], env=env,
@@ -56,7 +57,7 @@ def _time(code: Path, frames: Path, query: Path, kind: str, k: int) -> float:
     result = json.loads(out.stdout.strip().splitlines()[-1])
     if Path(result["code"]).resolve().parents[1] != code.resolve():
         raise SystemExit(f"the run meant for {code} imported {result['code']}")
-    return result["median_ms"]
+    return np.asarray(result["ms"], np.float64)
 
 
 def main(argv=None) -> int:
@@ -78,18 +79,20 @@ def main(argv=None) -> int:
         frames, query = Path(tmp) / "frames.npy", Path(tmp) / "query.npy"
         np.save(frames, np.stack(list(clip.frames())))
         np.save(query, clip.query_xy.astype(np.float32))
-        rows = []
+        base_runs, this_runs = [], []
         for r in range(args.repeats):
-            base = _time(args.baseline.resolve(), frames, query, args.tracker, args.k)
-            this = _time(REPO, frames, query, args.tracker, args.k)
-            rows.append((base, this))
+            base_runs.append(_time(args.baseline.resolve(), frames, query, args.tracker, args.k))
+            this_runs.append(_time(REPO, frames, query, args.tracker, args.k))
+            base, this = np.median(base_runs[-1]), np.median(this_runs[-1])
             print(f"run {r + 1}: baseline {base:.1f} ms, this {this:.1f} ms, ratio {this / base:.2f}", flush=True)
-    base_med = float(np.median([b for b, _ in rows]))
-    this_med = float(np.median([t for _, t in rows]))
+    base_med, this_med = (float(np.median([np.median(run) for run in runs])) for runs in (base_runs, this_runs))
+    base_min, this_min = (float(np.median(np.min(np.stack(runs), axis=0))) for runs in (base_runs, this_runs))
     h, w = clip.shape_hw
-    print(f"\n| code | median of {args.repeats} run medians, ms ({args.tracker}{args.k}, {w}x{h}, "
-          f"{len(clip.query_xy)} points) |\n|---|---|\n| baseline {args.baseline} | {base_med:.1f} |\n"
-          f"| this checkout | {this_med:.1f} |\n| ratio | {this_med / base_med:.2f} |")
+    print(f"\n{args.tracker}{args.k}, {w}x{h}, {len(clip.query_xy)} points, {args.repeats} runs each\n\n"
+          f"| code | median of the run medians, ms | median of each frame's fastest run, ms |\n|---|---|---|\n"
+          f"| baseline {args.baseline} | {base_med:.1f} | {base_min:.1f} |\n"
+          f"| this checkout | {this_med:.1f} | {this_min:.1f} |\n"
+          f"| ratio | {this_med / base_med:.2f} | {this_min / base_min:.2f} |")
     return 0
 
 
