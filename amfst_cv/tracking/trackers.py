@@ -62,8 +62,8 @@ from ..flow.base import FlowBackend, preferred_workers, usable_cpus
 from .back_check import CandidatePlan, ForwardBackward
 from .config import TrackerConfig
 from .memory import FrameMemory, FrameRecord
-from .motion import IDENTITY, GlobalMotion, anchored_estimate, estimate_global_motion, fit_global_motion, \
-    fit_query_map, motion_image, predict_points, tissue_corners, warp_distortion
+from .motion import IDENTITY, CornerTracks, GlobalMotion, anchored_estimate, estimate_global_motion, \
+    fit_global_motion, fit_query_map, motion_image, predict_points, tissue_corners, track_corners, warp_distortion
 from .parts import CoherenceFilter, GuessPolicy, Scorer, check_part, parts_from_config
 from .prior import ConstantVelocityKalman
 from .propagation import MIN_MOVERS
@@ -190,8 +190,13 @@ class Tracker:
             return self.prepare_frame(frame)
         t0 = time.perf_counter()
         image = motion_image(frame, self.config.motion)
-        features, motion = self.calls.prepare_beside(
-            frame, lambda: estimate_global_motion(previous, image, self.config.motion))
+
+        def estimate() -> GlobalMotion:
+            # fitted once, without the corners next to hidden points (what _estimate_motion would refit)
+            tracks = track_corners(previous, image, self.config.motion)
+            return fit_global_motion(tracks, self.config.motion, keep=self._tissue_keep(tracks))
+
+        features, motion = self.calls.prepare_beside(frame, estimate)
         return PreparedFrame(frame, features, image, motion, previous, time.perf_counter() - t0)
 
     # -- start ---------------------------------------------------------------
@@ -264,10 +269,11 @@ class Tracker:
         mask_b = None if mask is None else check_mask(mask, self.state.shape_hw)
         t = self._t + 1
         self.calls.begin_step()
+        made_here = prepared is None
         prepared = self._take_prepared(frame, prepared, previous_image=self.state.motion_image)
 
         # 1. the scene's global motion t-1 -> t
-        motion = self._estimate_motion(prepared)
+        motion = self._estimate_motion(prepared, fitted_here=made_here)
 
         # 2. forward-backward from every candidate frame: predictions y_f and errors E[f, p]; exclusion and
         #    occlusion. A pass that loses most points under a "reliable" motion is made again without it.
@@ -348,13 +354,14 @@ class Tracker:
             lost &= ~match.mask_matrix.any(axis=0)  # the instrument hides it: no sign of a wrong motion
         return bool(lost.sum() > self.config.collapse_share * before.sum())
 
-    def _estimate_motion(self, prepared: PreparedFrame) -> GlobalMotion | None:
+    def _estimate_motion(self, prepared: PreparedFrame, *, fitted_here: bool = False) -> GlobalMotion | None:
         """The global motion ``t-1 -> t`` (None when ``motion.model`` is ``none``); keeps frame t's image.
 
         The estimate made ahead is used when it was measured from the image of
         frame ``t-1`` as this tracker saw it (the same object), else it is made now.
         Where points are hidden, the fit is made again without the corners next
-        to them (:func:`~amfst_cv.tracking.motion.tissue_corners`).
+        to them (:func:`~amfst_cv.tracking.motion.tissue_corners`), unless
+        ``fitted_here``: :meth:`_prepare_now` fitted it that way already.
         """
         if self.state.motion_image is None:
             return None
@@ -363,13 +370,21 @@ class Tracker:
             t0 = time.perf_counter()
             motion = estimate_global_motion(self.state.motion_image, prepared.motion_image, self.config.motion)
             self.calls.add_seconds(time.perf_counter() - t0)
+            fitted_here = False
         self.state.motion_image = prepared.motion_image
-        radius = self.config.motion.hidden_corner_px
-        if motion.tracks is not None and radius > 0 and not self.state.visible.all():
-            keep = tissue_corners(motion.tracks.src_xy, self.state.positions, self.state.visible, radius_px=radius)
-            if not keep.all():
+        if not fitted_here:
+            keep = self._tissue_keep(motion.tracks)
+            if keep is not None:
                 motion = fit_global_motion(motion.tracks, self.config.motion, keep=keep)
         return motion
+
+    def _tissue_keep(self, tracks: CornerTracks | None) -> np.ndarray | None:
+        """The corners (M,) bool the fit keeps when some next to hidden points are left out, else None."""
+        radius = self.config.motion.hidden_corner_px
+        if tracks is None or radius <= 0 or self.state.visible.all():
+            return None
+        keep = tissue_corners(tracks.src_xy, self.state.positions, self.state.visible, radius_px=radius)
+        return None if keep.all() else keep
 
     def _guess(self, motion: GlobalMotion | None) -> np.ndarray | None:
         """Where this frame's forward tracks start: the guesses moved by a reliable global motion."""
