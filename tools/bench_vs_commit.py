@@ -17,8 +17,10 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -60,6 +62,40 @@ def _time(code: Path, frames: Path, query: Path, kind: str, k: int) -> np.ndarra
     return np.asarray(result["ms"], np.float64)
 
 
+#: Name the other commit's package is imported under in ``--paired`` runs.
+_BASE_PACKAGE = "amfst_cv_baseline"
+
+
+def _paired(baseline: Path, frames: np.ndarray, query: np.ndarray, kind: str, k: int, repeats: int,
+            tmp: Path) -> tuple[np.ndarray, np.ndarray]:
+    """Per-frame ms ``(repeats, T)`` of the baseline and of this code, the two trackers run in turn per frame."""
+    shutil.copytree(baseline / "amfst_cv", tmp / _BASE_PACKAGE)
+    sys.path.insert(0, str(tmp))
+    base_tracking = importlib.import_module(f"{_BASE_PACKAGE}.tracking")
+    from amfst_cv.tracking import make_tracker
+
+    import time
+
+    base_ms = np.zeros((repeats, len(frames) - 1))
+    this_ms = np.zeros_like(base_ms)
+    for r in range(repeats):
+        pair = [base_tracking.make_tracker(kind, k=k), make_tracker(kind, k=k)]
+        for tracker in pair:
+            tracker.init(np.array(frames[0]), query)
+        for i in range(1, len(frames)):
+            frame = np.array(frames[i])
+            for side in ((0, 1) if (i + r) % 2 else (1, 0)):
+                t0 = time.perf_counter()
+                pair[side].track(frame)
+                (base_ms if side == 0 else this_ms)[r, i - 1] = (time.perf_counter() - t0) * 1e3
+        for tracker in pair:
+            getattr(tracker, "close", lambda: None)()
+        ratio = np.median(this_ms[r, 15:] / base_ms[r, 15:])
+        print(f"pass {r + 1}: baseline {np.median(base_ms[r, 15:]):.1f} ms, this {np.median(this_ms[r, 15:]):.1f} ms, "
+              f"median per-frame ratio {ratio:.2f}", flush=True)
+    return base_ms[:, 15:], this_ms[:, 15:]
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--baseline", type=Path, required=True, help="folder holding the other commit's amfst_cv/")
@@ -68,6 +104,7 @@ def main(argv=None) -> int:
     p.add_argument("--k", type=int, default=4)
     p.add_argument("--frames", type=int, default=90)
     p.add_argument("--seed", type=int, default=100)
+    p.add_argument("--paired", action="store_true", help="both codes in one process, frame by frame in turn")
     args = p.parse_args(argv)
     if not (args.baseline / "amfst_cv" / "__init__.py").exists():
         raise SystemExit(f"--baseline {args.baseline}: no amfst_cv package there")
@@ -79,6 +116,17 @@ def main(argv=None) -> int:
         frames, query = Path(tmp) / "frames.npy", Path(tmp) / "query.npy"
         np.save(frames, np.stack(list(clip.frames())))
         np.save(query, clip.query_xy.astype(np.float32))
+        if args.paired:
+            base_ms, this_ms = _paired(args.baseline.resolve(), np.load(frames, mmap_mode="r"), np.load(query),
+                                       args.tracker, args.k, args.repeats, Path(tmp))
+            h, w = clip.shape_hw
+            ratios = (this_ms / base_ms).ravel()
+            print(f"\n{args.tracker}{args.k}, {w}x{h}, {len(clip.query_xy)} points, {args.repeats} passes, "
+                  f"the two codes in turn on every frame\n\n| code | median ms |\n|---|---|\n"
+                  f"| baseline {args.baseline} | {np.median(base_ms):.1f} |\n| this checkout | {np.median(this_ms):.1f} |\n"
+                  f"| median per-frame ratio (quartiles) | {np.median(ratios):.2f} "
+                  f"({np.quantile(ratios, 0.25):.2f}-{np.quantile(ratios, 0.75):.2f}) |")
+            return 0
         base_runs, this_runs = [], []
         for r in range(args.repeats):
             base_runs.append(_time(args.baseline.resolve(), frames, query, args.tracker, args.k))
