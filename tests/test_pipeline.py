@@ -236,9 +236,9 @@ def test_prepared_frame_must_belong_to_the_frame_and_motion_ahead_needs_the_prev
     estimate = trackers_module.estimate_global_motion
     monkeypatch.setattr(trackers_module, "estimate_global_motion",
                         lambda *a, **kw: made_now.append(1) or estimate(*a, **kw))
-    np.testing.assert_array_equal(tracker.track(frames[2], prepared=stale).positions_xy,
-                                  reference.track(frames[2]).positions_xy)
-    assert len(made_now) == 2  # the stale estimate was made again by the tracker (and once by the reference)
+    positions = tracker.track(frames[2], prepared=stale).positions_xy
+    assert len(made_now) == 1  # the stale estimate was made again by the tracker
+    np.testing.assert_array_equal(positions, reference.track(frames[2]).positions_xy)
 
 
 def test_segment_only_run_without_a_tracker():

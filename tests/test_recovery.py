@@ -221,8 +221,8 @@ def test_a_frame_lost_to_a_wrong_reliable_global_motion_is_matched_again_without
         tracker = make_tracker("mfst", k=4, config={"collapse_share": share})
         estimate = tracker._estimate_motion
 
-        def jolted(prepared):
-            motion = estimate(prepared)
+        def jolted(prepared, **options):
+            motion = estimate(prepared, **options)
             if tracker.frame_index + 1 == wrong_at:
                 assert motion.reliable
                 shifted = np.array([[1.0, 0.0, 80.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]) @ motion.matrix
