@@ -191,8 +191,11 @@ def test_prepare_beside_raises_from_either_side_after_both_finished(overlap):
 
         flow.done.clear()
         # beside: the work's error (the prepare's follows it); in turn: the prepare's, which came first
-        with pytest.raises(ValueError if overlap else RuntimeError, match="motion failed" if overlap else "prepare"):
+        with pytest.raises(ValueError if overlap else RuntimeError, match="motion failed" if overlap else "prepare") \
+                as caught:
             calls.prepare_beside(np.zeros((4, 4), np.uint8), work)
         assert flow.done.is_set()  # the prepare had finished when the error came out
+        if overlap:  # the prepare's error is not lost
+            assert any("prepare failed too" in note for note in caught.value.__notes__)
     finally:
         calls.close()

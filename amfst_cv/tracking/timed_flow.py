@@ -91,7 +91,8 @@ class TimedFlow:
 
         Both must depend on their inputs alone (a frame's features, a global
         motion): then the results are the same bits in either order. An
-        exception from either is raised here, after both have finished.
+        exception from either is raised here, after both have finished (the
+        work's, noting the prepare's when both failed).
         """
         if not self.overlap_prepare:
             return self.flow.prepare(frame), work()
@@ -100,8 +101,11 @@ class TimedFlow:
         features = self._beside.submit(self.flow.prepare, frame)
         try:
             result = work()
-        finally:
+        except BaseException as exc:
             concurrent.futures.wait([features])
+            if features.exception() is not None:
+                exc.add_note(f"the frame's prepare failed too: {features.exception()!r}")
+            raise
         return features.result(), result
 
     # -- the clock ----------------------------------------------------------
