@@ -24,6 +24,7 @@ import shutil
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -73,8 +74,6 @@ def _paired(baseline: Path, frames: np.ndarray, query: np.ndarray, kind: str, k:
     sys.path.insert(0, str(tmp))
     base_tracking = importlib.import_module(f"{_BASE_PACKAGE}.tracking")
     from amfst_cv.tracking import make_tracker
-
-    import time
 
     base_ms = np.zeros((repeats, len(frames) - 1))
     this_ms = np.zeros_like(base_ms)

@@ -156,15 +156,34 @@ class Tracker:
         frame = check_frame(frame, "frame")
         if previous is not None and not isinstance(previous, PreparedFrame):
             raise TypeError(f"previous must be a PreparedFrame, got {type(previous).__name__}")
+        return self._prepare(frame, None if previous is None else previous.motion_image, in_step=False)
+
+    def _prepare(self, frame: np.ndarray, previous_image: np.ndarray | None, *, in_step: bool) -> PreparedFrame:
+        """The :class:`PreparedFrame` of ``frame``, with the global motion from the motion image ``previous_image``
+        when one is given.
+
+        ``in_step`` (the step prepares its own frame, the sequence state at hand): the
+        motion is fitted once without the corners next to hidden points, and the flow's
+        ``prepare`` runs beside it (``TrackerConfig.overlap_prepare``). Else (ahead, maybe
+        in another thread) the fit keeps every corner and the two run in turn.
+        """
         t0 = time.perf_counter()
-        features = self.flow.prepare(frame)
-        image = motion = None
-        if self.config.motion.model != "none":
-            image = motion_image(frame, self.config.motion)
-            if previous is not None and previous.motion_image is not None:
-                motion = estimate_global_motion(previous.motion_image, image, self.config.motion)
-        return PreparedFrame(frame, features, image, motion, None if motion is None else previous.motion_image,
-                             time.perf_counter() - t0)
+        if self.config.motion.model == "none":
+            return PreparedFrame(frame, self.flow.prepare(frame), None, None, None, time.perf_counter() - t0)
+        image = motion_image(frame, self.config.motion)
+        if previous_image is None:
+            return PreparedFrame(frame, self.flow.prepare(frame), image, None, None, time.perf_counter() - t0)
+
+        if in_step:
+            def estimate() -> GlobalMotion:
+                tracks = track_corners(previous_image, image, self.config.motion)
+                return fit_global_motion(tracks, self.config.motion, keep=self._tissue_keep(tracks))
+
+            features, motion = self.calls.prepare_beside(frame, estimate)
+        else:
+            features = self.flow.prepare(frame)
+            motion = estimate_global_motion(previous_image, image, self.config.motion)
+        return PreparedFrame(frame, features, image, motion, previous_image, time.perf_counter() - t0)
 
     def _take_prepared(self, frame: np.ndarray, prepared: PreparedFrame | None, *,
                        previous_image: np.ndarray | None = None) -> PreparedFrame:
@@ -174,7 +193,7 @@ class Tracker:
         tracked last) when one is given.
         """
         if prepared is None:
-            prepared = self._prepare_now(frame, previous_image)
+            prepared = self._prepare(frame, previous_image, in_step=True)
         elif not isinstance(prepared, PreparedFrame):
             raise TypeError(f"prepared must be a PreparedFrame, got {type(prepared).__name__}")
         elif prepared.frame is not frame:
@@ -182,22 +201,6 @@ class Tracker:
                              "pass the frame given to prepare_frame")
         self.calls.add_seconds(prepared.seconds, prepare=True)  # one backend prepare per frame, now or ahead
         return prepared
-
-    def _prepare_now(self, frame: np.ndarray, previous: np.ndarray | None) -> PreparedFrame:
-        """:meth:`prepare_frame` of ``frame`` with the global motion from the motion image ``previous`` (if
-        given), the flow's ``prepare`` beside the motion estimate (``TrackerConfig.overlap_prepare``)."""
-        if previous is None or self.config.motion.model == "none":
-            return self.prepare_frame(frame)
-        t0 = time.perf_counter()
-        image = motion_image(frame, self.config.motion)
-
-        def estimate() -> GlobalMotion:
-            # fitted once, without the corners next to hidden points (what _estimate_motion would refit)
-            tracks = track_corners(previous, image, self.config.motion)
-            return fit_global_motion(tracks, self.config.motion, keep=self._tissue_keep(tracks))
-
-        features, motion = self.calls.prepare_beside(frame, estimate)
-        return PreparedFrame(frame, features, image, motion, previous, time.perf_counter() - t0)
 
     # -- start ---------------------------------------------------------------
     def init(self, frame: np.ndarray, query_xy, *, prepared: PreparedFrame | None = None) -> Step:
@@ -361,7 +364,7 @@ class Tracker:
         frame ``t-1`` as this tracker saw it (the same object), else it is made now.
         Where points are hidden, the fit is made again without the corners next
         to them (:func:`~amfst_cv.tracking.motion.tissue_corners`), unless
-        ``fitted_here``: :meth:`_prepare_now` fitted it that way already.
+        ``fitted_here``: the step prepared its frame and fitted it that way already (:meth:`_prepare`).
         """
         if self.state.motion_image is None:
             return None
