@@ -42,3 +42,24 @@ def test_the_chain_makes_one_narrow_call_a_frame(tool, capsys):
 def test_too_few_frames_are_refused(tool):
     with pytest.raises(SystemExit, match="need at least --skip"):
         tool.main(["--frames", "10"])
+
+
+def test_a_video_folder_is_read_with_a_grid_of_points(tool, capsys, tmp_path):
+    from amfst_cv.synth import SynthConfig, SyntheticClip
+
+    for i, frame in enumerate(SyntheticClip(SynthConfig(seed=3, n_frames=19)).frames()):
+        assert cv.imwrite(str(tmp_path / f"{i:03d}.png"), frame)
+    assert tool.main(["--video", str(tmp_path), "--grid", "64", "--frames", "19", "--skip", "15"]) == 0
+    out = capsys.readouterr().out
+    # a 64 px grid over 640x512 (points from 32 px in, OpenCV's lk_track convention)
+    assert re.search(r"grid 64 px, 640x512, 80 points \(\d+ hidden at the median\)", out)
+    assert float(_row(out, "LK: narrow search")[1]) == pytest.approx(8.0)
+
+
+def test_a_video_too_short_is_refused(tool, tmp_path):
+    from amfst_cv.synth import SynthConfig, SyntheticClip
+
+    for i, frame in enumerate(SyntheticClip(SynthConfig(seed=3, n_frames=5)).frames()):
+        assert cv.imwrite(str(tmp_path / f"{i:03d}.png"), frame)
+    with pytest.raises(SystemExit, match="5 frames, need at least"):
+        tool.main(["--video", str(tmp_path)])

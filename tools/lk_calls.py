@@ -1,7 +1,8 @@
 #!/usr/bin/env python3
 """Where a tracker's frame time goes: its ``cv.calcOpticalFlowPyrLK`` calls by role, and the rest.
 
-Renders the project's synthetic clip (640x512, 1024 points by default), steps
+Renders the project's synthetic clip (640x512, 1024 points by default), or reads ``--video``
+with a ``--grid`` of points in its first frame, steps
 ``make_tracker(KIND, k=K)`` through it the way ``amfst bench`` does (each
 ``track(frame)`` prepares its own frame), and records every pyramidal LK call
 the step makes, on any thread: its role, its points and its wall time. The
@@ -12,11 +13,13 @@ recovery of hidden points, frames without a reliable motion). Per role: calls
 and milliseconds per frame (mean over the timed frames, the first
 ``--skip`` left out) and the median points per call; then the step's median
 time and what is left outside LK (median over frames of the step's time minus
-its LK calls' time).
+its LK calls' time), and the median number of points hidden after a step (hidden
+points are what the wide searches and the neighbourhood guesses work for).
 
 Usage::
 
     python tools/lk_calls.py [--tracker amfst --k 4] [--frames 90] [--seed 100] [--skip 15]
+    python tools/lk_calls.py --video CLIP.mp4 --grid 16 [--frames 300]   # a video's first frames
 """
 from __future__ import annotations
 
@@ -34,6 +37,8 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from amfst_cv.io.points import grid_points  # noqa: E402
+from amfst_cv.io.video import open_frames  # noqa: E402
 from amfst_cv.synth import SynthConfig, SyntheticClip  # noqa: E402
 from amfst_cv.tracking import make_tracker  # noqa: E402
 
@@ -93,25 +98,38 @@ def main(argv=None) -> int:
     p.add_argument("--frames", type=int, default=90)
     p.add_argument("--seed", type=int, default=100)
     p.add_argument("--skip", type=int, default=15, help="untimed frames after the first (STIR's convention)")
+    p.add_argument("--video", type=Path, default=None, help="a video or image folder instead of the synthetic clip")
+    p.add_argument("--grid", type=int, default=16, help="with --video: grid spacing of the points, px")
     args = p.parse_args(argv)
     if args.frames < args.skip + 3:
         raise SystemExit(f"--frames {args.frames}: need at least --skip + 3 = {args.skip + 3} frames")
 
-    clip = SyntheticClip(SynthConfig(seed=args.seed, n_frames=args.frames))
-    frames = list(clip.frames())
+    if args.video is None:
+        clip = SyntheticClip(SynthConfig(seed=args.seed, n_frames=args.frames))
+        frames, query, source = list(clip.frames()), clip.query_xy.astype(np.float32), f"synthetic seed {args.seed}"
+    else:
+        frames = []
+        for frame in open_frames(args.video):
+            frames.append(frame)
+            if len(frames) == args.frames:
+                break
+        if len(frames) < args.skip + 3:
+            raise SystemExit(f"--video {args.video}: {len(frames)} frames, need at least --skip + 3 = {args.skip + 3}")
+        query, source = grid_points(frames[0], args.grid), f"{args.video.name}, grid {args.grid} px"
     tracker = make_tracker(args.tracker, k=args.k)
     lk = getattr(tracker.flow, "config", None)
     narrow = getattr(lk, "guess_levels", None)
     narrow = getattr(lk, "levels", -1) if narrow is None else narrow
-    step_ms = {}
+    step_ms, hidden = {}, []
     with LKRecorder(narrow) as rec:
-        tracker.init(frames[0], clip.query_xy.astype(np.float32))
+        tracker.init(frames[0], query)
         for i, frame in enumerate(frames[1:], start=1):
             rec.frame = i if i > args.skip else -1
             t0 = time.perf_counter()
-            tracker.track(frame)
+            step = tracker.track(frame)
             if rec.frame >= 0:
                 step_ms[i] = (time.perf_counter() - t0) * 1e3
+                hidden.append(int((~step.visible).sum()))
     tracker.close()
 
     timed = sorted(step_ms)
@@ -121,9 +139,9 @@ def main(argv=None) -> int:
     for frame, role, points, seconds in rec.calls:
         lk_ms[frame] += seconds * 1e3
         by_role[role].append((points, seconds * 1e3))
-    h, w = clip.shape_hw
-    print(f"\n{args.tracker}{args.k}, {w}x{h}, {len(clip.query_xy)} points, frames {timed[0]}-{timed[-1]}, "
-          f"OpenCV threads {cv.getNumThreads()}\n")
+    h, w = frames[0].shape[:2]
+    print(f"\n{args.tracker}{args.k}, {source}, {w}x{h}, {len(query)} points ({np.median(hidden):.0f} hidden at the "
+          f"median), frames {timed[0]}-{timed[-1]}, OpenCV threads {cv.getNumThreads()}\n")
     print("| part of the step | calls a frame | points a call (median) | ms a frame | share of the step |")
     print("|---|---|---|---|---|")
     step_median = float(np.median([step_ms[f] for f in timed]))
