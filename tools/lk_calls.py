@@ -37,6 +37,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from amfst_cv.evaluation.roundtrip import left_frames  # noqa: E402
 from amfst_cv.io.points import grid_points  # noqa: E402
 from amfst_cv.io.video import open_frames  # noqa: E402
 from amfst_cv.synth import SynthConfig, SyntheticClip  # noqa: E402
@@ -108,29 +109,23 @@ def main(argv=None) -> int:
         clip = SyntheticClip(SynthConfig(seed=args.seed, n_frames=args.frames))
         frames, query, source = list(clip.frames()), clip.query_xy.astype(np.float32), f"synthetic seed {args.seed}"
     else:
-        frames = []
-        for frame in open_frames(args.video):
-            frames.append(frame)
-            if len(frames) == args.frames:
-                break
+        frames = left_frames(open_frames(args.video), max_frames=args.frames)
         if len(frames) < args.skip + 3:
             raise SystemExit(f"--video {args.video}: {len(frames)} frames, need at least --skip + 3 = {args.skip + 3}")
         query, source = grid_points(frames[0], args.grid), f"{args.video.name}, grid {args.grid} px"
-    tracker = make_tracker(args.tracker, k=args.k)
-    lk = getattr(tracker.flow, "config", None)
-    narrow = getattr(lk, "guess_levels", None)
-    narrow = getattr(lk, "levels", -1) if narrow is None else narrow
     step_ms, hidden = {}, []
-    with LKRecorder(narrow) as rec:
-        tracker.init(frames[0], query)
-        for i, frame in enumerate(frames[1:], start=1):
-            rec.frame = i if i > args.skip else -1
-            t0 = time.perf_counter()
-            step = tracker.track(frame)
-            if rec.frame >= 0:
-                step_ms[i] = (time.perf_counter() - t0) * 1e3
-                hidden.append(int((~step.visible).sum()))
-    tracker.close()
+    with make_tracker(args.tracker, k=args.k) as tracker:
+        lk = getattr(tracker.flow, "config", None)
+        narrow = getattr(lk, "guess_levels", None)
+        narrow = getattr(lk, "levels", -1) if narrow is None else narrow
+        with LKRecorder(narrow) as rec:
+            tracker.init(frames[0], query)
+            for i, frame in enumerate(frames[1:], start=1):
+                rec.frame = i if i > args.skip else -1
+                step = tracker.track(frame)
+                if rec.frame >= 0:
+                    step_ms[i] = step.seconds * 1e3  # the whole step, its frame's preparation included
+                    hidden.append(int((~step.visible).sum()))
 
     timed = sorted(step_ms)
     n = len(timed)
