@@ -16,11 +16,15 @@ N_POINTS = 6
 #: Tolerance on traced-memory growth between an early and the last frame of the long stream, bytes.
 #: The features held are fixed (4 frames of 64 int64); only allocator noise may differ.
 FLAT_TOLERANCE_BYTES = 16 * 1024
-#: Frame of the early sample. CPython keeps up to 2000 freed tuples per size on a free list, and
-#: tracemalloc counts them as allocated: the traced total rises during the first ~2000 frames
-#: (about 64 B per frame, from the A-MFST subset search) and is flat after (measured: 147 745 B
-#: at every 1000th frame from 2000 to 10 000).
-EARLY_FRAME = 3_000
+#: Frame where tracing starts. tracemalloc slows every allocation about fourfold, so the first frames run
+#: untraced: a block allocated then and kept is not counted, but a leak goes on allocating, and every
+#: frame from here on is traced. Starting late also passes over CPython's free lists filling: it keeps up
+#: to 2000 freed tuples per size, which tracemalloc counts as allocated, so a stream traced from its
+#: first frame rises by about 64 B per frame over its first ~2000 frames, then stays flat.
+TRACE_FROM_FRAME = 5_000
+#: Frame of the early sample, a few frames after tracing starts (the first traced steps fill the lists of
+#: the current frame memory).
+EARLY_FRAME = 5_100
 
 
 class PeriodicFlow:
@@ -70,11 +74,12 @@ def test_ten_thousand_frames_memory_flat_with_incremental_writer(tmp_path):
     tracker = make_tracker("amfst", k=4, flow=PeriodicFlow(),
                            config={"initial_guess": "latest", "coherence_px": 0.0, "score": "epe"})
     samples = {}
-    tracemalloc.start()
     try:
         with aborting(TracksSink(tmp_path, QUERY, csv_name=None)) as sink:
             for result in pipeline.run(stream_frames(n_frames), QUERY, tracker, sinks=[sink]):
                 step = result.step
+                if step.frame_index == TRACE_FROM_FRAME:
+                    tracemalloc.start()
                 if step.frame_index in (EARLY_FRAME, n_frames - 1):
                     samples[step.frame_index] = tracemalloc.get_traced_memory()[0]
                 if step.frame_index == EARLY_FRAME:
@@ -85,7 +90,7 @@ def test_ten_thousand_frames_memory_flat_with_incremental_writer(tmp_path):
         tracemalloc.stop()
     growth = samples[n_frames - 1] - samples[EARLY_FRAME]
     assert abs(growth) < FLAT_TOLERANCE_BYTES, growth
-    # the peak over the last 7 000 frames is the early level plus at most a step's transient arrays
+    # the peak over the last 4 900 frames is the early level plus at most a step's transient arrays
     assert late_peak - samples[EARLY_FRAME] < 4 * FLAT_TOLERANCE_BYTES
     assert len(step.memory_frames) == 4
     tracks = Tracks.load_npz(tmp_path / "tracks.npz")
