@@ -204,7 +204,8 @@ def test_amfst_pins_spread_over_time_keep_a_long_hidden_points_frame():
 def test_amfst_cover_pins_keep_a_frame_holding_every_hidden_point():
     """A slow wide bar hides a column of points a frame for 30 frames: A-MFST4 has two pin slots besides
     frame 0, far fewer than the hidden points' last visible frames. With ``cover`` a frame of R other than
-    frame 0 holds every hidden point visible (the frame before the bar); the spread pins (``log``) do not."""
+    frame 0 holds every hidden point visible (the frame before the bar); the spread pins (``log``) do not;
+    ``cover+log`` pins that frame first, and with ``max_pins = 1`` it is the one pin."""
     from amfst_cv.tracking import tracker_from_spec
     from scenes import texture, textured_points, warp_affine
 
@@ -219,8 +220,9 @@ def test_amfst_cover_pins_keep_a_frame_holding_every_hidden_point():
         frames.append(frame)
     query = textured_points(cv.cvtColor(scene, cv.COLOR_BGR2GRAY), 150, seed=3)
     covered = {}
-    for spacing in ("cover", "log"):
-        tracker = tracker_from_spec("amfst4", config={"pin_spacing": spacing})
+    for spacing in ("cover", "log", "cover+log"):
+        tracker = tracker_from_spec("amfst4", config={"pin_spacing": spacing,
+                                                      "max_pins": 1 if spacing == "cover+log" else None})
         steps = [tracker.init(frames[0], query)]
         covered[spacing] = []
         for frame in frames[1:]:
@@ -234,4 +236,5 @@ def test_amfst_cover_pins_keep_a_frame_holding_every_hidden_point():
             if hidden.sum() >= 10:
                 covered[spacing].append(bool(seen[hidden].all()))
     assert covered["cover"] and all(covered["cover"]), covered
+    assert covered["cover+log"] and all(covered["cover+log"]), covered
     assert not all(covered["log"]), covered

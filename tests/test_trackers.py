@@ -202,6 +202,40 @@ def test_pins_keep_last_visible_frame():
     assert not all(without)  # the recent frames crowd it out
 
 
+def test_max_pins_caps_the_slots_pins_hold():
+    """``max_pins = 0`` frees every slot for the objective (the frame sets of ``pins`` off); 1 keeps one pin."""
+    def reliable_sets(**config):
+        flow = AgingFlow(band_frames=range(10, 20))
+        steps = run(make_tracker("amfst", k=4, flow=flow, config={"anchor": False, **config}), 25)
+        return [s.reliable_frames for s in steps[1:]]
+
+    unpinned, capped = reliable_sets(pins=False), reliable_sets(max_pins=0)
+    assert capped == unpinned
+    assert reliable_sets() != unpinned  # the cap, not the scene, makes them equal
+
+    def held(max_pins):
+        """Per frame with hidden points: how many of their last visible frames R holds, and how many there are."""
+        flow = AgingFlow(band_frames=range(10, 20))
+        steps = run(make_tracker("amfst", k=4, flow=flow, config={"anchor": False, "max_pins": max_pins}), 25)
+        counts = []
+        for t in range(11, 20):
+            hidden = np.flatnonzero(~steps[t].visible)
+            if hidden.size:
+                last = set(int(f) for f in _last_visible_frames(steps, t)[hidden])
+                counts.append((len(last & set(steps[t].reliable_frames)), len(last)))
+        return counts
+
+    every, one = held(None), held(1)
+    assert every and all(n == total for n, total in every)
+    assert one and all(n >= 1 for n, _ in one) and any(n < total for n, total in one)
+
+
+@pytest.mark.parametrize("bad", [-1, 1.5, True, "2"])
+def test_max_pins_must_be_a_count(bad):
+    with pytest.raises(ValueError, match="TrackerConfig.max_pins must be None or an int >= 0"):
+        make_tracker("amfst", k=4, config={"max_pins": bad})
+
+
 def test_concurrent_equals_sequential():
     a = run(make_tracker("amfst", k=5, flow=ScriptedFlow()))
     b = run(make_tracker("amfst", k=5, flow=ScriptedFlow(), config={"workers": 2}))

@@ -44,12 +44,18 @@ class TrackerConfig(Config):
     pins : bool
         A-MFST: the frame holding a hidden point's last visible position stays
         in the reliable set (when they do not all fit, ``pin_spacing`` says which stay).
-    pin_spacing : {"log", "newest", "cover"}
+    pin_spacing : {"log", "newest", "cover", "cover+log"}
         A-MFST: which pins stay when they do not all fit: those nearest to
         ``t-1, t-2, t-4, ...`` first (``log``,
-        :func:`~amfst_cv.tracking.selection.log_spaced_pins`), the newest, or
+        :func:`~amfst_cv.tracking.selection.log_spaced_pins`), the newest,
         (``cover``) any candidate frame, those in which most hidden points are
-        visible first (:func:`~amfst_cv.tracking.selection.cover_pins`).
+        visible first (:func:`~amfst_cv.tracking.selection.cover_pins`), or
+        (``cover+log``) the first of ``cover``, then those of ``log``.
+    max_pins : int or None
+        A-MFST: at most this many slots of the reliable set hold pins, the
+        anchor's aside (None: every slot may); the frame-set objective fills
+        the others. ``cover+log`` with 1 at k = 4 keeps the frame that shows
+        most hidden points and one the objective picks (docs/method.md).
     fb_check : bool
         Chain only: apply the ``tau_px`` rule (``chain+fb``).
     initial_guess : {"anchored", "neighbours", "latest", "none"}
@@ -162,6 +168,7 @@ class TrackerConfig(Config):
     anchor: bool = True
     pins: bool = True
     pin_spacing: str = "log"
+    max_pins: int | None = None
     fb_check: bool = False
     initial_guess: str = "anchored"
     guess_sigma_px: float = 40.0
@@ -222,7 +229,10 @@ class TrackerConfig(Config):
         check_positive(owner, "warp_min_distortion", self.warp_min_distortion)
         check_positive(owner, "second_guess_px", self.second_guess_px, allow_zero=True)
         check_choice(owner, "assign_from", self.assign_from, ("chosen", "all"))
-        check_choice(owner, "pin_spacing", self.pin_spacing, ("log", "newest", "cover"))
+        check_choice(owner, "pin_spacing", self.pin_spacing, ("log", "newest", "cover", "cover+log"))
+        if self.max_pins is not None and (isinstance(self.max_pins, bool) or not isinstance(self.max_pins, int)
+                                          or self.max_pins < 0):
+            raise ValueError(f"{owner}.max_pins must be None or an int >= 0, got {self.max_pins!r}")
         check_range(owner, "collapse_share", self.collapse_share, 0.0, 1.0)
         check_positive(owner, "restore_gate_px", self.restore_gate_px, allow_zero=True)
         check_positive(owner, "restore_agree_px", self.restore_agree_px, allow_zero=True)

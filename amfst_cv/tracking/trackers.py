@@ -673,22 +673,30 @@ class AMFSTTracker(Tracker):
         return frames
 
     def _required_rows(self, candidates: list[int], occluded: np.ndarray, n_frames: int) -> list[int]:
-        """Rows the frame set must keep: frame 0 (``anchor``), then the pins (``pins``, ordered by ``pin_spacing``)."""
+        """Rows the frame set must keep: frame 0 (``anchor``), then the pins (``pins``, ordered by ``pin_spacing``,
+        at most ``max_pins`` of them)."""
         required: list[int] = []
         if self.config.anchor and 0 in candidates:
             required.append(candidates.index(0))
         if self.config.pins and occluded.any():
-            if self.config.pin_spacing == "cover":
+            spacing = self.config.pin_spacing
+            covering: list[int] = []
+            if spacing in ("cover", "cover+log"):
                 others = [f for f in candidates if f != 0 or not self.config.anchor]
-                pinned = cover_pins(others, self.memory.stack(others, "visible"), occluded) if others else []
+                covering = cover_pins(others, self.memory.stack(others, "visible"), occluded) if others else []
+            if spacing == "cover":
+                pinned = covering
             else:  # the frames of the hidden points' last visible positions, newest first
                 pinned = [int(f) for f in np.unique(self.state.last_visible_frame[occluded])[::-1]
                           if int(f) in candidates]
-                if self.config.pin_spacing == "log":
+                if spacing in ("log", "cover+log"):
                     pinned = log_spaced_pins(pinned, self._t + 1)
+                if spacing == "cover+log":
+                    pinned = covering[:1] + [f for f in pinned if f not in covering[:1]]
             rows = [candidates.index(f) for f in pinned]  # in order of preference
+            limit = n_frames if self.config.max_pins is None else min(n_frames, len(required) + self.config.max_pins)
             for row in rows:
-                if len(required) >= n_frames:
+                if len(required) >= limit:
                     break  # the least preferred pins are released
                 if row not in required:
                     required.append(row)
