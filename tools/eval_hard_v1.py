@@ -38,6 +38,9 @@ HARD_V1 = REPO.parent / "shared" / "bench" / "hard_v1"
 #: A point counts as settled at the end when the truth has shown it for at least this many last frames: a
 #: point an instrument uncovered just before the end is still under the edge of the LK window.
 SETTLED_FRAMES = 10
+#: A reported position farther than this from the truth is wrong, whatever its flag (hard_v1's δ thresholds
+#: are 1-16 px; 8 px is where a point has left its LK window).
+WRONG_PX = 8.0
 
 
 def load_scorer():
@@ -85,14 +88,23 @@ def end_scores(score, pos_xy: np.ndarray, visible: np.ndarray, gt_xy: np.ndarray
     the last ``SETTLED_FRAMES`` frames (not those an instrument uncovered at the end);
     ``occluded_flagged_pct``: the share of the truth's occluded point-frames the tracker
     flags hidden (hard_v1's scorer; what a restore rule that is too willing loses).
+    The false-hidden points split by where they are reported, and the visible ones
+    that are wrong: ``end_hidden_right_pct``, flagged hidden within ``WRONG_PX`` of the
+    truth (only the flag is wrong), and ``end_wrong_visible_pct``, flagged visible
+    but farther than ``WRONG_PX`` (a restore onto a look-alike, or drift); both in
+    % of the points visible in the truth at the last frame.
     """
     s = score(pos_xy.astype(np.float64), visible, gt_xy, gt_occ)
     truth_vis = ~gt_occ[-1]
     settled = ~gt_occ[-SETTLED_FRAMES:].any(axis=0)
+    n_vis = max(1, truth_vis.sum())
+    right = np.linalg.norm(pos_xy[-1].astype(np.float64) - gt_xy[-1], axis=1) <= WRONG_PX
     return {"d_avg": s["end_all"]["d_avg"], "mee_px": s["end_all"]["mee"], "occ_mee_px": s["end_once_occluded"]["mee"],
             "occ_d_avg": s["end_once_occluded"]["d_avg"],
-            "end_false_hidden_pct": float((~visible[-1] & truth_vis).sum() / max(1, truth_vis.sum()) * 100),
+            "end_false_hidden_pct": float((~visible[-1] & truth_vis).sum() / n_vis * 100),
             "settled_false_hidden_pct": float((~visible[-1] & settled).sum() / max(1, settled.sum()) * 100),
+            "end_hidden_right_pct": float((~visible[-1] & truth_vis & right).sum() / n_vis * 100),
+            "end_wrong_visible_pct": float((visible[-1] & truth_vis & ~right).sum() / n_vis * 100),
             "occluded_flagged_pct": s["occluded_flagged_pct"]}
 
 
@@ -123,18 +135,21 @@ def main(argv=None) -> int:
             rows.append(row)
             print(f"{row['clip']:>10} {spec:>14}  d_avg {row['d_avg']:6.1f}  MEE {row['mee_px']:7.2f}  "
                   f"occ MEE {row['occ_mee_px']:7.2f}  end false-hidden {false_hidden:5.1f} % "
-                  f"(settled {row['settled_false_hidden_pct']:5.1f} %)  occluded flagged "
+                  f"(settled {row['settled_false_hidden_pct']:5.1f} %, right place {row['end_hidden_right_pct']:5.1f} %)  "
+                  f"wrong visible {row['end_wrong_visible_pct']:5.1f} %  occluded flagged "
                   f"{row['occluded_flagged_pct'] or 0.0:5.1f} %  {ms:6.1f} ms  "
                   f"rematched {row['rematched_frames']}",
                   flush=True)
     print("\n| tracker | mean d_avg | mean end MEE px | mean once-occ MEE px | mean end false-hidden % "
-          "| settled false-hidden % | occluded flagged % |")
-    print("|---|---|---|---|---|---|---|")
+          "| settled false-hidden % | false-hidden in the right place % | wrong visible % | occluded flagged % |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for spec in args.trackers:
         mine = [r for r in rows if r["tracker"] == spec]
         print(f"| {spec} | {np.mean([r['d_avg'] for r in mine]):.1f} | {np.mean([r['mee_px'] for r in mine]):.2f} | "
               f"{np.mean([r['occ_mee_px'] for r in mine]):.2f} | {np.mean([r['end_false_hidden_pct'] for r in mine]):.1f} | "
               f"{np.mean([r['settled_false_hidden_pct'] for r in mine]):.1f} | "
+              f"{np.mean([r['end_hidden_right_pct'] for r in mine]):.1f} | "
+              f"{np.mean([r['end_wrong_visible_pct'] for r in mine]):.1f} | "
               f"{np.mean([r['occluded_flagged_pct'] or 0.0 for r in mine]):.1f} |")
     for k in (4, 7):
         a, m = f"amfst{k}", f"mfst{k}"
