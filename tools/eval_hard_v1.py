@@ -38,8 +38,8 @@ HARD_V1 = REPO.parent / "shared" / "bench" / "hard_v1"
 #: A point counts as settled at the end when the truth has shown it for at least this many last frames: a
 #: point an instrument uncovered just before the end is still under the edge of the LK window.
 SETTLED_FRAMES = 10
-#: A reported position farther than this from the truth is wrong, whatever its flag (hard_v1's δ thresholds
-#: are 1-16 px; 8 px is where a point has left its LK window).
+#: A reported position farther than this from the truth is wrong, whatever its flag: a point 8 px off has
+#: left its 15 px LK window (hard_v1's δ thresholds are 4, 8, 16, 32 and 64 px).
 WRONG_PX = 8.0
 
 
