@@ -327,6 +327,77 @@ def test_drift_gate_hides_a_point_that_drifts_off_its_neighbourhood(kind):
     assert ends[15.0].visible[~stuck].all() and np.all(err[15.0][~stuck] < 1e-3)
 
 
+class _DraggedAfterRestoreFlow:
+    """Fake backend of a translating scene with two points on an instrument's edge. From frame ``RESTORE`` on,
+    whatever is tracked from where the edge holds them follows the edge, 1.5 px a frame against the tissue and
+    forward-backward consistent. ``FRESH_XY`` is hidden before that (its tracks into or out of ``HIDDEN`` fail),
+    restored at ``RESTORE`` from the older frames, which no longer match it after (tracks across ``RESTORE``
+    fail); ``OLD_XY`` is never hidden."""
+
+    VELOCITY_XY = np.array([1.0, 0.5], np.float32)
+    DRAG_XY = np.array([-1.5, 0.0], np.float32)
+    FRESH_XY = np.array([60.0, 60.0], np.float32)
+    OLD_XY = np.array([220.0, 60.0], np.float32)
+    HIDDEN, RESTORE = range(4, 8), 8
+    name = "dragged-after-restore"
+
+    @classmethod
+    def tracked_xy(cls, query_xy, t):
+        """Where the edge holds a point of query ``query_xy`` at frame ``t``."""
+        return query_xy + cls.VELOCITY_XY * t + cls.DRAG_XY * max(0, t - cls.RESTORE)
+
+    def prepare(self, frame):
+        return int(frame[0, 0, 0])
+
+    def track(self, src, dst, pts_xy, init_xy=None):
+        out = (pts_xy + self.VELOCITY_XY * (dst - src)).astype(np.float32)
+        valid = np.ones(len(pts_xy), bool)
+        for query_xy in (self.FRESH_XY, self.OLD_XY):
+            on = np.linalg.norm(pts_xy - self.tracked_xy(query_xy, src), axis=1) < 0.5
+            out[on] = self.tracked_xy(query_xy, dst)
+            if query_xy is self.FRESH_XY:
+                across = min(src, dst) < self.RESTORE < max(src, dst)
+                if src in self.HIDDEN or dst in self.HIDDEN or across:
+                    valid[on] = False
+        return out, valid
+
+
+@pytest.mark.parametrize("kind", ["mfst", "amfst"])
+def test_fresh_drift_gate_hides_a_restored_point_an_instrument_drags_off(kind):
+    """Restored at frame 8, the fresh point is dragged 1.5 px a frame: 22.5 px off at the end, under the drift
+    gate's 25 px, so visible without the fresh gate; with it (8 px) it is hidden and reports the guess its
+    neighbours carry. The point dragged the same way that was never hidden stays visible either way."""
+    flow = _DraggedAfterRestoreFlow
+    query, frames = _counter_scene(24, 160, 300, np.arange(20, 280, 20), np.arange(20, 140, 20))
+    fresh = np.linalg.norm(query - flow.FRESH_XY, axis=1) < 0.5
+    old = np.linalg.norm(query - flow.OLD_XY, axis=1) < 0.5
+    assert fresh.sum() == 1 and old.sum() == 1
+    truth = query + flow.VELOCITY_XY * (len(frames) - 1)
+    ends = {}
+    for gate in (0.0, 8.0):
+        tracker = make_tracker(kind, k=4, flow=flow(), config={"motion": {"model": "none"}, "fresh_drift_gate_px": gate})
+        steps = [r.step for r in pipeline.run(frames, query, tracker)]
+        assert not steps[6].visible[fresh].any() and steps[flow.RESTORE].visible[fresh].all()
+        ends[gate] = steps[-1]
+    err = {gate: np.linalg.norm(s.positions_xy - truth, axis=1) for gate, s in ends.items()}
+    assert ends[0.0].visible[fresh].all() and err[0.0][fresh][0] > 20
+    assert not ends[8.0].visible[fresh].any() and err[8.0][fresh][0] < 1.0
+    for gate in (0.0, 8.0):
+        assert ends[gate].visible[old].all() and err[gate][old][0] > 20
+        others = ~fresh & ~old
+        assert ends[gate].visible[others].all() and np.all(err[gate][others] < 1e-3)
+
+
+def test_fresh_drift_gate_settings_are_checked():
+    from amfst_cv.tracking.config import TrackerConfig
+
+    with pytest.raises(ValueError, match="TrackerConfig.fresh_drift_gate_px"):
+        TrackerConfig(fresh_drift_gate_px=-1.0)
+    for bad in (0, 2.5, True):
+        with pytest.raises(ValueError, match="TrackerConfig.fresh_frames must be an int >= 1"):
+            TrackerConfig(fresh_frames=bad)
+
+
 def test_drift_gate_px_is_a_distance():
     from amfst_cv.tracking.config import TrackerConfig
 

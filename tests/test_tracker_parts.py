@@ -19,7 +19,8 @@ def _state(prev_xy, visible=None, shape_hw=(200, 200)):
     prev_xy = np.asarray(prev_xy, np.float32)
     return SequenceState(like=((shape_hw[0], shape_hw[1], 3), np.uint8), shape_hw=shape_hw, query=prev_xy.copy(),
                          positions=prev_xy.copy(), visible=np.ones(n, bool) if visible is None else visible,
-                         guess=prev_xy.copy(), last_visible_frame=np.zeros(n, np.int64), from_query={},
+                         guess=prev_xy.copy(), last_visible_frame=np.zeros(n, np.int64),
+                         restored_frame=np.full(n, -1, np.int64), from_query={},
                          motion_image=None, prior=None)
 
 

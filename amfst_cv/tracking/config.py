@@ -161,6 +161,13 @@ class TrackerConfig(Config):
         tissue and stay forward-backward consistent while it drifts a pixel
         or two a frame, too little for the frame-to-frame coherence check.
         Same conditions as the restore gate.
+    fresh_drift_gate_px : float
+        MFST/A-MFST (0 = off): the drift gate's distance for points restored in
+        the last ``fresh_frames`` frames (or now). A point that comes out from
+        under an instrument can be dragged off by the instrument's edge at a
+        pixel or two a frame while it stays forward-backward consistent.
+    fresh_frames : int
+        How many frames after its restore a point counts as fresh.
     """
 
     tau_px: float = 1.0
@@ -198,6 +205,8 @@ class TrackerConfig(Config):
     restore_gate_px: float = 15.0
     restore_agree_px: float = 0.0
     drift_gate_px: float = 25.0
+    fresh_drift_gate_px: float = 0.0
+    fresh_frames: int = 15
 
     def __post_init__(self) -> None:
         owner = type(self).__name__
@@ -237,6 +246,9 @@ class TrackerConfig(Config):
         check_positive(owner, "restore_gate_px", self.restore_gate_px, allow_zero=True)
         check_positive(owner, "restore_agree_px", self.restore_agree_px, allow_zero=True)
         check_positive(owner, "drift_gate_px", self.drift_gate_px, allow_zero=True)
+        check_positive(owner, "fresh_drift_gate_px", self.fresh_drift_gate_px, allow_zero=True)
+        if isinstance(self.fresh_frames, bool) or not isinstance(self.fresh_frames, int) or self.fresh_frames < 1:
+            raise ValueError(f"{owner}.fresh_frames must be an int >= 1, got {self.fresh_frames!r}")
 
     def kalman_config(self) -> KalmanPriorConfig:
         """The :class:`~amfst_cv.tracking.prior.KalmanPriorConfig` of the ``prior_*`` fields."""

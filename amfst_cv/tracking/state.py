@@ -111,6 +111,9 @@ class SequenceState:
         Initial guesses for the next frame (before its global motion).
     last_visible_frame : numpy.ndarray, shape (N,), int64
         Last frame each point was visible in (the pins of A-MFST).
+    restored_frame : numpy.ndarray, shape (N,), int64
+        Last frame each point was restored in (hidden before it, visible in it);
+        -1 for a point never restored.
     from_query : dict int -> numpy.ndarray (3, 3)
         ``C_f``, the global map from the query frame to each remembered frame.
     motion_image : numpy.ndarray or None
@@ -128,6 +131,7 @@ class SequenceState:
     visible: np.ndarray
     guess: np.ndarray
     last_visible_frame: np.ndarray
+    restored_frame: np.ndarray
     from_query: dict
     motion_image: np.ndarray | None
     prior: ConstantVelocityKalman | None

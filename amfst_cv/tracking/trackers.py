@@ -232,6 +232,7 @@ class Tracker:
         self.state = SequenceState(
             like=(frame.shape, frame.dtype), shape_hw=frame.shape[:2], query=query.copy(), positions=query.copy(),
             visible=np.ones(n, bool), guess=query.copy(), last_visible_frame=np.zeros(n, np.int64),
+            restored_frame=np.full(n, -1, np.int64),
             from_query={0: IDENTITY.copy()},  # frame f -> C_f, the map from the query frame to f
             motion_image=prepared.motion_image, prior=prior)
         self.memory.add(FrameRecord(0, prepared.features, query.copy(), np.ones(n, bool), np.zeros(n, np.float32)))
@@ -436,6 +437,7 @@ class Tracker:
             # a hidden point's best estimate is where its visible neighbourhood carries it, not where it was lost
             hidden = ~visible
             positions[hidden] = self.state.guess[hidden]
+        self.state.restored_frame[visible & ~self.state.visible] = t
         self.state.positions = positions
         self.state.visible = visible
         self.state.last_visible_frame[visible] = t
@@ -503,15 +505,22 @@ class Tracker:
         ``|| x_p - (C_t q_p + field(q_p)) ||`` with the field of the points visible
         at ``t`` (:func:`~amfst_cv.tracking.motion.anchored_estimate`); the point's own
         departure is part of the field, with the weight of one neighbour, so an
-        isolated point is never flagged. Returns (N,) bool.
+        isolated point is never flagged. Points restored in the last ``fresh_frames``
+        frames, or now, are held to ``fresh_drift_gate_px`` instead where it is
+        tighter. Returns (N,) bool.
         """
-        limit_px = self.config.drift_gate_px
+        limits_px = [g for g in (self.config.drift_gate_px, self.config.fresh_drift_gate_px) if g > 0]
         flagged = np.zeros(len(visible), bool)
-        if limit_px <= 0 or not self.require_visible or not self._neighbourhood_carries(visible):
+        if not limits_px or not self.require_visible or not self._neighbourhood_carries(visible):
             return flagged
         idx = np.flatnonzero(visible)
         estimate, support = anchored_estimate(self.state.query, chosen_xy, visible, idx, measured_map=from_query_t,
                                               shape_hw=self.state.shape_hw, sigma_px=self.config.guess_sigma_px)
+        limit_px = np.full(len(idx), self.config.drift_gate_px if self.config.drift_gate_px > 0 else np.inf)
+        if self.config.fresh_drift_gate_px > 0:
+            restored = self.state.restored_frame[idx]
+            fresh = ~self.state.visible[idx] | ((restored >= 0) & (self._t + 1 - restored <= self.config.fresh_frames))
+            limit_px[fresh] = np.minimum(limit_px[fresh], self.config.fresh_drift_gate_px)
         far = np.linalg.norm(chosen_xy[idx] - estimate, axis=1) > limit_px
         flagged[idx[far & (support >= self.config.guess_min_support)]] = True
         return flagged
