@@ -110,6 +110,14 @@ def check_int_range(owner: str, name: str, value: int, low: int, high: int) -> N
         raise ValueError(f"{owner}.{name} must be an int in [{low}, {high}], got {value!r}")
 
 
+def check_int_at_least(owner: str, name: str, value: int | None, low: int, *, allow_none: bool = False) -> None:
+    """Raise ``ValueError`` unless ``value`` is an int (not a bool) ``>= low``, or None where ``allow_none``."""
+    if allow_none and value is None:
+        return
+    if isinstance(value, bool) or not isinstance(value, int) or value < low:
+        raise ValueError(f"{owner}.{name} must be {'None or ' if allow_none else ''}an int >= {low}, got {value!r}")
+
+
 def check_choice(owner: str, name: str, value: Any, choices: tuple) -> None:
     """Raise ``ValueError`` unless ``value`` is one of ``choices``."""
     if value not in choices:

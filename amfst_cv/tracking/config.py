@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from ..config import Config, check_choice, check_positive, check_range
+from ..config import Config, check_choice, check_int_at_least, check_positive, check_range
 from .motion import GlobalMotionConfig
 from .prior import KalmanPriorConfig
 
@@ -230,25 +230,20 @@ class TrackerConfig(Config):
                              f"'latest' or 'neighbours', not 'none'")
         self.kalman_config()  # validates the prior's noise parameters
         check_positive(owner, "penalty_px", self.penalty_px)
-        if self.workers is not None and (not isinstance(self.workers, int) or isinstance(self.workers, bool)
-                                         or self.workers < 1):
-            raise ValueError(f"{owner}.workers must be None or an int >= 1, got {self.workers!r}")
+        check_int_at_least(owner, "workers", self.workers, 1, allow_none=True)
         if not isinstance(self.motion, GlobalMotionConfig):
             raise TypeError(f"{owner}.motion must be a GlobalMotionConfig (or a mapping of its fields)")
         check_positive(owner, "warp_min_distortion", self.warp_min_distortion)
         check_positive(owner, "second_guess_px", self.second_guess_px, allow_zero=True)
         check_choice(owner, "assign_from", self.assign_from, ("chosen", "all"))
         check_choice(owner, "pin_spacing", self.pin_spacing, ("log", "newest", "cover", "cover+log"))
-        if self.max_pins is not None and (isinstance(self.max_pins, bool) or not isinstance(self.max_pins, int)
-                                          or self.max_pins < 0):
-            raise ValueError(f"{owner}.max_pins must be None or an int >= 0, got {self.max_pins!r}")
+        check_int_at_least(owner, "max_pins", self.max_pins, 0, allow_none=True)
         check_range(owner, "collapse_share", self.collapse_share, 0.0, 1.0)
         check_positive(owner, "restore_gate_px", self.restore_gate_px, allow_zero=True)
         check_positive(owner, "restore_agree_px", self.restore_agree_px, allow_zero=True)
         check_positive(owner, "drift_gate_px", self.drift_gate_px, allow_zero=True)
         check_positive(owner, "fresh_drift_gate_px", self.fresh_drift_gate_px, allow_zero=True)
-        if isinstance(self.fresh_frames, bool) or not isinstance(self.fresh_frames, int) or self.fresh_frames < 1:
-            raise ValueError(f"{owner}.fresh_frames must be an int >= 1, got {self.fresh_frames!r}")
+        check_int_at_least(owner, "fresh_frames", self.fresh_frames, 1)
 
     def kalman_config(self) -> KalmanPriorConfig:
         """The :class:`~amfst_cv.tracking.prior.KalmanPriorConfig` of the ``prior_*`` fields."""

@@ -509,18 +509,18 @@ class Tracker:
         frames, or now, are held to ``fresh_drift_gate_px`` instead where it is
         tighter. Returns (N,) bool.
         """
-        limits_px = [g for g in (self.config.drift_gate_px, self.config.fresh_drift_gate_px) if g > 0]
+        gate_px, fresh_px = self.config.drift_gate_px, self.config.fresh_drift_gate_px  # 0 = off
         flagged = np.zeros(len(visible), bool)
-        if not limits_px or not self.require_visible or not self._neighbourhood_carries(visible):
+        if (gate_px <= 0 and fresh_px <= 0) or not self.require_visible or not self._neighbourhood_carries(visible):
             return flagged
         idx = np.flatnonzero(visible)
         estimate, support = anchored_estimate(self.state.query, chosen_xy, visible, idx, measured_map=from_query_t,
                                               shape_hw=self.state.shape_hw, sigma_px=self.config.guess_sigma_px)
-        limit_px = np.full(len(idx), self.config.drift_gate_px if self.config.drift_gate_px > 0 else np.inf)
-        if self.config.fresh_drift_gate_px > 0:
+        limit_px = np.full(len(idx), gate_px if gate_px > 0 else np.inf)
+        if fresh_px > 0:
             restored = self.state.restored_frame[idx]
             fresh = ~self.state.visible[idx] | ((restored >= 0) & (self._t + 1 - restored <= self.config.fresh_frames))
-            limit_px[fresh] = np.minimum(limit_px[fresh], self.config.fresh_drift_gate_px)
+            limit_px[fresh] = np.minimum(limit_px[fresh], fresh_px)
         far = np.linalg.norm(chosen_xy[idx] - estimate, axis=1) > limit_px
         flagged[idx[far & (support >= self.config.guess_min_support)]] = True
         return flagged
@@ -700,8 +700,9 @@ class AMFSTTracker(Tracker):
                           if int(f) in candidates]
                 if spacing in ("log", "cover+log"):
                     pinned = log_spaced_pins(pinned, self._t + 1)
-                if spacing == "cover+log":
-                    pinned = covering[:1] + [f for f in pinned if f not in covering[:1]]
+                if spacing == "cover+log":  # the best-covering frame first
+                    best = covering[:1]
+                    pinned = best + [f for f in pinned if f not in best]
             rows = [candidates.index(f) for f in pinned]  # in order of preference
             limit = n_frames if self.config.max_pins is None else min(n_frames, len(required) + self.config.max_pins)
             for row in rows:
