@@ -1,0 +1,169 @@
+#!/usr/bin/env python3
+"""The equal-k tables of issue 24 from ``tools/eval_hard_v1.py --json`` files: per tracker, A-MFST-k against MFST-k.
+
+Several files are one run split over processes (the same settings, different clips); their rows are pooled.
+Printed, as markdown:
+
+1. per tracker over the clips: mean end δ_avg, the lowest clip, end false-hidden %, visible but more than
+   ``WRONG_PX`` off %, more than ``WRONG_PX`` off whatever the flag % (the two wrong groups summed:
+   false-hidden points outside ``WRONG_PX`` plus wrong visible ones, both in % of the points the truth
+   shows at the last frame), and the once-occluded end MEE;
+2. per k with both trackers: on how many clips A-MFST-k >= MFST-k, and the per-clip difference A - M
+   (mean, sample standard deviation, lowest);
+3. with ``--baseline``: each tracker's paired change from the baseline files' run on the same clips (means
+   before and after, clips up, down and equal).
+
+Usage::
+
+    python tools/eval_hard_v1.py /tmp/hv1/seed{157..161} --json a.json   # and the other seeds into b.json
+    python tools/equal_k.py a.json b.json [--baseline base_a.json base_b.json]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from eval_hard_v1 import WRONG_PX  # noqa: E402
+
+#: The adaptive tracker and its fixed counterpart at each k, as ``eval_hard_v1`` names them.
+PAIRS = ((4, "amfst4", "mfst4"), (7, "amfst7", "mfst7"))
+
+
+def load_rows(paths: list[Path]) -> dict[tuple[str, str], dict]:
+    """The rows of several ``eval_hard_v1 --json`` files of one run, keyed ``(clip, tracker)``.
+
+    Raises
+    ------
+    SystemExit
+        A file that is missing or not such a file, files whose settings differ, or a
+        clip scored by one tracker in two files.
+    """
+    rows: dict[tuple[str, str], dict] = {}
+    settings = None
+    for path in paths:
+        try:
+            data = json.loads(Path(path).read_text())
+        except FileNotFoundError:
+            raise SystemExit(f"{path}: no such file") from None
+        except json.JSONDecodeError as err:
+            raise SystemExit(f"{path}: not JSON ({err.msg}, line {err.lineno})") from None
+        if not isinstance(data, dict) or not isinstance(data.get("rows"), list):
+            raise SystemExit(f"{path}: no 'rows' list (not written by tools/eval_hard_v1.py --json)")
+        these = {"config": data.get("config"), "flow_config": data.get("flow_config")}
+        if settings is None:
+            settings = these
+        elif these != settings:
+            raise SystemExit(f"{path}: settings {these} differ from the first file's {settings}: "
+                             "not one run")
+        for row in data["rows"]:
+            key = (row["clip"], row["tracker"])
+            if key in rows:
+                raise SystemExit(f"{path}: clip {key[0]} of {key[1]} is in two files")
+            rows[key] = row
+    return rows
+
+
+def wrong_either_pct(row: dict) -> float | None:
+    """Points more than ``WRONG_PX`` off at the last frame whatever their flag, % of the points the truth shows
+    (None for a row written before ``eval_hard_v1`` had the two columns it needs)."""
+    if "end_hidden_right_pct" not in row or "end_wrong_visible_pct" not in row:
+        return None
+    return row["end_false_hidden_pct"] - row["end_hidden_right_pct"] + row["end_wrong_visible_pct"]
+
+
+def _mean(values: list) -> float | None:
+    """The mean, or None where any value is missing."""
+    return None if any(v is None for v in values) else float(np.mean(values))
+
+
+def tracker_summary(rows: dict[tuple[str, str], dict], tracker: str) -> dict:
+    """Means over the clips ``tracker`` was scored on, and its lowest clip."""
+    mine = sorted((r for (_, t), r in rows.items() if t == tracker), key=lambda r: r["clip"])
+    d_avg = np.array([r["d_avg"] for r in mine])
+    low = int(np.argmin(d_avg))
+    return {"clips": len(mine), "d_avg": float(d_avg.mean()), "lowest": float(d_avg[low]),
+            "lowest_clip": mine[low]["clip"],
+            "false_hidden_pct": float(np.mean([r["end_false_hidden_pct"] for r in mine])),
+            "wrong_visible_pct": _mean([r.get("end_wrong_visible_pct") for r in mine]),
+            "wrong_either_pct": _mean([wrong_either_pct(r) for r in mine]),
+            "occ_mee_px": float(np.mean([r["occ_mee_px"] for r in mine]))}
+
+
+def equal_k(rows: dict[tuple[str, str], dict], adaptive: str, fixed: str) -> dict | None:
+    """A - M per clip scored by both: wins (A >= M), mean, sample standard deviation and lowest; None if none."""
+    clips = sorted(c for (c, t) in rows if t == adaptive and (c, fixed) in rows)
+    if not clips:
+        return None
+    diff = np.array([rows[(c, adaptive)]["d_avg"] - rows[(c, fixed)]["d_avg"] for c in clips])
+    return {"clips": len(clips), "wins": int((diff >= 0).sum()), "mean": float(diff.mean()),
+            "sd": float(diff.std(ddof=1)) if len(diff) > 1 else 0.0, "lowest": float(diff.min())}
+
+
+def paired_change(base: dict[tuple[str, str], dict], new: dict[tuple[str, str], dict], tracker: str) -> dict | None:
+    """``tracker``'s change from ``base`` to ``new`` on the clips both scored; None if none."""
+    clips = sorted(c for (c, t) in new if t == tracker and (c, tracker) in base)
+    if not clips:
+        return None
+    before = np.array([base[(c, tracker)]["d_avg"] for c in clips])
+    after = np.array([new[(c, tracker)]["d_avg"] for c in clips])
+    return {"clips": len(clips), "before": float(before.mean()), "after": float(after.mean()),
+            "false_hidden_before": float(np.mean([base[(c, tracker)]["end_false_hidden_pct"] for c in clips])),
+            "false_hidden_after": float(np.mean([new[(c, tracker)]["end_false_hidden_pct"] for c in clips])),
+            "up": int((after > before).sum()), "down": int((after < before).sum()),
+            "equal": int((after == before).sum())}
+
+
+def _cell(value: float | None) -> str:
+    return "n/a" if value is None else f"{value:.2f}"
+
+
+def _trackers(rows) -> list[str]:
+    order = ["chain", "mfst4", "amfst4", "mfst7", "amfst7"]
+    seen = {t for _, t in rows}
+    return [t for t in order if t in seen] + sorted(seen - set(order))
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("runs", nargs="+", type=Path, help="eval_hard_v1 --json files of one run")
+    p.add_argument("--baseline", nargs="+", type=Path, default=None,
+                   help="eval_hard_v1 --json files of the run to compare with, on the same clips")
+    args = p.parse_args(argv)
+    rows = load_rows(args.runs)
+    trackers = _trackers(rows)
+    print(f"| tracker | clips | mean end δ_avg | lowest clip | end false-hidden % | visible, > {WRONG_PX:g} px off % "
+          f"| > {WRONG_PX:g} px off, either flag % | once-occluded end MEE px |")
+    print("|---|---|---|---|---|---|---|---|")
+    for tracker in trackers:
+        s = tracker_summary(rows, tracker)
+        print(f"| {tracker} | {s['clips']} | {s['d_avg']:.2f} | {s['lowest']:.2f} ({s['lowest_clip']}) | "
+              f"{s['false_hidden_pct']:.2f} | {_cell(s['wrong_visible_pct'])} | {_cell(s['wrong_either_pct'])} | "
+              f"{s['occ_mee_px']:.2f} |")
+    pairs = [(k, a, m, equal_k(rows, a, m)) for k, a, m in PAIRS]
+    pairs = [x for x in pairs if x[3] is not None]
+    if pairs:
+        print("\n| k | A >= M (clips) | A - M per clip: mean (sd) | lowest A - M |")
+        print("|---|---|---|---|")
+        for k, a, m, e in pairs:
+            print(f"| {k} | {e['wins']} of {e['clips']} | {e['mean']:+.2f} ({e['sd']:.2f}) | {e['lowest']:+.2f} |")
+    if args.baseline:
+        base = load_rows(args.baseline)
+        print("\n| tracker | clips | mean end δ_avg, baseline -> run | end false-hidden %, baseline -> run "
+              "| clips up / down / equal |")
+        print("|---|---|---|---|---|")
+        for tracker in trackers:
+            c = paired_change(base, rows, tracker)
+            if c is not None:
+                print(f"| {tracker} | {c['clips']} | {c['before']:.2f} -> {c['after']:.2f} | "
+                      f"{c['false_hidden_before']:.2f} -> {c['false_hidden_after']:.2f} | "
+                      f"{c['up']} / {c['down']} / {c['equal']} |")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
