@@ -16,7 +16,8 @@ Backends are registered by name in :data:`FLOW_BACKENDS` and built with
 :func:`make_flow`.
 
 Optional attributes a backend may offer (the tracker reads them with a default):
-``supports_wide_search`` (``track(..., wide=True)``), ``supports_warp``
+``supports_wide_search`` (``track(..., wide=True)``), ``supports_fine_search``
+(``track(..., fine=True)``: a guided search at the finest levels only), ``supports_warp``
 (``warp_features``) and ``preferred_workers``, the number of candidate frames
 whose calls the tracker should run at once when ``TrackerConfig.workers`` is
 None (:func:`preferred_workers`).

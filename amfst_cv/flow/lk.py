@@ -54,6 +54,11 @@ class LKConfig(Config):
         back-checks less accurate as well as slower.
     max_iterations : int
         Gauss-Newton iterations per level.
+    fine_levels : int
+        Pyramid levels of a guided call made with ``fine=True`` (the trackers'
+        first pass, ``TrackerConfig.fine_first``); at most ``guess_levels``.
+        The coarse level of a narrow search matters only for a point whose
+        guess is off by more than about half a window.
     guess_max_iterations : int or None
         Iterations per level of a call given an initial guess; None =
         ``max_iterations``. Started near the answer, a few iterations refine
@@ -98,6 +103,7 @@ class LKConfig(Config):
     window_px: int = 15
     levels: int = 3
     guess_levels: int | None = 1
+    fine_levels: int = 0
     max_iterations: int = 30
     guess_max_iterations: int | None = 8
     epsilon_px: float = 0.03
@@ -117,6 +123,8 @@ class LKConfig(Config):
         if self.guess_levels is not None and (isinstance(self.guess_levels, bool) or not isinstance(
                 self.guess_levels, int) or not 0 <= self.guess_levels <= 8):
             raise ValueError(f"{owner}.guess_levels must be None or an int in [0, 8], got {self.guess_levels!r}")
+        narrow = self.levels if self.guess_levels is None else self.guess_levels
+        check_int_range(owner, "fine_levels", self.fine_levels, 0, narrow)
         if not isinstance(self.max_iterations, int) or self.max_iterations < 1:
             raise ValueError(f"{owner}.max_iterations must be an int >= 1, got {self.max_iterations!r}")
         if self.guess_max_iterations is not None and (isinstance(self.guess_max_iterations, bool) or not isinstance(
@@ -208,6 +216,8 @@ class PyrLKFlow:
 
     #: Optional extension of the flow contract: ``track(..., wide=True)`` asks for a wide search.
     supports_wide_search = True
+    #: Optional extension of the flow contract: ``track(..., fine=True)`` asks for a search at the finest levels.
+    supports_fine_search = True
     #: Optional extension of the flow contract: features can be warped (:meth:`warp_features`).
     supports_warp = True
 
@@ -232,20 +242,22 @@ class PyrLKFlow:
                                   borderMode=cv.BORDER_CONSTANT, borderValue=128)
 
     def track(self, src: np.ndarray, dst: np.ndarray, pts_xy: np.ndarray,
-              init_xy: np.ndarray | None = None, *, wide: bool = False) -> tuple[np.ndarray, np.ndarray]:
+              init_xy: np.ndarray | None = None, *, wide: bool = False,
+              fine: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """Track ``pts_xy`` from ``src`` to ``dst``; see :class:`FlowBackend`.
 
         ``wide=True`` runs a guided call (``init_xy`` given) with the full
         ``levels`` and ``max_iterations`` instead of ``guess_levels`` and
         ``guess_max_iterations``: the tracker asks for it when it has no
-        reliable estimate of the frame's motion.
+        reliable estimate of the frame's motion. ``fine=True`` runs a guided
+        call with ``fine_levels`` instead of ``guess_levels`` (not with ``wide``).
         """
-        out, valid, _ = self.track_with_residual(src, dst, pts_xy, init_xy, wide=wide)
+        out, valid, _ = self.track_with_residual(src, dst, pts_xy, init_xy, wide=wide, fine=fine)
         return out, valid
 
     def track_with_residual(self, src: np.ndarray, dst: np.ndarray, pts_xy: np.ndarray,
-                            init_xy: np.ndarray | None = None, *,
-                            wide: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                            init_xy: np.ndarray | None = None, *, wide: bool = False,
+                            fine: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """:meth:`track`, and each point's photometric residual.
 
         Returns
@@ -257,6 +269,8 @@ class PyrLKFlow:
             the source window and the destination window where the track ended
             (the quantity ``max_residual`` bounds).
         """
+        if wide and fine:
+            raise ValueError("track: wide and fine are two kinds of search, not both")
         n = pts_xy.shape[0]
         if n == 0:
             return np.zeros((0, 2), np.float32), np.zeros(0, bool), np.zeros(0, np.float32)
@@ -268,7 +282,7 @@ class PyrLKFlow:
             p1 = np.ascontiguousarray(init_xy, dtype=np.float32).reshape(-1, 1, 2).copy()
             flags = cv.OPTFLOW_USE_INITIAL_FLOW
             if not wide:
-                levels, criteria = self._guess_levels, self._guess_criteria
+                levels, criteria = self.config.fine_levels if fine else self._guess_levels, self._guess_criteria
         p1, status, err = cv.calcOpticalFlowPyrLK(
             src, dst, p0, p1, winSize=self._win, maxLevel=levels,
             criteria=criteria, flags=flags, minEigThreshold=self.config.min_eig_threshold,

@@ -16,6 +16,12 @@ plain pass, a :class:`CandidatePlan` may ask for
   points that failed get one search over the backend's full pyramid, kept where ``E``
   is lower.
 
+With ``fine_first`` every guided pass is made first at the backend's finest levels
+(``supports_fine_search``; LK: ``LKConfig.fine_levels``) and only the points that fail
+it are searched again at the narrow levels, whose answers replace theirs: a point
+whose guess lies within half a window of its match needs no coarse level, and a
+forward-backward error within ``tau_px`` at full resolution says it did.
+
 The tracker builds the plans (:mod:`~amfst_cv.tracking.trackers`); this module only
 runs them, through :class:`~amfst_cv.tracking.timed_flow.TimedFlow`.
 """
@@ -73,13 +79,18 @@ class ForwardBackward:
         Track back at all (False: ``E = 0`` for every valid forward track, the plain chain).
     require_visible : bool, keyword-only
         Only points visible in the candidate are tracked from it (SPEC 4.2).
+    fine_first : bool, keyword-only
+        Guided narrow passes run first as fine searches (the module docstring);
+        the backend must have ``supports_fine_search``.
     """
 
-    def __init__(self, calls: TimedFlow, *, tau_px: float, backward: bool, require_visible: bool) -> None:
+    def __init__(self, calls: TimedFlow, *, tau_px: float, backward: bool, require_visible: bool,
+                 fine_first: bool = False) -> None:
         self.calls = calls
         self.tau_px = tau_px
         self.backward = backward
         self.require_visible = require_visible
+        self.fine_first = fine_first
 
     def check(self, record: FrameRecord, features_t: Any, guess: np.ndarray | None, plan: CandidatePlan, *,
               hidden_before: np.ndarray, shape_hw: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
@@ -155,8 +166,26 @@ class ForwardBackward:
 
         ``x_src`` are the points in the source features (``x_ref`` mapped by the
         warp, if any); ``src_ok`` marks those that landed inside the warped image.
+        A guided narrow pass under ``fine_first`` is a fine pass, then the narrow
+        one for the points that failed it.
         """
-        y, valid_fwd = self.calls.track(src_features, features_t, x_src, g, wide)
+        if not self.fine_first or wide or g is None:
+            return self._one_pass(src_features, features_t, x_src, g, wide, x_ref=x_ref, inverse=inverse,
+                                  src_ok=src_ok)
+        y, err = self._one_pass(src_features, features_t, x_src, g, False, x_ref=x_ref, inverse=inverse,
+                                src_ok=src_ok, fine=True)
+        again = np.flatnonzero(~(err <= self.tau_px))
+        if again.size:
+            y[again], err[again] = self._one_pass(src_features, features_t, x_src[again], g[again], False,
+                                                  x_ref=x_ref[again], inverse=inverse,
+                                                  src_ok=None if src_ok is None else src_ok[again])
+        return y, err
+
+    def _one_pass(self, src_features, features_t, x_src: np.ndarray, g: np.ndarray | None, wide: bool, *,
+                  x_ref: np.ndarray, inverse: np.ndarray | None = None, src_ok: np.ndarray | None = None,
+                  fine: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`_pass` without ``fine_first``: one search of the kind ``wide`` or ``fine`` asks for."""
+        y, valid_fwd = self.calls.track(src_features, features_t, x_src, g, wide, fine=fine)
         if src_ok is not None:
             valid_fwd = valid_fwd & src_ok
         if not self.backward:
@@ -172,7 +201,8 @@ class ForwardBackward:
             # guess had been exact, shifted by the forward's departure from the
             # guess: neither direction is handed the answer.
             back_init = None if g is None else (x_ok + (y_ok - g[ok])).astype(np.float32)
-            z, valid_bwd = self.calls.track(features_t, src_features, y_ok, back_init, wide)
+            z, valid_bwd = self.calls.track(features_t, src_features, y_ok, back_init, wide,
+                                            fine=fine and back_init is not None)
             if inverse is not None:
                 z = apply_motion(inverse, z)
             err[ok] = endpoint_error(x_ref[ok], z, valid_bwd)

@@ -97,6 +97,14 @@ class TrackerConfig(Config):
     motion : GlobalMotionConfig
         Frame-to-frame global motion that moves every guess first
         (:mod:`~amfst_cv.tracking.motion`); ``model = "none"`` turns it off.
+    fine_first : bool
+        Every guided narrow search is made first at the backend's finest
+        levels (``supports_fine_search``; LK: ``LKConfig.fine_levels``, full
+        resolution only), and only the points whose forward-backward error
+        then exceeds ``tau_px`` are searched again at the narrow levels
+        (:mod:`~amfst_cv.tracking.back_check`). Most points pass the first
+        search, which costs about half the narrow one. Backends without the
+        extension ignore it.
     wide_retry : bool
         Points whose ``t-1`` candidate fails the narrow search are tracked
         again with the backend's wide search, kept where ``E`` is lower.
@@ -193,6 +201,7 @@ class TrackerConfig(Config):
     workers: int | None = None
     overlap_prepare: bool = True
     motion: GlobalMotionConfig = dataclasses.field(default_factory=GlobalMotionConfig)
+    fine_first: bool = True
     wide_retry: bool = True
     anchor_warp: bool = True
     warp_min_distortion: float = 0.05
@@ -212,8 +221,8 @@ class TrackerConfig(Config):
         owner = type(self).__name__
         check_positive(owner, "tau_px", self.tau_px)
         check_choice(owner, "score", self.score, ("epe", "chained"))
-        for name in ("anchor", "pins", "fb_check", "anchor_warp", "wide_retry", "hidden_follows_guess",
-                     "wide_recovery", "measured_map", "overlap_prepare"):
+        for name in ("anchor", "pins", "fb_check", "anchor_warp", "wide_retry", "fine_first",
+                     "hidden_follows_guess", "wide_recovery", "measured_map", "overlap_prepare"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{owner}.{name} must be a bool, got {getattr(self, name)!r}")
         check_choice(owner, "initial_guess", self.initial_guess, ("anchored", "neighbours", "latest", "none"))

@@ -61,11 +61,14 @@ class TimedFlow:
 
     # -- the calls ----------------------------------------------------------
     def track(self, src: Any, dst: Any, pts_xy: np.ndarray, init_xy: np.ndarray | None,
-              wide: bool = False) -> tuple[np.ndarray, np.ndarray]:
-        """``flow.track(src, dst, pts_xy, init_xy=init_xy)`` (``wide=True`` passed on only when set), timed."""
+              wide: bool = False, *, fine: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """``flow.track(src, dst, pts_xy, init_xy=init_xy)`` (``wide=True`` or ``fine=True`` passed on only when
+        set), timed."""
         t0 = time.perf_counter()
         if wide:
             out = self.flow.track(src, dst, pts_xy, init_xy=init_xy, wide=True)
+        elif fine:
+            out = self.flow.track(src, dst, pts_xy, init_xy=init_xy, fine=True)
         else:
             out = self.flow.track(src, dst, pts_xy, init_xy=init_xy)
         self._track_intervals.append((t0, time.perf_counter()))
