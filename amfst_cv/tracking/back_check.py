@@ -16,11 +16,17 @@ plain pass, a :class:`CandidatePlan` may ask for
   points that failed get one search over the backend's full pyramid, kept where ``E``
   is lower.
 
-With ``fine_first`` every guided pass is made first at the backend's finest levels
-(``supports_fine_search``; LK: ``LKConfig.fine_levels``) and only the points that fail
-it are searched again at the narrow levels, whose answers replace theirs: a point
-whose guess lies within half a window of its match needs no coarse level, and a
-forward-backward error within ``tau_px`` at full resolution says it did.
+``fine_passes`` makes a guided pass cheaper by searching at the backend's finest levels
+first (``supports_fine_search``; LK: ``LKConfig.fine_levels``, full resolution alone, about
+half the narrow search's cost), the narrow levels only where that fails (``E > tau_px``):
+
+* ``"backward"``: the forward track is the narrow one and its check goes fine first;
+  the points whose check fails are checked again narrowly. Every answer is the
+  narrow pass's, and so is every ``E`` above ``tau_px``; an ``E`` within it is the
+  fine check's, which can change which candidate a point takes;
+* ``"both"``: both tracks go fine first and the failing points get the whole narrow
+  pass. Its answers differ: a fine search settles in the nearest minimum, which
+  the coarse level's wider view can pass over.
 
 The tracker builds the plans (:mod:`~amfst_cv.tracking.trackers`); this module only
 runs them, through :class:`~amfst_cv.tracking.timed_flow.TimedFlow`.
@@ -38,7 +44,10 @@ from .motion import apply_motion
 from .selection import endpoint_error
 from .timed_flow import TimedFlow
 
-__all__ = ["CandidatePlan", "ForwardBackward"]
+__all__ = ["CandidatePlan", "ForwardBackward", "FINE_PASSES"]
+
+#: Values of ``fine_passes`` (:class:`ForwardBackward`, ``TrackerConfig.fine_passes``).
+FINE_PASSES = ("none", "backward", "both")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -79,18 +88,20 @@ class ForwardBackward:
         Track back at all (False: ``E = 0`` for every valid forward track, the plain chain).
     require_visible : bool, keyword-only
         Only points visible in the candidate are tracked from it (SPEC 4.2).
-    fine_first : bool, keyword-only
-        Guided narrow passes run first as fine searches (the module docstring);
-        the backend must have ``supports_fine_search``.
+    fine_passes : {"none", "backward", "both"}, keyword-only
+        Which searches of a guided narrow pass go fine first (the module
+        docstring); the backend must have ``supports_fine_search``.
     """
 
     def __init__(self, calls: TimedFlow, *, tau_px: float, backward: bool, require_visible: bool,
-                 fine_first: bool = False) -> None:
+                 fine_passes: str = "none") -> None:
+        if fine_passes not in FINE_PASSES:
+            raise ValueError(f"fine_passes must be one of {FINE_PASSES}, got {fine_passes!r}")
         self.calls = calls
         self.tau_px = tau_px
         self.backward = backward
         self.require_visible = require_visible
-        self.fine_first = fine_first
+        self.fine_passes = fine_passes
 
     def check(self, record: FrameRecord, features_t: Any, guess: np.ndarray | None, plan: CandidatePlan, *,
               hidden_before: np.ndarray, shape_hw: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
@@ -166,30 +177,42 @@ class ForwardBackward:
 
         ``x_src`` are the points in the source features (``x_ref`` mapped by the
         warp, if any); ``src_ok`` marks those that landed inside the warped image.
-        A guided narrow pass under ``fine_first`` is a fine pass, then the narrow
-        one for the points that failed it.
+        A guided narrow pass goes fine first as ``fine_passes`` says (the module docstring).
         """
-        if not self.fine_first or wide or g is None:
-            return self._one_pass(src_features, features_t, x_src, g, wide, x_ref=x_ref, inverse=inverse,
-                                  src_ok=src_ok)
-        y, err = self._one_pass(src_features, features_t, x_src, g, False, x_ref=x_ref, inverse=inverse,
-                                src_ok=src_ok, fine=True)
-        again = np.flatnonzero(~(err <= self.tau_px))
+        mode = "none" if wide or g is None else self.fine_passes
+        y, valid = self._forward(src_features, features_t, x_src, g, wide, src_ok, fine=mode == "both")
+        err = self._errors(src_features, features_t, x_src, g, y, valid, wide, x_ref=x_ref, inverse=inverse,
+                           fine=mode != "none")
+        if mode == "none":
+            return y, err
+        again = ~(err <= self.tau_px)
+        if mode == "backward":
+            again = np.flatnonzero(again & valid)  # (an invalid forward track has E = inf whatever the check)
+            if again.size:
+                err[again] = self._errors(src_features, features_t, x_src[again], g[again], y[again],
+                                          valid[again], False, x_ref=x_ref[again], inverse=inverse, fine=False)
+            return y, err
+        again = np.flatnonzero(again)
         if again.size:
-            y[again], err[again] = self._one_pass(src_features, features_t, x_src[again], g[again], False,
-                                                  x_ref=x_ref[again], inverse=inverse,
-                                                  src_ok=None if src_ok is None else src_ok[again])
+            ok = None if src_ok is None else src_ok[again]
+            y2, valid2 = self._forward(src_features, features_t, x_src[again], g[again], False, ok, fine=False)
+            y[again] = y2
+            err[again] = self._errors(src_features, features_t, x_src[again], g[again], y2, valid2, False,
+                                      x_ref=x_ref[again], inverse=inverse, fine=False)
         return y, err
 
-    def _one_pass(self, src_features, features_t, x_src: np.ndarray, g: np.ndarray | None, wide: bool, *,
-                  x_ref: np.ndarray, inverse: np.ndarray | None = None, src_ok: np.ndarray | None = None,
-                  fine: bool = False) -> tuple[np.ndarray, np.ndarray]:
-        """:meth:`_pass` without ``fine_first``: one search of the kind ``wide`` or ``fine`` asks for."""
-        y, valid_fwd = self.calls.track(src_features, features_t, x_src, g, wide, fine=fine)
-        if src_ok is not None:
-            valid_fwd = valid_fwd & src_ok
+    def _forward(self, src_features, features_t, x_src: np.ndarray, g: np.ndarray | None, wide: bool,
+                 src_ok: np.ndarray | None, *, fine: bool) -> tuple[np.ndarray, np.ndarray]:
+        """The forward track ``src -> t``: ``(y, valid)``, invalid where the warped source left the image."""
+        y, valid = self.calls.track(src_features, features_t, x_src, g, wide, fine=fine)
+        return y, valid if src_ok is None else valid & src_ok
+
+    def _errors(self, src_features, features_t, x_src: np.ndarray, g: np.ndarray | None, y: np.ndarray,
+                valid_fwd: np.ndarray, wide: bool, *, x_ref: np.ndarray, inverse: np.ndarray | None,
+                fine: bool) -> np.ndarray:
+        """``E`` (N,) float32 px of the forward tracks ``y`` by a backward track (``inf`` where either is invalid)."""
         if not self.backward:
-            return y, np.where(valid_fwd, 0.0, np.inf).astype(np.float32)
+            return np.where(valid_fwd, 0.0, np.inf).astype(np.float32)
         # Only points whose forward track is valid go back: the others have
         # E = inf whatever the backward track says, and LK tracks each point
         # independently, so the result is the same as tracking all of them.
@@ -206,7 +229,7 @@ class ForwardBackward:
             if inverse is not None:
                 z = apply_motion(inverse, z)
             err[ok] = endpoint_error(x_ref[ok], z, valid_bwd)
-        return y, err
+        return err
 
 
 def _keep_lower(y: np.ndarray, err: np.ndarray, rows: np.ndarray, y2: np.ndarray, e2: np.ndarray) -> None:

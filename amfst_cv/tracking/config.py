@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 
 from ..config import Config, check_choice, check_int_at_least, check_positive, check_range
+from .back_check import FINE_PASSES
 from .motion import GlobalMotionConfig
 from .prior import KalmanPriorConfig
 
@@ -97,14 +98,17 @@ class TrackerConfig(Config):
     motion : GlobalMotionConfig
         Frame-to-frame global motion that moves every guess first
         (:mod:`~amfst_cv.tracking.motion`); ``model = "none"`` turns it off.
-    fine_first : bool
-        Every guided narrow search is made first at the backend's finest
-        levels (``supports_fine_search``; LK: ``LKConfig.fine_levels``, full
-        resolution only), and only the points whose forward-backward error
-        then exceeds ``tau_px`` are searched again at the narrow levels
-        (:mod:`~amfst_cv.tracking.back_check`). Most points pass the first
-        search, which costs about half the narrow one. Backends without the
-        extension ignore it.
+    fine_passes : {"none", "backward", "both"}
+        MFST/A-MFST (and the chain with ``fb_check``): which searches of a
+        guided narrow pass are made first at the backend's finest levels
+        (``supports_fine_search``; LK: ``LKConfig.fine_levels``, full
+        resolution alone), the narrow levels only for the points whose
+        forward-backward error then exceeds ``tau_px``
+        (:mod:`~amfst_cv.tracking.back_check`): ``"backward"`` the check
+        alone (each candidate's answer stays the narrow one, a passing
+        ``E`` is the fine check's); ``"both"`` the forward track too, faster
+        still, with answers of its own. Backends without the extension
+        search as with ``"none"``.
     wide_retry : bool
         Points whose ``t-1`` candidate fails the narrow search are tracked
         again with the backend's wide search, kept where ``E`` is lower.
@@ -201,7 +205,7 @@ class TrackerConfig(Config):
     workers: int | None = None
     overlap_prepare: bool = True
     motion: GlobalMotionConfig = dataclasses.field(default_factory=GlobalMotionConfig)
-    fine_first: bool = True
+    fine_passes: str = "none"
     wide_retry: bool = True
     anchor_warp: bool = True
     warp_min_distortion: float = 0.05
@@ -221,10 +225,11 @@ class TrackerConfig(Config):
         owner = type(self).__name__
         check_positive(owner, "tau_px", self.tau_px)
         check_choice(owner, "score", self.score, ("epe", "chained"))
-        for name in ("anchor", "pins", "fb_check", "anchor_warp", "wide_retry", "fine_first",
+        for name in ("anchor", "pins", "fb_check", "anchor_warp", "wide_retry",
                      "hidden_follows_guess", "wide_recovery", "measured_map", "overlap_prepare"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{owner}.{name} must be a bool, got {getattr(self, name)!r}")
+        check_choice(owner, "fine_passes", self.fine_passes, FINE_PASSES)
         check_choice(owner, "initial_guess", self.initial_guess, ("anchored", "neighbours", "latest", "none"))
         check_positive(owner, "guess_sigma_px", self.guess_sigma_px)
         check_positive(owner, "guess_ransac_px", self.guess_ransac_px)

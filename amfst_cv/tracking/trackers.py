@@ -127,7 +127,7 @@ class Tracker:
                                overlap_prepare=config.overlap_prepare and usable_cpus() > 1)
         self.back_check = ForwardBackward(self.calls, tau_px=config.tau_px, backward=self._uses_fb(),
                                           require_visible=self.require_visible,
-                                          fine_first=self._fine_first(config, flow))
+                                          fine_passes=self._fine_passes(config, flow))
         self._t = -1
         self.state: SequenceState | None = None
 
@@ -542,10 +542,12 @@ class Tracker:
     def _uses_fb(self) -> bool:
         return True
 
-    def _fine_first(self, config: TrackerConfig, flow: FlowBackend) -> bool:
-        """Whether narrow searches go fine first: asked for, with a backward check to find the points that
-        need the narrow one (not the chain's), and a backend that can search fine."""
-        return config.fine_first and self._uses_fb() and bool(getattr(flow, "supports_fine_search", False))
+    def _fine_passes(self, config: TrackerConfig, flow: FlowBackend) -> str:
+        """``config.fine_passes`` where a backward check finds the points that need the narrow search (not the
+        plain chain's) and the backend can search fine, else ``"none"``."""
+        if not self._uses_fb() or not getattr(flow, "supports_fine_search", False):
+            return "none"
+        return config.fine_passes
 
     def _start(self) -> None:
         pass

@@ -1,0 +1,146 @@
+"""TrackerConfig.fine_passes: a guided narrow pass's searches at the finest levels first, the narrow ones only for
+the points that fail them (tracking/back_check.py), with a fake backend that logs its calls and with real LK."""
+from __future__ import annotations
+
+import cv2 as cv
+import numpy as np
+import pytest
+
+from amfst_cv import pipeline
+from amfst_cv.flow.lk import LKConfig, PyrLKFlow
+from amfst_cv.synth import SynthConfig, SyntheticClip
+from amfst_cv.tracking import make_tracker
+
+from test_recovery import _counter_scene
+
+
+class _CoarseNeededFlow:
+    """A translating scene whose fine search finds only the points left of ``COARSE_X`` in the query frame; to
+    the right of it a fine search stops 6 px short in x, so the forward-backward error fails, and the narrow one
+    finds them. Every call is logged as ``(kind, direction, points)``."""
+
+    VELOCITY_XY = np.array([1.0, 0.5], np.float32)
+    COARSE_X = 100.0
+    supports_fine_search = True
+    name = "coarse-needed"
+
+    def __init__(self):
+        self.calls: list[tuple[str, str, int]] = []
+
+    def prepare(self, frame):
+        return int(frame[0, 0, 0])
+
+    def track(self, src, dst, pts_xy, init_xy=None, *, wide=False, fine=False):
+        kind = "wide" if wide else "fine" if fine else "narrow"
+        self.calls.append((kind, "forward" if dst > src else "backward", len(pts_xy)))
+        out = (pts_xy + self.VELOCITY_XY * (dst - src)).astype(np.float32)
+        if fine:
+            query_x = pts_xy[:, 0] - self.VELOCITY_XY[0] * src
+            out[query_x > self.COARSE_X, 0] += np.float32(6.0)
+        return out, np.ones(len(pts_xy), bool)
+
+
+def _run(kind, fine_passes, n_frames=10):
+    query, frames = _counter_scene(n_frames, 160, 300, np.arange(20, 200, 20), np.arange(20, 140, 20))
+    flow = _CoarseNeededFlow()
+    tracker = make_tracker(kind, k=4, flow=flow, config={"motion": {"model": "none"}, "fine_passes": fine_passes})
+    steps = [r.step for r in pipeline.run(frames, query, tracker)]
+    truth = query + _CoarseNeededFlow.VELOCITY_XY * (n_frames - 1)
+    return query, steps[-1], truth, flow.calls
+
+
+def _points(calls, kind, direction):
+    return [n for k, d, n in calls if k == kind and d == direction]
+
+
+@pytest.mark.parametrize("kind", ["mfst", "amfst"])
+def test_points_failing_the_fine_search_get_the_narrow_one_and_only_they(kind):
+    ends, logs = {}, {}
+    for mode in ("none", "backward", "both"):
+        query, ends[mode], truth, logs[mode] = _run(kind, mode)
+        assert ends[mode].visible.all() and np.abs(ends[mode].positions_xy - truth).max() < 1e-3, mode
+    coarse = int((query[:, 0] > _CoarseNeededFlow.COARSE_X).sum())
+    assert 0 < coarse < len(query)
+    assert {k for k, _, _ in logs["none"]} == {"narrow"}
+    # "both": every point fine both ways; the failing ones, and they alone, narrowly both ways
+    assert max(_points(logs["both"], "fine", "forward")) == len(query)
+    assert max(_points(logs["both"], "narrow", "forward")) == coarse
+    assert max(_points(logs["both"], "narrow", "backward")) == coarse
+    # "backward": every point's forward track narrow, its check fine; the failing ones checked again narrowly
+    assert not _points(logs["backward"], "fine", "forward")
+    assert max(_points(logs["backward"], "narrow", "forward")) == len(query)
+    assert max(_points(logs["backward"], "fine", "backward")) == len(query)
+    assert max(_points(logs["backward"], "narrow", "backward")) == coarse
+    narrow_points = {mode: sum(n for k, _, n in calls if k == "narrow") for mode, calls in logs.items()}
+    assert narrow_points["both"] < narrow_points["backward"] < narrow_points["none"]
+
+
+def test_the_chain_and_backends_without_the_extension_search_as_before():
+    query, frames = _counter_scene(6, 160, 300, np.arange(20, 200, 20), np.arange(20, 140, 20))
+    flow = _CoarseNeededFlow()
+    list(pipeline.run(frames, query, make_tracker("chain", flow=flow,
+                                                  config={"motion": {"model": "none"}, "fine_passes": "both"})))
+    assert {k for k, _, _ in flow.calls} == {"narrow"}  # no backward check to find the points that need more
+
+    class _Plain(_CoarseNeededFlow):
+        supports_fine_search = False
+
+    plain = _Plain()
+    list(pipeline.run(frames, query, make_tracker("amfst", k=4, flow=plain,
+                                                  config={"motion": {"model": "none"}, "fine_passes": "both"})))
+    assert {k for k, _, _ in plain.calls} == {"narrow"}
+
+
+class _LevelLog:
+    """Counts the points ``cv.calcOpticalFlowPyrLK`` is given per ``maxLevel`` while in a ``with`` block."""
+
+    def __init__(self):
+        self.points: dict[int, int] = {}
+
+    def __enter__(self):
+        self._real = cv.calcOpticalFlowPyrLK
+
+        def logged(prev, nxt, p0, p1, **kw):
+            self.points[kw["maxLevel"]] = self.points.get(kw["maxLevel"], 0) + len(p0)
+            return self._real(prev, nxt, p0, p1, **kw)
+
+        cv.calcOpticalFlowPyrLK = logged
+        return self
+
+    def __exit__(self, *exc):
+        cv.calcOpticalFlowPyrLK = self._real
+
+
+@pytest.mark.parametrize("mode", ["backward", "both"])
+def test_real_lk_tracks_most_points_at_full_resolution_alone_and_as_accurately(mode):
+    clip = SyntheticClip(SynthConfig(seed=4, n_frames=12, width_px=320, height_px=256, n_points=150))
+    frames = list(clip.frames())
+    truth = clip.tracks_xy[-1]
+    err, logs = {}, {}
+    for fine_passes in ("none", mode):
+        with _LevelLog() as log:
+            tracker = make_tracker("amfst", k=4, flow=PyrLKFlow(LKConfig()), config={"fine_passes": fine_passes})
+            step = [r.step for r in pipeline.run(frames, clip.query_xy, tracker)][-1]
+        err[fine_passes] = np.linalg.norm(step.positions_xy - truth, axis=1)[step.visible].mean()
+        logs[fine_passes] = log.points
+    narrow = LKConfig().guess_levels
+    assert LKConfig().fine_levels == 0 and narrow == 1
+    assert 0 not in logs["none"]
+    # the motion's corners (3 levels) aside: half the narrow searches ("backward") or nearly all ("both") go fine
+    share = logs[mode][narrow] / logs["none"][narrow]
+    assert (0.45 < share < 0.6) if mode == "backward" else share < 0.2
+    assert err["none"] < 0.5 and err[mode] < 0.5
+
+
+def test_fine_settings_are_checked():
+    from amfst_cv.tracking.config import TrackerConfig
+
+    with pytest.raises(ValueError, match="TrackerConfig.fine_passes must be one of"):
+        TrackerConfig(fine_passes=True)
+    with pytest.raises(ValueError, match=r"LKConfig.fine_levels must be an int in \[0, 1\]"):
+        LKConfig(fine_levels=2)
+    with pytest.raises(ValueError, match=r"LKConfig.fine_levels must be an int in \[0, 3\]"):
+        LKConfig(guess_levels=None, fine_levels=True)
+    with pytest.raises(ValueError, match="wide and fine"):
+        PyrLKFlow().track(np.zeros((8, 8), np.uint8), np.zeros((8, 8), np.uint8), np.zeros((1, 2), np.float32),
+                          np.zeros((1, 2), np.float32), wide=True, fine=True)
