@@ -38,3 +38,26 @@ def test_subprocess_mode_prints_both_summaries(tool, capsys):
 def test_baseline_without_a_package_is_refused(tool, tmp_path):
     with pytest.raises(SystemExit, match="no amfst_cv package there"):
         tool.main(["--baseline", str(tmp_path)])
+
+
+def test_set_changes_this_checkouts_tracker_only(tool, capsys, monkeypatch):
+    import amfst_cv.tracking as tracking
+
+    seen = []
+    real = tracking.make_tracker
+
+    def recording(kind, **kwargs):
+        seen.append(kwargs.get("config"))
+        return real(kind, **kwargs)
+
+    monkeypatch.setattr(tracking, "make_tracker", recording)
+    try:
+        assert tool.main(["--baseline", str(REPO), "--frames", "18", "--repeats", "1", "--paired",
+                          "--set", "fine_passes=both"]) == 0
+    finally:
+        for name in [m for m in sys.modules if m.split(".")[0] == tool._BASE_PACKAGE]:
+            del sys.modules[name]
+    assert seen == [{"fine_passes": "both"}]  # the baseline's copy builds its own, with its defaults
+    assert "| this checkout (fine_passes=both) |" in capsys.readouterr().out
+    with pytest.raises(SystemExit, match="--set: TrackerConfig: unknown key"):
+        tool.main(["--baseline", str(REPO), "--set", "bogus=1"])
