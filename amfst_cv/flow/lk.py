@@ -56,9 +56,9 @@ class LKConfig(Config):
         Gauss-Newton iterations per level.
     fine_levels : int
         Pyramid levels of a guided call made with ``fine=True`` (the trackers'
-        first pass, ``TrackerConfig.fine_first``); at most ``guess_levels``.
-        The coarse level of a narrow search matters only for a point whose
-        guess is off by more than about half a window.
+        first search under ``TrackerConfig.fine_passes``); at most
+        ``guess_levels``. A point whose guess lies within about half a window
+        of its match needs no coarser level, so most pass at full resolution.
     guess_max_iterations : int or None
         Iterations per level of a call given an initial guess; None =
         ``max_iterations``. Started near the answer, a few iterations refine
