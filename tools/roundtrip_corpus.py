@@ -10,7 +10,9 @@ wrote (read from ``DIR/corpus.json``; each row names the clip's split, ``tune`` 
 scored as ``amfst roundtrip`` scores it: a grid (``--grid`` px, the field of
 view of frame 0), forward through the clip, back through the reversed clip,
 the share of all grid points returned within 2/4/8 px, next to OpenCV's
-lk_track recipe computed in the same run.
+lk_track recipe computed in the same run. Under the table: the mean ratio to the
+recipe, and the points returned within 4 px pooled over all clips (steadier than the
+mean of the clips' shares, which a single point of a small clip moves).
 
 Usage::
 
@@ -50,6 +52,22 @@ REAL_CLIPS = {
     "sintel": (DATA / "sintel_raft_demo_frames", {}),
     "surgt": (DATA / "surgt_stereo_sample" / "video.mp4", {"sbs": True}),
 }
+
+
+def pooled_returned(results: dict, tracker: str, threshold: str = "4") -> tuple[int, int]:
+    """Points ``tracker`` returned within ``threshold`` px over all clips of ``results``, and all their points.
+
+    ``results[clip][tracker]`` holds ``round_trip_scores``' ``points`` and ``returned_pct`` (shares of all
+    points). Pooled counts weigh every point alike, where the mean of the clips' shares lets a clip of 7
+    points move by 14 % with one point.
+    """
+    returned = points = 0
+    for clip in results.values():
+        if tracker in clip:
+            n = clip[tracker]["points"]
+            returned += int(round(clip[tracker]["returned_pct"][threshold] * n / 100.0))
+            points += n
+    return returned, points
 
 
 def main(argv=None) -> int:
@@ -118,6 +136,9 @@ def main(argv=None) -> int:
                   for c in results if results[c][REFERENCE_NAME]["returned_pct"]["4"] > 0]
         means[tracker] = float(np.mean(ratios)) if ratios else float("nan")
     print("\nmean ratio (≤4 px returned / reference): " + ", ".join(f"{k} {v:.2f}" for k, v in means.items()))
+    pooled = {t: pooled_returned(results, t) for t in list(runners) + [REFERENCE_NAME]}
+    print("returned ≤4 px, pooled over the points of all clips: "
+          + ", ".join(f"{k} {100.0 * r / max(n, 1):.2f} % ({r} of {n})" for k, (r, n) in pooled.items()))
     split_means = {}
     for split in ("tune", "report"):
         names = [c for c in results if split_of.get(c) == split and results[c][REFERENCE_NAME]["returned_pct"]["4"] > 0]
@@ -130,7 +151,9 @@ def main(argv=None) -> int:
               + ", ".join(f"{k} {v:.2f}" for k, v in split_means[split].items()))
     if args.json:
         Path(args.json).write_text(json.dumps({"clips": results, "mean_ratio": means, "split": split_of,
-                                                "mean_ratio_by_split": split_means}, indent=1))
+                                                "mean_ratio_by_split": split_means,
+                                                "pooled_returned_4": {t: {"returned": r, "points": n}
+                                                                      for t, (r, n) in pooled.items()}}, indent=1))
     return 0
 
 
