@@ -2,7 +2,6 @@
 the points that fail them (tracking/back_check.py), with a fake backend that logs its calls and with real LK."""
 from __future__ import annotations
 
-import cv2 as cv
 import numpy as np
 import pytest
 
@@ -12,6 +11,7 @@ from amfst_cv.synth import SynthConfig, SyntheticClip
 from amfst_cv.tracking import make_tracker
 
 from test_recovery import _counter_scene
+from tool_modules import load_tool
 
 
 class _CoarseNeededFlow:
@@ -91,43 +91,24 @@ def test_the_chain_and_backends_without_the_extension_search_as_before():
     assert {k for k, _, _ in plain.calls} == {"narrow"}
 
 
-class _LevelLog:
-    """Counts the points ``cv.calcOpticalFlowPyrLK`` is given per ``maxLevel`` while in a ``with`` block."""
-
-    def __init__(self):
-        self.points: dict[int, int] = {}
-
-    def __enter__(self):
-        self._real = cv.calcOpticalFlowPyrLK
-
-        def logged(prev, nxt, p0, p1, **kw):
-            self.points[kw["maxLevel"]] = self.points.get(kw["maxLevel"], 0) + len(p0)
-            return self._real(prev, nxt, p0, p1, **kw)
-
-        cv.calcOpticalFlowPyrLK = logged
-        return self
-
-    def __exit__(self, *exc):
-        cv.calcOpticalFlowPyrLK = self._real
-
-
 @pytest.mark.parametrize("mode", ["backward", "both"])
 def test_real_lk_tracks_most_points_at_full_resolution_alone_and_as_accurately(mode):
     clip = SyntheticClip(SynthConfig(seed=4, n_frames=12, width_px=320, height_px=256, n_points=150))
     frames = list(clip.frames())
     truth = clip.tracks_xy[-1]
-    err, logs = {}, {}
+    assert LKConfig().fine_levels == 0 and LKConfig().guess_levels == 1
+    err, points = {}, {}
     for fine_passes in ("none", mode):
-        with _LevelLog() as log:
+        with load_tool("lk_calls").LKRecorder(1, fine_levels=0) as log:
+            log.frame = 0  # count every call
             tracker = make_tracker("amfst", k=4, flow=PyrLKFlow(LKConfig()), config={"fine_passes": fine_passes})
             step = [r.step for r in pipeline.run(frames, clip.query_xy, tracker)][-1]
         err[fine_passes] = np.linalg.norm(step.positions_xy - truth, axis=1)[step.visible].mean()
-        logs[fine_passes] = log.points
-    narrow = LKConfig().guess_levels
-    assert LKConfig().fine_levels == 0 and narrow == 1
-    assert 0 not in logs["none"]
-    # the motion's corners (3 levels) aside: half the narrow searches ("backward") or nearly all ("both") go fine
-    share = logs[mode][narrow] / logs["none"][narrow]
+        points[fine_passes] = {role: sum(n for _, r, n, _ in log.calls if r == role)
+                               for role in ("narrow search", "fine search")}
+    assert points["none"]["fine search"] == 0 and points[mode]["fine search"] > 0
+    # the motion's corners aside: half the narrow searches ("backward") or nearly all ("both") go fine
+    share = points[mode]["narrow search"] / points["none"]["narrow search"]
     assert (0.45 < share < 0.6) if mode == "backward" else share < 0.2
     assert err["none"] < 0.5 and err[mode] < 0.5
 

@@ -39,6 +39,14 @@ def test_the_chain_makes_one_narrow_call_a_frame(tool, capsys):
     assert re.search(r"frames 16-18", out)
 
 
+def test_fine_passes_show_as_fine_searches(tool, capsys):
+    assert tool.main(["--frames", "19", "--skip", "15", "--set", "fine_passes=both"]) == 0
+    out = capsys.readouterr().out
+    # each of the 4 candidates fine forward and back; the narrow searches only for the points that fail
+    assert float(_row(out, "LK: fine search")[1]) == pytest.approx(8.0)
+    assert float(_row(out, "LK: fine search")[2]) > float(_row(out, "LK: narrow search")[2])
+
+
 def test_too_few_frames_are_refused(tool):
     with pytest.raises(SystemExit, match="need at least --skip"):
         tool.main(["--frames", "10"])

@@ -8,8 +8,10 @@ with a ``--grid`` of points in its first frame, steps
 the step makes, on any thread: its role, its points and its wall time. The
 roles are the global motion's corners (``motion.track_corners``, both
 directions), the tracker's narrow searches (``LKConfig.guess_levels`` pyramid
-levels) and its wide ones (``LKConfig.levels``: the retry of ``t-1``, the
-recovery of hidden points, frames without a reliable motion). Per role: calls
+levels), its fine ones (``LKConfig.fine_levels``, under ``TrackerConfig.fine_passes``)
+and its wide ones (``LKConfig.levels``: the retry of ``t-1``, the
+recovery of hidden points, frames without a reliable motion). ``--set KEY=VALUE``
+sets a ``TrackerConfig`` field. Per role: calls
 and milliseconds per frame (mean over the timed frames, the first
 ``--skip`` left out) and the median points per call; then the step's median
 time and what is left outside LK (median over frames of the step's time minus
@@ -18,7 +20,7 @@ points are what the wide searches and the neighbourhood guesses work for).
 
 Usage::
 
-    python tools/lk_calls.py [--tracker amfst --k 4] [--frames 90] [--seed 100] [--skip 15]
+    python tools/lk_calls.py [--tracker amfst --k 4] [--frames 90] [--seed 100] [--skip 15] [--set KEY=VALUE ...]
     python tools/lk_calls.py --video CLIP.mp4 --grid 16 [--frames 300]   # a video's first frames
 """
 from __future__ import annotations
@@ -43,8 +45,11 @@ from amfst_cv.io.video import open_frames  # noqa: E402
 from amfst_cv.synth import SynthConfig, SyntheticClip  # noqa: E402
 from amfst_cv.tracking import make_tracker  # noqa: E402
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_core import parse_settings  # noqa: E402
+
 #: Row order of the table.
-ROLES = ("global motion corners", "narrow search", "wide search", "other")
+ROLES = ("global motion corners", "narrow search", "fine search", "wide search", "other")
 
 
 class LKRecorder:
@@ -53,12 +58,15 @@ class LKRecorder:
     Parameters
     ----------
     narrow_levels : int
-        ``maxLevel`` of the tracker's narrow (guided) searches; any other level
-        of a tracker call counts as a wide search.
+        ``maxLevel`` of the tracker's narrow (guided) searches.
+    fine_levels : int or None, keyword-only
+        ``maxLevel`` of its fine searches (``LKConfig.fine_levels``), where it differs
+        from ``narrow_levels``; any other level of a tracker call counts as a wide search.
     """
 
-    def __init__(self, narrow_levels: int) -> None:
+    def __init__(self, narrow_levels: int, *, fine_levels: int | None = None) -> None:
         self.narrow_levels = narrow_levels
+        self.fine_levels = fine_levels
         self.frame = -1  # the frame the calls are counted for; -1: not counted
         self.calls: list[tuple[int, str, int, float]] = []  # (frame, role, points, seconds)
         self._lock = threading.Lock()
@@ -69,7 +77,9 @@ class LKRecorder:
         if "track_corners" in names:
             return "global motion corners"
         if "track_with_residual" in names:
-            return "narrow search" if max_level == self.narrow_levels else "wide search"
+            if max_level == self.narrow_levels:
+                return "narrow search"
+            return "fine search" if max_level == self.fine_levels else "wide search"
         return "other"
 
     def __enter__(self) -> "LKRecorder":
@@ -101,7 +111,10 @@ def main(argv=None) -> int:
     p.add_argument("--skip", type=int, default=15, help="untimed frames after the first (STIR's convention)")
     p.add_argument("--video", type=Path, default=None, help="a video or image folder instead of the synthetic clip")
     p.add_argument("--grid", type=int, default=16, help="with --video: grid spacing of the points, px")
+    p.add_argument("--set", dest="config", action="append", default=[], metavar="KEY=VALUE",
+                   help="a TrackerConfig field (repeatable)")
     args = p.parse_args(argv)
+    config = parse_settings(args.config)
     if args.frames < args.skip + 3:
         raise SystemExit(f"--frames {args.frames}: need at least --skip + 3 = {args.skip + 3} frames")
 
@@ -114,11 +127,11 @@ def main(argv=None) -> int:
             raise SystemExit(f"--video {args.video}: {len(frames)} frames, need at least --skip + 3 = {args.skip + 3}")
         query, source = grid_points(frames[0], args.grid), f"{args.video.name}, grid {args.grid} px"
     step_ms, hidden = {}, []
-    with make_tracker(args.tracker, k=args.k) as tracker:
+    with make_tracker(args.tracker, k=args.k, config=config or None) as tracker:
         lk = getattr(tracker.flow, "config", None)
         narrow = getattr(lk, "guess_levels", None)
         narrow = getattr(lk, "levels", -1) if narrow is None else narrow
-        with LKRecorder(narrow) as rec:
+        with LKRecorder(narrow, fine_levels=getattr(lk, "fine_levels", None)) as rec:
             tracker.init(frames[0], query)
             for i, frame in enumerate(frames[1:], start=1):
                 rec.frame = i if i > args.skip else -1
