@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from eval_hard_v1 import WRONG_PX  # noqa: E402
+from eval_hard_v1 import TRACKERS, WRONG_PX  # noqa: E402
 
 #: The adaptive tracker and its fixed counterpart at each k, as ``eval_hard_v1`` names them.
 PAIRS = ((4, "amfst4", "mfst4"), (7, "amfst7", "mfst7"))
@@ -123,9 +123,8 @@ def _cell(value: float | None) -> str:
 
 
 def _trackers(rows) -> list[str]:
-    order = ["chain", "mfst4", "amfst4", "mfst7", "amfst7"]
     seen = {t for _, t in rows}
-    return [t for t in order if t in seen] + sorted(seen - set(order))
+    return [t for t in TRACKERS if t in seen] + sorted(seen - set(TRACKERS))
 
 
 def main(argv=None) -> int:

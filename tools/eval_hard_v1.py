@@ -41,6 +41,8 @@ SETTLED_FRAMES = 10
 #: A reported position farther than this from the truth is wrong, whatever its flag: a point 8 px off has
 #: left its 15 px LK window (hard_v1's δ thresholds are 4, 8, 16, 32 and 64 px).
 WRONG_PX = 8.0
+#: The trackers scored when ``--trackers`` is not given, in the order of the tables.
+TRACKERS = ("chain", "mfst4", "amfst4", "mfst7", "amfst7")
 
 
 def load_scorer():
@@ -111,7 +113,7 @@ def end_scores(score, pos_xy: np.ndarray, visible: np.ndarray, gt_xy: np.ndarray
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("clips", nargs="+", type=Path)
-    p.add_argument("--trackers", nargs="+", default=["chain", "mfst4", "amfst4", "mfst7", "amfst7"])
+    p.add_argument("--trackers", nargs="+", default=list(TRACKERS))
     p.add_argument("--set", dest="config", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--lk", dest="flow_config", action="append", default=[], metavar="KEY=VALUE",
                    help="a field of the LK backend's LKConfig")
