@@ -1,5 +1,6 @@
 """TrackerConfig.fine_passes: a guided narrow pass's searches at the finest levels first, the narrow ones only for
-the points that fail them (tracking/back_check.py), with a fake backend that logs its calls and with real LK."""
+the points that fail them, or ("lost") a fine look again at the points no candidate passes (tracking/back_check.py),
+with fake backends that log their calls and with real LK."""
 from __future__ import annotations
 
 import numpy as np
@@ -40,10 +41,25 @@ class _CoarseNeededFlow:
         return out, np.ones(len(pts_xy), bool)
 
 
-def _run(kind, fine_passes, n_frames=10):
+class _FineNeededFlow(_CoarseNeededFlow):
+    """The other way round: the narrow search stops 6 px short in x right of ``COARSE_X`` (both directions, so
+    the forward-backward error fails from every candidate), and the fine one finds every point."""
+
+    def track(self, src, dst, pts_xy, init_xy=None, *, wide=False, fine=False):
+        kind = "wide" if wide else "fine" if fine else "narrow"
+        self.calls.append((kind, "forward" if dst > src else "backward", len(pts_xy)))
+        out = (pts_xy + self.VELOCITY_XY * (dst - src)).astype(np.float32)
+        if kind == "narrow":
+            query_x = pts_xy[:, 0] - self.VELOCITY_XY[0] * src
+            out[query_x > self.COARSE_X, 0] += np.float32(6.0)
+        return out, np.ones(len(pts_xy), bool)
+
+
+def _run(kind, fine_passes, n_frames=10, flow_type=_CoarseNeededFlow, **config):
     query, frames = _counter_scene(n_frames, 160, 300, np.arange(20, 200, 20), np.arange(20, 140, 20))
-    flow = _CoarseNeededFlow()
-    tracker = make_tracker(kind, k=4, flow=flow, config={"motion": {"model": "none"}, "fine_passes": fine_passes})
+    flow = flow_type()
+    tracker = make_tracker(kind, k=4, flow=flow,
+                           config={"motion": {"model": "none"}, "fine_passes": fine_passes, **config})
     steps = [r.step for r in pipeline.run(frames, query, tracker)]
     truth = query + _CoarseNeededFlow.VELOCITY_XY * (n_frames - 1)
     return query, steps[-1], truth, flow.calls
@@ -75,6 +91,29 @@ def test_points_failing_the_fine_search_get_the_narrow_one_and_only_they(kind):
     assert narrow_points["both"] < narrow_points["backward"] < narrow_points["none"]
 
 
+@pytest.mark.parametrize("kind", ["mfst", "amfst"])
+def test_lost_points_get_a_fine_look_from_every_candidate_and_only_they(kind):
+    no_wide = {"wide_retry": False, "wide_recovery": False}  # the wide searches would find the points too
+    query, none, truth, calls_none = _run(kind, "none", flow_type=_FineNeededFlow, **no_wide)
+    _, lost, _, calls = _run(kind, "lost", flow_type=_FineNeededFlow, **no_wide)
+    failing = query[:, 0] > _FineNeededFlow.COARSE_X
+    assert 0 < failing.sum() < len(query)
+    assert not none.visible[failing].any() and none.visible[~failing].all()
+    assert lost.visible.all() and np.abs(lost.positions_xy - truth).max() < 1e-3
+    assert {k for k, _, _ in calls_none} == {"narrow"}
+    # every narrow search as without the look again; the fine ones carry the lost points, from each candidate
+    assert max(_points(calls, "narrow", "forward")) == len(query)
+    fine_forward = _points(calls, "fine", "forward")
+    assert set(fine_forward) == set(_points(calls, "fine", "backward")) == {failing.sum()}
+    # from every candidate that saw them: frame 0 alone at frame 1, then more (9 tracked frames)
+    assert len(fine_forward) > 9
+    # where some candidate passes every point, nothing is looked at again and every answer stays
+    _, plain, _, _ = _run(kind, "none")
+    _, kept, _, coarse_calls = _run(kind, "lost")
+    assert {k for k, _, _ in coarse_calls} == {"narrow"}
+    np.testing.assert_array_equal(kept.positions_xy, plain.positions_xy)
+
+
 def test_the_chain_and_backends_without_the_extension_search_as_before():
     query, frames = _counter_scene(6, 160, 300, np.arange(20, 200, 20), np.arange(20, 140, 20))
     flow = _CoarseNeededFlow()
@@ -91,8 +130,8 @@ def test_the_chain_and_backends_without_the_extension_search_as_before():
     assert {k for k, _, _ in plain.calls} == {"narrow"}
 
 
-@pytest.mark.parametrize("mode", ["backward", "both"])
-def test_real_lk_tracks_most_points_at_full_resolution_alone_and_as_accurately(mode):
+@pytest.mark.parametrize("mode", ["backward", "both", "lost"])
+def test_real_lk_fine_searches_take_their_share_and_stay_accurate(mode):
     clip = SyntheticClip(SynthConfig(seed=4, n_frames=12, width_px=320, height_px=256, n_points=150))
     frames = list(clip.frames())
     truth = clip.tracks_xy[-1]
@@ -107,9 +146,13 @@ def test_real_lk_tracks_most_points_at_full_resolution_alone_and_as_accurately(m
         points[fine_passes] = {role: sum(n for _, r, n, _ in log.calls if r == role)
                                for role in ("narrow search", "fine search")}
     assert points["none"]["fine search"] == 0 and points[mode]["fine search"] > 0
-    # the motion's corners aside: half the narrow searches ("backward") or nearly all ("both") go fine
+    # the motion's corners aside: half the narrow searches ("backward") or nearly all ("both") go fine;
+    # "lost" searches narrowly as before and fine only for the few points no candidate passes
     share = points[mode]["narrow search"] / points["none"]["narrow search"]
-    assert (0.45 < share < 0.6) if mode == "backward" else share < 0.2
+    if mode == "lost":
+        assert 0.95 < share < 1.05 and points[mode]["fine search"] < 0.05 * points[mode]["narrow search"]
+    else:
+        assert (0.45 < share < 0.6) if mode == "backward" else share < 0.2
     assert err["none"] < 0.5 and err[mode] < 0.5
 
 

@@ -28,6 +28,12 @@ half the narrow search's cost), the narrow levels only where that fails (``E > t
   pass. Its answers differ: a fine search settles in the nearest minimum, which
   the coarse level's wider view can pass over.
 
+``fine_passes = "lost"`` spends a fine search the other way round: every candidate's
+narrow pass as usual, then the points that no candidate passes (about to be hidden) are
+tracked from every candidate once more at the finest levels, kept where ``E`` is lower
+(:meth:`ForwardBackward.look_again`). A point some candidate passes keeps every answer,
+and only lost points pay.
+
 The tracker builds the plans (:mod:`~amfst_cv.tracking.trackers`); this module only
 runs them, through :class:`~amfst_cv.tracking.timed_flow.TimedFlow`.
 """
@@ -44,10 +50,10 @@ from .motion import apply_motion
 from .selection import endpoint_error
 from .timed_flow import TimedFlow
 
-__all__ = ["CandidatePlan", "ForwardBackward", "FINE_PASSES"]
+__all__ = ["CandidatePlan", "CandidateSource", "ForwardBackward", "FINE_PASSES"]
 
 #: Values of ``fine_passes`` (:class:`ForwardBackward`, ``TrackerConfig.fine_passes``).
-FINE_PASSES = ("none", "backward", "both")
+FINE_PASSES = ("none", "backward", "both", "lost")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -75,6 +81,40 @@ class CandidatePlan:
     second: np.ndarray | None = None
 
 
+@dataclasses.dataclass(frozen=True)
+class CandidateSource:
+    """One candidate's points where its searches start (:meth:`ForwardBackward.source`).
+
+    Attributes
+    ----------
+    record : FrameRecord
+        The candidate frame.
+    rows : numpy.ndarray, shape (M,), intp
+        The points tracked from it (all, or those visible in it).
+    x_xy : numpy.ndarray, shape (M, 2), float32, pixels
+        Their positions in the candidate.
+    guess_xy : numpy.ndarray, shape (M, 2), float32, pixels, or None
+        Where their forward tracks start in the current frame.
+    features : object
+        The candidate's features, warped by ``plan.warp`` if any.
+    src_xy : numpy.ndarray, shape (M, 2), float32, pixels
+        ``x_xy`` in ``features`` (mapped by the warp).
+    src_ok : numpy.ndarray, shape (M,), bool, or None
+        Where the warped points landed inside the image (None: no warp).
+    inverse : numpy.ndarray, shape (3, 3), or None
+        The warp's inverse, mapping backward results into the candidate.
+    """
+
+    record: FrameRecord
+    rows: np.ndarray
+    x_xy: np.ndarray
+    guess_xy: np.ndarray | None
+    features: Any
+    src_xy: np.ndarray
+    src_ok: np.ndarray | None
+    inverse: np.ndarray | None
+
+
 class ForwardBackward:
     """Forward-backward checks of candidate frames against the current frame.
 
@@ -88,9 +128,10 @@ class ForwardBackward:
         Track back at all (False: ``E = 0`` for every valid forward track, the plain chain).
     require_visible : bool, keyword-only
         Only points visible in the candidate are tracked from it (SPEC 4.2).
-    fine_passes : {"none", "backward", "both"}, keyword-only
-        Which searches of a guided narrow pass go fine first (the module
-        docstring); the backend must have ``supports_fine_search``.
+    fine_passes : {"none", "backward", "both", "lost"}, keyword-only
+        Which searches of a guided narrow pass go fine first, or ``"lost"``:
+        the fine look again of :meth:`look_again` (the module docstring); the
+        backend must have ``supports_fine_search``.
     """
 
     def __init__(self, calls: TimedFlow, *, tau_px: float, backward: bool, require_visible: bool,
@@ -103,39 +144,56 @@ class ForwardBackward:
         self.require_visible = require_visible
         self.fine_passes = fine_passes
 
-    def check(self, record: FrameRecord, features_t: Any, guess: np.ndarray | None, plan: CandidatePlan, *,
-              hidden_before: np.ndarray, shape_hw: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
-        """Predictions ``y_f`` (N, 2) float32 px (NaN where not tracked) and errors ``E[f]`` (N,) float32 px.
+    def source(self, record: FrameRecord, guess: np.ndarray | None, plan: CandidatePlan, *,
+               shape_hw: tuple[int, int]) -> CandidateSource:
+        """The points to track from candidate ``record``, warped as ``plan`` says (the warp may run in a worker
+        thread).
 
         Parameters
         ----------
         record : FrameRecord
             The candidate frame: its features, positions ``(N, 2)`` and visibility ``(N,)``.
-        features_t : object
-            The current frame's features.
         guess : numpy.ndarray, shape (N, 2), float32, pixels, or None
             Where each forward track starts (None: at the source position).
         plan : CandidatePlan
-        hidden_before : numpy.ndarray, shape (N,), bool
-            Points hidden at ``t-1`` (the ones a wide recovery looks for).
         shape_hw : (int, int)
             Frame size, pixels.
         """
         n = record.positions_xy.shape[0]
+        rows = np.flatnonzero(record.visible) if self.require_visible else np.arange(n)
+        x = record.positions_xy[rows]
+        g = None if guess is None else guess[rows]
+        if plan.warp is None or rows.size == 0:
+            return CandidateSource(record, rows, x, g, record.features, x, None, None)
+        features = self.calls.warp_features(record.features, plan.warp)
+        x_src = apply_motion(plan.warp, x)
+        src_ok = points_inside(x_src, shape_hw)
+        x_src = np.where(src_ok[:, None], x_src, x).astype(np.float32)
+        return CandidateSource(record, rows, x, g, features, x_src, src_ok, np.linalg.inv(plan.warp))
+
+    def check(self, source: CandidateSource, features_t: Any, plan: CandidatePlan, *,
+              hidden_before: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Predictions ``y_f`` (N, 2) float32 px (NaN where not tracked) and errors ``E[f]`` (N,) float32 px.
+
+        Parameters
+        ----------
+        source : CandidateSource
+            The candidate's points (:meth:`source`).
+        features_t : object
+            The current frame's features.
+        plan : CandidatePlan
+        hidden_before : numpy.ndarray, shape (N,), bool
+            Points hidden at ``t-1`` (the ones a wide recovery looks for).
+        """
+        record = source.record
+        n = record.positions_xy.shape[0]
         preds = np.full((n, 2), np.nan, np.float32)
         epe = np.full(n, np.inf, np.float32)
-        idx = np.flatnonzero(record.visible) if self.require_visible else np.arange(n)
+        idx = source.rows
         if idx.size == 0:
             return preds, epe
-        x = record.positions_xy[idx]
-        g = None if guess is None else guess[idx]
-        src_features, x_src, src_ok = record.features, x, None
-        if plan.warp is not None:
-            src_features = self.calls.warp_features(record.features, plan.warp)  # may run in a worker thread
-            x_src = apply_motion(plan.warp, x)
-            src_ok = points_inside(x_src, shape_hw)
-            x_src = np.where(src_ok[:, None], x_src, x).astype(np.float32)
-        inverse = None if plan.warp is None else np.linalg.inv(plan.warp)
+        x, g, src_features = source.x_xy, source.guess_xy, source.features
+        x_src, src_ok, inverse = source.src_xy, source.src_ok, source.inverse
         # the neighbourhood's hypothesis, where it disagrees with the point's own, rides in the same calls
         # (LK tracks each point alone, so one call on both sets gives the answers of two)
         again = np.zeros(0, np.intp)
@@ -170,6 +228,39 @@ class ForwardBackward:
         epe[idx] = err
         return preds, epe
 
+    def look_again(self, sources: list[CandidateSource], features_t: Any, preds: np.ndarray,
+                   epe: np.ndarray) -> None:
+        """``fine_passes = "lost"``: the points no candidate passes, tracked from every candidate once more at the
+        finest levels (a guided pass); ``preds`` (F, N, 2) and ``epe`` (F, N) are updated in place where ``E``
+        is lower.
+
+        A narrow search can run off to a wrong minimum where a search at full
+        resolution alone, started from the same guess, settles on the match;
+        asked only before a point is hidden, it changes no answer of a point
+        that some candidate passes.
+        """
+        if self.fine_passes != "lost" or any(s.guess_xy is None for s in sources):
+            return
+        lost = ~(epe <= self.tau_px).any(axis=0)
+        if not lost.any():
+            return
+
+        def fine(i: int) -> tuple[np.ndarray, np.ndarray]:
+            src = sources[i]
+            rows = np.flatnonzero(lost[src.rows])
+            if rows.size == 0:
+                return rows, np.zeros((0, 2), np.float32), np.zeros(0, np.float32)
+            y, valid = self._forward(src.features, features_t, src.src_xy[rows], src.guess_xy[rows], False,
+                                     None if src.src_ok is None else src.src_ok[rows], fine=True)
+            return rows, y, self._errors(src.features, features_t, src.src_xy[rows], src.guess_xy[rows], y, valid,
+                                         False, x_ref=src.x_xy[rows], inverse=src.inverse, fine=True)
+
+        for i, (rows, y, err) in enumerate(self.calls.map(fine, range(len(sources)))):
+            cols = sources[i].rows[rows]
+            better = err < epe[i, cols]
+            preds[i, cols[better]] = y[better]
+            epe[i, cols[better]] = err[better]
+
     def _pass(self, src_features, features_t, x_src: np.ndarray, g: np.ndarray | None, wide: bool, *,
               x_ref: np.ndarray, inverse: np.ndarray | None = None, src_ok: np.ndarray | None = None
               ) -> tuple[np.ndarray, np.ndarray]:
@@ -179,7 +270,7 @@ class ForwardBackward:
         warp, if any); ``src_ok`` marks those that landed inside the warped image.
         A guided narrow pass goes fine first as ``fine_passes`` says (the module docstring).
         """
-        mode = "none" if wide or g is None else self.fine_passes
+        mode = "none" if wide or g is None or self.fine_passes == "lost" else self.fine_passes
         y, valid = self._forward(src_features, features_t, x_src, g, wide, src_ok, fine=mode == "both")
         err = self._errors(src_features, features_t, x_src, g, y, valid, wide, x_ref=x_ref, inverse=inverse,
                            fine=mode != "none")

@@ -98,17 +98,20 @@ class TrackerConfig(Config):
     motion : GlobalMotionConfig
         Frame-to-frame global motion that moves every guess first
         (:mod:`~amfst_cv.tracking.motion`); ``model = "none"`` turns it off.
-    fine_passes : {"none", "backward", "both"}
-        MFST/A-MFST (and the chain with ``fb_check``): which searches of a
-        guided narrow pass are made first at the backend's finest levels
+    fine_passes : {"none", "backward", "both", "lost"}
+        MFST/A-MFST (and the chain with ``fb_check``): where a guided narrow
+        pass also searches at the backend's finest levels
         (``supports_fine_search``; LK: ``LKConfig.fine_levels``, full
-        resolution alone), the narrow levels only for the points whose
-        forward-backward error then exceeds ``tau_px``
-        (:mod:`~amfst_cv.tracking.back_check`): ``"backward"`` the check
-        alone (each candidate's answer stays the narrow one, a passing
-        ``E`` is the fine check's); ``"both"`` the forward track too, faster
-        still, with answers of its own. Backends without the extension
-        search as with ``"none"``.
+        resolution alone; :mod:`~amfst_cv.tracking.back_check`).
+        ``"backward"`` and ``"both"`` search fine first, narrowly only for the
+        points whose forward-backward error then exceeds ``tau_px``:
+        ``"backward"`` the check alone (each candidate's answer stays the
+        narrow one, a passing ``E`` is the fine check's); ``"both"`` the
+        forward track too, faster still, with answers of its own. ``"lost"``
+        searches as ``"none"``, then tracks the points that no candidate
+        passes from every candidate once more at the finest levels, kept where
+        ``E`` is lower: fewer points hidden, no other answer changed, a little
+        slower. Backends without the extension search as with ``"none"``.
     wide_retry : bool
         Points whose ``t-1`` candidate fails the narrow search are tracked
         again with the backend's wide search, kept where ``E`` is lower.

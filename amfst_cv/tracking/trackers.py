@@ -456,7 +456,8 @@ class Tracker:
 
         Each candidate gets a :class:`~amfst_cv.tracking.back_check.CandidatePlan`: its warp, the
         wide retry (``t-1``) or the wide recovery of hidden points and the neighbourhood's second
-        hypothesis (older frames); :class:`~amfst_cv.tracking.back_check.ForwardBackward` runs them.
+        hypothesis (older frames); :class:`~amfst_cv.tracking.back_check.ForwardBackward` runs them, and
+        looks at the points no candidate passes once more (``fine_passes = "lost"``).
         """
         retry = self._wide_retry(wide)
         recover = self._wide_recovery(wide)
@@ -464,10 +465,16 @@ class Tracker:
                                   recover=recover and f != t - 1, second=None if f == t - 1 else second)
                  for f in candidates}
         hidden_before = ~self.state.visible
-        results = self.calls.map(lambda f: self.back_check.check(self.memory[f], features_t, guess, plans[f],
-                                                                 hidden_before=hidden_before,
-                                                                 shape_hw=self.state.shape_hw), candidates)
-        return np.stack([r[0] for r in results]), np.stack([r[1] for r in results])
+
+        def check(f: int):
+            source = self.back_check.source(self.memory[f], guess, plans[f], shape_hw=self.state.shape_hw)
+            return (source, *self.back_check.check(source, features_t, plans[f], hidden_before=hidden_before))
+
+        results = self.calls.map(check, candidates)
+        preds, epe = np.stack([r[1] for r in results]), np.stack([r[2] for r in results])
+        if not wide:
+            self.back_check.look_again([r[0] for r in results], features_t, preds, epe)
+        return preds, epe
 
     def _candidate_warp(self, f: int, from_query_t: np.ndarray) -> np.ndarray | None:
         """The ``f -> t`` homography when candidate ``f`` is to be warped before matching, else None."""
@@ -543,7 +550,7 @@ class Tracker:
         return True
 
     def _fine_passes(self, config: TrackerConfig, flow: FlowBackend) -> str:
-        """``config.fine_passes`` where a backward check finds the points that need the narrow search (not the
+        """``config.fine_passes`` where a backward check finds the points that need another search (not the
         plain chain's) and the backend can search fine, else ``"none"``."""
         if not self._uses_fb() or not getattr(flow, "supports_fine_search", False):
             return "none"
