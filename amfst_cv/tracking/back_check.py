@@ -31,8 +31,8 @@ half the narrow search's cost), the narrow levels only where that fails (``E > t
 ``fine_passes = "lost"`` spends a fine search the other way round: every candidate's
 narrow pass as usual, then the points that no candidate passes (about to be hidden) are
 tracked from every candidate once more at the finest levels, kept where ``E`` is lower
-(:meth:`ForwardBackward.look_again`). A point some candidate passes keeps every answer,
-and only lost points pay.
+(:meth:`ForwardBackward.look_again`). A point some candidate passes keeps its answers
+in that frame, and only lost points pay.
 
 The tracker builds the plans (:mod:`~amfst_cv.tracking.trackers`); this module only
 runs them, through :class:`~amfst_cv.tracking.timed_flow.TimedFlow`.
@@ -236,8 +236,8 @@ class ForwardBackward:
 
         A narrow search can run off to a wrong minimum where a search at full
         resolution alone, started from the same guess, settles on the match;
-        asked only before a point is hidden, it changes no answer of a point
-        that some candidate passes.
+        asked only before a point is hidden, it changes no answer in this frame
+        of a point that some candidate passes.
         """
         if self.fine_passes != "lost" or any(s.guess_xy is None for s in sources):
             return
@@ -245,7 +245,7 @@ class ForwardBackward:
         if not lost.any():
             return
 
-        def fine(i: int) -> tuple[np.ndarray, np.ndarray]:
+        def fine(i: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
             src = sources[i]
             rows = np.flatnonzero(lost[src.rows])
             if rows.size == 0:
