@@ -22,6 +22,8 @@ class _CoarseNeededFlow:
 
     VELOCITY_XY = np.array([1.0, 0.5], np.float32)
     COARSE_X = 100.0
+    #: The kind of search that stops short right of ``COARSE_X``.
+    SHORT_KIND = "fine"
     supports_fine_search = True
     name = "coarse-needed"
 
@@ -35,7 +37,7 @@ class _CoarseNeededFlow:
         kind = "wide" if wide else "fine" if fine else "narrow"
         self.calls.append((kind, "forward" if dst > src else "backward", len(pts_xy)))
         out = (pts_xy + self.VELOCITY_XY * (dst - src)).astype(np.float32)
-        if fine:
+        if kind == self.SHORT_KIND:
             query_x = pts_xy[:, 0] - self.VELOCITY_XY[0] * src
             out[query_x > self.COARSE_X, 0] += np.float32(6.0)
         return out, np.ones(len(pts_xy), bool)
@@ -45,14 +47,7 @@ class _FineNeededFlow(_CoarseNeededFlow):
     """The other way round: the narrow search stops 6 px short in x right of ``COARSE_X`` (both directions, so
     the forward-backward error fails from every candidate), and the fine one finds every point."""
 
-    def track(self, src, dst, pts_xy, init_xy=None, *, wide=False, fine=False):
-        kind = "wide" if wide else "fine" if fine else "narrow"
-        self.calls.append((kind, "forward" if dst > src else "backward", len(pts_xy)))
-        out = (pts_xy + self.VELOCITY_XY * (dst - src)).astype(np.float32)
-        if kind == "narrow":
-            query_x = pts_xy[:, 0] - self.VELOCITY_XY[0] * src
-            out[query_x > self.COARSE_X, 0] += np.float32(6.0)
-        return out, np.ones(len(pts_xy), bool)
+    SHORT_KIND = "narrow"
 
 
 def _run(kind, fine_passes, n_frames=10, flow_type=_CoarseNeededFlow, **config):

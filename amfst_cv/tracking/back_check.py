@@ -256,10 +256,7 @@ class ForwardBackward:
                                          False, x_ref=src.x_xy[rows], inverse=src.inverse, fine=True)
 
         for i, (rows, y, err) in enumerate(self.calls.map(fine, range(len(sources)))):
-            cols = sources[i].rows[rows]
-            better = err < epe[i, cols]
-            preds[i, cols[better]] = y[better]
-            epe[i, cols[better]] = err[better]
+            _keep_lower(preds[i], epe[i], sources[i].rows[rows], y, err)  # (views: in place)
 
     def _pass(self, src_features, features_t, x_src: np.ndarray, g: np.ndarray | None, wide: bool, *,
               x_ref: np.ndarray, inverse: np.ndarray | None = None, src_ok: np.ndarray | None = None
