@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 
 from tool_modules import load_tool
@@ -75,3 +76,45 @@ def test_files_that_are_not_one_run_are_refused(tool, tmp_path):
     (tmp_path / "bad.json").write_text("{")
     with pytest.raises(SystemExit, match="bad.json: not JSON"):
         tool.load_rows([tmp_path / "bad.json"])
+
+
+def test_an_ensemble_averages_each_clip_over_runs_told_apart_by_their_settings(tool, tmp_path, capsys):
+    # run 1 (two halves) and run 2 of the same three clips; A - M per clip: run 1 +1, -1, +0.5; run 2 -1, -1, +0.5
+    run1 = [_write(tmp_path / "a1.json", [_row("s1", "mfst4", 98.0), _row("s1", "amfst4", 99.0),
+                                          _row("s2", "mfst4", 98.0), _row("s2", "amfst4", 97.0)]),
+            _write(tmp_path / "b1.json", [_row("s3", "mfst4", 97.0), _row("s3", "amfst4", 97.5)])]
+    second = {"guess_sigma_px": 40.01}
+    run2 = [_write(tmp_path / "a2.json", [_row("s1", "mfst4", 99.0), _row("s1", "amfst4", 98.0, false_hidden=6.0),
+                                          _row("s2", "mfst4", 98.0), _row("s2", "amfst4", 97.0)], second),
+            _write(tmp_path / "b2.json", [_row("s3", "mfst4", 97.0), _row("s3", "amfst4", 97.5)], second)]
+    runs = tool.load_runs([run1[0], run2[0], run1[1], run2[1]])  # grouped by settings, whatever the order
+    assert [len(r) for r in runs] == [6, 6]
+    rows = tool.ensemble_rows(runs)
+    assert rows[("s1", "amfst4")]["d_avg"] == pytest.approx(98.5)
+    assert rows[("s1", "mfst4")]["d_avg"] == pytest.approx(98.5)
+    assert rows[("s1", "amfst4")]["end_false_hidden_pct"] == pytest.approx(5.0)
+    e = tool.equal_k(rows, "amfst4", "mfst4")
+    assert e["wins"] == 2 and e["mean"] == pytest.approx((0.0 - 1.0 + 0.5) / 3)  # s1 level on the average
+    spread = tool.run_spread(runs, "amfst4")
+    assert spread["means"] == pytest.approx([(99.0 + 97.0 + 97.5) / 3, (98.0 + 97.0 + 97.5) / 3])
+    assert spread["clip_sd"] == pytest.approx(0.0)  # s1 moves by 1, s2 and s3 not: the median clip is still
+    g = tool.run_agreement(runs, "amfst4", "mfst4")
+    assert g["wins"] == [2, 1] and g["correlation"] == pytest.approx(
+        float(np.corrcoef([1.0, -1.0, 0.5], [-1.0, -1.0, 0.5])[0, 1]))
+    assert tool.main([*map(str, run1 + run2), "--ensemble"]) == 0
+    out = capsys.readouterr().out
+    assert "| 4 | 2 of 3 | -0.17 (0.76) | -1.00 |" in out  # the equal-k table of the averaged clips
+    assert "2 runs, each clip's scores averaged over them" in out
+    assert "| amfst4 | 97.83 / 97.50 | 0.00 |" in out
+    assert f"| 4 | 2 / 1 of 3 | {g['correlation']:.2f} |" in out
+
+
+def test_an_ensemble_needs_two_runs_of_the_same_clips(tool, tmp_path):
+    a = _write(tmp_path / "a.json", [_row("s1", "mfst4", 98.0)])
+    b = _write(tmp_path / "b.json", [_row("s2", "mfst4", 98.0)])
+    with pytest.raises(SystemExit, match="needs at least 2 runs: files whose settings differ"):
+        tool.load_runs([a, b])
+    other = _write(tmp_path / "other.json", [_row("s1", "mfst4", 98.0), _row("s9", "mfst4", 90.0)],
+                   {"guess_sigma_px": 40.01})
+    with pytest.raises(SystemExit, match="did not score the same clips .clip s9 of mfst4 is in one only"):
+        tool.load_runs([a, other])

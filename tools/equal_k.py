@@ -13,10 +13,19 @@ Printed, as markdown:
 3. with ``--baseline``: each tracker's paired change from the baseline files' run on the same clips (means
    before and after, clips up, down and equal).
 
+With ``--ensemble`` the files may be several runs of the same clips, told apart by their settings (for
+example ``--set guess_sigma_px=40.01``, a change far below what any score can see). Each clip's scores are
+averaged over the runs before the tables above, and a last table says how far single runs are from each
+other: per tracker the mean of each run and the standard deviation of a clip's δ_avg between runs (median
+over the clips); per k, A >= M in each run and the correlation of the per-clip A - M between runs (mean
+over the pairs of runs). A correlation near 0 says a single run's per-clip A - M is noise, not a property
+of the clip. ``--baseline`` files are then averaged the same way (one run of them is taken as it is).
+
 Usage::
 
     python tools/eval_hard_v1.py /tmp/hv1/seed{157..161} --json a.json   # and the other seeds into b.json
     python tools/equal_k.py a.json b.json [--baseline base_a.json base_b.json]
+    python tools/equal_k.py a.json b.json a_4001.json b_4001.json a_3999.json b_3999.json --ensemble
 """
 from __future__ import annotations
 
@@ -66,6 +75,81 @@ def load_rows(paths: list[Path]) -> dict[tuple[str, str], dict]:
                 raise SystemExit(f"{path}: clip {key[0]} of {key[1]} is in two files")
             rows[key] = row
     return rows
+
+
+#: The per-clip scores an ensemble averages over its runs (where every run's row has them).
+AVERAGED = ("d_avg", "occ_mee_px", "end_false_hidden_pct", "end_hidden_right_pct", "end_wrong_visible_pct")
+
+
+def _settings(path: Path) -> str:
+    """The settings of one ``eval_hard_v1 --json`` file as a canonical string (missing file: its own group,
+    which :func:`load_rows` then reports)."""
+    try:
+        data = json.loads(Path(path).read_text())
+    except (FileNotFoundError, json.JSONDecodeError):
+        return f"unreadable {path}"
+    if not isinstance(data, dict):
+        return f"unreadable {path}"
+    return json.dumps({"config": data.get("config"), "flow_config": data.get("flow_config")}, sort_keys=True)
+
+
+def load_runs(paths: list[Path], *, at_least: int = 2) -> list[dict[tuple[str, str], dict]]:
+    """The files grouped by their settings into runs (in the order each settings first appears), each run's
+    rows as :func:`load_rows` gives them.
+
+    Raises
+    ------
+    SystemExit
+        As :func:`load_rows`; or fewer than ``at_least`` runs; or runs that did not score the same
+        clips with the same trackers.
+    """
+    groups: dict[str, list[Path]] = {}
+    for path in paths:
+        groups.setdefault(_settings(path), []).append(path)
+    runs = [load_rows(group) for group in groups.values()]
+    if len(runs) < at_least:
+        raise SystemExit(f"--ensemble needs at least {at_least} runs: files whose settings differ "
+                         f"(all {len(paths)} files have the same settings)")
+    for group, run in zip(list(groups.values())[1:], runs[1:]):
+        if set(run) != set(runs[0]):
+            missing = sorted(set(runs[0]) ^ set(run))[0]
+            raise SystemExit(f"{group[0]}: its run and the first one did not score the same clips "
+                             f"(clip {missing[0]} of {missing[1]} is in one only)")
+    return runs
+
+
+def ensemble_rows(runs: list[dict[tuple[str, str], dict]]) -> dict[tuple[str, str], dict]:
+    """Per ``(clip, tracker)``, the ``AVERAGED`` scores averaged over the runs (a score some run's row lacks
+    is left out)."""
+    rows = {}
+    for key in runs[0]:
+        found = [run[key] for run in runs]
+        rows[key] = {"clip": key[0], "tracker": key[1],
+                     **{f: float(np.mean([r[f] for r in found])) for f in AVERAGED if all(f in r for r in found)}}
+    return rows
+
+
+def run_spread(runs: list[dict[tuple[str, str], dict]], tracker: str) -> dict:
+    """How far single runs are apart for ``tracker``: each run's mean end δ_avg, and the median over the clips
+    of the sample standard deviation of a clip's δ_avg between the runs."""
+    clips = sorted(c for (c, t) in runs[0] if t == tracker)
+    scores = np.array([[run[(c, tracker)]["d_avg"] for c in clips] for run in runs])  # (runs, clips)
+    return {"means": [float(m) for m in scores.mean(axis=1)],
+            "clip_sd": float(np.median(scores.std(axis=0, ddof=1)))}
+
+
+def run_agreement(runs: list[dict[tuple[str, str], dict]], adaptive: str, fixed: str) -> dict | None:
+    """Per run A >= M (clips), and the Pearson correlation of the per-clip A - M between two runs, averaged over
+    the pairs of runs; None if no clip has both trackers."""
+    per_run = [equal_k(run, adaptive, fixed) for run in runs]
+    if per_run[0] is None:
+        return None
+    clips = sorted(c for (c, t) in runs[0] if t == adaptive and (c, fixed) in runs[0])
+    diffs = [np.array([run[(c, adaptive)]["d_avg"] - run[(c, fixed)]["d_avg"] for c in clips]) for run in runs]
+    pairs = [(a, b) for i, a in enumerate(diffs) for b in diffs[i + 1:]]
+    corr = [float(np.corrcoef(a, b)[0, 1]) for a, b in pairs if a.std() > 0 and b.std() > 0]
+    return {"wins": [e["wins"] for e in per_run], "clips": len(clips),
+            "correlation": float(np.mean(corr)) if corr else None}
 
 
 def wrong_either_pct(row: dict) -> float | None:
@@ -132,8 +216,11 @@ def main(argv=None) -> int:
     p.add_argument("runs", nargs="+", type=Path, help="eval_hard_v1 --json files of one run")
     p.add_argument("--baseline", nargs="+", type=Path, default=None,
                    help="eval_hard_v1 --json files of the run to compare with, on the same clips")
+    p.add_argument("--ensemble", action="store_true",
+                   help="the files are several runs (told apart by their settings): average each clip over them")
     args = p.parse_args(argv)
-    rows = load_rows(args.runs)
+    runs = load_runs(args.runs) if args.ensemble else None
+    rows = ensemble_rows(runs) if runs else load_rows(args.runs)
     trackers = _trackers(rows)
     print(f"| tracker | clips | mean end δ_avg | lowest clip | end false-hidden % | visible, > {WRONG_PX:g} px off % "
           f"| > {WRONG_PX:g} px off, either flag % | once-occluded end MEE px |")
@@ -150,8 +237,22 @@ def main(argv=None) -> int:
         print("|---|---|---|---|")
         for k, a, m, e in pairs:
             print(f"| {k} | {e['wins']} of {e['clips']} | {e['mean']:+.2f} ({e['sd']:.2f}) | {e['lowest']:+.2f} |")
+    if runs:
+        print(f"\n{len(runs)} runs, each clip's scores averaged over them; single runs against each other:\n")
+        print("| tracker | mean end δ_avg per run | a clip's δ_avg between runs: sd (median over clips) |")
+        print("|---|---|---|")
+        for tracker in trackers:
+            spread = run_spread(runs, tracker)
+            print(f"| {tracker} | {' / '.join(f'{m:.2f}' for m in spread['means'])} | {spread['clip_sd']:.2f} |")
+        agreements = [(k, run_agreement(runs, a, m)) for k, a, m in PAIRS]
+        agreements = [(k, g) for k, g in agreements if g is not None]
+        if agreements:
+            print("\n| k | A >= M per run (clips) | per-clip A - M, correlation between runs |")
+            print("|---|---|---|")
+            for k, g in agreements:
+                print(f"| {k} | {' / '.join(str(w) for w in g['wins'])} of {g['clips']} | {_cell(g['correlation'])} |")
     if args.baseline:
-        base = load_rows(args.baseline)
+        base = ensemble_rows(load_runs(args.baseline, at_least=1)) if args.ensemble else load_rows(args.baseline)
         print("\n| tracker | clips | mean end δ_avg, baseline -> run | end false-hidden %, baseline -> run "
               "| clips up / down / equal |")
         print("|---|---|---|---|---|")
