@@ -118,3 +118,15 @@ def test_an_ensemble_needs_two_runs_of_the_same_clips(tool, tmp_path):
                    {"guess_sigma_px": 40.01})
     with pytest.raises(SystemExit, match="did not score the same clips .clip s9 of mfst4 is in one only"):
         tool.load_runs([a, other])
+
+
+def test_trackers_picks_the_rows_of_the_trackers_every_run_scored(tool, tmp_path):
+    a = _write(tmp_path / "a.json", [_row("s1", "chain", 20.0), _row("s1", "mfst4", 98.0)])
+    b = _write(tmp_path / "b.json", [_row("s1", "mfst4", 97.0)], {"guess_sigma_px": 40.01})
+    with pytest.raises(SystemExit, match="clip s1 of chain is in one only"):
+        tool.load_runs([a, b])
+    runs = tool.load_runs([a, b], ["mfst4"])
+    assert tool.ensemble_rows(runs) == {("s1", "mfst4"): pytest.approx(
+        {"clip": "s1", "tracker": "mfst4", **{f: v for f, v in _row("s1", "mfst4", 97.5).items()
+                                              if f not in ("clip", "tracker")}})}
+    assert set(tool.load_rows([a], ["chain"])) == {("s1", "chain")}

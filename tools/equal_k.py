@@ -25,7 +25,8 @@ Usage::
 
     python tools/eval_hard_v1.py /tmp/hv1/seed{157..161} --json a.json   # and the other seeds into b.json
     python tools/equal_k.py a.json b.json [--baseline base_a.json base_b.json]
-    python tools/equal_k.py a.json b.json a_4001.json b_4001.json a_3999.json b_3999.json --ensemble
+    python tools/equal_k.py a.json b.json a_4001.json b_4001.json a_3999.json b_3999.json --ensemble \
+        [--trackers mfst4 amfst4 mfst7 amfst7]
 """
 from __future__ import annotations
 
@@ -43,8 +44,9 @@ from eval_hard_v1 import TRACKERS, WRONG_PX  # noqa: E402
 PAIRS = ((4, "amfst4", "mfst4"), (7, "amfst7", "mfst7"))
 
 
-def load_rows(paths: list[Path]) -> dict[tuple[str, str], dict]:
-    """The rows of several ``eval_hard_v1 --json`` files of one run, keyed ``(clip, tracker)``.
+def load_rows(paths: list[Path], trackers: list[str] | None = None) -> dict[tuple[str, str], dict]:
+    """The rows of several ``eval_hard_v1 --json`` files of one run, keyed ``(clip, tracker)``; with
+    ``trackers``, only theirs.
 
     Raises
     ------
@@ -70,6 +72,8 @@ def load_rows(paths: list[Path]) -> dict[tuple[str, str], dict]:
             raise SystemExit(f"{path}: settings {these} differ from the first file's {settings}: "
                              "not one run")
         for row in data["rows"]:
+            if trackers is not None and row["tracker"] not in trackers:
+                continue
             key = (row["clip"], row["tracker"])
             if key in rows:
                 raise SystemExit(f"{path}: clip {key[0]} of {key[1]} is in two files")
@@ -93,9 +97,10 @@ def _settings(path: Path) -> str:
     return json.dumps({"config": data.get("config"), "flow_config": data.get("flow_config")}, sort_keys=True)
 
 
-def load_runs(paths: list[Path], *, at_least: int = 2) -> list[dict[tuple[str, str], dict]]:
+def load_runs(paths: list[Path], trackers: list[str] | None = None, *,
+              at_least: int = 2) -> list[dict[tuple[str, str], dict]]:
     """The files grouped by their settings into runs (in the order each settings first appears), each run's
-    rows as :func:`load_rows` gives them.
+    rows as :func:`load_rows` gives them (``trackers``: only theirs).
 
     Raises
     ------
@@ -106,7 +111,7 @@ def load_runs(paths: list[Path], *, at_least: int = 2) -> list[dict[tuple[str, s
     groups: dict[str, list[Path]] = {}
     for path in paths:
         groups.setdefault(_settings(path), []).append(path)
-    runs = [load_rows(group) for group in groups.values()]
+    runs = [load_rows(group, trackers) for group in groups.values()]
     if len(runs) < at_least:
         raise SystemExit(f"--ensemble needs at least {at_least} runs: files whose settings differ "
                          f"(all {len(paths)} files have the same settings)")
@@ -216,11 +221,13 @@ def main(argv=None) -> int:
     p.add_argument("runs", nargs="+", type=Path, help="eval_hard_v1 --json files of one run")
     p.add_argument("--baseline", nargs="+", type=Path, default=None,
                    help="eval_hard_v1 --json files of the run to compare with, on the same clips")
+    p.add_argument("--trackers", nargs="+", default=None,
+                   help="only these trackers' rows (default: every tracker in the files)")
     p.add_argument("--ensemble", action="store_true",
                    help="the files are several runs (told apart by their settings): average each clip over them")
     args = p.parse_args(argv)
-    runs = load_runs(args.runs) if args.ensemble else None
-    rows = ensemble_rows(runs) if runs else load_rows(args.runs)
+    runs = load_runs(args.runs, args.trackers) if args.ensemble else None
+    rows = ensemble_rows(runs) if runs else load_rows(args.runs, args.trackers)
     trackers = _trackers(rows)
     print(f"| tracker | clips | mean end δ_avg | lowest clip | end false-hidden % | visible, > {WRONG_PX:g} px off % "
           f"| > {WRONG_PX:g} px off, either flag % | once-occluded end MEE px |")
@@ -252,7 +259,8 @@ def main(argv=None) -> int:
             for k, g in agreements:
                 print(f"| {k} | {' / '.join(str(w) for w in g['wins'])} of {g['clips']} | {_cell(g['correlation'])} |")
     if args.baseline:
-        base = ensemble_rows(load_runs(args.baseline, at_least=1)) if args.ensemble else load_rows(args.baseline)
+        base = (ensemble_rows(load_runs(args.baseline, args.trackers, at_least=1)) if args.ensemble
+                else load_rows(args.baseline, args.trackers))
         print("\n| tracker | clips | mean end δ_avg, baseline -> run | end false-hidden %, baseline -> run "
               "| clips up / down / equal |")
         print("|---|---|---|---|---|")
