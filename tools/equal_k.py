@@ -44,6 +44,42 @@ from eval_hard_v1 import TRACKERS, WRONG_PX  # noqa: E402
 PAIRS = ((4, "amfst4", "mfst4"), (7, "amfst7", "mfst7"))
 
 
+def read_run_file(path: Path) -> tuple[dict, list[dict]]:
+    """The settings (``config`` and ``flow_config``) and the rows of one ``eval_hard_v1 --json`` file.
+
+    Raises
+    ------
+    SystemExit
+        The file is missing, not JSON, or has no ``rows`` list.
+    """
+    try:
+        data = json.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise SystemExit(f"{path}: no such file") from None
+    except json.JSONDecodeError as err:
+        raise SystemExit(f"{path}: not JSON ({err.msg}, line {err.lineno})") from None
+    if not isinstance(data, dict) or not isinstance(data.get("rows"), list):
+        raise SystemExit(f"{path}: no 'rows' list (not written by tools/eval_hard_v1.py --json)")
+    return {"config": data.get("config"), "flow_config": data.get("flow_config")}, data["rows"]
+
+
+def _pool(files: list[tuple[Path, dict, list[dict]]], trackers: list[str] | None) -> dict[tuple[str, str], dict]:
+    """The rows of ``(path, settings, rows)`` files of one run, keyed ``(clip, tracker)`` (see :func:`load_rows`)."""
+    rows: dict[tuple[str, str], dict] = {}
+    for path, these, file_rows in files:
+        if these != files[0][1]:
+            raise SystemExit(f"{path}: settings {these} differ from the first file's {files[0][1]}: "
+                             "not one run")
+        for row in file_rows:
+            if trackers is not None and row["tracker"] not in trackers:
+                continue
+            key = (row["clip"], row["tracker"])
+            if key in rows:
+                raise SystemExit(f"{path}: clip {key[0]} of {key[1]} is in two files")
+            rows[key] = row
+    return rows
+
+
 def load_rows(paths: list[Path], trackers: list[str] | None = None) -> dict[tuple[str, str], dict]:
     """The rows of several ``eval_hard_v1 --json`` files of one run, keyed ``(clip, tracker)``; with
     ``trackers``, only theirs.
@@ -54,47 +90,11 @@ def load_rows(paths: list[Path], trackers: list[str] | None = None) -> dict[tupl
         A file that is missing or not such a file, files whose settings differ, or a
         clip scored by one tracker in two files.
     """
-    rows: dict[tuple[str, str], dict] = {}
-    settings = None
-    for path in paths:
-        try:
-            data = json.loads(Path(path).read_text())
-        except FileNotFoundError:
-            raise SystemExit(f"{path}: no such file") from None
-        except json.JSONDecodeError as err:
-            raise SystemExit(f"{path}: not JSON ({err.msg}, line {err.lineno})") from None
-        if not isinstance(data, dict) or not isinstance(data.get("rows"), list):
-            raise SystemExit(f"{path}: no 'rows' list (not written by tools/eval_hard_v1.py --json)")
-        these = {"config": data.get("config"), "flow_config": data.get("flow_config")}
-        if settings is None:
-            settings = these
-        elif these != settings:
-            raise SystemExit(f"{path}: settings {these} differ from the first file's {settings}: "
-                             "not one run")
-        for row in data["rows"]:
-            if trackers is not None and row["tracker"] not in trackers:
-                continue
-            key = (row["clip"], row["tracker"])
-            if key in rows:
-                raise SystemExit(f"{path}: clip {key[0]} of {key[1]} is in two files")
-            rows[key] = row
-    return rows
+    return _pool([(path, *read_run_file(path)) for path in paths], trackers)
 
 
 #: The per-clip scores an ensemble averages over its runs (where every run's row has them).
 AVERAGED = ("d_avg", "occ_mee_px", "end_false_hidden_pct", "end_hidden_right_pct", "end_wrong_visible_pct")
-
-
-def _settings(path: Path) -> str:
-    """The settings of one ``eval_hard_v1 --json`` file as a canonical string (missing file: its own group,
-    which :func:`load_rows` then reports)."""
-    try:
-        data = json.loads(Path(path).read_text())
-    except (FileNotFoundError, json.JSONDecodeError):
-        return f"unreadable {path}"
-    if not isinstance(data, dict):
-        return f"unreadable {path}"
-    return json.dumps({"config": data.get("config"), "flow_config": data.get("flow_config")}, sort_keys=True)
 
 
 def load_runs(paths: list[Path], trackers: list[str] | None = None, *,
@@ -108,17 +108,18 @@ def load_runs(paths: list[Path], trackers: list[str] | None = None, *,
         As :func:`load_rows`; or fewer than ``at_least`` runs; or runs that did not score the same
         clips with the same trackers.
     """
-    groups: dict[str, list[Path]] = {}
+    groups: dict[str, list[tuple[Path, dict, list[dict]]]] = {}
     for path in paths:
-        groups.setdefault(_settings(path), []).append(path)
-    runs = [load_rows(group, trackers) for group in groups.values()]
+        settings, rows = read_run_file(path)
+        groups.setdefault(json.dumps(settings, sort_keys=True), []).append((path, settings, rows))
+    runs = [_pool(group, trackers) for group in groups.values()]
     if len(runs) < at_least:
         raise SystemExit(f"--ensemble needs at least {at_least} runs: files whose settings differ "
                          f"(all {len(paths)} files have the same settings)")
     for group, run in zip(list(groups.values())[1:], runs[1:]):
         if set(run) != set(runs[0]):
             missing = sorted(set(runs[0]) ^ set(run))[0]
-            raise SystemExit(f"{group[0]}: its run and the first one did not score the same clips "
+            raise SystemExit(f"{group[0][0]}: its run and the first one did not score the same clips "
                              f"(clip {missing[0]} of {missing[1]} is in one only)")
     return runs
 
